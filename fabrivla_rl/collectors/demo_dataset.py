@@ -1,0 +1,170 @@
+"""On-disk expert-demonstration datasets: one memmap shard per episode, committed atomically.
+
+Layout (schema version :data:`SCHEMA_VERSION`)::
+
+    <root>/manifest.json                       settings every episode was collected with
+    <root>/episodes/<task>/<seed>/meta.json    one successful (or kept) episode
+    <root>/episodes/<task>/<seed>/steps/       TensorDict memmap, batch [T]
+    <root>/episodes/<task>/<seed>/frames/      TensorDict memmap, batch [F] (every image_stride steps)
+    <root>/episodes/<task>/<seed>.skip.json    a discarded (failed) or crashed episode
+
+``steps`` holds, per control step t: ``observation/state`` (what the policy sees before
+acting), ``privileged/observation``, ``raw_action`` (the expert's output), ``action``
+(what the simulator executed: clipped to [-1, 1]), ``reward``, ``success`` (after the
+step), ``terminated``, ``truncated``, the ids ``step``, ``seed``, ``episode`` (index in
+the split; the split itself is in ``meta.json``) and ``task_index`` (into
+:data:`fabrivla_rl.envs.mt50.TASKS`), and
+``frame_index`` (index into ``frames`` of the newest frame at or before t) with
+``has_frame``. ``frames`` holds ``step`` and ``image/<camera>`` (uint8, 3xHxW).
+
+Why not one shared ``LazyMemmapStorage``: it keeps its length in memory until
+``dumps()``, so a killed run can lose or corrupt what it wrote, and parallel workers
+would share one write cursor. Per-episode shards in the same memmap format are written
+by one worker each into a temporary directory and renamed into place (atomic on POSIX),
+so an interrupted run leaves only complete episodes and resuming is a directory listing.
+:meth:`DemoDataset.replay_buffer` loads them into a TorchRL replay buffer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from fabrivla_rl.errors import DataError
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    """Write JSON so that readers see either the old file or the complete new one."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """The ``meta.json`` / ``.skip.json`` of one episode."""
+
+    task: str
+    seed: int
+    split: str
+    success: bool
+    length: int
+    first_success_step: int | None
+    kept: bool
+    error: str | None = None
+
+    @classmethod
+    def from_json(cls, path: Path) -> "EpisodeRecord":
+        try:
+            return cls(**json.loads(path.read_text()))
+        except (OSError, ValueError, TypeError) as err:
+            raise DataError(f"corrupt episode record {path}: {err}") from err
+
+
+class DemoDataset:
+    """Reader and writer of one dataset directory."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+
+    # -- manifest --------------------------------------------------------------
+    def manifest(self) -> dict:
+        path = self.root / MANIFEST
+        if not path.exists():
+            raise DataError(f"{self.root} is not a demonstration dataset (no {MANIFEST})")
+        try:
+            manifest = json.loads(path.read_text())
+        except ValueError as err:
+            raise DataError(f"corrupt manifest {path}: {err}") from err
+        if manifest.get("schema_version") != SCHEMA_VERSION:
+            raise DataError(
+                f"{self.root} has schema version {manifest.get('schema_version')}, "
+                f"this code reads version {SCHEMA_VERSION}"
+            )
+        return manifest
+
+    def init(self, settings: dict) -> None:
+        """Create the dataset, or check that an existing one used the same settings."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        if (self.root / MANIFEST).exists():
+            old = self.manifest()["settings"]
+            changed = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
+            if changed:
+                detail = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+                raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
+        else:
+            write_json_atomic(self.root / MANIFEST, {"schema_version": SCHEMA_VERSION, "settings": settings})
+        self._remove_partial_writes()
+
+    def _remove_partial_writes(self) -> None:
+        for tmp in self.root.glob("episodes/*/.tmp-*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    # -- episodes --------------------------------------------------------------
+    def _episode_dir(self, task: str, seed: int) -> Path:
+        return self.root / "episodes" / task / f"{seed:06d}"
+
+    def _skip_path(self, task: str, seed: int) -> Path:
+        return self.root / "episodes" / task / f"{seed:06d}.skip.json"
+
+    def is_done(self, task: str, seed: int) -> bool:
+        """Whether ``(task, seed)`` was already collected (kept or discarded)."""
+        return self._episode_dir(task, seed).is_dir() or self._skip_path(task, seed).exists()
+
+    def write_episode(self, record: EpisodeRecord, steps: TensorDict | None, frames: TensorDict | None) -> None:
+        """Commit one episode atomically: a kept one as a shard, a discarded one as a record."""
+        task_dir = self.root / "episodes" / record.task
+        task_dir.mkdir(parents=True, exist_ok=True)
+        if not record.kept:
+            write_json_atomic(self._skip_path(record.task, record.seed), record.__dict__)
+            return
+        tmp = task_dir / f".tmp-{record.seed:06d}-{uuid.uuid4().hex}"
+        steps.memmap(tmp / "steps")
+        frames.memmap(tmp / "frames")
+        (tmp / "meta.json").write_text(json.dumps(record.__dict__, indent=2, sort_keys=True))
+        os.replace(tmp, self._episode_dir(record.task, record.seed))
+
+    def records(self) -> list[EpisodeRecord]:
+        """Every committed episode record, kept and discarded, sorted by (task, seed)."""
+        self.manifest()
+        out = [EpisodeRecord.from_json(p) for p in self.root.glob("episodes/*/*/meta.json")]
+        out += [EpisodeRecord.from_json(p) for p in self.root.glob("episodes/*/*.skip.json")]
+        return sorted(out, key=lambda r: (r.task, r.seed))
+
+    def load_episode(self, task: str, seed: int) -> tuple[TensorDict, TensorDict]:
+        """``(steps, frames)`` of one kept episode, memory-mapped."""
+        path = self._episode_dir(task, seed)
+        if not path.is_dir():
+            raise DataError(f"no kept episode for task {task}, seed {seed} in {self.root}")
+        try:
+            return TensorDict.load_memmap(path / "steps"), TensorDict.load_memmap(path / "frames")
+        except Exception as err:  # a truncated or foreign directory
+            raise DataError(f"corrupt episode shard {path}: {err}") from err
+
+    def episodes(self) -> Iterator[tuple[EpisodeRecord, TensorDict, TensorDict]]:
+        """``(record, steps, frames)`` for every kept episode."""
+        for record in self.records():
+            if record.kept:
+                yield (record, *self.load_episode(record.task, record.seed))
+
+    def replay_buffer(self) -> TensorDictReplayBuffer:
+        """All kept steps (without frames) in a TorchRL replay buffer, for sampling."""
+        steps = [s.to_tensordict() for _, s, _ in self.episodes()]
+        if not steps:
+            raise DataError(f"{self.root} holds no kept episodes")
+        data = torch.cat(steps)
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(len(data)))
+        buffer.extend(data)
+        return buffer

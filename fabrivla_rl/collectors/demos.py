@@ -1,0 +1,195 @@
+"""Expert demonstration collection: parallel, resumable, episode-atomic.
+
+Each work item is one ``(task, seed)`` episode of a split. Workers run Meta-World's
+scripted expert on :class:`~fabrivla_rl.envs.MetaWorldEnv`, render every
+``image_stride``-th observation, and commit the episode to a
+:class:`~fabrivla_rl.collectors.DemoDataset` themselves. Re-running the same command
+skips every episode already committed.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from fabrivla_rl import keys
+from fabrivla_rl.collectors.demo_dataset import DemoDataset, EpisodeRecord
+from fabrivla_rl.collectors.summary import summarize, write_summary
+from fabrivla_rl.envs.metaworld_env import DEFAULT_HORIZON, MetaWorldEnv
+from fabrivla_rl.envs.mt50 import TASKS, resolve_tasks
+from fabrivla_rl.envs.rendering import render_threads_per_worker
+from fabrivla_rl.envs.seeds import split_range
+from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.policies.experts import ScriptedExpert
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What to collect. ``settings()`` must match when a dataset is resumed."""
+
+    tasks: tuple[str, ...]
+    split: str = "train"
+    episodes: int = 10
+    first_episode: int = 0
+    cameras: tuple[str, ...] = ("corner2",)
+    image_size: int = 224
+    image_stride: int = 5
+    max_episode_steps: int = DEFAULT_HORIZON
+    keep_failed: bool = False
+    workers: int = 2
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "tasks", tuple(resolve_tasks(list(self.tasks))))
+        split_range(self.split)
+        if self.episodes < 1:
+            raise ConfigurationError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.image_stride < 1:
+            raise ConfigurationError(f"--image-stride must be >= 1, got {self.image_stride}")
+        if self.workers < 0:
+            raise ConfigurationError(f"--workers must be >= 0, got {self.workers}")
+
+    def seeds(self) -> list[int]:
+        split = split_range(self.split)
+        return [split.seed(i) for i in range(self.first_episode, self.first_episode + self.episodes)]
+
+    def settings(self) -> dict:
+        return {
+            "split": self.split,
+            "cameras": list(self.cameras),
+            "image_size": self.image_size,
+            "image_stride": self.image_stride,
+            "max_episode_steps": self.max_episode_steps,
+            "keep_failed": self.keep_failed,
+        }
+
+
+# -- one episode (runs in a worker) ---------------------------------------------
+_ENVS: dict[tuple, MetaWorldEnv] = {}  # per-process cache: building a task costs ~0.5 s
+
+
+def _env_for(task: str, settings: dict) -> MetaWorldEnv:
+    key = (task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"])
+    if key not in _ENVS:
+        _ENVS[key] = MetaWorldEnv(
+            task,
+            cameras=settings["cameras"],
+            image_size=(settings["image_size"],) * 2,
+            max_episode_steps=settings["max_episode_steps"],
+        )
+    return _ENVS[key]
+
+
+def run_expert_episode(task: str, seed: int, settings: dict) -> tuple[TensorDict, TensorDict]:
+    """Roll the scripted expert out once; return ``(steps, frames)`` (see DemoDataset)."""
+    env = _env_for(task, settings)
+    expert = ScriptedExpert(task)
+    stride = settings["image_stride"]
+    td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
+    steps, frames = [], [td.get(keys.IMAGE_KEY, None)]
+    while True:
+        raw = torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))
+        t = len(steps)
+        request = torch.tensor((t + 1) % stride == 0)
+        out = env.step(TensorDict({keys.ACTION_KEY: raw, keys.RENDER_REQUEST_KEY: request}))["next"]
+        steps.append(
+            {
+                "observation": {"state": td.get(keys.STATE_KEY)},
+                "privileged": {"observation": td.get(keys.PRIVILEGED_OBS_KEY)},
+                "raw_action": raw,
+                "action": out.get(keys.EXECUTED_ACTION_KEY),
+                "reward": out.get("reward"),
+                "success": out.get(keys.SUCCESS_KEY),
+                "terminated": out.get("terminated"),
+                "truncated": out.get("truncated"),
+                "step": torch.tensor(t),
+            }
+        )
+        if out.get("done").item():
+            break
+        if (t + 1) % stride == 0:
+            frames.append(out.get(keys.IMAGE_KEY, None))
+        td = out
+    steps_td = torch.stack([TensorDict(s) for s in steps])
+    length = len(steps)
+    t_idx = torch.arange(length)
+    steps_td["seed"] = torch.full((length,), seed)
+    steps_td["episode"] = torch.full((length,), seed - split_range(settings["split"]).start)
+    steps_td["task_index"] = torch.full((length,), TASKS.index(task))
+    steps_td["frame_index"] = t_idx // stride
+    steps_td["has_frame"] = t_idx % stride == 0
+    frame_steps = torch.arange(0, length, stride)
+    frames_td = TensorDict({"step": frame_steps}, batch_size=[len(frame_steps)])
+    if frames[0] is not None:
+        frames_td["image"] = torch.stack(frames[: len(frame_steps)])
+    return steps_td, frames_td
+
+
+def collect_one(root: str, task: str, seed: int, settings: dict) -> EpisodeRecord:
+    """Collect and commit one episode; a crash is committed as a discarded record."""
+    dataset = DemoDataset(root)
+    try:
+        steps, frames = run_expert_episode(task, seed, settings)
+    except ConfigurationError:  # bad settings fail the whole run, not one episode
+        raise
+    except Exception as err:  # a simulator failure must not stop the run
+        _ENVS.pop(next((k for k in _ENVS if k[0] == task), None), None)
+        record = EpisodeRecord(task, seed, settings["split"], False, 0, None, False, f"{type(err).__name__}: {err}")
+        dataset.write_episode(record, None, None)
+        return record
+    success = steps["success"].squeeze(-1)
+    first = int(success.nonzero()[0, 0]) if success.any() else None
+    ok = first is not None
+    record = EpisodeRecord(task, seed, settings["split"], ok, len(steps), first, ok or settings["keep_failed"])
+    dataset.write_episode(record, steps, frames)
+    return record
+
+
+# -- the run ----------------------------------------------------------------------
+def collect_demos(config: DemoConfig, out: str | Path, *, progress: bool = True) -> list[dict]:
+    """Collect what ``config`` asks for into ``out`` (resuming), and write the summary table."""
+    dataset = DemoDataset(out)
+    settings = config.settings()
+    dataset.init(settings)
+    todo = [(t, s) for t in config.tasks for s in config.seeds() if not dataset.is_done(t, s)]
+    total = len(config.tasks) * config.episodes
+    bar = tqdm(total=total, initial=total - len(todo), desc="expert demos", unit="ep", disable=not progress)
+    successes = 0
+    t0 = time.perf_counter()
+
+    def advance(record: EpisodeRecord) -> None:
+        nonlocal successes
+        successes += record.success
+        done = bar.n + 1 - (total - len(todo))
+        bar.set_postfix(success=f"{successes}/{done}", ep_per_s=f"{done / (time.perf_counter() - t0):.2f}")
+        bar.update()
+
+    try:
+        if config.workers <= 1:
+            for task, seed in todo:
+                advance(collect_one(str(out), task, seed, settings))
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with render_threads_per_worker(config.workers), ProcessPoolExecutor(config.workers, mp_context=ctx) as pool:
+                futures = [pool.submit(collect_one, str(out), t, s, settings) for t, s in todo]
+                try:
+                    for future in as_completed(futures):
+                        advance(future.result())
+                except BaseException:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
+    finally:
+        bar.close()
+    rows = summarize(dataset.records(), config.tasks, config.seeds())
+    write_summary(rows, Path(out), title=f"Scripted-expert demonstrations ({config.split} split)")
+    return rows
+
+
+__all__ = ["DemoConfig", "collect_demos", "collect_one", "run_expert_episode"]

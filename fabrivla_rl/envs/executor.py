@@ -1,0 +1,173 @@
+"""Decision-level execution: one outer step runs the executed prefix of a chunk.
+
+The policy writes ``action`` as an ``(H_e, d)`` prefix; :class:`ChunkExecutor` runs it
+as ``H_e`` control steps of the env beneath it (stopping early when the episode ends),
+so transforms placed *between* the base env and the executor act at every control step,
+and transforms placed after it act once per decision::
+
+    TransformedEnv(base, Compose(*control_step_transforms, ChunkExecutor(5), *decision_transforms))
+
+Only the last control step of a prefix renders (plus reset and the step that ends an
+episode), so one decision costs one render.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, TensorSpec
+from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
+
+from fabrivla_rl import keys
+from fabrivla_rl.errors import ConfigurationError, EnvError
+
+_RENDER, _NO_RENDER = torch.tensor(True), torch.tensor(False)
+_SCALAR = torch.Size([])
+
+
+class ChunkExecutor(Transform):
+    """Runs an ``(H_e, d)`` action prefix as ``H_e`` control steps of an unbatched env.
+
+    The outer transition keeps the prefix under ``action`` and adds
+    ``("executor", "executed_steps")`` (control steps actually run),
+    ``("executor", "success")`` (success flag raised at any of them) and
+    ``("executor", "executed_actions")`` (the clipped actions the simulator applied,
+    zero after the episode ended).
+
+    It replaces :class:`torchrl.envs.MultiAction` here: it steps the parent env through
+    its private ``_step`` (no per-step spec processing, no ``step_mdp`` copies), or,
+    with no control-step transforms, through the base env's lean ``control_step``;
+    ``benchmarks/bench_env.py`` measures both against the raw simulator and MultiAction.
+
+    Examples:
+        >>> from fabrivla_rl.envs import MetaWorldEnv
+        >>> env = TransformedEnv(MetaWorldEnv("reach-v3", image_size=(64, 64)), ChunkExecutor(5))
+        >>> td = env.reset()
+        >>> td["action"] = torch.zeros(5, 4)
+        >>> env.step(td)["next", "executor", "executed_steps"]
+        tensor(5)
+    """
+
+    def __init__(self, n_exec: int = 5):
+        if int(n_exec) < 1:
+            raise ConfigurationError(f"the executed horizon H_e must be >= 1, got {n_exec}")
+        super().__init__(in_keys=[], out_keys=[])
+        self.n_exec = int(n_exec)
+        # plain holders: nn.Module.__setattr__ is too slow for per-decision state
+        self._decision: dict = {}
+        self._lean_cache: dict = {}
+
+    # -- specs -----------------------------------------------------------------
+    def transform_input_spec(self, input_spec: TensorSpec) -> TensorSpec:
+        if input_spec.shape != torch.Size([]):
+            raise ConfigurationError("ChunkExecutor wraps an unbatched env; batch it afterwards (ParallelEnv)")
+        action_spec = input_spec["full_action_spec"]
+        leaf = action_spec[keys.ACTION_KEY]
+        action_spec[keys.ACTION_KEY] = leaf.unsqueeze(0).expand(self.n_exec, *leaf.shape)
+        return input_spec
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        d = self.parent.full_action_spec[keys.ACTION_KEY].shape[-1]
+        observation_spec[keys.EXECUTOR_KEY] = Composite(
+            executed_steps=Bounded(0, self.n_exec, shape=(), dtype=torch.int64),
+            success=Categorical(2, shape=(1,), dtype=torch.bool),
+            executed_actions=Bounded(-1.0, 1.0, shape=(self.n_exec, d), dtype=torch.float32),
+        )
+        return observation_spec
+
+    # -- hooks -----------------------------------------------------------------
+    def _lean_base(self) -> EnvBase | None:
+        """The base env, when nothing sits between it and us and it offers the lean protocol.
+
+        The protocol (see :class:`~fabrivla_rl.envs.MetaWorldEnv`): ``control_step(action)``
+        steps without building a TensorDict, ``last_executed_action`` is the clipped action
+        it applied, and a ``_step`` input carrying ``REPLAY_LAST_STEP_KEY`` returns the last
+        transition without stepping (used when the episode ended inside the prefix).
+        """
+        parent = self.parent
+        cached = self._lean_cache.get(id(parent))
+        if cached is None:
+            cached = self._lean_cache[id(parent)] = (parent, self._find_lean_base(parent))
+        return cached[1]
+
+    @staticmethod
+    def _find_lean_base(parent) -> EnvBase | None:
+        if (
+            isinstance(parent, TransformedEnv)
+            and isinstance(parent.transform, Compose)
+            and not len(parent.transform)
+            and hasattr(parent.base_env, "control_step")
+        ):
+            return parent.base_env
+        return None
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        prefix = tensordict.get(keys.ACTION_KEY, None)
+        if prefix is None:
+            raise EnvError(f"the executor expects an ({self.n_exec}, d) prefix under '{keys.ACTION_KEY}'")
+        if prefix.ndim != 2 or prefix.shape[0] != self.n_exec:
+            raise EnvError(
+                f"the executor runs prefixes of shape ({self.n_exec}, d); got {tuple(prefix.shape)}"
+            )
+        decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False}
+        lean = self._lean_base() if self.n_exec > 1 else None
+        decision["lean"] = lean is not None
+        if lean is None:
+            # control-step transforms sit beneath us: the env's own step runs action 0,
+            # _step runs the rest through the parent so that those transforms see each one
+            tensordict.set(keys.ACTION_KEY, prefix[0])
+            tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if self.n_exec == 1 else _NO_RENDER)
+            return tensordict
+        # lean path: run all but the last action here; the env's own step runs the last
+        # one and builds (and renders) the only TensorDict of this decision
+        for h in range(self.n_exec - 1):
+            done, success = lean.control_step(prefix[h])
+            decision["executed"].append(torch.from_numpy(lean.last_executed_action))
+            decision["success"] |= success
+            if done:
+                decision["done"] = True
+                tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
+                return tensordict
+        tensordict.set(keys.ACTION_KEY, prefix[-1])
+        tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER)
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        decision, self._decision = self._decision, {}
+        prefix, executed = decision["prefix"], decision["executed"]
+        success = decision["success"]
+        if not decision["done"]:  # the env's own step ran an action: account for it
+            executed.append(next_tensordict.get(keys.EXECUTED_ACTION_KEY))
+            success |= next_tensordict.get(keys.SUCCESS_KEY).item()
+        done = next_tensordict.get("done").item()
+        if not decision["lean"]:
+            step = self.parent._step
+            while len(executed) < self.n_exec and not done:
+                n = len(executed)
+                # the intermediate transition is ours alone: feed it back as the next input
+                next_tensordict.set(keys.ACTION_KEY, prefix[n])
+                next_tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if n == self.n_exec - 1 else _NO_RENDER)
+                next_tensordict = step(next_tensordict)
+                executed.append(next_tensordict.get(keys.EXECUTED_ACTION_KEY))
+                success |= next_tensordict.get(keys.SUCCESS_KEY).item()
+                done = next_tensordict.get("done").item()
+        n = len(executed)
+        executed = torch.stack(executed).to(torch.float32)
+        if n < self.n_exec:
+            executed = torch.cat([executed, executed.new_zeros(self.n_exec - n, executed.shape[-1])])
+        return self._write_report(next_tensordict, n, success, executed)
+
+    @staticmethod
+    def _write_report(td: TensorDictBase, n: int, success: bool, executed: torch.Tensor) -> TensorDictBase:
+        report = {
+            keys.EXECUTED_STEPS_KEY[1]: torch.tensor(n),
+            keys.PREFIX_SUCCESS_KEY[1]: torch.tensor([success]),
+            "executed_actions": executed,
+        }
+        td.set(keys.EXECUTOR_KEY, TensorDict._new_unsafe(report, batch_size=_SCALAR))
+        return td
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self._decision = {}
+        d = tensordict_reset.get(keys.EXECUTED_ACTION_KEY).shape[-1]
+        return self._write_report(tensordict_reset, 0, False, torch.zeros(self.n_exec, d))

@@ -1,0 +1,276 @@
+"""Meta-World MT50 tasks as TorchRL environments with the canonical VLA keys.
+
+One env object runs one task. Keys (see :mod:`fabrivla_rl.keys`):
+
+* ``("observation", "image", <camera>)``: uint8 ``(3, H, W)``, upright (see
+  :mod:`fabrivla_rl.envs.rendering`); present only on steps that render.
+* ``("observation", "state")``: proprioception only, the first 4 entries of
+  Meta-World's observation: hand xyz and gripper opening (as LeRobot does).
+* ``("privileged", "observation")``: the full 39-dim simulator observation including
+  the goal; for scripted experts only.
+* ``language_instruction``, ``episode_seed``, ``step_count``, ``success``,
+  ``executed_action`` (the clipped action the simulator applied).
+
+The env renders at a step only when the step's input does not carry
+``render_request=False``, and always on the step that ends an episode; the chunk
+executor uses this to render once per decision.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import NonTensorData, TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
+from torchrl.envs import EnvBase
+
+from fabrivla_rl import keys
+from fabrivla_rl.envs.mt50 import INSTRUCTIONS, check_task
+from fabrivla_rl.envs.rendering import CameraRenderer
+from fabrivla_rl.envs.seeds import layout_rng
+from fabrivla_rl.errors import ConfigurationError, EnvError
+
+STATE_DIM = 4
+PRIVILEGED_DIM = 39
+ACTION_DIM = 4
+DEFAULT_HORIZON = 400
+_SCALAR = torch.Size([])
+
+
+def _require_metaworld():
+    if importlib.util.find_spec("metaworld") is None:
+        raise ConfigurationError("Meta-World is not installed: pip install 'metaworld==3.1.1'")
+    import metaworld.env_dict
+    import metaworld.types
+
+    return metaworld
+
+
+def make_simulator(task: str):
+    """A raw Meta-World env for ``task`` whose layout is drawn from ``env.np_random``.
+
+    Stock MT1 freezes one of 50 pre-drawn layouts; we instead switch on Meta-World's
+    seeded sampling so that seeding ``np_random`` before ``reset`` fixes the layout.
+    The goal is observable in the (privileged) observation, as scripted experts need.
+    """
+    metaworld = _require_metaworld()
+    cls = metaworld.env_dict.ALL_V3_ENVIRONMENTS[task]
+    sim = cls()
+    kwargs = dict(metaworld.env_dict.MT50_V3_ARGS_KWARGS[task]["kwargs"])
+    kwargs.pop("task_id")
+    kwargs.update(
+        env_cls=cls,
+        rand_vec=np.zeros(sim._random_reset_space.low.size),
+        partially_observable=False,
+    )
+    # set_task is Meta-World's public way in; it also refreshes the cached observation
+    # bounds that would otherwise clip the goal to zero.
+    sim.set_task(metaworld.types.Task(env_name=task, data=pickle.dumps(kwargs)))
+    sim._freeze_rand_vec = False
+    sim.seeded_rand_vec = True
+    return sim
+
+
+@dataclass(slots=True)
+class _Episode:
+    """Per-episode counters, kept off the env object (EnvBase.__setattr__ is slow)."""
+
+    seed: int = -1
+    t: int = 0
+    done: bool = True
+    last: tuple | None = None
+
+
+class MetaWorldEnv(EnvBase):
+    """One Meta-World MT50 task (``*-v3``) as a TorchRL env.
+
+    Args:
+        task: an MT50 task name, e.g. ``"reach-v3"``.
+        cameras: camera names to render (empty for state-only); default ``("corner2",)``.
+        image_size: ``(height, width)`` of every camera frame.
+        max_episode_steps: truncation horizon in control steps (400, as in the paper).
+
+    The layout of an episode is a pure function of ``(task, episode_seed)``. A reset
+    takes the seed from the input's ``episode_seed`` entry when present, else the next
+    one of ``set_seed(s)``: ``s, s+1, ...``.
+
+    Examples:
+        >>> env = MetaWorldEnv("reach-v3", image_size=(64, 64))
+        >>> td = env.reset(TensorDict({"episode_seed": 7}))
+        >>> td["observation", "image", "corner2"].shape
+        torch.Size([3, 64, 64])
+        >>> td = env.rand_step(td)
+        >>> td["next", "observation", "state"].shape
+        torch.Size([4])
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        task: str,
+        *,
+        cameras: tuple[str, ...] | list[str] = ("corner2",),
+        image_size: tuple[int, int] = (224, 224),
+        max_episode_steps: int = DEFAULT_HORIZON,
+    ):
+        super().__init__(device="cpu", batch_size=())
+        self.task = check_task(task)
+        self.instruction = INSTRUCTIONS[self.task]
+        self._sim = make_simulator(self.task)
+        if not 1 <= max_episode_steps <= self._sim.max_path_length:
+            raise ConfigurationError(
+                f"max_episode_steps must be in 1..{self._sim.max_path_length}, got {max_episode_steps}"
+            )
+        self.max_episode_steps = int(max_episode_steps)
+        self.cameras = tuple(cameras)
+        self._renderer = (
+            CameraRenderer(self._sim.model, self.cameras, *image_size) if self.cameras else None
+        )
+        self._next_seed = 0
+        self._ep = _Episode()
+        self._instruction = NonTensorData(self.instruction, batch_size=_SCALAR)
+        self._make_specs(image_size)
+
+    # -- specs -----------------------------------------------------------------
+    def _make_specs(self, image_size: tuple[int, int]) -> None:
+        # Meta-World's own Box bounds are violated by its observations: declare the
+        # continuous entries unbounded and bound only what is bounded by construction.
+        obs = Composite(state=Unbounded(shape=(STATE_DIM,), dtype=torch.float32))
+        if self.cameras:
+            h, w = image_size
+            obs["image"] = Composite(
+                {c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras}
+            )
+        self.observation_spec = Composite(
+            {
+                keys.OBSERVATION_KEY: obs,
+                keys.PRIVILEGED_KEY: Composite(
+                    observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)
+                ),
+                keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
+                keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64),
+                keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
+                keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
+                keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
+            }
+        )
+        self.action_spec = Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32)
+        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
+        self.full_done_spec = Composite(
+            done=Categorical(2, shape=(1,), dtype=torch.bool),
+            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
+            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+        )
+
+    # -- env API ---------------------------------------------------------------
+    @property
+    def render_count(self) -> int:
+        """How many times this env has rendered its cameras (one count per render call)."""
+        return 0 if self._renderer is None else self._renderer.render_count
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._next_seed = 0 if seed is None else int(seed)
+
+    def _observation(self, obs: np.ndarray, render: bool) -> TensorDict:
+        observation = {keys.STATE_KEY[1]: torch.from_numpy(obs[:STATE_DIM].astype(np.float32))}
+        if render and self._renderer is not None:
+            observation[keys.IMAGE_KEY[1]] = TensorDict._new_unsafe(
+                self._renderer.render(self._sim.data), batch_size=_SCALAR
+            )
+        return TensorDict._new_unsafe(observation, batch_size=_SCALAR)
+
+    def _output(self, obs, executed, reward, success: bool, truncated: bool, render: bool) -> TensorDict:
+        """Assemble one step's TensorDict.
+
+        Runs at every control step, so it skips TensorDict's per-entry validation (every
+        entry is built right here with the spec's shape and dtype) and packs the flags
+        and integers into one array each.
+        """
+        done = success or truncated
+        flags = torch.from_numpy(np.array([success, done, success, truncated]))
+        ints = torch.from_numpy(np.array([self._ep.seed, self._ep.t], dtype=np.int64))
+        return TensorDict._new_unsafe(
+            {
+                keys.OBSERVATION_KEY: self._observation(obs, render),
+                keys.PRIVILEGED_KEY: TensorDict._new_unsafe(
+                    {"observation": torch.from_numpy(obs)}, batch_size=_SCALAR
+                ),
+                keys.INSTRUCTION_KEY: self._instruction,
+                keys.EPISODE_SEED_KEY: ints[0],
+                keys.STEP_COUNT_KEY: ints[1],
+                keys.SUCCESS_KEY: flags[0:1],
+                keys.EXECUTED_ACTION_KEY: torch.from_numpy(executed.astype(np.float32)),
+                "reward": torch.from_numpy(np.array([reward], dtype=np.float32)),
+                "done": flags[1:2],
+                "terminated": flags[2:3],
+                "truncated": flags[3:4],
+            },
+            batch_size=_SCALAR,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        seed = None if tensordict is None else tensordict.get(keys.EPISODE_SEED_KEY, None)
+        if seed is None:
+            seed, self._next_seed = self._next_seed, self._next_seed + 1
+        self._ep = _Episode(seed=int(seed), t=0, done=False)
+        self._sim.np_random = layout_rng(self.task, self._ep.seed)
+        self._sim._did_see_sim_exception = False
+        obs, _ = self._sim.reset()
+        out = self._output(obs, np.zeros(ACTION_DIM), 0.0, False, False, render=True)
+        del out["reward"]
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.get(keys.REPLAY_LAST_STEP_KEY, None) is not None:
+            return self.control_output(render=True)
+        action = tensordict.get(keys.ACTION_KEY, None)
+        if action is None:
+            raise EnvError(f"{self.task}: the step input has no '{keys.ACTION_KEY}' entry")
+        self.control_step(action)
+        return self.control_output(render=bool(tensordict.get(keys.RENDER_REQUEST_KEY, True)))
+
+    # -- the lean control-step protocol the chunk executor uses ------------------
+    def control_step(self, action: torch.Tensor) -> tuple[bool, bool]:
+        """Apply one action; return ``(done, success)`` without building a TensorDict.
+
+        ``_step`` is exactly ``control_step`` followed by ``control_output``; the executor
+        calls ``control_output`` only after the last step of a prefix.
+        """
+        ep = self._ep
+        if ep.done:
+            raise EnvError(f"{self.task}: step after the episode ended; reset first")
+        action = action.detach().cpu().numpy()
+        if action.shape != (ACTION_DIM,):
+            raise EnvError(f"{self.task}: expected an action of shape ({ACTION_DIM},), got {action.shape}")
+        if not np.isfinite(action).all():
+            raise EnvError(f"{self.task}: non-finite action {action.tolist()} at step {ep.t}")
+        executed = np.clip(action.astype(np.float64), -1.0, 1.0)
+        obs, reward, _, _, info = self._sim.step(executed)
+        ep.t += 1
+        success = bool(info["success"])
+        truncated = ep.t >= self.max_episode_steps
+        ep.done = success or truncated
+        ep.last = (obs, executed, float(reward), success, truncated)
+        return ep.done, success
+
+    @property
+    def last_executed_action(self) -> np.ndarray:
+        """The clipped action the simulator applied at the last control step."""
+        return self._ep.last[1]
+
+    def control_output(self, render: bool) -> TensorDictBase:
+        """The TensorDict of the last control step (rendering if asked or if it ended the episode)."""
+        obs, executed, reward, success, truncated = self._ep.last
+        return self._output(obs, executed, reward, success, truncated, render or self._ep.done)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._sim.close()
+        super().close(raise_if_closed=raise_if_closed)

@@ -1,0 +1,60 @@
+"""Every TensorDict key of the project, in one place.
+
+The canonical VLA keys come from :mod:`torchrl.data.vla`; the others are ours.
+Policies read only :data:`IMAGE_KEY`, :data:`STATE_KEY` and :data:`INSTRUCTION_KEY`.
+"""
+
+from torchrl.data.vla import (
+    ACTION_CHUNK_KEY,
+    ACTION_IS_PAD_KEY,
+    ACTION_KEY,
+    IMAGE_KEY,
+    INSTRUCTION_KEY,
+    OBSERVATION_KEY,
+    STATE_KEY,
+)
+
+__all__ = [
+    "ACTION_CHUNK_KEY",
+    "ACTION_IS_PAD_KEY",
+    "ACTION_KEY",
+    "IMAGE_KEY",
+    "INSTRUCTION_KEY",
+    "OBSERVATION_KEY",
+    "STATE_KEY",
+    "PRIVILEGED_KEY",
+    "PRIVILEGED_OBS_KEY",
+    "EXECUTED_ACTION_KEY",
+    "RENDER_REQUEST_KEY",
+    "REPLAY_LAST_STEP_KEY",
+    "EPISODE_SEED_KEY",
+    "STEP_COUNT_KEY",
+    "SUCCESS_KEY",
+    "EXECUTOR_KEY",
+    "EXECUTED_STEPS_KEY",
+    "PREFIX_SUCCESS_KEY",
+]
+
+#: Root of simulator-only information. Scripted experts read it; policies never do.
+PRIVILEGED_KEY = "privileged"
+#: Meta-World's full 39-dim observation (hand, gripper, objects, previous frame, goal).
+PRIVILEGED_OBS_KEY = (PRIVILEGED_KEY, "observation")
+#: The action the simulator actually applied at a control step (clipped to the action box).
+EXECUTED_ACTION_KEY = "executed_action"
+#: Input flag of a base-env step: render the cameras at this step (absent means yes).
+RENDER_REQUEST_KEY = "render_request"
+#: Input flag of a base-env step: do not step, return the last transition again. The chunk
+#: executor sets it when the episode ended inside a prefix that it ran itself.
+REPLAY_LAST_STEP_KEY = "replay_last_step"
+#: The seed that fixed this episode's layout; a pure function of (task, seed).
+EPISODE_SEED_KEY = "episode_seed"
+#: Control steps executed since the last reset.
+STEP_COUNT_KEY = "step_count"
+#: The simulator's success flag at this step.
+SUCCESS_KEY = "success"
+#: Root of what the chunk executor reports about one decision.
+EXECUTOR_KEY = "executor"
+#: Control steps executed by this decision (fewer than H_e only when the episode ended).
+EXECUTED_STEPS_KEY = (EXECUTOR_KEY, "executed_steps")
+#: Whether the success flag was raised at any control step of this decision.
+PREFIX_SUCCESS_KEY = (EXECUTOR_KEY, "success")

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Set up fabrivla-rl on a fresh Debian machine: system libraries, a virtual environment
+# in .venv, the CPU build of PyTorch and the package with its test tools. Idempotent.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# MuJoCo renders off-screen through OSMesa (software OpenGL) on machines without a GPU.
+if ! ldconfig -p 2>/dev/null | grep -q 'libOSMesa\.so'; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing libosmesa6 (software OpenGL for MuJoCo rendering)"
+    apt-get install -y -q libosmesa6 >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q libosmesa6 >/dev/null; }
+  else
+    echo "setup: MuJoCo rendering needs Debian's libosmesa6; install it with: sudo apt-get install -y libosmesa6" >&2
+    exit 1
+  fi
+fi
+
+PYTHON=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+# The CPU wheel first: an unpinned torch would pull a multi-GB CUDA build.
+.venv/bin/pip install -q --disable-pip-version-check torch==2.13.0
+.venv/bin/pip install -q --disable-pip-version-check -e ".[test]"
+echo "setup: ready (.venv)"

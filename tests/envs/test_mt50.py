@@ -1,0 +1,43 @@
+import math
+
+import metaworld.env_dict
+import pytest
+
+from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TASKS, TIERS, check_task, mt50_average, resolve_tasks, tier_scores
+from fabrivla_rl.errors import ConfigurationError
+
+
+def test_tiers_partition_metaworld_mt50():
+    tiers = [set(t) for t in TIERS.values()]
+    assert [len(t) for t in TIERS.values()] == [28, 11, 6, 5]
+    assert set().union(*tiers) == set(metaworld.env_dict.MT50_V3)
+    assert sum(len(t) for t in tiers) == len(set().union(*tiers)) == 50  # disjoint
+    assert set(INSTRUCTIONS) == set(TASKS)
+    assert len(set(INSTRUCTIONS.values())) == 50  # one distinct instruction per task
+
+
+def test_average_is_mean_of_tier_scores_not_of_tasks():
+    rates = {t: 1.0 for t in TIERS["easy"]} | {t: 0.0 for t in TASKS if t not in TIERS["easy"]}
+    assert tier_scores(rates) == {"easy": 1.0, "medium": 0.0, "hard": 0.0, "very_hard": 0.0}
+    assert mt50_average(rates) == pytest.approx(0.25)
+    assert sum(rates.values()) / 50 == pytest.approx(0.56)  # what a per-task mean would say
+
+
+def test_average_needs_every_tier():
+    with pytest.raises(ConfigurationError, match="very_hard"):
+        mt50_average({t: 1.0 for t in TASKS if t not in TIERS["very_hard"]})
+    assert math.isnan(tier_scores({"reach-v3": 1.0})["hard"])
+
+
+def test_unknown_task_names_are_clear_errors():
+    with pytest.raises(ConfigurationError, match="did you mean reach-v3"):
+        check_task("reach-v2")
+    with pytest.raises(ConfigurationError):
+        tier_scores({"not-a-task": 1.0})
+
+
+def test_resolve_tasks_expands_tiers_and_dedups():
+    assert resolve_tasks("hard,push-v3") == list(TIERS["hard"])
+    assert resolve_tasks("all") == list(TASKS)
+    with pytest.raises(ConfigurationError):
+        resolve_tasks(" , ")

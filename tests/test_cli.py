@@ -1,0 +1,40 @@
+import subprocess
+import sys
+
+import pytest
+
+from fabrivla_rl.cli import main
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", *args], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--tasks", "reach-v2", "--out", "x"], "unknown Meta-World MT50 task 'reach-v2'"),
+        (["--tasks", "reach-v3", "--split", "validation", "--out", "x"], "unknown split"),
+        (["--tasks", "reach-v3", "--episodes", "0", "--out", "x"], "--episodes must be >= 1"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
+    result = _run("collect-demos", *[str(tmp_path / a) if a == "x" else a for a in args])
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
+
+
+def test_collect_demos_cli_writes_the_summary(tmp_path, capsys):
+    code = main(["collect-demos", "--tasks", "reach-v3", "--episodes", "1", "--workers", "0",
+                 "--image-size", "32", "--out", str(tmp_path), "--no-progress"])  # fmt: skip
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "| reach-v3 | easy | 1 | 1 | 0 | 0 | 1.00 |" in out
+    assert (tmp_path / "summary.md").exists()
+
+
+def test_tasks_lists_all_tiers(capsys):
+    assert main(["tasks"]) == 0
+    out = capsys.readouterr().out
+    assert "easy (28)" in out and "very_hard (5)" in out and "pick-place-wall-v3" in out
