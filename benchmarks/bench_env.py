@@ -97,14 +97,34 @@ def main() -> None:
     parser.add_argument("--decisions", type=int, default=80, help="decisions for (c)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds for (a); median reported")
+    parser.add_argument("--parts", default="abc", help="which measurements to run (subset of 'abc')")
     parser.add_argument("--out", default="benchmarks/results/bench_env.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    threads = torch.get_num_threads()
+    result = {
+        "task": args.task,
+        "torch_threads": torch.get_num_threads(),
+        "osmesa_threads": os.environ.get("LP_NUM_THREADS", "default (one per core)"),
+        "cpu_count": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "n_exec": args.n_exec,
+    }
+    print(f"threads: torch={result['torch_threads']}  cpus={result['cpu_count']}  task={args.task}  H_e={args.n_exec}")
     rng = np.random.default_rng(0)
-    size = (args.image_size, args.image_size)
+    if "a" in args.parts:
+        result.update(measure_control_step_cost(args, rng))
+    if "b" in args.parts:
+        result.update(measure_render_schedule(args, rng))
+    if "c" in args.parts:
+        result.update(measure_workers(args))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
 
-    # (a) no rendering; warm each path up once, then measure interleaved twice, take the best
+
+def measure_control_step_cost(args, rng) -> dict:
+    """(a) no rendering; the three paths interleaved over several rounds, medians reported."""
     ours = make_decision_env(args.task, n_exec=args.n_exec, cameras=())
     multi = TransformedEnv(MetaWorldEnv(args.task, cameras=()), MultiAction(stack_rewards=False))
     costs = {"raw_gym": [], "executor": [], "multiaction": []}
@@ -112,46 +132,38 @@ def main() -> None:
         costs["raw_gym"].append(raw_gym_step_cost(args.task, args.steps, rng))
         costs["executor"].append(decision_env_step_cost(ours, args.n_exec, args.steps, rng))
         costs["multiaction"].append(decision_env_step_cost(multi, args.n_exec, args.steps, rng))
-    best = {k: float(np.median(v)) for k, v in costs.items()}
+    us = {k: float(np.median(v)) * 1e6 for k, v in costs.items()}
+    print("(a) per control step, no rendering (median of interleaved rounds)")
+    for k, v in us.items():
+        print(f"    {k:12s} {v:8.1f} us   ({v / us['raw_gym']:.2f}x raw)")
+    return {
+        "a_us_per_control_step": us,
+        "a_ratio_executor_vs_raw": us["executor"] / us["raw_gym"],
+        "a_ratio_multiaction_vs_raw": us["multiaction"] / us["raw_gym"],
+    }
 
-    # (b) one 400-step episode with 224x224 frames: once per decision vs every control step
-    per_decision_env = make_decision_env(args.task, n_exec=args.n_exec, image_size=size)
-    every_step_env = MetaWorldEnv(args.task, image_size=size)
-    t_decision, r_decision = episode_time(per_decision_env, args.n_exec, rng)
-    t_every, r_every = episode_time(every_step_env, args.n_exec, rng)
 
-    # (c) one vs two workers, rendering
-    rate1 = parallel_rate(args.task, 1, args.decisions, args.n_exec, args.image_size)
-    rate2 = parallel_rate(args.task, 2, args.decisions, args.n_exec, args.image_size)
-
-    result = {
-        "task": args.task,
-        "torch_threads": threads,
-        "osmesa_threads": os.environ.get("LP_NUM_THREADS", "default (one per core)"),
-        "cpu_count": os.cpu_count(),
-        "machine": platform.processor() or platform.machine(),
-        "n_exec": args.n_exec,
-        "a_us_per_control_step": {k: v * 1e6 for k, v in best.items()},
-        "a_ratio_executor_vs_raw": best["executor"] / best["raw_gym"],
-        "a_ratio_multiaction_vs_raw": best["multiaction"] / best["raw_gym"],
+def measure_render_schedule(args, rng) -> dict:
+    """(b) one 400-step episode: frames once per decision vs at every control step."""
+    size = (args.image_size, args.image_size)
+    t_decision, r_decision = episode_time(make_decision_env(args.task, n_exec=args.n_exec, image_size=size), args.n_exec, rng)
+    t_every, r_every = episode_time(MetaWorldEnv(args.task, image_size=size), args.n_exec, rng)
+    print(f"(b) 400-step episode, {args.image_size}px: per decision {t_decision:.2f} s ({r_decision} renders),"
+          f" every step {t_every:.2f} s ({r_every} renders) -> {t_every / t_decision:.2f}x")
+    return {
         "b_episode_s_render_per_decision": t_decision,
         "b_episode_s_render_every_step": t_every,
         "b_renders": {"per_decision": r_decision, "every_step": r_every},
         "b_speedup": t_every / t_decision,
-        "c_decisions_per_s": {"1_worker": rate1, "2_workers": rate2},
-        "c_speedup_2_vs_1": rate2 / rate1,
     }
-    print(f"threads: torch={result['torch_threads']}  cpus={result['cpu_count']}  task={args.task}")
-    print("(a) per control step, no rendering")
-    for k, v in result["a_us_per_control_step"].items():
-        print(f"    {k:12s} {v:8.1f} us   ({v / result['a_us_per_control_step']['raw_gym']:.2f}x raw)")
-    print(f"(b) 400-step episode, {args.image_size}px: per decision {t_decision:.2f} s ({r_decision} renders),"
-          f" every step {t_every:.2f} s ({r_every} renders) -> {result['b_speedup']:.2f}x")
-    print(f"(c) decisions/s: 1 worker {rate1:.1f}, 2 workers {rate2:.1f} -> {result['c_speedup_2_vs_1']:.2f}x")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+
+
+def measure_workers(args) -> dict:
+    """(c) decisions/s with one vs two ParallelEnv workers, rendering."""
+    rate1 = parallel_rate(args.task, 1, args.decisions, args.n_exec, args.image_size)
+    rate2 = parallel_rate(args.task, 2, args.decisions, args.n_exec, args.image_size)
+    print(f"(c) decisions/s: 1 worker {rate1:.1f}, 2 workers {rate2:.1f} -> {rate2 / rate1:.2f}x")
+    return {"c_decisions_per_s": {"1_worker": rate1, "2_workers": rate2}, "c_speedup_2_vs_1": rate2 / rate1}
 
 
 if __name__ == "__main__":

@@ -120,8 +120,9 @@ class ChunkExecutor(Transform):
             return tensordict
         # lean path: run all but the last action here; the env's own step runs the last
         # one and builds (and renders) the only TensorDict of this decision
+        rows = prefix.detach().cpu().numpy()
         for h in range(self.n_exec - 1):
-            done, success = lean.control_step(prefix[h])
+            done, success = lean.control_step(rows[h])
             decision["executed"].append(torch.from_numpy(lean.last_executed_action))
             decision["success"] |= success
             if done:

@@ -235,7 +235,7 @@ class MetaWorldEnv(EnvBase):
         return self.control_output(render=bool(tensordict.get(keys.RENDER_REQUEST_KEY, True)))
 
     # -- the lean control-step protocol the chunk executor uses ------------------
-    def control_step(self, action: torch.Tensor) -> tuple[bool, bool]:
+    def control_step(self, action: torch.Tensor | np.ndarray) -> tuple[bool, bool]:
         """Apply one action; return ``(done, success)`` without building a TensorDict.
 
         ``_step`` is exactly ``control_step`` followed by ``control_output``; the executor
@@ -244,7 +244,8 @@ class MetaWorldEnv(EnvBase):
         ep = self._ep
         if ep.done:
             raise EnvError(f"{self.task}: step after the episode ended; reset first")
-        action = action.detach().cpu().numpy()
+        if isinstance(action, torch.Tensor):
+            action = action.detach().cpu().numpy()
         if action.shape != (ACTION_DIM,):
             raise EnvError(f"{self.task}: expected an action of shape ({ACTION_DIM},), got {action.shape}")
         if not np.isfinite(action).all():

@@ -103,3 +103,30 @@ def test_parallel_workers_write_the_same_episodes(tmp_path):
     assert serial.keys() == parallel.keys()
     for key in serial:
         assert torch.equal(serial[key]["action"], parallel[key]["action"])
+
+
+@pytest.mark.slow
+def test_sigkill_mid_run_leaves_complete_episodes_and_resumes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "demos"
+    cmd = [sys.executable, "-m", "fabrivla_rl.cli", "collect-demos", "--tasks", "reach-v3,button-press-v3",
+           "--episodes", "4", "--workers", "0", "--image-size", "32", "--out", str(out), "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob("episodes/*/*/meta.json"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    ds = DemoDataset(out)
+    partial = ds.records()
+    assert 2 <= len(partial) < 8, "the kill should land mid-run"
+    for record, steps, frames in ds.episodes():  # every committed episode is complete and loadable
+        assert len(steps) == record.length and steps["success"][-1].item()
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    final = ds.records()
+    assert sorted((r.task, r.seed) for r in final) == [(t, s) for t in sorted(TASKS2) for s in range(4)]
+    assert not list(out.glob("episodes/*/.tmp-*"))
