@@ -96,7 +96,7 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=224)
     parser.add_argument("--decisions", type=int, default=80, help="decisions for (c)")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds for (a); median reported")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds for (a); median reported")
     parser.add_argument("--parts", default="abc", help="which measurements to run (subset of 'abc')")
     parser.add_argument("--out", default="benchmarks/results/bench_env.json")
     args = parser.parse_args()

@@ -24,9 +24,12 @@ ROTATE_180 = frozenset({"corner", "corner2", "corner3", "corner4"})
 class CameraRenderer:
     """Renders a fixed set of named cameras of one MuJoCo model into uint8 CHW tensors.
 
-    One :class:`mujoco.Renderer` (hence one GL context) serves every camera of the env;
-    it is made current at every render, so several envs in one process never share a
-    stale context.
+    Built on MuJoCo's low-level API rather than :class:`mujoco.Renderer`, whose
+    ``close`` (also run by its ``__del__``) destroys its GL context *before* freeing its
+    render context: the textures and framebuffers are then deleted in whichever context
+    is current, i.e. another live renderer's, whose frames turn blank and stop changing
+    (the "stale renderer" bug). Here the own context is made current before anything
+    is freed, and at every render.
     """
 
     def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], height: int, width: int):
@@ -40,8 +43,16 @@ class CameraRenderer:
             raise ConfigurationError(f"image size must be at least 8x8, got {height}x{width}")
         self.cameras = tuple(cameras)
         self.height, self.width = height, width
+        self.render_count = 0
+        self._model = model
+        self._gl = None
+        # the offscreen framebuffer must hold the image
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         try:
-            self._renderer = mujoco.Renderer(model, height=height, width=width)
+            self._gl = mujoco.GLContext(width, height)
+            self._gl.make_current()
+            self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
         except Exception as err:  # the GL backend is missing or broken
             backend = getattr(mujoco, "GLContext", None)
             backend = backend.__module__ if backend is not None else "none"
@@ -50,24 +61,49 @@ class CameraRenderer:
                 f"mujoco loaded {backend}): {err}. Import fabrivla_rl before torchrl/mujoco, "
                 "and on Debian install software rendering with: apt-get install -y libosmesa6"
             ) from err
-        self.render_count = 0
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
+        self._scene = mujoco.MjvScene(model, maxgeom=10_000)
+        self._option = mujoco.MjvOption()
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._cams = []
+        for name in self.cameras:
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED.value
+            cam.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA.value, name)
+            self._cams.append(cam)
 
     def render(self, data: mujoco.MjData) -> dict[str, torch.Tensor]:
         """One upright uint8 ``(3, H, W)`` frame per camera."""
+        if self._gl is None:
+            raise EnvError("render after close")
+        self._gl.make_current()
         frames = {}
-        for cam in self.cameras:
-            self._renderer.update_scene(data, camera=cam)
-            img = self._renderer.render()
-            if cam in ROTATE_180:
-                img = img[::-1, ::-1]
-            frames[cam] = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+        for name, cam in zip(self.cameras, self._cams):
+            mujoco.mjv_updateScene(
+                self._model, data, self._option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, self._scene
+            )
+            mujoco.mjr_render(self._rect, self._scene, self._context)
+            pixels = np.empty((self.height, self.width, 3), dtype=np.uint8)
+            mujoco.mjr_readPixels(pixels, None, self._rect, self._context)
+            # OpenGL reads bottom row first; cameras in ROTATE_180 are mounted upside down
+            pixels = pixels[:, ::-1] if name in ROTATE_180 else pixels[::-1]
+            frames[name] = torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
         self.render_count += 1
         return frames
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        """Free the render context inside its own GL context, then the GL context."""
+        if self._gl is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._gl.free()
+            self._gl = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: GL may already be gone
+            pass
 
 
 @contextlib.contextmanager

@@ -116,3 +116,17 @@ def test_renders_only_when_asked():
     assert env.render_count == before + 1
     assert out[keys.IMAGE_KEY]["corner2"].shape == (3, *SMALL)
     np.testing.assert_array_less(0, out[keys.IMAGE_KEY]["corner2"].float().std().item())
+
+
+def test_freeing_one_renderer_leaves_the_others_intact():
+    # mujoco.Renderer.close frees its GL context first, then deletes its textures in the
+    # *current* context, i.e. another live renderer's: that one then renders blank frames
+    other = MetaWorldEnv("door-open-v3", image_size=SMALL)
+    other.reset()
+    keep = MetaWorldEnv("reach-v3", image_size=SMALL)
+    before = keep.reset(TensorDict({keys.EPISODE_SEED_KEY: 0}))[keys.IMAGE_KEY]["corner2"]
+    del other  # while keep's context is the current one
+    gc.collect()
+    after = keep.reset(TensorDict({keys.EPISODE_SEED_KEY: 0}))[keys.IMAGE_KEY]["corner2"]
+    assert torch.equal(before, after)
+    assert before.float().std() > 20  # a real scene, not a blank frame
