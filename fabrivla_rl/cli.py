@@ -48,6 +48,66 @@ def _collect_demos(args: argparse.Namespace) -> int:
     return 0
 
 
+def _params(args: argparse.Namespace) -> int:
+    import torch
+
+    from fabrivla_rl.policies.fabrivla import FabriVLA, count_parameters, preset
+
+    config = preset(args.config)
+    with torch.device("meta"):  # nothing is downloaded or allocated
+        model = FabriVLA(config)
+    counts = count_parameters(model)
+    print(f"FabriVLA '{args.config}' (M={config.kept_layers}, m={config.shallow_layer}, L={config.head.blocks}, "
+          f"H={config.head.horizon}, D={config.head.action_dim}, e={config.width})")  # fmt: skip
+    for name, n in counts.items():
+        print(f"  {name:28s} {n:>14,d}  ({n / 1e6:8.2f} M)")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from fabrivla_rl.collectors.closed_loop import closed_loop_success
+    from fabrivla_rl.collectors.demo_dataset import DemoDataset
+    from fabrivla_rl.envs.mt50 import TASKS, resolve_tasks
+    from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
+    from fabrivla_rl.policies.fabrivla.data import build_samples
+    from fabrivla_rl.policies.fabrivla.evaluation import mean_chunk_baseline_error, policy_prefix_error
+    from fabrivla_rl.policies.fabrivla.tokenizer import make_tokenizer
+    from fabrivla_rl.policies.fabrivla.train import TrainConfig, train
+
+    config = preset(args.config, backbone_path=args.backbone)
+    tokenizer = make_tokenizer(config)
+    data = DemoDataset(args.data)
+    tasks = resolve_tasks(args.tasks) if args.tasks else None
+    samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, args.action_source, tasks)
+    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16,
+                      checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
+                      freeze_text=args.freeze_text, freeze_head=args.freeze_head)  # fmt: skip
+    report = train(config, samples, tokenizer, args.out, cfg, resume=args.resume, progress=not args.no_progress)
+    print(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
+          f"loss {report['first_loss']:.4f} -> {report['final_loss_mean_last_50']:.4f}")  # fmt: skip
+    model = load_policy(Path(args.out) / "checkpoint")
+    if args.heldout:
+        test = build_samples(DemoDataset(args.heldout), config.head.horizon, config.cameras, config.state_dim,
+                             args.action_source, tasks)  # fmt: skip
+        report["heldout_prefix_mae_policy"] = policy_prefix_error(model, tokenizer, test)
+        report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
+        print(f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
+              f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}")  # fmt: skip
+    if args.eval_episodes:
+        trained_tasks = sorted({TASKS[i] for i in samples.task_index.unique().tolist()}, key=TASKS.index)
+        size = data.manifest()["settings"]["image_size"]
+        rates = closed_loop_success(FabriVLAPolicy(model, tokenizer), trained_tasks, args.eval_episodes,
+                                    n_exec=config.n_exec, cameras=config.cameras, image_size=size,
+                                    progress=not args.no_progress)  # fmt: skip
+        report["closed_loop_success"] = rates
+        print("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
+    (Path(args.out) / "train.json").write_text(json.dumps(report, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -69,6 +129,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=_collect_demos)
+
+    p = sub.add_parser("params", help="parameter count of a FabriVLA config, by part (built on the meta device)")
+    p.add_argument("--config", default="paper", help="paper, small or tiny")
+    p.set_defaults(run=_params)
+
+    p = sub.add_parser("train", help="train FabriVLA end to end on a demonstration dataset")
+    p.add_argument("--config", default="small", help="paper, small or tiny")
+    p.add_argument("--data", required=True, help="demonstration dataset (fabrivla-rl collect-demos)")
+    p.add_argument("--out", required=True, help="run directory: checkpoint/, loss.png, train.json")
+    p.add_argument("--tasks", default=None, help="restrict to these tasks (default: all in the dataset)")
+    p.add_argument("--backbone", default=None, help="local InternVL checkpoint directory (paper config)")
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    p.add_argument("--checkpoint-every", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--action-source", default="executed", choices=["executed", "raw"])
+    p.add_argument("--freeze-vision", action="store_true")
+    p.add_argument("--freeze-text", action="store_true")
+    p.add_argument("--freeze-head", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
+    p.add_argument("--heldout", default=None, help="held-out demonstrations: report executed-prefix error")
+    p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_train)
     return parser
 
 

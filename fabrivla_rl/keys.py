@@ -33,6 +33,10 @@ __all__ = [
     "EXECUTOR_KEY",
     "EXECUTED_STEPS_KEY",
     "PREFIX_SUCCESS_KEY",
+    "POLICY_QUERY_KEY",
+    "POLICY_CONTEXT_KEY",
+    "POLICY_STATE_KEY",
+    "NOISE_SEED_KEY",
 ]
 
 #: Root of simulator-only information. Scripted experts read it; policies never do.
@@ -58,3 +62,12 @@ EXECUTOR_KEY = "executor"
 EXECUTED_STEPS_KEY = (EXECUTOR_KEY, "executed_steps")
 #: Whether the success flag was raised at any control step of this decision.
 PREFIX_SUCCESS_KEY = (EXECUTOR_KEY, "success")
+
+#: Root of what one policy query exposes besides its actions (read by JCAC and diagnostics).
+POLICY_QUERY_KEY = "policy_query"
+#: Mean-pooled fused backbone context of the query, ``(e,)``.
+POLICY_CONTEXT_KEY = (POLICY_QUERY_KEY, "context")
+#: The normalised, zero-padded state the head saw, ``(D,)``.
+POLICY_STATE_KEY = (POLICY_QUERY_KEY, "state")
+#: Input: seed of the sampling noise of this query (set per episode and decision by collectors).
+NOISE_SEED_KEY = (POLICY_QUERY_KEY, "noise_seed")

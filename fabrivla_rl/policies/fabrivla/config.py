@@ -1,0 +1,161 @@
+"""FabriVLA configuration: a plain, JSON-serialisable object kept apart from the modules.
+
+Three presets: ``paper`` (InternVL3.5-1B dimensions, M=14, m=6, L=8, H=50, D=24),
+``small`` (trainable on a CPU in minutes; small vision and text towers built from
+scratch with the same classes) and ``tiny`` (tests).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from fabrivla_rl.errors import ConfigurationError, DataError
+
+
+@dataclass
+class HeadConfig:
+    """The flow-matching action head (§3.3). ``ffn_mult`` and the widths are design values,
+    not tuned to reach a parameter total."""
+
+    blocks: int = 8  # L
+    heads: int = 16
+    ffn_mult: int = 4  # FFN hidden width = ffn_mult * e
+    horizon: int = 50  # H
+    action_dim: int = 24  # D (padded)
+    embodiments: int = 2  # 0: Meta-World (d=4), 1: Unitree D1-T (d=7)
+    time_scale: float = 1000.0  # t in [0, 1] is scaled before the sinusoidal encoding
+
+
+@dataclass
+class FabriVLAConfig:
+    """Everything needed to rebuild a policy; saved as ``config.json`` beside the weights."""
+
+    backbone: dict = field(default_factory=dict)  # an InternVLConfig as a dict (HF layout)
+    kept_layers: int = 14  # M: language-model layers kept
+    shallow_layer: int = 6  # m: tapped and fused with layer M
+    fusion: bool = True
+    head: HeadConfig = field(default_factory=HeadConfig)
+    embodiment: int = 0
+    valid_action_dims: int = 4  # d
+    state_dim: int = 4  # valid state dims before padding to D
+    n_exec: int = 5  # H_e
+    euler_steps: int = 50  # N
+    cameras: tuple[str, ...] = ("corner2",)
+    tokenizer: str = "word"  # "word": offline word-level vocabulary; "checkpoint": from the backbone dir
+    backbone_path: str | None = None  # a local HF InternVL checkpoint directory
+
+    def __post_init__(self):
+        if isinstance(self.head, dict):
+            self.head = HeadConfig(**self.head)
+        self.cameras = tuple(self.cameras)
+        if not 1 <= self.shallow_layer < self.kept_layers:
+            raise ConfigurationError(
+                f"need 1 <= m < M, got m={self.shallow_layer}, M={self.kept_layers}"
+            )
+        if not 1 <= self.n_exec <= self.head.horizon:
+            raise ConfigurationError(f"H_e={self.n_exec} must be in 1..H={self.head.horizon}")
+        if max(self.valid_action_dims, self.state_dim) > self.head.action_dim:
+            raise ConfigurationError("valid action/state dims exceed the padded width D")
+
+    @property
+    def width(self) -> int:
+        """e: the backbone's text width, shared by the fusion and the head."""
+        return int(self.backbone["text_config"]["hidden_size"])
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def save(self, path: Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True))
+
+    @classmethod
+    def load(cls, path: Path) -> "FabriVLAConfig":
+        try:
+            raw = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as err:
+            raise DataError(f"cannot read policy config {path}: {err}") from err
+        known = {f.name for f in fields(cls)}
+        unknown = set(raw) - known
+        if unknown:
+            raise DataError(f"policy config {path} has unknown fields {sorted(unknown)}")
+        return cls(**raw)
+
+
+def _backbone(vision: dict, text: dict, image_token_id: int) -> dict:
+    return {
+        "model_type": "internvl",
+        "vision_config": {"model_type": "internvl_vision", **vision},
+        "text_config": {"model_type": "qwen3", **text},
+        "image_token_id": image_token_id,
+        "downsample_ratio": 0.5,
+        "projector_hidden_act": "gelu",
+        "vision_feature_layer": -1,
+        "vision_feature_select_strategy": "default",
+    }
+
+
+def paper_config(backbone_path: str | None = None) -> FabriVLAConfig:
+    """InternVL3.5-1B: InternViT-300M (448², patch 14) + Qwen3-0.6B text (e = 1024)."""
+    vision = dict(hidden_size=1024, num_hidden_layers=24, num_attention_heads=16, intermediate_size=4096,
+                  image_size=[448, 448], patch_size=[14, 14], norm_type="layer_norm", use_qk_norm=False)  # fmt: skip
+    text = dict(hidden_size=1024, num_hidden_layers=28, num_attention_heads=16, num_key_value_heads=8,
+                head_dim=128, intermediate_size=3072, vocab_size=151936, max_position_embeddings=40960,
+                rms_norm_eps=1e-6, rope_theta=1_000_000.0, tie_word_embeddings=True)  # fmt: skip
+    return FabriVLAConfig(
+        backbone=_backbone(vision, text, image_token_id=151667),
+        kept_layers=14,
+        shallow_layer=6,
+        head=HeadConfig(blocks=8, heads=16, ffn_mult=4, horizon=50, action_dim=24),
+        tokenizer="checkpoint",
+        backbone_path=backbone_path,
+    )
+
+
+def small_config() -> FabriVLAConfig:
+    """Small towers of the same classes: trains on 2 CPU cores in minutes.
+
+    H = 16 rather than 50: the pooling projection R^{He} -> R^e must carry the H·d valid
+    velocity entries through width e, and at e = 128 the paper's H·d = 200 would not fit
+    (a trial with H = 50 trained to a held-out prefix error above the mean-chunk baseline).
+    """
+    vision = dict(hidden_size=64, num_hidden_layers=2, num_attention_heads=2, intermediate_size=128,
+                  image_size=[112, 112], patch_size=[14, 14])  # fmt: skip
+    text = dict(hidden_size=128, num_hidden_layers=4, num_attention_heads=4, num_key_value_heads=2,
+                head_dim=32, intermediate_size=256, vocab_size=256, max_position_embeddings=512)  # fmt: skip
+    return FabriVLAConfig(
+        backbone=_backbone(vision, text, image_token_id=3),
+        kept_layers=4,
+        shallow_layer=2,
+        head=HeadConfig(blocks=4, heads=4, ffn_mult=4, horizon=16, action_dim=24),
+    )
+
+
+def tiny_config() -> FabriVLAConfig:
+    """For tests: one-layer vision tower, 3-layer text tower, 2-block head."""
+    vision = dict(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64,
+                  image_size=[28, 28], patch_size=[14, 14])  # fmt: skip
+    text = dict(hidden_size=64, num_hidden_layers=3, num_attention_heads=2, num_key_value_heads=1,
+                head_dim=32, intermediate_size=128, vocab_size=256, max_position_embeddings=256)  # fmt: skip
+    return FabriVLAConfig(
+        backbone=_backbone(vision, text, image_token_id=3),
+        kept_layers=3,
+        shallow_layer=1,
+        head=HeadConfig(blocks=2, heads=2, ffn_mult=2, horizon=8, action_dim=24),
+        n_exec=3,
+        euler_steps=10,
+    )
+
+
+PRESETS = {"paper": paper_config, "small": small_config, "tiny": tiny_config}
+
+
+def preset(name: str, **overrides) -> FabriVLAConfig:
+    if name not in PRESETS:
+        raise ConfigurationError(f"unknown config '{name}'; choose one of {', '.join(PRESETS)}")
+    config = PRESETS[name]()
+    for key, value in overrides.items():
+        setattr(config, key, value)
+    config.__post_init__()
+    return config

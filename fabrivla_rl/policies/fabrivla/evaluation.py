@@ -1,0 +1,50 @@
+"""Offline checks of a trained policy on held-out demonstrations (env action units)."""
+
+from __future__ import annotations
+
+import torch
+
+from fabrivla_rl.policies.fabrivla.data import ChunkSamples
+from fabrivla_rl.policies.fabrivla.model import FabriVLA
+from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
+from fabrivla_rl.policies.fabrivla.train import make_batch
+
+
+def _prefix_mask(samples: ChunkSamples, n_exec: int) -> torch.Tensor:
+    return (~samples.action_is_pad[:, :n_exec]).float()[..., None]
+
+
+@torch.no_grad()
+def policy_prefix_error(model: FabriVLA, tokenizer, samples: ChunkSamples, seed: int = 0, batch: int = 64) -> float:
+    """Mean |executed prefix − demonstrated next H_e actions| over valid elements."""
+    cfg = model.config
+    model.eval()
+    prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
+    g = torch.Generator().manual_seed(seed)
+    errors, weights = [], []
+    for start in range(0, len(samples), batch):
+        index = torch.arange(start, min(start + batch, len(samples)))
+        b = make_batch(model, prompts, samples, index)
+        q = model.query(b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
+        noise = torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1
+        chunk = model.action_norm.denormalize(model.sample(q, noise))
+        pred = chunk[:, : cfg.n_exec, : cfg.valid_action_dims]
+        target = b["actions"][:, : cfg.n_exec]
+        mask = (~b["action_is_pad"][:, : cfg.n_exec]).float()[..., None].expand_as(pred)
+        errors.append(((pred - target).abs() * mask).sum())
+        weights.append(mask.sum())
+    return float(torch.stack(errors).sum() / torch.stack(weights).sum())
+
+
+def mean_chunk_baseline_error(train: ChunkSamples, test: ChunkSamples, n_exec: int) -> float:
+    """The same error for a baseline that always predicts its task's mean training prefix."""
+    err, weight = 0.0, 0.0
+    for task in test.task_index.unique().tolist():
+        tr = train.task_index == task
+        te = test.task_index == task
+        mask_tr = _prefix_mask(train, n_exec)[tr]
+        mean = (train.actions[tr, :n_exec] * mask_tr).sum(0) / mask_tr.sum(0).clamp_min(1)
+        mask_te = _prefix_mask(test, n_exec)[te].expand_as(test.actions[te, :n_exec])
+        err += float(((test.actions[te, :n_exec] - mean).abs() * mask_te).sum())
+        weight += float(mask_te.sum())
+    return err / weight

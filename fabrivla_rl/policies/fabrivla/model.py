@@ -1,0 +1,96 @@
+"""FabriVLA: backbone -> fusion -> flow-matching head, with training loss and Euler sampling (§3.5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from fabrivla_rl.policies.fabrivla.backbone import ShallowFusion, TruncatedBackbone
+from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig
+from fabrivla_rl.policies.fabrivla.head import ContextCache, FlowHead
+from fabrivla_rl.policies.fabrivla.processor import Normalizer
+
+
+@dataclass
+class Query:
+    """One backbone pass: the head's cache and the summaries JCAC consumes."""
+
+    cache: ContextCache
+    pooled_context: torch.Tensor  # (B, e): mean of the fused context over non-padding tokens
+    state: torch.Tensor  # (B, D): normalised, zero-padded state
+
+
+class FabriVLA(nn.Module):
+    def __init__(self, config: FabriVLAConfig):
+        super().__init__()
+        self.config = config
+        self.backbone = TruncatedBackbone(config)
+        width = config.width
+        self.fusion = ShallowFusion(width, enabled=config.fusion)
+        self.head = FlowHead(width, config.head)
+        D = config.head.action_dim
+        self.action_norm = Normalizer(D, config.valid_action_dims)
+        self.state_norm = Normalizer(D, config.state_dim)
+
+    # -- one query ---------------------------------------------------------------
+    def context(self, pixel_values, input_ids, attention_mask) -> tuple[torch.Tensor, torch.Tensor]:
+        deep, shallow = self.backbone(pixel_values, input_ids, attention_mask)
+        return self.fusion(deep, shallow), attention_mask.bool()
+
+    def query(self, pixel_values, input_ids, attention_mask, state: torch.Tensor) -> Query:
+        """Run the backbone once and prepare everything the Euler steps reuse."""
+        context, mask = self.context(pixel_values, input_ids, attention_mask)
+        state_n = self.state_norm.normalize(state.float())
+        embodiment = self._embodiment(state.shape[0], state.device)
+        cache = self.head.prepare(context, mask, state_n, embodiment)
+        weights = mask.unsqueeze(-1).to(context.dtype)
+        pooled = (context * weights).sum(1) / weights.sum(1).clamp_min(1)
+        return Query(cache=cache, pooled_context=pooled, state=state_n)
+
+    def _embodiment(self, batch: int, device) -> torch.Tensor:
+        return torch.full((batch,), self.config.embodiment, dtype=torch.long, device=device)
+
+    # -- training ------------------------------------------------------------------
+    def loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """‖v − (a − ε)‖² over the d valid dims of non-padded steps (ε ~ U[-1,1], t ~ Beta(2,2))."""
+        q = self.query(batch["pixel_values"], batch["input_ids"], batch["attention_mask"], batch["state"])
+        a = self.action_norm.normalize(batch["actions"].float())  # (B, H, D)
+        b, h, d_pad = a.shape
+        eps = torch.rand(a.shape, generator=generator, device=a.device) * 2 - 1
+        t = sample_beta22(b, generator, a.device)
+        x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * a
+        v = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
+        err = (v - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
+        valid = (~batch["action_is_pad"]).to(err.dtype)[..., None].expand_as(err)
+        return (err * valid).sum() / valid.sum().clamp_min(1)
+
+    # -- inference -------------------------------------------------------------------
+    @torch.no_grad()
+    def sample(self, query: Query, noise: torch.Tensor, steps: int | None = None, recompute_kv: bool = False):
+        """Integrate the velocity field with N uniform Euler steps from t=0 (noise) to t=1.
+
+        The loss never constrains the velocity on the padded dims, so there it is replaced
+        by its exact training target (a − ε with a = 0): the padded entries then follow
+        x_t = (1 − t) ε as in training instead of drifting out of distribution and
+        corrupting the valid dims through the action encoder. Returns the normalised chunk
+        ``(B, H, D)`` (padded dims end at 0).
+        """
+        steps = steps or self.config.euler_steps
+        d = self.config.valid_action_dims
+        x = noise
+        b = x.shape[0]
+        embodiment = self._embodiment(b, x.device)
+        for i in range(steps):
+            t = torch.full((b,), i / steps, device=x.device)
+            v = self.head.velocity(x, t, query.cache, embodiment, recompute_kv=recompute_kv)
+            v[..., d:] = -noise[..., d:]
+            x = x + v / steps
+        return x
+
+
+def sample_beta22(n: int, generator: torch.Generator | None, device) -> torch.Tensor:
+    """t ~ Beta(2, 2) from a seeded generator: the median of three U(0,1) draws is Beta(2,2)."""
+    u = torch.rand(n, 3, generator=generator, device=device)
+    return u.median(dim=1).values
