@@ -33,30 +33,30 @@ def context_length(config, views: int, instruction_tokens: int = 12) -> int:
 
 
 @torch.no_grad()
-def head_sampling(config, views: int, steps: int, repeats: int) -> dict:
+def head_sampling(config, views: int, steps: int, repeats: int, batch: int = 1) -> dict:
     torch.manual_seed(0)
     width, cfg = config.width, config.head
     head = FlowHead(width, cfg).eval()
     n_ctx = context_length(config, views)
-    context = torch.randn(1, n_ctx, width)
-    mask = torch.ones(1, n_ctx, dtype=torch.bool)
-    embodiment = torch.zeros(1, dtype=torch.long)
-    state = torch.zeros(1, cfg.action_dim)
-    noise = torch.rand(1, cfg.horizon, cfg.action_dim) * 2 - 1
+    context = torch.randn(batch, n_ctx, width)
+    mask = torch.ones(batch, n_ctx, dtype=torch.bool)
+    embodiment = torch.zeros(batch, dtype=torch.long)
+    state = torch.zeros(batch, cfg.action_dim)
+    noise = torch.rand(batch, cfg.horizon, cfg.action_dim) * 2 - 1
 
     def run(recompute: bool) -> float:
         t0 = time.perf_counter()
         cache = head.prepare(context, mask, state, embodiment)  # the once-per-query part, on both sides
         x = noise
         for i in range(steps):
-            t = torch.full((1,), i / steps)
+            t = torch.full((batch,), i / steps)
             x = x + head.velocity(x, t, cache, embodiment, recompute_kv=recompute) / steps
         return time.perf_counter() - t0
 
     run(False)  # warm-up
     cached = min(run(False) for _ in range(repeats))
     recomputed = min(run(True) for _ in range(repeats))
-    return {"context_tokens": n_ctx + 1, "width": width, "blocks": cfg.blocks, "horizon": cfg.horizon,
+    return {"batch": batch, "context_tokens": n_ctx + 1, "width": width, "blocks": cfg.blocks, "horizon": cfg.horizon,
             "cached_s": cached, "recomputed_s": recomputed, "speedup": recomputed / cached}  # fmt: skip
 
 
@@ -91,10 +91,10 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"threads: torch={torch.get_num_threads()}  cpus={os.cpu_count()}  Euler steps N={args.steps}")
     result = {"torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(), "euler_steps": args.steps}
-    for name, views in (("paper", 2), ("small", 1)):
-        r = head_sampling(preset(name), views, args.steps, args.repeats)
-        result[f"head_{name}"] = r
-        print(f"(a) head only, {name} dims (e={r['width']}, L={r['blocks']}, H={r['horizon']}, "
+    for name, views, batch in (("paper", 2, 1), ("paper", 2, 8), ("small", 1, 1)):
+        r = head_sampling(preset(name), views, args.steps, args.repeats if batch == 1 else 1, batch)
+        result[f"head_{name}_batch{batch}"] = r
+        print(f"(a) head only, {name} dims, batch {batch} (e={r['width']}, L={r['blocks']}, H={r['horizon']}, "
               f"{r['context_tokens']} context tokens): cached K/V {r['cached_s'] * 1e3:.0f} ms, "
               f"recomputed {r['recomputed_s'] * 1e3:.0f} ms -> {r['speedup']:.2f}x")  # fmt: skip
     for batch in (1, 8):
