@@ -1,6 +1,6 @@
 import pytest
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict
 from torchrl.envs import Compose, StepCounter, Transform, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 

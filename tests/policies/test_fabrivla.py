@@ -3,7 +3,7 @@ import pytest
 
 from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.policies.fabrivla import FabriVLA, FabriVLAPolicy, load_policy, preset, save_policy
+from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset, save_policy
 from fabrivla_rl.policies.fabrivla.head import HeadBlock
 from fabrivla_rl.policies.fabrivla.train import make_batch
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
 
 from fabrivla_rl.errors import DataError
 from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig

@@ -12,9 +12,7 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -125,7 +123,3 @@ class Normalizer(torch.nn.Module):
 
     def state_dict_json(self) -> dict:
         return {"low": self.low.tolist(), "high": self.high.tolist(), "valid_dim": self.valid_dim}
-
-
-def save_json(path: Path, payload: dict) -> None:
-    Path(path).write_text(json.dumps(payload, indent=2))
