@@ -1,0 +1,157 @@
+"""Split conformal calibration of one joint score per decision.
+
+S_i = max_{h<=H_e, j<=d} |A*_ihj − Â_ihj| / σ_ihj, and q̂ is the ⌈(n+1)(1−α)⌉-th smallest
+score. The rank is computed in exact rational arithmetic with α read as the decimal the
+user wrote (0.1 is 1/10, not the nearest binary float), so float error can never move it.
+Under exchangeability the box {A : |A − Â| <= q̂ σ elementwise} covers all H_e × d entries
+jointly with probability at least 1 − α (and at most 1 − α + 1/(n+1) for continuous scores).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fabrivla_rl.errors import CalibrationError, DataError
+
+ARTIFACT_VERSION = 1
+
+
+def exact_alpha(alpha) -> Fraction:
+    """α as an exact fraction of the decimal it was written as (0.1 -> 1/10)."""
+    try:
+        value = Fraction(str(alpha)) if isinstance(alpha, float) else Fraction(alpha)
+    except (ValueError, TypeError, ZeroDivisionError) as err:
+        raise CalibrationError(f"alpha must be a number in (0, 1), got {alpha!r}") from err
+    if not 0 < value < 1:
+        raise CalibrationError(f"alpha must lie strictly between 0 and 1, got {alpha}")
+    return value
+
+
+def min_calibration_size(alpha) -> int:
+    """⌈1/α⌉ − 1: the smallest n for which the conformal rank exists."""
+    return math.ceil(1 / exact_alpha(alpha)) - 1
+
+
+def conformal_rank(n: int, alpha) -> int:
+    """The 1-based rank ⌈(n+1)(1−α)⌉ of q̂ among n sorted scores."""
+    a = exact_alpha(alpha)
+    need = min_calibration_size(alpha)
+    if n < need:
+        raise CalibrationError(
+            f"{n} calibration samples are too few for alpha={alpha}: need at least ceil(1/alpha) - 1 = {need}"
+        )
+    rank = math.ceil((n + 1) * (1 - a))
+    assert 1 <= rank <= n
+    return rank
+
+
+def _finite(name: str, x: torch.Tensor) -> None:
+    if not torch.isfinite(x).all():
+        raise CalibrationError(f"{name} contains NaN or infinite values")
+
+
+def joint_scores(reference: torch.Tensor, prefix: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """One score per decision: max over steps and dims of |A* − Â| / σ; inputs ``(N, H_e, d)``."""
+    if not (reference.shape == prefix.shape == sigma.shape) or reference.ndim < 2:
+        raise CalibrationError(
+            f"reference, prefix and sigma must share one (N, H_e, d) shape, got "
+            f"{tuple(reference.shape)}, {tuple(prefix.shape)}, {tuple(sigma.shape)}"
+        )
+    for name, x in (("reference prefix", reference), ("executed prefix", prefix), ("sigma", sigma)):
+        _finite(name, x)
+    if (sigma <= 0).any():
+        raise CalibrationError("sigma must be positive everywhere")
+    return ((reference - prefix).abs() / sigma).flatten(1).max(dim=1).values
+
+
+def conformal_quantile(scores: torch.Tensor | np.ndarray, alpha) -> float:
+    """q̂: the ⌈(n+1)(1−α)⌉-th smallest of the calibration scores."""
+    s = torch.as_tensor(scores, dtype=torch.float64).flatten()
+    _finite("calibration scores", s)
+    rank = conformal_rank(s.numel(), alpha)
+    return float(torch.sort(s).values[rank - 1])
+
+
+def in_joint_box(reference, prefix, sigma, q_hat: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(inside, score)`` per decision: inside iff every element satisfies |A − Â| <= q̂ σ."""
+    score = joint_scores(reference, prefix, sigma)
+    return score <= q_hat, score
+
+
+def fingerprint(ids: Iterable) -> str:
+    """Order-free SHA-256 of a set of episode ids."""
+    text = "\n".join(sorted(str(i) for i in ids))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _check_disjoint(**splits: Iterable) -> None:
+    seen: dict = {}
+    for name, ids in splits.items():
+        for i in set(ids or ()):
+            if i in seen:
+                raise CalibrationError(f"episode id {i!r} is in both the {seen[i]} and the {name} split")
+            seen[i] = name
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The calibrated artifact: plain JSON, never unpickled."""
+
+    alpha: str
+    n: int
+    q_hat: float
+    sigma_min: float
+    head: str  # a reference to the scale head (path or name)
+    calibration_fingerprint: str
+    fit_fingerprint: str | None = None
+    version: int = ARTIFACT_VERSION
+
+    def radius(self, sigma: torch.Tensor) -> torch.Tensor:
+        return self.q_hat * sigma
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=2, sort_keys=True))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Calibration":
+        try:
+            raw = json.loads(Path(path).read_text())
+            artifact = cls(**raw)
+        except (OSError, ValueError, TypeError) as err:
+            raise DataError(f"cannot read calibration artifact {path}: {err}") from err
+        if artifact.version != ARTIFACT_VERSION:
+            raise DataError(f"{path}: calibration artifact version {artifact.version}, expected {ARTIFACT_VERSION}")
+        exact_alpha(artifact.alpha)
+        return artifact
+
+
+def calibrate(
+    scores, alpha, *, calibration_ids: Iterable, fit_ids: Iterable = (), test_ids: Iterable = (),
+    sigma_min: float = 0.0, head: str = "",
+) -> Calibration:  # fmt: skip
+    """Compute q̂ from calibration scores, refusing splits that share episodes."""
+    calibration_ids = list(calibration_ids)
+    s = torch.as_tensor(scores).flatten()
+    if len(calibration_ids) != s.numel():
+        raise CalibrationError(f"{s.numel()} scores but {len(calibration_ids)} calibration ids")
+    if len(set(calibration_ids)) != len(calibration_ids):
+        raise CalibrationError("calibration ids repeat: use one decision per episode")
+    _check_disjoint(fit=fit_ids, calibration=calibration_ids, test=test_ids)
+    return Calibration(
+        alpha=str(exact_alpha(alpha) if not isinstance(alpha, float) else alpha),
+        n=s.numel(),
+        q_hat=conformal_quantile(s, alpha),
+        sigma_min=float(sigma_min),
+        head=head,
+        calibration_fingerprint=fingerprint(calibration_ids),
+        fit_fingerprint=fingerprint(fit_ids) if fit_ids else None,
+    )
