@@ -12,5 +12,22 @@ from fabrivla_rl.policies.jcac.conformal import (
     in_joint_box,
     joint_scores,
 )
+from fabrivla_rl.policies.jcac.fit import Decisions, fit_scale_head, load_head, save_head
+from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig, make_head
+from fabrivla_rl.policies.jcac.module import JCACModule
 
-__all__ = ["Calibration", "calibrate", "conformal_quantile", "conformal_rank", "in_joint_box", "joint_scores"]
+__all__ = [
+    "Calibration",
+    "Decisions",
+    "JCACModule",
+    "ScaleHeadConfig",
+    "calibrate",
+    "conformal_quantile",
+    "conformal_rank",
+    "fit_scale_head",
+    "in_joint_box",
+    "joint_scores",
+    "load_head",
+    "make_head",
+    "save_head",
+]

@@ -1,0 +1,58 @@
+"""JCAC as a TensorDict module, appended after any chunking policy.
+
+Reads the executed prefix (``action``, ``(H_e, d)``) and the query summaries the policy
+wrote (``("policy_query", "context" | "state")``); writes under ``jcac``: ``sigma`` and
+``radius`` (= q̂ σ, elementwise, env action units), ``max_radius`` and ``mean_radius``
+per decision. ``TensorDictSequential(policy, JCACModule(...))`` is one call per decision.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from fabrivla_rl import keys
+from fabrivla_rl.errors import CalibrationError
+from fabrivla_rl.policies.jcac.conformal import Calibration, in_joint_box
+
+JCAC_KEY = "jcac"
+
+
+class JCACModule(TensorDictModuleBase):
+    in_keys = [keys.ACTION_KEY, keys.POLICY_CONTEXT_KEY, keys.POLICY_STATE_KEY]
+    out_keys = [(JCAC_KEY, k) for k in ("sigma", "radius", "max_radius", "mean_radius")]
+
+    def __init__(self, head: torch.nn.Module, calibration: Calibration):
+        super().__init__()
+        self.head = head.eval()
+        self.calibration = calibration
+
+    def sigma(self, td: TensorDictBase) -> torch.Tensor:
+        prefix = td.get(keys.ACTION_KEY)
+        batched = prefix.ndim == 3
+        args = [td.get(k) for k in self.in_keys]
+        if not batched:
+            args = [a.unsqueeze(0) for a in args]
+        if not all(torch.isfinite(a).all() for a in args):
+            raise CalibrationError("JCAC inputs contain NaN or infinite values")
+        with torch.no_grad():
+            sigma = self.head(*[a.float() for a in args])
+        return sigma if batched else sigma.squeeze(0)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        sigma = self.sigma(tensordict)
+        radius = self.calibration.radius(sigma)
+        tensordict.set((JCAC_KEY, "sigma"), sigma)
+        tensordict.set((JCAC_KEY, "radius"), radius)
+        tensordict.set((JCAC_KEY, "max_radius"), radius.flatten(-2).max(-1).values)
+        tensordict.set((JCAC_KEY, "mean_radius"), radius.flatten(-2).mean(-1))
+        return tensordict
+
+    def contains(self, tensordict: TensorDictBase, reference: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Whether ``reference`` lies inside the joint box of this query, and its score."""
+        prefix = tensordict.get(keys.ACTION_KEY)
+        sigma = self.sigma(tensordict)
+        if prefix.ndim == 2:
+            prefix, sigma, reference = prefix[None], sigma[None], reference[None]
+        return in_joint_box(reference.float(), prefix.float(), sigma, self.calibration.q_hat)
