@@ -108,6 +108,39 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fabrivla_rl.collectors.demo_dataset import DemoDataset
+    from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy
+    from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
+    from fabrivla_rl.policies.jcac.conformal import exact_alpha
+    from fabrivla_rl.policies.jcac.decisions import expert_state_decisions, load_decisions, save_decisions
+    from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
+    from fabrivla_rl.studies.calibration import run_calibration_study
+
+    exact_alpha(args.alpha)
+    out = Path(args.out)
+    model = load_policy(args.policy)
+    policy = FabriVLAPolicy(model, load_tokenizer(Path(args.policy) / "tokenizer"))
+    cfg = model.config
+    tables = {}
+    for split, root in (("scale_fit", args.scale_fit), ("dev", args.dev), ("calibration", args.calibration),
+                        ("test", args.test)):  # fmt: skip
+        cache = out / "decisions" / split
+        if (cache / "decisions.json").exists():
+            tables[split] = load_decisions(cache)[0]
+        else:
+            tables[split] = expert_state_decisions(policy, DemoDataset(root), cfg.n_exec, progress=not args.no_progress)
+            save_decisions(tables[split], cache, split, cfg.n_exec, str(args.policy))
+    base = ScaleHeadConfig(context_dim=cfg.width, state_dim=cfg.head.action_dim, n_exec=cfg.n_exec,
+                           action_dim=cfg.valid_action_dims, sigma_min=args.sigma_min)  # fmt: skip
+    report = run_calibration_study(tables, args.alpha, out, base, epochs=args.epochs, progress=not args.no_progress)
+    print((out / "calibration_report.md").read_text())
+    print(f"wrote {out}/calibration_report.json, .md and .png")
+    return 0 if report else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -155,6 +188,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_train)
+
+    p = sub.add_parser("calibrate", help="JCAC calibration study (Table 2) on expert-state decisions")
+    p.add_argument("--policy", required=True, help="a trained policy checkpoint directory (frozen)")
+    p.add_argument("--scale-fit", required=True, help="demonstrations of the scale-fit split")
+    p.add_argument("--dev", required=True, help="demonstrations of the dev split (early stopping)")
+    p.add_argument("--calibration", required=True, help="demonstrations of the calibration split")
+    p.add_argument("--test", required=True, help="demonstrations of the test split")
+    p.add_argument("--out", required=True)
+    p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (default 0.1)")
+    p.add_argument("--sigma-min", type=float, default=1e-3)
+    p.add_argument("--epochs", type=int, default=200)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_calibrate)
     return parser
 
 

@@ -1,0 +1,1 @@
+"""Pure metrics on arrays: no simulators, networks or file I/O."""

@@ -1,0 +1,40 @@
+"""The Table-2 metrics of a calibrated box over executed prefixes (env action units)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+from statsmodels.stats.proportion import proportion_confint
+
+
+def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
+    lo, hi = proportion_confint(successes, trials, alpha=1 - level, method="wilson")
+    return float(lo), float(hi)
+
+
+def table2_row(radius: np.ndarray, residual: np.ndarray, global_radius: float) -> dict:
+    """Metrics for one method: ``radius`` and ``residual`` are ``(N, H_e, d)``, residual = |A* − Â|."""
+    n = radius.shape[0]
+    inside = (residual <= radius).reshape(n, -1).all(axis=1)
+    max_radius = radius.reshape(n, -1).max(axis=1)
+    max_residual = residual.reshape(n, -1).max(axis=1)
+    lo, hi = wilson_interval(int(inside.sum()), n)
+    if np.ptp(max_radius) > 0 and np.ptp(max_residual) > 0:
+        corr = float(stats.pearsonr(max_radius, max_residual).statistic)
+    else:
+        corr = float("nan")  # a constant radius has no correlation with anything
+    return {
+        "coverage": float(inside.mean()),
+        "coverage_wilson95": [lo, hi],
+        "mean_radius": float(radius.mean()),
+        "p90_max_radius": float(np.percentile(max_radius, 90)),
+        "p95_max_radius": float(np.percentile(max_radius, 95)),
+        "pearson_max_radius_vs_max_residual": corr,
+        "tighter_than_global_everywhere": float((radius < global_radius).reshape(n, -1).all(axis=1).mean()),
+        "global_to_method_mean_radius": float(global_radius / radius.mean()),
+    }
+
+
+def coverage_curve(test_scores: np.ndarray, calibration_scores: np.ndarray, alphas, quantile) -> list[float]:
+    """Empirical joint coverage on test scores at each α, with q̂ from ``quantile(cal, α)``."""
+    return [float((test_scores <= quantile(calibration_scores, a)).mean()) for a in alphas]

@@ -1,0 +1,1 @@
+"""Studies: read decision tables, write JSON + Markdown + PNG reports."""

@@ -1,0 +1,111 @@
+"""The calibration study (Table 2): global radius vs MLP head vs JCAC on expert-state decisions.
+
+Heads are fit on the scale-fit split with early stopping on dev; each is calibrated on
+the calibration split and scored once on the test split. Radii are in env action units.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fabrivla_rl.analysis.calibration_metrics import coverage_curve, table2_row
+from fabrivla_rl.policies.jcac.conformal import calibrate, conformal_quantile, joint_scores
+from fabrivla_rl.policies.jcac.decisions import as_decisions, episode_ids
+from fabrivla_rl.policies.jcac.fit import fit_scale_head, save_head
+from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
+
+METHODS = {"global": "Global radius", "mlp": "MLP head", "transformer": "JCAC"}
+ALPHA_GRID = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5]
+
+
+def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHeadConfig, epochs: int = 200,
+                          progress: bool = True) -> dict:  # fmt: skip
+    """``tables``: split name (scale_fit, dev, calibration, test) -> decision TensorDict."""
+    out.mkdir(parents=True, exist_ok=True)
+    data = {k: as_decisions(v) for k, v in tables.items()}
+    ids = {k: episode_ids(v) for k, v in tables.items()}
+    report = {"alpha": alpha, "units": "env action units", "n": {k: len(v) for k, v in data.items()}, "methods": {}}
+    curves, scatter = {}, {}
+    sigmas = {}
+    for kind, label in METHODS.items():
+        cfg = replace(base, kind=kind)
+        head, history = fit_scale_head(cfg, data["scale_fit"], data["dev"], epochs=epochs, progress=progress)
+        save_head(head, cfg, out / "heads" / kind)
+        with torch.no_grad():
+            sig = {s: head(d.prefix, d.context, d.state) for s, d in data.items() if s in ("calibration", "test")}
+        cal, test = data["calibration"], data["test"]
+        cal_scores = joint_scores(cal.reference, cal.prefix, sig["calibration"])
+        art = calibrate(cal_scores, alpha, calibration_ids=ids["calibration"],
+                        fit_ids=ids["scale_fit"] + ids["dev"], test_ids=ids["test"],
+                        sigma_min=cfg.sigma_min, head=str(out / "heads" / kind))  # fmt: skip
+        art.save(out / f"calibration_{kind}.json")
+        sigmas[kind] = (art, sig["test"])
+        test_scores = joint_scores(test.reference, test.prefix, sig["test"]).numpy()
+        curves[label] = coverage_curve(test_scores, cal_scores.numpy(), ALPHA_GRID, conformal_quantile)
+        report["methods"][label] = {"q_hat": art.q_hat, "head_parameters": sum(p.numel() for p in head.parameters()),
+                                    "dev_nll": history["dev"][-1] if history["dev"] else None}  # fmt: skip
+    test = data["test"]
+    residual = (test.reference - test.prefix).abs().numpy()
+    global_art, global_sigma = sigmas["global"]
+    global_radius = float(global_art.q_hat)
+    for kind, label in METHODS.items():
+        art, sig = sigmas[kind]
+        radius = (art.q_hat * sig).numpy()
+        report["methods"][label] |= table2_row(radius, residual, global_radius)
+        scatter[label] = (radius.reshape(len(radius), -1).max(1), residual.reshape(len(residual), -1).max(1))
+    report["coverage_vs_alpha"] = {"alphas": ALPHA_GRID, **curves}
+    (out / "calibration_report.json").write_text(json.dumps(report, indent=2))
+    (out / "calibration_report.md").write_text(to_markdown(report))
+    plot(scatter, curves, out)
+    return report
+
+
+def to_markdown(report: dict) -> str:
+    alpha = report["alpha"]
+    lines = [
+        f"## Joint-prefix calibration at α = {alpha} (target coverage {1 - alpha:.0%})",
+        "",
+        f"Decisions: {report['n']}. Radii and residuals in {report['units']}; one decision per episode.",
+        "",
+        "| method | coverage | 95% Wilson | mean radius | P90 max | P95 max | corr. | tighter than global | global / method |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, m in report["methods"].items():
+        lo, hi = m["coverage_wilson95"]
+        lines.append(
+            f"| {label} | {m['coverage']:.3f} | {lo:.3f}–{hi:.3f} | {m['mean_radius']:.3f} | {m['p90_max_radius']:.3f} | "
+            f"{m['p95_max_radius']:.3f} | {m['pearson_max_radius_vs_max_residual']:.3f} | "
+            f"{m['tighter_than_global_everywhere']:.1%} | {m['global_to_method_mean_radius']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(scatter: dict, curves: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for label, (rad, res) in scatter.items():
+        axes[0].scatter(rad, res, s=8, alpha=0.6, label=label)
+    lim = max(max(r.max(), s.max()) for r, s in scatter.values())
+    axes[0].plot([0, lim], [0, lim], "k--", lw=0.8, label="residual = radius")
+    axes[0].set_xlabel("per-decision max radius (env units)")
+    axes[0].set_ylabel("per-decision max |A* − Â|")
+    axes[0].legend(fontsize=8)
+    targets = [1 - a for a in ALPHA_GRID]
+    for label, cov in curves.items():
+        axes[1].plot(targets, cov, marker="o", label=label)
+    axes[1].plot(targets, targets, "k--", lw=0.8, label="nominal")
+    axes[1].set_xlabel("target coverage 1 − α")
+    axes[1].set_ylabel("empirical joint coverage (test)")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "calibration_report.png", dpi=120)
+    plt.close(fig)
