@@ -92,10 +92,14 @@ def plot(scatter: dict, curves: dict, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    floor = 1e-4  # log axes: exact-zero residuals are drawn at the floor
     for label, (rad, res) in scatter.items():
-        axes[0].scatter(rad, res, s=8, alpha=0.6, label=label)
+        axes[0].scatter(np.maximum(rad, floor), np.maximum(res, floor), s=8, alpha=0.6, label=label)
     lim = max(max(r.max(), s.max()) for r, s in scatter.values())
-    axes[0].plot([0, lim], [0, lim], "k--", lw=0.8, label="residual = radius")
+    low = max(floor, min(r.min() for r, _ in scatter.values()))
+    axes[0].plot([low, lim], [low, lim], "k--", lw=0.8, label="residual = radius")
+    axes[0].set_xscale("log")
+    axes[0].set_yscale("log")
     axes[0].set_xlabel("per-decision max radius (env units)")
     axes[0].set_ylabel("per-decision max |A* − Â|")
     axes[0].legend(fontsize=8)

@@ -63,3 +63,18 @@ def test_calibration_study_writes_table2(tmp_path):
     tables["test"] = _table(400, 120_000, rng)  # the same episodes as calibration
     with pytest.raises(CalibrationError, match="both the calibration and the test"):
         run_calibration_study(tables, 0.1, tmp_path / "bad", base, epochs=2, progress=False)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [(["--alpha", "1.5"], "alpha must lie strictly between 0 and 1"), ([], "not a FabriVLA checkpoint")],
+)
+def test_calibrate_cli_errors_are_one_line(tmp_path, extra, message):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "fabrivla_rl.cli", "calibrate", "--policy", str(tmp_path / "none"),
+           "--scale-fit", "a", "--dev", "b", "--calibration", "c", "--test", "d", "--out", str(tmp_path / "o")]  # fmt: skip
+    result = subprocess.run(cmd + extra, capture_output=True, text=True)
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert message in result.stderr
