@@ -141,6 +141,51 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0 if report else 1
 
 
+def _eval(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fabrivla_rl.collectors.closed_loop import run_episodes
+    from fabrivla_rl.envs.mt50 import resolve_tasks
+    from fabrivla_rl.errors import ConfigurationError
+    from fabrivla_rl.studies.mt50_eval import to_markdown, write_report
+
+    profiles = {"quick": 1, "full": 10}
+    if args.profile not in profiles:
+        raise ConfigurationError(f"unknown profile '{args.profile}'; choose quick or full")
+    episodes = args.episodes or profiles[args.profile]
+    tasks = resolve_tasks(args.tasks)
+    if args.policy == "expert":
+        from fabrivla_rl.policies.experts import ScriptedExpert
+
+        def policy_for(task):
+            return ScriptedExpert(task, n_exec=1)
+
+        label, n_exec, cameras, per_episode_s = "scripted expert (reactive, H_e=1)", 1, (), 0.15
+    else:
+        from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy
+        from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
+
+        model = load_policy(args.policy)
+        policy = FabriVLAPolicy(model, load_tokenizer(Path(args.policy) / "tokenizer"))
+
+        def policy_for(task):
+            return policy
+
+        label, n_exec, cameras = f"FabriVLA {args.policy}", model.config.n_exec, model.config.cameras
+        per_episode_s = 400 / n_exec * (0.15 + 0.1 * len(cameras))  # worst case: the full horizon
+    print(f"evaluating {len(tasks)} tasks x {episodes} episodes; estimated at most "
+          f"{len(tasks) * episodes * per_episode_s / 60:.1f} min", flush=True)  # fmt: skip
+    t0 = time.perf_counter()
+    outcomes = run_episodes(policy_for, tasks, episodes, n_exec=n_exec, cameras=cameras,
+                            image_size=args.image_size, split=args.split, progress=not args.no_progress)  # fmt: skip
+    seconds = time.perf_counter() - t0
+    extra = {"policy": label, "episodes_per_task": episodes, "n_exec": n_exec, "horizon": 400, "seconds": seconds}
+    summary = write_report(outcomes, Path(args.out), label, extra)
+    print(to_markdown(summary, f"MT50 evaluation: {label}"))
+    print(f"wrote {args.out}/eval.json, eval.md and eval.png in {seconds:.0f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -201,6 +246,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_calibrate)
+
+    p = sub.add_parser("eval", help="MT50 closed-loop evaluation (per task, per tier, tier average)")
+    p.add_argument("--policy", default="expert", help="'expert' (scripted reference) or a checkpoint directory")
+    p.add_argument("--tasks", default="all")
+    p.add_argument("--profile", default="full", help="full: 10 episodes per task; quick: 1")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per task (overrides the profile)")
+    p.add_argument("--split", default="eval")
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--out", required=True)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_eval)
     return parser
 
 

@@ -15,15 +15,22 @@ from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.seeds import split_range
 
 
-def closed_loop_success(policy, tasks, episodes: int, *, n_exec: int, cameras, image_size: int,
-                        split: str = "eval", progress: bool = True) -> dict[str, float]:  # fmt: skip
-    """Success rate per task over ``episodes`` seeds of ``split`` (policy noise seeded per decision)."""
+def closed_loop_success(policy, tasks, episodes: int, **kwargs) -> dict[str, float]:
+    """Success rate per task over ``episodes`` seeds of a split (see :func:`run_episodes`)."""
+    outcomes = run_episodes(lambda task: policy, tasks, episodes, **kwargs)
+    return {task: sum(flags) / len(flags) for task, flags in outcomes.items()}
+
+
+def run_episodes(policy_for, tasks, episodes: int, *, n_exec: int, cameras, image_size: int,
+                 split: str = "eval", progress: bool = True) -> dict[str, list[bool]]:  # fmt: skip
+    """Success flag of every episode; ``policy_for(task)`` gives the policy (noise seeded per decision)."""
     seeds = [split_range(split).seed(i) for i in range(episodes)]
-    rates = {}
+    outcomes = {}
     bar = tqdm(total=len(tasks) * episodes, desc="closed loop", unit="ep", disable=not progress)
     for task in tasks:
         env = make_decision_env(task, n_exec=n_exec, cameras=tuple(cameras), image_size=(image_size, image_size))
-        wins = 0
+        policy = policy_for(task)
+        flags = []
         for seed in seeds:
             td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
             decision = 0
@@ -32,10 +39,11 @@ def closed_loop_success(policy, tasks, episodes: int, *, n_exec: int, cameras, i
                 td = env.step(policy(td))["next"]
                 decision += 1
                 if td["done"].item():
-                    wins += int(td[keys.PREFIX_SUCCESS_KEY].item())
+                    flags.append(bool(td[keys.PREFIX_SUCCESS_KEY].item()))
                     break
             bar.update()
-        rates[task] = wins / episodes
+            bar.set_postfix(success=f"{sum(flags)}/{len(flags)}")
+        outcomes[task] = flags
         env.close()
     bar.close()
-    return rates
+    return outcomes
