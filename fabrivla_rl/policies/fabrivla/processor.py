@@ -58,10 +58,16 @@ class PromptBuilder:
             )
         self.img_start, self.img_context, self.img_end = ids
         self.pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
+        self._text_ids: dict[str, list[int]] = {}  # instructions repeat at every decision
+
+    def _ids(self, text: str) -> list[int]:
+        if text not in self._text_ids:
+            self._text_ids[text] = self.tokenizer(text, add_special_tokens=False)["input_ids"]
+        return self._text_ids[text]
 
     def __call__(self, instructions: Sequence[str], views: int) -> tuple[torch.Tensor, torch.Tensor]:
         image_part = ([self.img_start] + [self.img_context] * self.tokens_per_image + [self.img_end]) * views
-        rows = [image_part + self.tokenizer(text, add_special_tokens=False)["input_ids"] for text in instructions]
+        rows = [image_part + self._ids(text) for text in instructions]
         length = max(len(r) for r in rows)
         ids = torch.full((len(rows), length), self.pad_id, dtype=torch.long)
         mask = torch.zeros((len(rows), length), dtype=torch.long)

@@ -52,7 +52,9 @@ class JCACModule(TensorDictModuleBase):
     def contains(self, tensordict: TensorDictBase, reference: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Whether ``reference`` lies inside the joint box of this query, and its score."""
         prefix = tensordict.get(keys.ACTION_KEY)
-        sigma = self.sigma(tensordict)
+        sigma = tensordict.get((JCAC_KEY, "sigma"), None)  # written by forward for this query
+        if sigma is None:
+            sigma = self.sigma(tensordict)
         if prefix.ndim == 2:
             prefix, sigma, reference = prefix[None], sigma[None], reference[None]
         return in_joint_box(reference.float(), prefix.float(), sigma, self.calibration.q_hat)
