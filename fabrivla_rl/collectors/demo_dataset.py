@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,17 +37,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from fabrivla_rl.collectors.atomic import commit_directory, remove_partial_writes, write_json_atomic
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
-
-
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write JSON so that readers see either the old file or the complete new one."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
-    os.replace(tmp, path)
 
 
 @dataclass(frozen=True)
@@ -106,11 +98,7 @@ class DemoDataset:
                 raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
         else:
             write_json_atomic(self.root / MANIFEST, {"schema_version": SCHEMA_VERSION, "settings": settings})
-        self._remove_partial_writes()
-
-    def _remove_partial_writes(self) -> None:
-        for tmp in self.root.glob("episodes/*/.tmp-*"):
-            shutil.rmtree(tmp, ignore_errors=True)
+        remove_partial_writes(self.root, "episodes/*/.tmp-*")
 
     # -- episodes --------------------------------------------------------------
     def _episode_dir(self, task: str, seed: int) -> Path:
@@ -130,11 +118,13 @@ class DemoDataset:
         if not record.kept:
             write_json_atomic(self._skip_path(record.task, record.seed), record.__dict__)
             return
-        tmp = task_dir / f".tmp-{record.seed:06d}-{uuid.uuid4().hex}"
-        steps.memmap(tmp / "steps")
-        frames.memmap(tmp / "frames")
-        (tmp / "meta.json").write_text(json.dumps(record.__dict__, indent=2, sort_keys=True))
-        os.replace(tmp, self._episode_dir(record.task, record.seed))
+
+        def write(tmp: Path) -> None:
+            steps.memmap(tmp / "steps")
+            frames.memmap(tmp / "frames")
+            (tmp / "meta.json").write_text(json.dumps(record.__dict__, indent=2, sort_keys=True))
+
+        commit_directory(self._episode_dir(record.task, record.seed), write)
 
     def records(self) -> list[EpisodeRecord]:
         """Every committed episode record, kept and discarded, sorted by (task, seed)."""

@@ -133,7 +133,7 @@ class MetaWorldEnv(EnvBase):
         )
         self._next_seed = 0
         self._ep = _Episode()
-        self._instruction = NonTensorData(self.instruction, batch_size=_SCALAR)
+        self._instruction = NonTensorData(self.instruction, batch_size=_SCALAR, device="cpu")
         self._make_specs(image_size)
 
     # -- specs -----------------------------------------------------------------
@@ -153,12 +153,14 @@ class MetaWorldEnv(EnvBase):
                     observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)
                 ),
                 keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
-                keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64),
                 keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
                 keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
                 keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
             }
         )
+        # the seed is a state (an input of reset as well as an output): TransformedEnv
+        # forwards to the base env's reset only the state keys of its input
+        self.full_state_spec = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
         self.action_spec = Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
         self.full_done_spec = Composite(

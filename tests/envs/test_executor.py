@@ -113,3 +113,15 @@ def test_bad_prefix_and_config_are_clear_errors():
         env.step(td)
     with pytest.raises(ConfigurationError):
         ChunkExecutor(0)
+
+
+def test_decision_env_reset_uses_the_requested_seed():
+    """TransformedEnv forwards only state keys to the base reset: the seed must be one."""
+    env = make_decision_env("reach-v3", n_exec=5, cameras=())
+    a = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 140_003}))
+    b = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 140_003}))
+    c = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 140_004}))
+    assert int(a[keys.EPISODE_SEED_KEY]) == 140_003 and int(c[keys.EPISODE_SEED_KEY]) == 140_004
+    assert torch.equal(a[keys.PRIVILEGED_OBS_KEY], b[keys.PRIVILEGED_OBS_KEY])
+    assert not torch.equal(a[keys.PRIVILEGED_OBS_KEY], c[keys.PRIVILEGED_OBS_KEY])
+    env.close()

@@ -1,0 +1,39 @@
+"""Crash-safe writes: a reader sees either nothing or the complete file or directory."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    """Write JSON so that readers see either the old file or the complete new one."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def commit_directory(final: Path, write: Callable[[Path], None]) -> None:
+    """Fill a temporary sibling of ``final`` with ``write(tmp)``, then rename it into place.
+
+    The rename is atomic on POSIX, so a process killed at any point leaves either no
+    ``final`` or a complete one; leftovers are ``.tmp-*`` siblings that
+    :func:`remove_partial_writes` deletes.
+    """
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".tmp-{final.name}-{uuid.uuid4().hex}"
+    try:
+        write(tmp)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def remove_partial_writes(root: Path, pattern: str) -> None:
+    for tmp in root.glob(pattern):
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,200 @@
+"""Parallel closed-loop collection of a run plan with TorchRL collectors, into a run buffer.
+
+One collector frame is one decision (one policy query, one executed prefix). Layouts:
+
+* ``workers=1``: :class:`torchrl.collectors.Collector` over one plan env, in this process;
+* ``layout="batched"``: a ``Collector`` over a :class:`~torchrl.envs.ParallelEnv` of
+  ``workers`` plan envs; the policy runs here, once per step, on the stacked batch;
+* ``layout="per-env"``: a :class:`~torchrl.collectors.MultiSyncCollector`; every worker
+  process holds a copy of the policy and queries it for its own env (batch 1);
+* ``backend="ray"``: :class:`~torchrl.collectors.distributed.RayCollector` with one
+  single-env ``Collector`` per Ray worker (per-env forwards), on a local Ray instance
+  or on the cluster at ``ray_address``.
+
+Workers claim plan items at their resets; this process assembles the decision rows of
+each episode from the yielded batches and commits the episode when its last decision
+arrives (:class:`~fabrivla_rl.collectors.run_buffer.RunBuffer`). The collector runs
+with no frame budget and stops when every pending plan item is on disk.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
+from fabrivla_rl.collectors.plan import RunPlan
+from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY, PlanEnvFactory
+from fabrivla_rl.collectors.records import TimedPolicy, decision_table, episode_error, episode_row
+from fabrivla_rl.collectors.run_buffer import RunBuffer
+from fabrivla_rl.collectors.video import write_episode_video
+from fabrivla_rl.errors import ConfigurationError, EnvError
+
+LAYOUTS = ("batched", "per-env")
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """How to run a plan. The first five fields are the run's identity (checked on resume)."""
+
+    n_exec: int = 5
+    cameras: tuple[str, ...] = ("corner2",)
+    image_size: int = 112
+    max_episode_steps: int = 400
+    policy: str = "expert+noise"  # a label of the policy (a checkpoint path, ...)
+    workers: int = 1
+    layout: str = "batched"
+    backend: str = "local"
+    ray_address: str | None = None
+    thumbnail_size: int = 32
+    first_k: int = 5  # radius summary over the first k decisions of an episode
+    video: bool = False
+    video_fps: int = 10
+
+    def __post_init__(self):
+        if self.workers < 1:
+            raise ConfigurationError(f"workers must be >= 1, got {self.workers}")
+        if self.layout not in LAYOUTS:
+            raise ConfigurationError(f"unknown layout '{self.layout}'; choose {' or '.join(LAYOUTS)}")
+        if self.backend not in BACKENDS:
+            raise ConfigurationError(f"unknown backend '{self.backend}'; choose {' or '.join(BACKENDS)}")
+        if self.first_k < 1:
+            raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
+
+    def identity(self) -> dict:
+        d = asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()
+                if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy")}  # fmt: skip
+
+    def env_kwargs(self) -> dict:
+        return {"cameras": tuple(self.cameras), "image_size": (self.image_size, self.image_size),
+                "max_episode_steps": self.max_episode_steps}  # fmt: skip
+
+
+def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy):
+    from torchrl.collectors import Collector, MultiSyncCollector
+
+    common = dict(total_frames=-1, trust_policy=True, use_buffers=False)
+    if config.backend == "ray":
+        from torchrl.collectors.distributed import RayCollector
+
+        # RayCollector has no endless mode (total_frames=-1 yields nothing): a bound never reached
+        return RayCollector([factory] * config.workers, policy, frames_per_batch=1, total_frames=2**62,
+                            collector_class=Collector,
+                            collector_kwargs={"trust_policy": True, "use_buffers": False},
+                            remote_configs={"num_cpus": 1}, sync=False)  # fmt: skip
+    if config.workers == 1:
+        return Collector(factory, policy, frames_per_batch=1, **common)
+    if config.layout == "per-env":
+        return MultiSyncCollector([factory] * config.workers, policy, frames_per_batch=config.workers,
+                                  cat_results="stack", **common)  # fmt: skip
+    from fabrivla_rl.envs.factory import make_parallel_env
+
+    return Collector(make_parallel_env(config.workers, factory), policy, frames_per_batch=config.workers, **common)
+
+
+def _start_ray(config: CollectConfig) -> bool:
+    """Connect to ``ray_address`` or start a local instance; True if this call started Ray."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if config.ray_address:
+        ray.init(address=config.ray_address)
+    else:
+        ray.init(num_cpus=max(2, config.workers), include_dashboard=False)
+    return True
+
+
+def _claim_board(config: CollectConfig, out: Path, pending: list[int]):
+    if config.backend == "ray":
+        return RayClaimBoard(pending)
+    board = FileClaimBoard(out / ".claims")
+    board.reset(pending)
+    return board
+
+
+class _Assembler:
+    """Collects rows per plan item and commits each episode when its last row arrives."""
+
+    def __init__(self, plan: RunPlan, buffer: RunBuffer, config: CollectConfig, out: Path):
+        self.plan, self.buffer, self.config, self.out = plan, buffer, config, out
+        self.parts: dict[int, list] = {}
+        self.done = self.successes = self.decisions = 0
+
+    def add(self, batch) -> int:
+        rows = batch.reshape(-1)
+        items = rows.get(ITEM_KEY)
+        committed = 0
+        for item in items.unique().tolist():
+            if item == IDLE:
+                continue
+            part = rows[items == item]
+            self.parts.setdefault(item, []).append(part.to_tensordict() if hasattr(part, "to_tensordict") else part)
+            if bool(part.get(("next", "done")).any()):
+                self._commit(item)
+                committed += 1
+        return committed
+
+    def _commit(self, item: int) -> None:
+        rows = torch.cat(self.parts.pop(item))
+        rows = rows[rows.get(("plan", "decision")).argsort()]
+        table = decision_table(rows, self.config.thumbnail_size)
+        row = episode_row(self.plan[item], table, episode_error(rows), self.config.first_k)
+        if self.config.video:
+            write_episode_video(rows, self.out / "videos" / f"{item:06d}.mp4", self.config.video_fps)
+        self.buffer.commit(row, table)
+        self.done += 1
+        self.successes += row.success
+        self.decisions += row.decisions
+
+
+def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, progress: bool = True) -> dict:
+    """Run every plan item not yet in ``out`` (resuming), and return a short summary."""
+    out = Path(out)
+    buffer = RunBuffer(out)
+    buffer.init(config.identity(), plan)
+    pending = [it.item for it in plan if it.item not in buffer.committed()]
+    summary = {"planned": len(plan), "already_done": len(plan) - len(pending), "ran": 0, "seconds": 0.0}
+    if not pending:
+        return summary
+    started_ray = config.backend == "ray" and _start_ray(config)
+    factory = PlanEnvFactory(list(plan), _claim_board(config, out, pending), config.n_exec, config.env_kwargs())
+    assembler = _Assembler(plan, buffer, config, out)
+    bar = tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress)
+    t0 = time.perf_counter()
+    collector = _make_collector(config, factory, TimedPolicy(policy))
+    try:
+        idle_batches = 0
+        for batch in collector:
+            committed = assembler.add(batch)
+            bar.update(committed)
+            idle_batches = 0 if committed or bool((batch.get(ITEM_KEY) != IDLE).any()) else idle_batches + 1
+            rate = assembler.decisions / max(time.perf_counter() - t0, 1e-9)
+            bar.set_postfix(success=f"{assembler.successes}/{assembler.done}", decisions_per_s=f"{rate:.1f}",
+                            refresh=False)  # fmt: skip
+            if assembler.done == len(pending):
+                break
+            if idle_batches > 200:  # every env idles but episodes are missing: a worker was lost
+                missing = sorted(set(pending) - buffer.committed())
+                raise EnvError(f"{len(missing)} claimed episodes never finished (first: {missing[:5]}); "
+                               "a worker process died — rerun the same command to resume")  # fmt: skip
+    finally:
+        bar.close()
+        collector.shutdown()
+        if started_ray:
+            import ray
+
+            ray.shutdown()
+    summary.update(ran=assembler.done, successes=assembler.successes, decisions=assembler.decisions,
+                   seconds=time.perf_counter() - t0)  # fmt: skip
+    summary["decisions_per_s"] = summary["decisions"] / max(summary["seconds"], 1e-9)
+    return summary
+
+
+__all__ = ["CollectConfig", "collect"]

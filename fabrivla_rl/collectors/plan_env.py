@@ -1,0 +1,218 @@
+"""A decision-level env that runs the items of a run plan, one episode per claimed item.
+
+At every reset the env claims the next unclaimed plan item from a shared board
+(:mod:`fabrivla_rl.collectors.claims`), switches to that item's task and condition (its
+decision envs are cached) and resets with the item's layout seed. Once the plan is
+exhausted it idles: resets return a placeholder with ``("plan", "item") == -1`` and
+every step ends the placeholder episode at once, so TorchRL collectors, which run for
+a frame budget, can keep stepping until the driver has every episode it needs.
+
+Each output carries, besides the decision env's keys (see
+:func:`fabrivla_rl.envs.factory.make_decision_env`):
+
+* ``("plan", "item" | "task_index" | "decision")``: which episode and decision this is;
+* ``("plan", "error")``: empty, or the error that ended the episode (the env caught it);
+* ``("policy_query", "noise_seed")``: the seed of the next query's sampling noise, a
+  function of (episode, decision) only.
+
+A step that raises (a simulator instability, a failing transform) ends the episode with
+``done`` and ``truncated`` set and the error text; the env that raised is discarded and
+rebuilt for the next episode, so the run goes on.
+"""
+
+from __future__ import annotations
+
+import traceback
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import NonTensorData, TensorDict, TensorDictBase
+from torchrl.data import Composite, NonTensor, Unbounded
+from torchrl.envs import EnvBase
+
+from fabrivla_rl import keys
+from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
+from fabrivla_rl.envs.conditions import condition_transforms
+from fabrivla_rl.envs.factory import make_decision_env
+from fabrivla_rl.envs.mt50 import TASKS
+
+PLAN_KEY = "plan"
+ITEM_KEY = (PLAN_KEY, "item")
+TASK_INDEX_KEY = (PLAN_KEY, "task_index")
+DECISION_KEY = (PLAN_KEY, "decision")
+ERROR_KEY = (PLAN_KEY, "error")
+IDLE = -1
+_SCALAR = torch.Size([])
+
+
+@dataclass
+class _Current:
+    item: PlanItem | None = None
+    env: EnvBase | None = None
+    decision: int = 0
+    last: TensorDictBase | None = None  # the last output, for placeholders and error endings
+    error: str = ""  # set when the reset itself failed
+
+
+class PlanEnv(EnvBase):
+    """Runs claimed plan items through cached decision envs (one task + condition each).
+
+    Args:
+        items: the plan's items (indexable by item id).
+        board: an object with ``claim() -> int | None``.
+        n_exec: executed horizon H_e.
+        env_kwargs: passed to :class:`~fabrivla_rl.envs.MetaWorldEnv` (cameras, image_size, ...).
+        cache_size: decision envs kept alive per worker (plans are task-major).
+    """
+
+    batch_locked = True
+
+    def __init__(self, items, board, *, n_exec: int, env_kwargs: dict | None = None, cache_size: int = 2):
+        super().__init__(device="cpu", batch_size=())
+        self._items = list(items)
+        self._board = board
+        self._n_exec = n_exec
+        self._env_kwargs = dict(env_kwargs or {})
+        self._cache_size = cache_size
+        self._envs: OrderedDict = OrderedDict()
+        self._cur = _Current()
+        template = self._decision_env(self._items[0].task, "nominal")
+        self._make_specs(template)
+        self._idle_template = template.reset()  # a real observation, so placeholders stack with real outputs
+
+    # -- specs -----------------------------------------------------------------
+    def _make_specs(self, template: EnvBase) -> None:
+        obs = template.full_observation_spec.clone()
+        obs[PLAN_KEY] = Composite(
+            item=Unbounded(shape=(), dtype=torch.int64),
+            task_index=Unbounded(shape=(), dtype=torch.int64),
+            decision=Unbounded(shape=(), dtype=torch.int64),
+            error=NonTensor(shape=(), example_data=""),
+        )
+        obs[keys.POLICY_QUERY_KEY] = Composite(noise_seed=Unbounded(shape=(), dtype=torch.int64))
+        # the seed is a state of the decision env (an input of its reset); here the plan
+        # chooses it, so it is a plain observation (ParallelEnv stacks partial resets
+        # from observation keys only)
+        for key, spec in template.full_state_spec.items(True, True):
+            obs[key] = spec.clone()
+        self.full_observation_spec = obs
+        self.full_action_spec = template.full_action_spec.clone()
+        self.full_reward_spec = template.full_reward_spec.clone()
+        self.full_done_spec = template.full_done_spec.clone()
+
+    # -- decision envs ---------------------------------------------------------
+    def _decision_env(self, task: str, condition: str) -> EnvBase:
+        key = (task, condition)
+        env = self._envs.pop(key, None)
+        if env is None:
+            control, decision = condition_transforms(condition)
+            env = make_decision_env(task, n_exec=self._n_exec, control_transforms=control,
+                                    decision_transforms=decision, **self._env_kwargs)  # fmt: skip
+        self._envs[key] = env
+        while len(self._envs) > self._cache_size:
+            _, old = self._envs.popitem(last=False)
+            old.close()
+        return env
+
+    def _discard(self, item: PlanItem) -> None:
+        env = self._envs.pop((item.task, item.condition), None)
+        if env is not None:
+            try:
+                env.close()
+            except Exception:  # a broken env may fail to close; it is dropped either way
+                pass
+
+    # -- outputs ---------------------------------------------------------------
+    def _annotate(self, td: TensorDictBase, error: str = "") -> TensorDictBase:
+        cur = self._cur
+        item = cur.item
+        ids = torch.tensor(
+            [IDLE, IDLE, cur.decision, 0]
+            if item is None
+            else [item.item, TASKS.index(item.task), cur.decision, decision_noise_seed(item.noise_seed, cur.decision)]
+        )
+        td.set(PLAN_KEY, TensorDict._new_unsafe(
+            {"item": ids[0], "task_index": ids[1], "decision": ids[2],
+             "error": NonTensorData(error, batch_size=_SCALAR, device="cpu")}, batch_size=_SCALAR))  # fmt: skip
+        td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
+        return td
+
+    def _placeholder(self, done: bool) -> TensorDictBase:
+        td = (self._idle_template if self._cur.last is None else self._cur.last).clone()
+        for key in ("done", "terminated", "truncated"):
+            td.set(key, torch.tensor([done]))
+        td.set("reward", torch.zeros(1))
+        if keys.EXECUTOR_KEY in td.keys():  # nothing of a placeholder step was executed
+            td.set(keys.EXECUTOR_KEY, td.get(keys.EXECUTOR_KEY).zero_())
+        return td
+
+    # -- env API ---------------------------------------------------------------
+    def _set_seed(self, seed: int | None) -> None:
+        """Seeds come from the plan; the collector's seed has nothing to set."""
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        claimed = self._board.claim()
+        if claimed is None:
+            self._cur = _Current(last=self._cur.last)
+            out = self._placeholder(done=False)
+            del out["reward"]
+            return self._annotate(out)
+        item = self._items[claimed]
+        self._cur = _Current(item=item)
+        try:
+            self._cur.env = self._decision_env(item.task, item.condition)
+            out = self._cur.env.reset(TensorDict({keys.EPISODE_SEED_KEY: item.seed}))
+        except Exception as err:  # a reset that fails ends the episode at its first step
+            self._cur.env = None
+            self._cur.error = _describe(err)
+            out = self._placeholder(done=False)
+            del out["reward"]
+            return self._annotate(out)
+        self._cur.last = out
+        return self._annotate(out.clone(False))
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        cur = self._cur
+        if cur.item is None:
+            return self._annotate(self._placeholder(done=True))
+        error = cur.error
+        if not error:
+            try:
+                out = cur.env._step(tensordict)
+            except Exception as err:
+                error = _describe(err)
+        if error:
+            self._discard(cur.item)
+            cur.decision += 1
+            return self._annotate(self._placeholder(done=True), error)
+        cur.last = out
+        cur.decision += 1
+        return self._annotate(out.clone(False))
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def _describe(err: BaseException) -> str:
+    frame = traceback.extract_tb(err.__traceback__)[-1] if err.__traceback__ else None
+    where = f" ({frame.filename.rsplit('/', 1)[-1]}:{frame.lineno})" if frame else ""
+    return f"{type(err).__name__}: {err}{where}"
+
+
+@dataclass
+class PlanEnvFactory:
+    """Picklable constructor of :class:`PlanEnv`, for spawned and remote workers."""
+
+    items: list
+    board: object
+    n_exec: int
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __call__(self) -> PlanEnv:
+        import fabrivla_rl  # noqa: F401  (GL backend before mujoco, in fresh workers)
+
+        return PlanEnv(self.items, self.board, n_exec=self.n_exec, env_kwargs=self.env_kwargs)
