@@ -66,10 +66,13 @@ def _params(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     import json
+    import shutil
     from pathlib import Path
 
-    from fabrivla_rl.collectors.closed_loop import closed_loop_success
+    from fabrivla_rl.collectors.closed_loop_collector import CollectConfig, collect, success_rates
+    from fabrivla_rl.collectors.plan import RunPlan
     from fabrivla_rl.collectors.demo_dataset import DemoDataset
+    from fabrivla_rl.collectors.run_buffer import RunBuffer
     from fabrivla_rl.envs.mt50 import TASKS, resolve_tasks
     from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
     from fabrivla_rl.policies.fabrivla.data import build_samples
@@ -99,9 +102,13 @@ def _train(args: argparse.Namespace) -> int:
     if args.eval_episodes:
         trained_tasks = sorted({TASKS[i] for i in samples.task_index.unique().tolist()}, key=TASKS.index)
         size = data.manifest()["settings"]["image_size"]
-        rates = closed_loop_success(FabriVLAPolicy(model, tokenizer), trained_tasks, args.eval_episodes,
-                                    n_exec=config.n_exec, cameras=config.cameras, image_size=size,
-                                    progress=not args.no_progress)  # fmt: skip
+        run_dir = Path(args.out) / "closed_loop"
+        shutil.rmtree(run_dir, ignore_errors=True)  # a new checkpoint: earlier episodes do not count
+        collect(RunPlan.build(trained_tasks, args.eval_episodes), run_dir, FabriVLAPolicy(model, tokenizer),
+                CollectConfig(n_exec=config.n_exec, cameras=config.cameras, image_size=size,
+                              policy=str(Path(args.out) / "checkpoint")),
+                progress=not args.no_progress)  # fmt: skip
+        rates = success_rates(RunBuffer(run_dir))
         report["closed_loop_success"] = rates
         print("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
     (Path(args.out) / "train.json").write_text(json.dumps(report, indent=2))
@@ -141,49 +148,94 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0 if report else 1
 
 
+def _collection_config(args: argparse.Namespace, loaded, cameras) -> "CollectConfig":  # noqa: F821
+    from fabrivla_rl.collectors.closed_loop_collector import CollectConfig
+
+    return CollectConfig(n_exec=loaded.n_exec, cameras=tuple(cameras), image_size=args.image_size,
+                         max_episode_steps=args.max_steps, policy=loaded.label, workers=args.workers,
+                         layout=args.layout, backend=args.backend, ray_address=args.ray_address,
+                         video=args.video)  # fmt: skip
+
+
+def _run_plan(plan, out, loaded, config, args) -> dict:
+    from fabrivla_rl.collectors.closed_loop_collector import collect, estimate_seconds
+
+    print(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
+          f"estimated at most {estimate_seconds(len(plan), config, loaded.per_query_s) / 60:.1f} min",
+          flush=True)  # fmt: skip
+    summary = collect(plan, out, loaded.module, config, progress=not args.no_progress)
+    if summary["already_done"]:
+        print(f"resumed: {summary['already_done']} of {summary['planned']} episodes were already on disk")
+    return summary
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from fabrivla_rl.collectors.plan import RunPlan
+    from fabrivla_rl.envs.mt50 import resolve_tasks
+    from fabrivla_rl.policies.loading import load_collection_policy
+
+    cameras = tuple(c for c in args.cameras.split(",") if c)
+    loaded = load_collection_policy(args.policy, n_exec=args.n_exec, noise_std=args.noise_std, cameras=cameras,
+                                    jcac=args.jcac)  # fmt: skip
+    if args.plan:
+        plan = RunPlan.load(args.plan)
+    else:
+        plan = RunPlan.build(resolve_tasks(args.tasks), args.episodes, splits=args.splits.split(","),
+                             conditions=args.conditions.split(","), first_episode=args.first_episode)  # fmt: skip
+    config = _collection_config(args, loaded, loaded.cameras)
+    summary = _run_plan(plan, args.out, loaded, config, args)
+    if summary["ran"]:
+        print(f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
+              f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s")  # fmt: skip
+    print(f"buffers in {args.out} (load with fabrivla_rl.collectors.RunBuffer)")
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.collectors.closed_loop import run_episodes
+    from fabrivla_rl.collectors.plan import RunPlan
+    from fabrivla_rl.collectors.run_buffer import RunBuffer
     from fabrivla_rl.envs.mt50 import resolve_tasks
     from fabrivla_rl.errors import ConfigurationError
-    from fabrivla_rl.studies.mt50_eval import to_markdown, write_report
+    from fabrivla_rl.policies.loading import load_collection_policy
+    from fabrivla_rl.studies.mt50_eval import report_from_run, to_markdown
 
     profiles = {"quick": 1, "full": 10}
     if args.profile not in profiles:
         raise ConfigurationError(f"unknown profile '{args.profile}'; choose quick or full")
     episodes = args.episodes or profiles[args.profile]
     tasks = resolve_tasks(args.tasks)
-    if args.policy == "expert":
-        from fabrivla_rl.policies.experts import ScriptedExpert
-
-        def policy_for(task):
-            return ScriptedExpert(task, n_exec=1)
-
-        label, n_exec, cameras, per_episode_s = "scripted expert (reactive, H_e=1)", 1, (), 0.15
+    if args.policy == "expert":  # the reference upper bound: reactive, noiseless, state only
+        loaded = load_collection_policy("expert", n_exec=1, noise_std=0.0)
+        loaded.label = "scripted expert (reactive, H_e=1)"
+        cameras = ()
     else:
-        from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy
-        from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
-
-        model = load_policy(args.policy)
-        policy = FabriVLAPolicy(model, load_tokenizer(Path(args.policy) / "tokenizer"))
-
-        def policy_for(task):
-            return policy
-
-        label, n_exec, cameras = f"FabriVLA {args.policy}", model.config.n_exec, model.config.cameras
-        per_episode_s = 400 / n_exec * (0.15 + 0.1 * len(cameras))  # worst case: the full horizon
-    print(f"evaluating {len(tasks)} tasks x {episodes} episodes; estimated at most "
-          f"{len(tasks) * episodes * per_episode_s / 60:.1f} min", flush=True)  # fmt: skip
-    t0 = time.perf_counter()
-    outcomes = run_episodes(policy_for, tasks, episodes, n_exec=n_exec, cameras=cameras,
-                            image_size=args.image_size, split=args.split, progress=not args.no_progress)  # fmt: skip
-    seconds = time.perf_counter() - t0
-    extra = {"policy": label, "episodes_per_task": episodes, "n_exec": n_exec, "horizon": 400, "seconds": seconds}
-    summary = write_report(outcomes, Path(args.out), label, extra)
-    print(to_markdown(summary, f"MT50 evaluation: {label}"))
-    print(f"wrote {args.out}/eval.json, eval.md and eval.png in {seconds:.0f} s")
+        loaded = load_collection_policy(args.policy, jcac=args.jcac)
+        cameras = loaded.cameras
+    plan = RunPlan.build(tasks, episodes, splits=[args.split])
+    config = _collection_config(args, loaded, cameras)
+    out = Path(args.out)
+    summary = _run_plan(plan, out / "run", loaded, config, args)
+    extra = {"policy": loaded.label, "episodes_per_task": episodes, "n_exec": loaded.n_exec,
+             "integration_steps": 50 if args.policy != "expert" else None, "horizon": args.max_steps,
+             "split": args.split, "seconds": summary["seconds"], "workers": config.workers}  # fmt: skip
+    report = report_from_run(RunBuffer(out / "run"), out, loaded.label, extra)
+    print(to_markdown(report, f"MT50 evaluation: {loaded.label}"))
+    print(f"wrote {out}/eval.json, eval.md and eval.png (run buffers in {out}/run) in {summary['seconds']:.0f} s")
     return 0
+
+
+def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
+    p.add_argument("--workers", type=int, default=workers, help=f"parallel env workers (default {workers})")
+    p.add_argument("--layout", default="batched", choices=["batched", "per-env"],
+                   help="batched: one policy call per step over all workers; per-env: a policy copy per worker")
+    p.add_argument("--backend", default="local", choices=["local", "ray"])
+    p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
+    p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
+    p.add_argument("--max-steps", type=int, default=400, help="episode horizon in control steps (default 400)")
+    p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
+    p.add_argument("--no-progress", action="store_true")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,15 +299,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_calibrate)
 
+    p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
+    p.add_argument("--policy", default="expert", help="'expert' (scripted expert + seeded noise) or a checkpoint")
+    p.add_argument("--jcac", default=None, help="a JCAC calibration artifact (JSON) to attach after the policy")
+    p.add_argument("--tasks", default="easy", help="comma list of tasks and/or tiers (default easy)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes per task, split and condition")
+    p.add_argument("--splits", default="eval", help="comma list of seed splits (default eval)")
+    p.add_argument("--conditions", default="nominal", help="comma list of conditions (default nominal)")
+    p.add_argument("--first-episode", type=int, default=0)
+    p.add_argument("--plan", default=None, help="an explicit plan.json instead of --tasks/--episodes/...")
+    p.add_argument("--cameras", default="corner2", help="cameras of the expert policy ('' for none)")
+    p.add_argument("--n-exec", type=int, default=5, help="executed horizon H_e of the expert policy")
+    p.add_argument("--noise-std", type=float, default=0.1, help="noise of the expert policy, per action entry")
+    p.add_argument("--out", required=True, help="run directory (created, or resumed)")
+    _add_collection_options(p, workers=2)
+    p.set_defaults(run=_collect)
+
     p = sub.add_parser("eval", help="MT50 closed-loop evaluation (per task, per tier, tier average)")
     p.add_argument("--policy", default="expert", help="'expert' (scripted reference) or a checkpoint directory")
+    p.add_argument("--jcac", default=None, help="a JCAC calibration artifact to attach (radii in the buffers)")
     p.add_argument("--tasks", default="all")
     p.add_argument("--profile", default="full", help="full: 10 episodes per task; quick: 1")
     p.add_argument("--episodes", type=int, default=None, help="episodes per task (overrides the profile)")
     p.add_argument("--split", default="eval")
-    p.add_argument("--image-size", type=int, default=224)
-    p.add_argument("--out", required=True)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--out", required=True, help="report directory; the run buffers go to OUT/run")
+    _add_collection_options(p, workers=2)
     p.set_defaults(run=_eval)
     return parser
 

@@ -19,6 +19,7 @@ with no frame budget and stops when every pending plan item is on disk.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -76,10 +77,19 @@ class CollectConfig:
                 "max_episode_steps": self.max_episode_steps}  # fmt: skip
 
 
+def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) -> float:
+    """An upper bound on the run time on this CPU: every episode runs to the horizon."""
+    frame_s = 0.05 + 0.05 * (config.image_size / 224) ** 2  # OSMesa, measured on 2 cores
+    per_decision = config.n_exec * 0.0005 + len(config.cameras) * frame_s + per_query_s
+    decisions = -(-config.max_episode_steps // config.n_exec)
+    speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
+    return plan_size * decisions * per_decision / max(speedup, 1.0)
+
+
 def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy):
     from torchrl.collectors import Collector, MultiSyncCollector
 
-    common = dict(total_frames=-1, trust_policy=True, use_buffers=False)
+    common = dict(total_frames=-1, trust_policy=True, use_buffers=False, auto_register_policy_transforms=False)
     if config.backend == "ray":
         from torchrl.collectors.distributed import RayCollector
 
@@ -198,3 +208,11 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, pr
 
 
 __all__ = ["CollectConfig", "collect"]
+
+
+def success_rates(buffer: RunBuffer) -> dict[str, float]:
+    """Success rate per task of a run's episode table (episodes that failed to run count as failures)."""
+    flags: dict[str, list[bool]] = {}
+    for row in buffer.episode_rows():
+        flags.setdefault(row.task, []).append(row.success)
+    return {task: sum(f) / len(f) for task, f in flags.items()}

@@ -1,7 +1,7 @@
 """The MT50 evaluation report: per-task and per-tier success, the tier average, Table 1 beside it.
 
-Runs episodes serially through :func:`~fabrivla_rl.collectors.closed_loop.run_episodes`
-(the parallel, buffered collectors are a later issue).
+Reads the episode table of a closed-loop run (:class:`~fabrivla_rl.collectors.RunBuffer`),
+so the report can be rebuilt from the buffers at any time.
 """
 
 from __future__ import annotations
@@ -56,3 +56,13 @@ def write_report(outcomes: dict, out: Path, label: str, extra: dict) -> dict:
     (out / "eval.md").write_text(to_markdown(summary, f"MT50 evaluation: {label}"))
     plot_tiers(summary, out / "eval.png", label)
     return summary
+
+
+def report_from_run(buffer, out: Path, label: str, extra: dict) -> dict:
+    """The evaluation report of a run's episode table (episodes that failed to run count as failures)."""
+    outcomes: dict[str, list[bool]] = {}
+    failed = 0
+    for row in buffer.episode_rows():
+        outcomes.setdefault(row.task, []).append(row.success)
+        failed += row.failed
+    return write_report(outcomes, out, label, extra | {"episodes_failed_to_run": failed})

@@ -1,0 +1,189 @@
+"""Closed-loop collection of a run plan: determinism across layouts, atomicity, crashes, tables."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+
+import pytest
+import torch
+from tensordict.nn import TensorDictSequential
+
+from fabrivla_rl.collectors import CollectConfig, RunBuffer, RunPlan, collect
+from fabrivla_rl.collectors.run_buffer import TIMING_COLUMNS
+from fabrivla_rl.errors import DataError
+from fabrivla_rl.policies.experts import NoisyExpertPolicy
+from tests.collectors.conftest import jcac_for_expert
+
+TASKS = ["reach-v3", "button-press-v3"]
+SMALL = dict(image_size=32, max_episode_steps=100, thumbnail_size=8)
+
+
+def expert_with_jcac():
+    return TensorDictSequential(NoisyExpertPolicy(5, noise_std=0.1), jcac_for_expert())
+
+
+def run(tmp_path, name, policy=None, plan=None, **config):
+    out = tmp_path / name
+    plan = plan or RunPlan.build(TASKS, 2)
+    collect(plan, out, policy or expert_with_jcac(), CollectConfig(**(SMALL | config)), progress=False)
+    return RunBuffer(out)
+
+
+def assert_same_buffers(a: RunBuffer, b: RunBuffer):
+    assert [asdict(r) for r in a.episode_rows()] == [asdict(r) for r in b.episode_rows()]
+    da, db = a.decisions().exclude(*TIMING_COLUMNS), b.decisions().exclude(*TIMING_COLUMNS)
+    assert set(da.keys(True, True)) == set(db.keys(True, True))
+    for key in da.keys(True, True):
+        x, y = da.get(key), db.get(key)
+        assert torch.equal(x, y) or (x.is_floating_point() and torch.allclose(x, y, rtol=0, atol=0, equal_nan=True)), key
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """Expert + noise + JCAC, one worker."""
+    return run(tmp_path_factory.mktemp("ref"), "one_worker", workers=1)
+
+
+@pytest.fixture(scope="module")
+def expert_reference(tmp_path_factory):
+    """Expert + noise alone, one worker: its rows do not depend on the batch they were computed in.
+
+    (A JCAC head evaluated on a batch of two rounds differently from one row at a time, so
+    runs with JCAC are identical only for the same batch layout.)
+    """
+    return run(tmp_path_factory.mktemp("ref"), "expert_one_worker", NoisyExpertPolicy(5, noise_std=0.1), workers=1)
+
+
+def test_decision_rows_agree_with_their_episode_rows(reference):
+    rows = reference.episode_rows()
+    assert [r.item for r in rows] == list(range(4)) and all(not r.failed for r in rows)
+    for row in rows:
+        table = reference.episode_decisions(row.item)
+        steps = table["executed_steps"]
+        assert len(table) == row.decisions > 1
+        assert table["decision"].tolist() == list(range(row.decisions))
+        assert (table["item"] == row.item).all() and (table["seed"] == row.seed).all()
+        assert int(steps.sum()) == row.length
+        assert table["step"].tolist() == torch.cat([torch.zeros(1, dtype=torch.long), steps.cumsum(0)[:-1]]).tolist()
+        assert (steps[:-1] == 5).all()  # only the last decision may stop early
+        assert bool(table["prefix_success"].any()) == row.success
+        if row.success:
+            assert not table["prefix_success"][:-1].any()  # the episode ends at its first success
+            assert row.first_success_step == row.length
+        assert row.max_radius == pytest.approx(float(table["max_radius"].max()))
+        assert row.max_radius_first_k == pytest.approx(float(table["max_radius"][: row.first_k].max()))
+        assert torch.allclose(table["radius"], 2.5 * table["sigma"])  # q̂ σ
+        assert (table["executed"].abs() <= 1).all()
+        assert torch.equal(table["executed"][:-1], table["prefix"][:-1].clamp(-1, 1))
+
+
+def test_loaders_give_tensordicts_frames_and_a_replay_buffer(reference):
+    decisions, episodes = reference.decisions(), reference.episodes()
+    assert len(decisions) == int(episodes["decisions"].sum())
+    assert decisions["thumbnail", "corner2"].shape[1:] == (3, 8, 8)
+    assert decisions["thumbnail", "corner2"].dtype == torch.uint8
+    frame = reference.decisions_frame()
+    assert len(frame) == len(decisions) and {"prefix", "max_radius", "latency_s", "item"} <= set(frame.columns)
+    assert frame["prefix"].iloc[0].shape == (5, 4)
+    ep = reference.episodes_frame()
+    assert list(ep["task"]) == ["reach-v3", "reach-v3", "button-press-v3", "button-press-v3"]
+    sample = reference.replay_buffer().sample(6)
+    assert sample["prefix"].shape == (6, 5, 4)
+
+
+@pytest.mark.slow
+def test_buffers_are_identical_for_one_and_two_workers_in_both_layouts(expert_reference, tmp_path):
+    def expert():
+        return NoisyExpertPolicy(5, noise_std=0.1)
+
+    assert_same_buffers(expert_reference, run(tmp_path, "batched", expert(), workers=2, layout="batched"))
+    assert_same_buffers(expert_reference, run(tmp_path, "per_env", expert(), workers=2, layout="per-env"))
+
+
+@pytest.mark.slow
+def test_ray_backend_writes_the_same_buffers(expert_reference, reference, tmp_path):
+    assert_same_buffers(expert_reference, run(tmp_path, "ray", NoisyExpertPolicy(5, noise_std=0.1), workers=2,
+                                              backend="ray"))  # fmt: skip
+    # with JCAC too: Ray workers, like the reference, query one row at a time
+    assert_same_buffers(reference, run(tmp_path, "ray_jcac", workers=2, backend="ray"))
+
+
+@pytest.mark.slow
+def test_learned_tiny_policy_gives_identical_buffers_for_the_same_layout(tmp_path):
+    from fabrivla_rl.policies.fabrivla import FabriVLA, FabriVLAPolicy, preset
+    from fabrivla_rl.policies.fabrivla.processor import word_tokenizer
+
+    torch.manual_seed(0)
+    model = FabriVLA(preset("tiny"))
+    model.action_norm.fit(torch.tensor([[-1.0] * 4, [1.0] * 4]))
+    model.state_norm.fit(torch.tensor([[-0.5, 0.3, 0.0, -1.0], [0.5, 0.9, 0.3, 1.0]]))
+    policy = FabriVLAPolicy(model, word_tokenizer(256))
+    plan = RunPlan.build(["reach-v3"], 3)
+    kwargs = dict(n_exec=model.config.n_exec, cameras=model.config.cameras, image_size=32, max_episode_steps=30)
+    a = run(tmp_path, "a", policy, plan, workers=2, **kwargs)
+    b = run(tmp_path, "b", policy, plan, workers=2, **kwargs)
+    assert len(a.episode_rows()) == 3
+    assert a.decisions()["context"].shape[-1] == model.config.width
+    assert_same_buffers(a, b)
+
+
+def test_an_env_that_raises_fails_its_episode_and_the_run_goes_on(tmp_path):
+    plan = RunPlan.build(["reach-v3"], 2, conditions=["nominal", "fault@12"])
+    buffer = run(tmp_path, "faulty", plan=plan, workers=1)
+    rows = {r.item: r for r in buffer.episode_rows()}
+    assert sorted(rows) == [0, 1, 2, 3]
+    for item, row in rows.items():
+        if plan[item].condition == "nominal":
+            assert not row.failed and row.error is None and row.success
+        else:
+            assert row.failed and not row.success
+            assert "InjectedFault: injected fault at control step 12" in row.error
+            table = buffer.episode_decisions(item)
+            assert table["executed_steps"].tolist() == [5, 5, 0] and row.length == 10
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    run(tmp_path, "r", plan=RunPlan.build(["reach-v3"], 1), workers=1)
+    with pytest.raises(DataError, match="other settings"):
+        run(tmp_path, "r", plan=RunPlan.build(["reach-v3"], 1), workers=1, n_exec=3)
+    with pytest.raises(DataError, match="another plan"):
+        run(tmp_path, "r", plan=RunPlan.build(["reach-v3"], 2), workers=1)
+
+
+def test_video_has_one_frame_per_decision_plus_the_last(tmp_path):
+    import imageio.v3 as iio
+
+    buffer = run(tmp_path, "video", plan=RunPlan.build(["reach-v3"], 1), workers=1, video=True)
+    frames = iio.imread(tmp_path / "video" / "videos" / "000000.mp4")
+    assert frames.shape[0] == buffer.episode_rows()[0].decisions + 1
+    assert frames.shape[1:] == (32, 32, 3)
+
+
+@pytest.mark.slow
+def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "fabrivla_rl.cli", "collect", "--tasks", "reach-v3,button-press-v3,drawer-open-v3",
+           "--episodes", "4", "--image-size", "32", "--max-steps", "100", "--workers", "2", "--out", str(out),
+           "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    buffer = RunBuffer(out)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (out / "episodes").exists() and len(buffer.committed()) >= 2:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    survived = buffer.committed()
+    assert 2 <= len(survived) < 12, "the kill must land mid-run"
+    for row in buffer.episode_rows():  # every stored episode is complete
+        table = buffer.episode_decisions(row.item)
+        assert len(table) == row.decisions and int(table["executed_steps"].sum()) == row.length
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    rows = buffer.episode_rows()
+    assert sorted(r.item for r in rows) == list(range(12))
+    assert len(buffer.decisions()) == sum(r.decisions for r in rows)
+    assert not list((out / "episodes").glob(".tmp-*"))
