@@ -163,7 +163,11 @@ def _run_plan(plan, out, loaded, config, args) -> dict:
     print(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
           f"estimated at most {estimate_seconds(len(plan), config, loaded.per_query_s) / 60:.1f} min",
           flush=True)  # fmt: skip
-    summary = collect(plan, out, loaded.module, config, progress=not args.no_progress)
+    remote_workers = config.backend == "ray" or (config.workers > 1 and config.layout == "per-env")
+    if remote_workers and loaded.factory is not None:
+        summary = collect(plan, out, None, config, policy_factory=loaded.factory, progress=not args.no_progress)
+    else:
+        summary = collect(plan, out, loaded.module, config, progress=not args.no_progress)
     if summary["already_done"]:
         print(f"resumed: {summary['already_done']} of {summary['planned']} episodes were already on disk")
     return summary

@@ -38,3 +38,32 @@ def test_tasks_lists_all_tiers(capsys):
     assert main(["tasks"]) == 0
     out = capsys.readouterr().out
     assert "easy (28)" in out and "very_hard (5)" in out and "pick-place-wall-v3" in out
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--tasks", "reach-v2"], "unknown Meta-World MT50 task 'reach-v2'"),
+        (["--tasks", "reach-v3", "--conditions", "nominal,fog"], "unknown condition 'fog'"),
+        (["--tasks", "reach-v3", "--workers", "0"], "workers must be >= 1"),
+        (["--tasks", "reach-v3", "--policy", "no/such/checkpoint"], "must be 'expert' or a checkpoint directory"),
+        (["--tasks", "reach-v3", "--jcac", "no/such/calibration.json"], "cannot read calibration artifact"),
+        (["--plan", "no/such/plan.json"], "cannot read run plan"),
+    ],
+)
+def test_collect_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
+    result = _run("collect", *args, "--out", str(tmp_path / "run"))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
+
+
+def test_collect_cli_writes_buffers_and_resumes(tmp_path, capsys):
+    args = ["collect", "--tasks", "reach-v3", "--episodes", "1", "--workers", "1", "--image-size", "32",
+            "--out", str(tmp_path / "run"), "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "estimated at most" in out.splitlines()[0] and "ran 1 episodes" in out
+    assert main(args) == 0
+    assert "1 of 1 episodes were already on disk" in capsys.readouterr().out
+    assert main([*args, "--n-exec", "3"]) == 2  # other settings than the run on disk

@@ -33,7 +33,7 @@ from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY, PlanEnvFactory
 from fabrivla_rl.collectors.records import TimedPolicy, decision_table, episode_error, episode_row
 from fabrivla_rl.collectors.run_buffer import RunBuffer
 from fabrivla_rl.collectors.video import write_episode_video
-from fabrivla_rl.errors import ConfigurationError, EnvError
+from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
 LAYOUTS = ("batched", "per-env")
 BACKENDS = ("local", "ray")
@@ -80,32 +80,53 @@ class CollectConfig:
 def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) -> float:
     """An upper bound on the run time on this CPU: every episode runs to the horizon."""
     frame_s = 0.05 + 0.05 * (config.image_size / 224) ** 2  # OSMesa, measured on 2 cores
-    per_decision = config.n_exec * 0.0005 + len(config.cameras) * frame_s + per_query_s
+    # ~8 ms per decision of collector and inter-process overhead (measured: the reactive
+    # expert, state only, ran 97 decisions/s on 2 workers)
+    per_decision = 0.008 + config.n_exec * 0.0005 + len(config.cameras) * frame_s + per_query_s
     decisions = -(-config.max_episode_steps // config.n_exec)
     speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
     return plan_size * decisions * per_decision / max(speedup, 1.0)
 
 
-def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy):
+def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy, policy_factory):
+    """The TorchRL collector of ``config``; per-worker policies come from ``policy_factory`` if given.
+
+    A factory matters for policies that cannot be pickled into worker processes (models
+    with local hooks, e.g. transformers' output-capturing hooks): each worker builds its own.
+    """
     from torchrl.collectors import Collector, MultiSyncCollector
 
+    remote = {"policy_factory": _TimedFactory(policy_factory)} if policy_factory else {"policy": TimedPolicy(policy)}
     common = dict(total_frames=-1, trust_policy=True, use_buffers=False, auto_register_policy_transforms=False)
     if config.backend == "ray":
         from torchrl.collectors.distributed import RayCollector
 
         # RayCollector has no endless mode (total_frames=-1 yields nothing): a bound never reached
-        return RayCollector([factory] * config.workers, policy, frames_per_batch=1, total_frames=2**62,
+        return RayCollector([factory] * config.workers, frames_per_batch=1, total_frames=2**62,
                             collector_class=Collector,
                             collector_kwargs={"trust_policy": True, "use_buffers": False},
-                            remote_configs={"num_cpus": 1}, sync=False)  # fmt: skip
+                            remote_configs={"num_cpus": 1}, sync=False, **remote)  # fmt: skip
+    if config.workers > 1 and config.layout == "per-env":
+        return MultiSyncCollector([factory] * config.workers, frames_per_batch=config.workers,
+                                  cat_results="stack", **common, **remote)  # fmt: skip
+    local = TimedPolicy(policy if policy is not None else policy_factory())
     if config.workers == 1:
-        return Collector(factory, policy, frames_per_batch=1, **common)
-    if config.layout == "per-env":
-        return MultiSyncCollector([factory] * config.workers, policy, frames_per_batch=config.workers,
-                                  cat_results="stack", **common)  # fmt: skip
+        return Collector(factory, local, frames_per_batch=1, **common)
     from fabrivla_rl.envs.factory import make_parallel_env
 
-    return Collector(make_parallel_env(config.workers, factory), policy, frames_per_batch=config.workers, **common)
+    return Collector(make_parallel_env(config.workers, factory), local, frames_per_batch=config.workers, **common)
+
+
+@dataclass
+class _TimedFactory:
+    """Builds the policy in the worker and wraps it in :class:`TimedPolicy` (picklable)."""
+
+    build: object
+
+    def __call__(self):
+        import fabrivla_rl  # noqa: F401
+
+        return TimedPolicy(self.build())
 
 
 def _start_ray(config: CollectConfig) -> bool:
@@ -164,8 +185,32 @@ class _Assembler:
         self.decisions += row.decisions
 
 
-def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, progress: bool = True) -> dict:
-    """Run every plan item not yet in ``out`` (resuming), and return a short summary."""
+def _batches(collector):
+    """The collector's batches; a worker failure becomes one readable error (the run can resume)."""
+    iterator = iter(collector)
+    while True:
+        try:
+            batch = next(iterator)
+        except StopIteration:
+            return
+        except (KeyboardInterrupt, FabriVLAError):
+            raise
+        except Exception as err:
+            raise EnvError(f"collection stopped: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}; "
+                           "complete episodes are kept — rerun the same command to resume") from err  # fmt: skip
+        yield batch
+
+
+def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, policy_factory=None,
+            progress: bool = True) -> dict:  # fmt: skip
+    """Run every plan item not yet in ``out`` (resuming), and return a short summary.
+
+    ``policy``: a TensorDict module (optionally followed by JCAC). Give ``policy_factory``
+    instead (a picklable callable returning one) when the policy cannot be pickled into
+    the per-env or Ray workers.
+    """
+    if (policy is None) == (policy_factory is None):
+        raise ConfigurationError("give exactly one of policy and policy_factory")
     out = Path(out)
     buffer = RunBuffer(out)
     buffer.init(config.identity(), plan)
@@ -178,10 +223,16 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, pr
     assembler = _Assembler(plan, buffer, config, out)
     bar = tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress)
     t0 = time.perf_counter()
-    collector = _make_collector(config, factory, TimedPolicy(policy))
+    threads = torch.get_num_threads()  # TorchRL's process collectors change it; restored below
+    collector = _make_collector(config, factory, policy, policy_factory)
+    first_batch_at, rows_after_first = None, 0  # steady-state rate: start-up excluded
     try:
         idle_batches = 0
-        for batch in collector:
+        for batch in _batches(collector):
+            if first_batch_at is None:
+                first_batch_at = time.perf_counter()
+            else:
+                rows_after_first += int((batch.get(ITEM_KEY) != IDLE).sum())
             committed = assembler.add(batch)
             bar.update(committed)
             idle_batches = 0 if committed or bool((batch.get(ITEM_KEY) != IDLE).any()) else idle_batches + 1
@@ -197,13 +248,16 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, pr
     finally:
         bar.close()
         collector.shutdown()
+        torch.set_num_threads(threads)
         if started_ray:
             import ray
 
             ray.shutdown()
+    end = time.perf_counter()
     summary.update(ran=assembler.done, successes=assembler.successes, decisions=assembler.decisions,
-                   seconds=time.perf_counter() - t0)  # fmt: skip
+                   seconds=end - t0, startup_s=(first_batch_at or end) - t0)  # fmt: skip
     summary["decisions_per_s"] = summary["decisions"] / max(summary["seconds"], 1e-9)
+    summary["steady_decisions_per_s"] = rows_after_first / max(end - (first_batch_at or end), 1e-9)
     return summary
 
 

@@ -169,19 +169,18 @@ class RunBuffer:
         rows = self.episode_rows()
         if not rows:
             raise DataError(f"{self.root} holds no episodes")
+
+        def column(name, fill=-1):  # None (absent) becomes ``fill``
+            return torch.tensor([fill if getattr(r, name) is None else getattr(r, name) for r in rows])
+
         nan = float("nan")
-        columns = {
-            "item": torch.tensor([r.item for r in rows]),
-            "seed": torch.tensor([r.seed for r in rows]),
-            "episode": torch.tensor([r.episode for r in rows]),
-            "success": torch.tensor([r.success for r in rows]),
-            "first_success_step": torch.tensor([-1 if r.first_success_step is None else r.first_success_step for r in rows]),
-            "length": torch.tensor([r.length for r in rows]),
-            "decisions": torch.tensor([r.decisions for r in rows]),
-            "max_radius": torch.tensor([nan if r.max_radius is None else r.max_radius for r in rows]),
-            "max_radius_first_k": torch.tensor([nan if r.max_radius_first_k is None else r.max_radius_first_k for r in rows]),
-            "constraint_events": torch.tensor([-1 if r.constraint_events is None else r.constraint_events for r in rows]),
-            "failed": torch.tensor([r.failed for r in rows]),
+        plain = ("item", "seed", "episode", "success", "length", "decisions", "failed")
+        columns = {name: column(name) for name in plain}
+        columns |= {
+            "first_success_step": column("first_success_step"),
+            "max_radius": column("max_radius", fill=nan),
+            "max_radius_first_k": column("max_radius_first_k", fill=nan),
+            "constraint_events": column("constraint_events"),
         }
         return TensorDict(columns, batch_size=[len(rows)])
 

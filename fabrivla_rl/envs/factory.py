@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import torch
 from torchrl.envs import Compose, EnvBase, ParallelEnv, Transform, TransformedEnv
 
 from fabrivla_rl.envs.executor import ChunkExecutor
@@ -38,9 +39,13 @@ def make_parallel_env(num_workers: int, make_env: Callable[[], EnvBase], **paral
     * software rendering starts one thread per core in every process; each worker gets
       its share instead (:func:`~fabrivla_rl.envs.rendering.render_threads_per_worker`);
     * ParallelEnv's shared-buffer mode makes the parent spin-poll for results, which
-      steals a core from the workers; we default to ``use_buffers=False`` (event waits).
+      steals a core from the workers; we default to ``use_buffers=False`` (event waits);
+    * this process keeps its torch thread count (ParallelEnv changes it otherwise).
     """
     parallel_kwargs.setdefault("use_buffers", False)
+    # ParallelEnv would lower this process's torch threads by one per worker (and raise them
+    # again on close); the caller's setting stays in force instead
+    parallel_kwargs.setdefault("num_threads", torch.get_num_threads())
     if num_workers < 1:
         raise ConfigurationError(f"num_workers must be >= 1, got {num_workers}")
     with render_threads_per_worker(num_workers):

@@ -15,6 +15,24 @@ class LoadedPolicy:
     n_exec: int
     cameras: tuple[str, ...]
     per_query_s: float  # rough cost of one query on this CPU, for run-time estimates
+    factory: "PolicySpec | None" = None  # rebuilds the module in worker processes (None: pickle it)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """A picklable recipe for the policy module, for workers that must build their own copy."""
+
+    spec: str
+    n_exec: int = 5
+    noise_std: float = 0.1
+    cameras: tuple[str, ...] = ("corner2",)
+    jcac: str | None = None
+
+    def __call__(self):
+        import fabrivla_rl  # noqa: F401
+
+        return load_collection_policy(self.spec, n_exec=self.n_exec, noise_std=self.noise_std,
+                                      cameras=self.cameras, jcac=self.jcac).module  # fmt: skip
 
 
 def load_collection_policy(spec: str, *, n_exec: int = 5, noise_std: float = 0.1, cameras=("corner2",),
@@ -38,7 +56,9 @@ def load_collection_policy(spec: str, *, n_exec: int = 5, noise_std: float = 0.1
         model = load_policy(spec)
         policy = FabriVLAPolicy(model, load_tokenizer(Path(spec) / "tokenizer"))
         cfg = model.config
-        loaded = LoadedPolicy(policy, f"FabriVLA {spec}", cfg.n_exec, tuple(cfg.cameras), 0.15)
+        # transformers models carry local hooks that do not pickle: workers rebuild the policy
+        factory = PolicySpec(spec, jcac=jcac)
+        loaded = LoadedPolicy(policy, f"FabriVLA {spec}", cfg.n_exec, tuple(cfg.cameras), 0.15, factory)
     if jcac:
         loaded.module = _with_jcac(loaded.module, jcac)
         loaded.label += f" + JCAC {jcac}"
