@@ -156,6 +156,7 @@ class _Assembler:
     def __init__(self, plan: RunPlan, buffer: RunBuffer, config: CollectConfig, out: Path):
         self.plan, self.buffer, self.config, self.out = plan, buffer, config, out
         self.parts: dict[int, list] = {}
+        self.condition_index = {c: i for i, c in enumerate(plan.conditions)}
         self.done = self.successes = self.decisions = 0
 
     def add(self, batch) -> int:
@@ -175,7 +176,8 @@ class _Assembler:
     def _commit(self, item: int) -> None:
         rows = torch.cat(self.parts.pop(item))
         rows = rows[rows.get(("plan", "decision")).argsort()]
-        table = decision_table(rows, self.config.thumbnail_size)
+        condition = self.condition_index[self.plan[item].condition]
+        table = decision_table(rows, self.config.thumbnail_size, condition)
         row = episode_row(self.plan[item], table, episode_error(rows), self.config.first_k)
         if self.config.video:
             write_episode_video(rows, self.out / "videos" / f"{item:06d}.mp4", self.config.video_fps)

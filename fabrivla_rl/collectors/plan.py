@@ -88,6 +88,11 @@ class RunPlan(Sequence[PlanItem]):
     def __getitem__(self, index):
         return self.items[index]
 
+    @property
+    def conditions(self) -> list[str]:
+        """The plan's conditions in order of first appearance (decision rows store their index)."""
+        return list(dict.fromkeys(it.condition for it in self.items))
+
     def to_json(self) -> dict:
         return {"version": PLAN_VERSION, "items": [asdict(it) for it in self.items]}
 

@@ -65,8 +65,11 @@ def thumbnails(images: TensorDictBase, size: int) -> TensorDict:
     return TensorDict(out, batch_size=images.batch_size)
 
 
-def decision_table(rows: TensorDictBase, thumbnail_size: int) -> TensorDict:
-    """The decision-table rows of one episode (``rows``: its collector rows, in decision order)."""
+def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: int = 0) -> TensorDict:
+    """The decision-table rows of one episode (``rows``: its collector rows, in decision order).
+
+    ``condition_index``: the episode's condition, as an index into the plan's conditions.
+    """
     n = len(rows)
     nxt = rows.get("next")
     prefix = rows.get(keys.ACTION_KEY).float()
@@ -75,6 +78,7 @@ def decision_table(rows: TensorDictBase, thumbnail_size: int) -> TensorDict:
     columns = {
         "item": rows.get(ITEM_KEY).clone(),
         "task_index": rows.get(TASK_INDEX_KEY).clone(),
+        "condition_index": torch.full((n,), condition_index, dtype=torch.int64),
         "seed": rows.get(keys.EPISODE_SEED_KEY).clone(),
         "decision": rows.get(DECISION_KEY).clone(),
         "step": rows.get(keys.STEP_COUNT_KEY).clone(),

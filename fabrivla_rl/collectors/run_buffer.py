@@ -19,6 +19,7 @@ Decision rows (one per policy query; columns whose source is absent hold NaN):
 
 =================  ==========  =====================================================
 item, task_index   int64       plan item (episode id) and index into MT50 ``TASKS``
+condition_index    int64       index into the plan's conditions (``run.json``)
 seed, decision     int64       layout seed; decision index within the episode
 step               int64       control steps executed before this decision
 prefix             (H_e, d)    the executed prefix Â the policy commanded (env units)
@@ -52,6 +53,7 @@ from tensordict import TensorDict
 
 from fabrivla_rl.collectors.atomic import commit_directory, remove_partial_writes, write_json_atomic
 from fabrivla_rl.collectors.plan import RunPlan
+from fabrivla_rl.envs.mt50 import TASKS
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 1
@@ -108,7 +110,8 @@ class RunBuffer:
                 raise DataError(f"{self.root} holds a run of another plan; use a new --out")
         else:
             plan.save(self.root / "plan.json")
-            write_json_atomic(self.root / "run.json", {"schema_version": SCHEMA_VERSION, "settings": settings})
+            meta = {"schema_version": SCHEMA_VERSION, "settings": settings, "conditions": plan.conditions}
+            write_json_atomic(self.root / "run.json", meta)
         remove_partial_writes(self.root, "episodes/.tmp-*")
 
     def settings(self) -> dict:
@@ -193,12 +196,15 @@ class RunBuffer:
     def decisions_frame(self):
         """The decision table as a pandas DataFrame: scalar columns as values, arrays as numpy cells.
 
-        Thumbnails stay in :meth:`decisions` (images do not belong in a DataFrame).
+        Adds ``task`` and ``condition`` as strings; thumbnails stay in :meth:`decisions`
+        (images do not belong in a DataFrame).
         """
         import pandas as pd
 
         table = self.decisions().exclude("thumbnail")
-        data = {}
+        conditions = self.plan().conditions
+        data = {"task": [TASKS[i] for i in table["task_index"].tolist()],
+                "condition": [conditions[i] for i in table["condition_index"].tolist()]}
         for key in table.keys(include_nested=True, leaves_only=True):
             value = table.get(key)
             name = key if isinstance(key, str) else "/".join(key)

@@ -88,6 +88,7 @@ def test_loaders_give_tensordicts_frames_and_a_replay_buffer(reference):
     frame = reference.decisions_frame()
     assert len(frame) == len(decisions) and {"prefix", "max_radius", "latency_s", "item"} <= set(frame.columns)
     assert frame["prefix"].iloc[0].shape == (5, 4)
+    assert list(frame["task"].unique()) == TASKS and list(frame["condition"].unique()) == ["nominal"]
     ep = reference.episodes_frame()
     assert list(ep["task"]) == ["reach-v3", "reach-v3", "button-press-v3", "button-press-v3"]
     sample = reference.replay_buffer().sample(6)
@@ -139,9 +140,9 @@ def test_an_env_that_raises_fails_its_episode_and_the_run_goes_on(tmp_path):
         if plan[item].condition == "nominal":
             assert not row.failed and row.error is None and row.success
         else:
+            assert (table := buffer.episode_decisions(item))["condition_index"].unique().tolist() == [1]
             assert row.failed and not row.success
             assert "InjectedFault: injected fault at control step 12" in row.error
-            table = buffer.episode_decisions(item)
             assert table["executed_steps"].tolist() == [5, 5, 0] and row.length == 10
 
 
