@@ -157,11 +157,15 @@ def _collection_config(args: argparse.Namespace, loaded, cameras) -> "CollectCon
                          video=args.video)  # fmt: skip
 
 
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
 def _run_plan(plan, out, loaded, config, args) -> dict:
     from fabrivla_rl.collectors.closed_loop_collector import collect, estimate_seconds
 
     print(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
-          f"estimated at most {estimate_seconds(len(plan), config, loaded.per_query_s) / 60:.1f} min",
+          f"estimated at most {_duration(estimate_seconds(len(plan), config, loaded.per_query_s))}",
           flush=True)  # fmt: skip
     remote_workers = config.backend == "ray" or (config.workers > 1 and config.layout == "per-env")
     if remote_workers and loaded.factory is not None:
