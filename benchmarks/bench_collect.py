@@ -9,7 +9,8 @@
 (c) two workers with batched policy forwards (one call per step in this process) vs
     per-env forwards (``MultiSyncCollector``: a policy copy per worker, batch 1).
 
-Every configuration runs the same number of decisions end to end (construction, worker
+Every configuration runs the same number of decisions, in interleaved rounds (medians
+reported), end to end (construction, worker
 start-up and, for ours, the buffer writes included). Default policy: the ``small``
 FabriVLA config with random weights (episodes then run to the horizon, so each episode
 is exactly max_steps / H_e decisions).
@@ -26,6 +27,7 @@ import functools
 import json
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -147,6 +149,10 @@ def ours(policy, policy_factory, workers: int, layout: str, episodes: int, n_exe
         shutil.rmtree(out, ignore_errors=True)
 
 
+def _median(values: list[dict]) -> dict:
+    return {k: statistics.median(v[k] for v in values) for k in values[0]}
+
+
 def _line(r: dict) -> str:
     return (f"steady {r['steady']:6.2f} decisions/s, end to end {r['end_to_end']:6.2f} "
             f"(start-up {r['startup_s']:.1f} s, {r['decisions']} decisions)")
@@ -176,6 +182,7 @@ def make_policy(name: str):
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
     parser.add_argument("--episodes", type=int, default=12, help="episodes of reach-v3")
     parser.add_argument("--policy", default="small", help="small, tiny or expert")
     parser.add_argument("--image-size", type=int, default=112)
@@ -187,19 +194,27 @@ def main() -> None:
     camera, size, steps = "corner2", args.image_size, args.max_steps
     result = {"torch_threads": args.threads, "cpu_count": os.cpu_count(), "policy": args.policy, "n_exec": n_exec,
               "image_size": size, "max_steps": steps, "episodes": args.episodes, "tasks": list(BENCH_TASKS)}  # fmt: skip
-    runs = {}
-    configs = (("ours_1", 1, "batched"), ("ours_2_batched", 2, "batched"), ("ours_2_per_env", 2, "per-env"))
+    configs = {
+        "ours_1": lambda: ours(policy, factory, 1, "batched", args.episodes, n_exec, camera, size, steps),
+        "ours_2_batched": lambda: ours(policy, factory, 2, "batched", args.episodes, n_exec, camera, size, steps),
+        "ours_2_per_env": lambda: ours(policy, factory, 2, "per-env", args.episodes, n_exec, camera, size, steps),
+        "gym_1": lambda: gym_loop(policy, 1, args.episodes * decisions_per_episode, n_exec, camera, size, steps),
+        "gym_2_async": lambda: gym_loop(policy, 2, args.episodes * decisions_per_episode, n_exec, camera, size, steps),
+    }
     factory = functools.partial(make_module, args.policy)
-    for name, workers, layout in configs:
-        torch.set_num_threads(args.threads)  # (collectors restore it; pinned here all the same)
-        runs[name] = ours(policy, factory, workers, layout, args.episodes, n_exec, camera, size, steps)
-        print(f"{name:16s} {_line(runs[name])}", flush=True)
-    decisions = runs["ours_1"]["decisions"]
-    for name, envs in (("gym_1", 1), ("gym_2_async", 2)):
-        torch.set_num_threads(args.threads)
-        runs[name] = gym_loop(policy, envs, decisions, n_exec, camera, size, steps)
-        print(f"{name:16s} {_line(runs[name])}", flush=True)
+    decisions_per_episode = -(-steps // n_exec)  # random-weight policies never succeed early
+    samples = {name: [] for name in configs}
+    for r in range(args.rounds):  # interleaved rounds, order rotated: drift hits every configuration
+        names = list(configs)[r % len(configs):] + list(configs)[: r % len(configs)]
+        for name in names:
+            torch.set_num_threads(args.threads)  # (collectors restore it; pinned here all the same)
+            samples[name].append(configs[name]())
+            print(f"round {r + 1} {name:16s} {_line(samples[name][-1])}", flush=True)
+    runs = {name: _median(values) for name, values in samples.items()}
+    for name, run in runs.items():
+        print(f"median {name:16s} {_line(run)}")
     result["runs"] = runs
+    result["rounds"] = samples
 
     def ratio(a, b, kind="steady"):
         return runs[a][kind] / runs[b][kind]

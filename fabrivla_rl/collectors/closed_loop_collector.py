@@ -160,21 +160,22 @@ class _Assembler:
         self.done = self.successes = self.decisions = 0
 
     def add(self, batch) -> int:
+        """File each row of ``batch`` under its plan item; commit the episodes that ended."""
         rows = batch.reshape(-1)
-        items = rows.get(ITEM_KEY)
+        items = rows.get(ITEM_KEY).tolist()
+        done = rows.get(("next", "done")).reshape(len(items)).tolist()
         committed = 0
-        for item in items.unique().tolist():
+        for row, item, ended in zip(rows.unbind(0), items, done):  # one cheap view per row
             if item == IDLE:
                 continue
-            part = rows[items == item]
-            self.parts.setdefault(item, []).append(part.to_tensordict() if hasattr(part, "to_tensordict") else part)
-            if bool(part.get(("next", "done")).any()):
+            self.parts.setdefault(item, []).append(row)
+            if ended:
                 self._commit(item)
                 committed += 1
         return committed
 
     def _commit(self, item: int) -> None:
-        rows = torch.cat(self.parts.pop(item))
+        rows = torch.stack(self.parts.pop(item)).contiguous()
         rows = rows[rows.get(("plan", "decision")).argsort()]
         condition = self.condition_index[self.plan[item].condition]
         table = decision_table(rows, self.config.thumbnail_size, condition)
