@@ -47,6 +47,10 @@ class FileClaimBoard:
                 continue
         return None
 
+    def claimed(self) -> set[int]:
+        """(Driver side) the items claimed so far."""
+        return {int(p.name) for p in (self.root / "claimed").iterdir()}
+
     def __getstate__(self):
         return {"root": self.root, "_pending": None, "_cursor": 0}
 
@@ -62,6 +66,9 @@ class _Queue:
         self.cursor += 1
         return self.pending[self.cursor - 1]
 
+    def claimed(self) -> list[int]:
+        return self.pending[: self.cursor]
+
 
 class RayClaimBoard:
     """Claims through a Ray actor (created by the driver, after ``ray.init``)."""
@@ -75,3 +82,8 @@ class RayClaimBoard:
         import ray
 
         return ray.get(self._actor.claim.remote())
+
+    def claimed(self) -> set[int]:
+        import ray
+
+        return set(ray.get(self._actor.claimed.remote()))

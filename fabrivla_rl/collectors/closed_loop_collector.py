@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
@@ -85,10 +86,11 @@ def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) 
     per_decision = 0.008 + config.n_exec * 0.0005 + len(config.cameras) * frame_s + per_query_s
     decisions = -(-config.max_episode_steps // config.n_exec)
     speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
-    return plan_size * decisions * per_decision / max(speedup, 1.0)
+    startup = 1.0 if config.workers == 1 else 5.0  # spawning workers, building simulators
+    return startup + plan_size * decisions * per_decision / max(speedup, 1.0)
 
 
-def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy, policy_factory):
+def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy, policy_factory, isolated: bool = False):
     """The TorchRL collector of ``config``; per-worker policies come from ``policy_factory`` if given.
 
     A factory matters for policies that cannot be pickled into worker processes (models
@@ -110,6 +112,10 @@ def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy, poli
         return MultiSyncCollector([factory] * config.workers, frames_per_batch=config.workers,
                                   cat_results="stack", **common, **remote)  # fmt: skip
     local = TimedPolicy(policy if policy is not None else policy_factory())
+    if isolated:  # one env, but in its own process: a hard crash kills the worker, not us
+        from fabrivla_rl.envs.factory import make_parallel_env
+
+        return Collector(make_parallel_env(1, factory), local, frames_per_batch=1, **common)
     if config.workers == 1:
         return Collector(factory, local, frames_per_batch=1, **common)
     from fabrivla_rl.envs.factory import make_parallel_env
@@ -174,6 +180,12 @@ class _Assembler:
                 committed += 1
         return committed
 
+    def commit_lost(self, item: int, error: str) -> None:
+        """Store an episode whose worker process died: no decisions, failed, with the error."""
+        empty = TensorDict({}, batch_size=[0])
+        self.buffer.commit(episode_row(self.plan[item], None, error, self.config.first_k), empty)
+        self.done += 1
+
     def _commit(self, item: int) -> None:
         rows = torch.stack(self.parts.pop(item)).contiguous()
         rows = rows[rows.get(("plan", "decision")).argsort()]
@@ -188,8 +200,26 @@ class _Assembler:
         self.decisions += row.decisions
 
 
+class WorkerLost(RuntimeError):
+    """A worker process died (a hard crash: the collector cannot go on as it is)."""
+
+    in_flight: set[int] = set()
+
+
+def _is_worker_death(err: BaseException) -> bool:
+    text = f"{type(err).__name__}: {err}"
+    return isinstance(err, (EOFError, BrokenPipeError, ConnectionResetError)) or any(
+        marker in text for marker in (" dead", "process failed", "ActorDiedError", "RayActorError")
+    )
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return f"{type(err).__name__}: {text.splitlines()[0] if text else ''}"
+
+
 def _batches(collector):
-    """The collector's batches; a worker failure becomes one readable error (the run can resume)."""
+    """The collector's batches; a dead worker becomes :class:`WorkerLost`, other failures one readable error."""
     iterator = iter(collector)
     while True:
         try:
@@ -199,9 +229,53 @@ def _batches(collector):
         except (KeyboardInterrupt, FabriVLAError):
             raise
         except Exception as err:
-            raise EnvError(f"collection stopped: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}; "
-                           "complete episodes are kept — rerun the same command to resume") from err  # fmt: skip
+            if _is_worker_death(err):
+                raise WorkerLost(_first_line(err)) from err
+            raise EnvError(f"collection stopped: {_first_line(err)}; complete episodes are kept — "
+                           "rerun the same command to resume") from err  # fmt: skip
         yield batch
+
+
+@dataclass
+class _Progress:
+    bar: object
+    t0: float
+    first_batch_at: float | None = None
+    rows_after_first: int = 0  # for the steady-state rate (start-up excluded)
+
+
+def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: "_Assembler",
+                 progress: _Progress, policy, policy_factory, isolated: bool) -> None:  # fmt: skip
+    """Run ``items`` to completion with one collector; on a dead worker, say which items were in flight."""
+    board = _claim_board(config, out, items)
+    factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs())
+    collector = _make_collector(config, factory, policy, policy_factory, isolated=isolated)
+    target = assembler.done + len(items)
+    try:
+        idle_batches = 0
+        for batch in _batches(collector):
+            real = int((batch.get(ITEM_KEY) != IDLE).sum())
+            if progress.first_batch_at is None:
+                progress.first_batch_at = time.perf_counter()
+            else:
+                progress.rows_after_first += real
+            committed = assembler.add(batch)
+            progress.bar.update(committed)
+            idle_batches = 0 if committed or real else idle_batches + 1
+            rate = assembler.decisions / max(time.perf_counter() - progress.t0, 1e-9)
+            progress.bar.set_postfix(success=f"{assembler.successes}/{assembler.done}",
+                                     decisions_per_s=f"{rate:.1f}", refresh=False)  # fmt: skip
+            if assembler.done >= target:
+                return
+            if idle_batches > 200:  # every env idles but episodes are missing
+                missing = sorted(set(items) - assembler.buffer.committed())
+                raise EnvError(f"{len(missing)} claimed episodes never finished (first: {missing[:5]}); "
+                               "rerun the same command to resume")  # fmt: skip
+    except WorkerLost as err:
+        err.in_flight = board.claimed() - assembler.buffer.committed()
+        raise
+    finally:
+        collector.shutdown()
 
 
 def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, policy_factory=None,
@@ -211,6 +285,13 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     ``policy``: a TensorDict module (optionally followed by JCAC). Give ``policy_factory``
     instead (a picklable callable returning one) when the policy cannot be pickled into
     the per-env or Ray workers.
+
+    A worker process that dies (a hard simulator crash) takes the collector down with it;
+    the episodes that were in flight become suspects and are rerun one at a time in a
+    single worker process: an innocent one completes, the culprit kills that worker again
+    and is stored as a failed episode with the error. Then the run goes on. (With
+    ``workers=1`` the env runs in this process, so a hard crash ends the run; rerun to
+    resume.)
     """
     if (policy is None) == (policy_factory is None):
         raise ConfigurationError("give exactly one of policy and policy_factory")
@@ -222,45 +303,41 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     if not pending:
         return summary
     started_ray = config.backend == "ray" and _start_ray(config)
-    factory = PlanEnvFactory(list(plan), _claim_board(config, out, pending), config.n_exec, config.env_kwargs())
     assembler = _Assembler(plan, buffer, config, out)
-    bar = tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress)
-    t0 = time.perf_counter()
+    track = _Progress(tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress), time.perf_counter())
     threads = torch.get_num_threads()  # TorchRL's process collectors change it; restored below
-    collector = _make_collector(config, factory, policy, policy_factory)
-    first_batch_at, rows_after_first = None, 0  # steady-state rate: start-up excluded
+    suspects: list[int] = []
     try:
-        idle_batches = 0
-        for batch in _batches(collector):
-            if first_batch_at is None:
-                first_batch_at = time.perf_counter()
-            else:
-                rows_after_first += int((batch.get(ITEM_KEY) != IDLE).sum())
-            committed = assembler.add(batch)
-            bar.update(committed)
-            idle_batches = 0 if committed or bool((batch.get(ITEM_KEY) != IDLE).any()) else idle_batches + 1
-            rate = assembler.decisions / max(time.perf_counter() - t0, 1e-9)
-            bar.set_postfix(success=f"{assembler.successes}/{assembler.done}", decisions_per_s=f"{rate:.1f}",
-                            refresh=False)  # fmt: skip
-            if assembler.done == len(pending):
-                break
-            if idle_batches > 200:  # every env idles but episodes are missing: a worker was lost
-                missing = sorted(set(pending) - buffer.committed())
-                raise EnvError(f"{len(missing)} claimed episodes never finished (first: {missing[:5]}); "
-                               "a worker process died — rerun the same command to resume")  # fmt: skip
+        while todo := [i for i in pending if i not in buffer.committed()]:
+            isolate = [i for i in suspects if i in todo][:1]
+            attempt = replace(config, backend="local", workers=1) if isolate else config
+            try:
+                _run_attempt(isolate or todo, attempt, plan, out, assembler, track, policy, policy_factory,
+                             isolated=bool(isolate))  # fmt: skip
+            except WorkerLost as err:
+                assembler.parts.clear()
+                if isolate:
+                    assembler.commit_lost(isolate[0], f"worker process died while running this episode ({err})")
+                    track.bar.update(1)
+                elif err.in_flight and config.workers > 1:
+                    suspects += sorted(err.in_flight - set(suspects))
+                else:
+                    raise EnvError(f"collection stopped: a worker died ({err}); complete episodes are kept — "
+                                   "rerun the same command to resume") from err  # fmt: skip
+            suspects = [i for i in suspects if i not in buffer.committed()]
     finally:
-        bar.close()
-        collector.shutdown()
+        track.bar.close()
         torch.set_num_threads(threads)
         if started_ray:
             import ray
 
             ray.shutdown()
     end = time.perf_counter()
+    first = track.first_batch_at or end
     summary.update(ran=assembler.done, successes=assembler.successes, decisions=assembler.decisions,
-                   seconds=end - t0, startup_s=(first_batch_at or end) - t0)  # fmt: skip
+                   seconds=end - track.t0, startup_s=first - track.t0)  # fmt: skip
     summary["decisions_per_s"] = summary["decisions"] / max(summary["seconds"], 1e-9)
-    summary["steady_decisions_per_s"] = rows_after_first / max(end - (first_batch_at or end), 1e-9)
+    summary["steady_decisions_per_s"] = track.rows_after_first / max(end - first, 1e-9)
     return summary
 
 

@@ -112,17 +112,20 @@ def episode_error(rows: TensorDictBase) -> str | None:
     return last or None
 
 
-def episode_row(item: PlanItem, table: TensorDict, error: str | None, first_k: int,
+def episode_row(item: PlanItem, table: TensorDict | None, error: str | None, first_k: int,
                 constraint_events: int | None = None) -> EpisodeRow:  # fmt: skip
-    """The episode-table row that summarises ``table`` (one episode's decision rows)."""
-    steps = table["executed_steps"]
-    success_at = table["prefix_success"].nonzero().flatten()
-    first_success = None
-    if len(success_at):
-        i = int(success_at[0])
-        first_success = int(table["step"][i] + steps[i])
-    radii = table["max_radius"]
-    has_radius = bool(torch.isfinite(radii).all()) and len(radii) > 0
+    """The episode-table row that summarises ``table`` (one episode's decision rows; None: none ran)."""
+    first_success, length, decisions, max_radius, max_first_k = None, 0, 0, None, None
+    if table is not None and len(table):
+        steps = table["executed_steps"]
+        success_at = table["prefix_success"].nonzero().flatten()
+        if len(success_at):
+            i = int(success_at[0])
+            first_success = int(table["step"][i] + steps[i])
+        length, decisions = int(steps.sum()), len(table)
+        radii = table["max_radius"]
+        if bool(torch.isfinite(radii).all()):
+            max_radius, max_first_k = float(radii.max()), float(radii[:first_k].max())
     return EpisodeRow(
         item=item.item,
         task=item.task,
@@ -132,10 +135,10 @@ def episode_row(item: PlanItem, table: TensorDict, error: str | None, first_k: i
         condition=item.condition,
         success=first_success is not None,
         first_success_step=first_success,
-        length=int(steps.sum()),
-        decisions=len(table),
-        max_radius=float(radii.max()) if has_radius else None,
-        max_radius_first_k=float(radii[:first_k].max()) if has_radius else None,
+        length=length,
+        decisions=decisions,
+        max_radius=max_radius,
+        max_radius_first_k=max_first_k,
         first_k=first_k,
         constraint_events=constraint_events,
         failed=error is not None,

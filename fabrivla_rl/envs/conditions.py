@@ -6,12 +6,14 @@ Each factory returns ``(control_step_transforms, decision_transforms)`` in the o
 the executor contract (see :mod:`fabrivla_rl.envs.executor`). Perturbations register
 themselves here with :func:`register_condition`.
 
-Built in besides ``nominal``: ``fault@<k>`` raises inside the simulator step at control
-step ``k`` of every episode, so that pipelines can test how they survive a crashing env.
+Built in besides ``nominal``, for testing how pipelines survive failures: ``fault@<k>``
+raises inside the simulator step at control step ``k`` of every episode; ``crash@<k>``
+kills the process there (as a segfaulting simulator would).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 from tensordict import TensorDictBase
@@ -69,23 +71,33 @@ class FaultInjection(Transform):
         return tensordict_reset
 
 
+class ProcessCrash(FaultInjection):
+    """Like :class:`FaultInjection`, but the process dies (exit status 70) instead of raising."""
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if int(next_tensordict.get(keys.STEP_COUNT_KEY)) >= self.at_step:
+            os._exit(70)
+        return next_tensordict
+
+
 def _nominal(argument: str | None):
     if argument is not None:
         raise ConfigurationError("the nominal condition takes no argument")
     return [], []
 
 
-def _fault(argument: str | None):
+def _at_step(name: str, argument: str | None) -> int:
     try:
         step = int(argument)
     except (TypeError, ValueError):
-        raise ConfigurationError(f"fault@<k> needs an integer control step, got {argument!r}") from None
+        raise ConfigurationError(f"{name}@<k> needs an integer control step, got {argument!r}") from None
     if step < 1:
-        raise ConfigurationError(f"fault@<k> needs k >= 1, got {step}")
-    return [FaultInjection(step)], []
+        raise ConfigurationError(f"{name}@<k> needs k >= 1, got {step}")
+    return step
 
 
 register_condition("nominal", _nominal)
-register_condition("fault", _fault)
+register_condition("fault", lambda argument: ([FaultInjection(_at_step("fault", argument))], []))
+register_condition("crash", lambda argument: ([ProcessCrash(_at_step("crash", argument))], []))
 
-__all__ = ["FaultInjection", "InjectedFault", "check_condition", "condition_transforms", "register_condition"]
+__all__ = ["FaultInjection", "InjectedFault", "ProcessCrash", "check_condition", "condition_transforms", "register_condition"]

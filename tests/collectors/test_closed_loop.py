@@ -188,3 +188,19 @@ def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
     assert sorted(r.item for r in rows) == list(range(12))
     assert len(buffer.decisions()) == sum(r.decisions for r in rows)
     assert not list((out / "episodes").glob(".tmp-*"))
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_fails_its_episode_and_the_run_goes_on(tmp_path):
+    """crash@12 kills the worker process (like a segfault): suspects are rerun alone, the culprit is marked."""
+    plan = RunPlan.build(["reach-v3"], 2, conditions=["nominal", "crash@12"])
+    buffer = run(tmp_path, "crashing", NoisyExpertPolicy(5, noise_std=0.1), plan, workers=2, max_episode_steps=60)
+    rows = {r.item: r for r in buffer.episode_rows()}
+    assert sorted(rows) == [0, 1, 2, 3]
+    for item, row in rows.items():
+        if plan[item].condition == "nominal":  # innocent bystanders complete when rerun
+            assert not row.failed and row.decisions > 0
+        else:
+            assert row.failed and row.decisions == 0 and not row.success
+            assert "worker process died" in row.error
+    assert len(buffer.decisions()) == sum(r.decisions for r in rows.values())
