@@ -14,7 +14,9 @@ One collector frame is one decision (one policy query, one executed prefix). Lay
 Workers claim plan items at their resets; this process assembles the decision rows of
 each episode from the yielded batches and commits the episode when its last decision
 arrives (:class:`~fabrivla_rl.collectors.run_buffer.RunBuffer`). The collector runs
-with no frame budget and stops when every pending plan item is on disk.
+with no frame budget and stops when every pending plan item is on disk. A dead worker
+process is survived by rerunning the episodes it may have killed one at a time
+(:func:`collect`).
 """
 
 from __future__ import annotations
