@@ -27,15 +27,14 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
 from fabrivla_rl.collectors.plan import RunPlan
 from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY, PlanEnvFactory
-from fabrivla_rl.collectors.records import TimedPolicy, decision_table, episode_error, episode_row
+from fabrivla_rl.collectors.assembly import EpisodeAssembler
+from fabrivla_rl.collectors.records import TimedPolicy
 from fabrivla_rl.collectors.run_buffer import RunBuffer
-from fabrivla_rl.collectors.video import write_episode_video
 from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
 LAYOUTS = ("batched", "per-env")
@@ -158,50 +157,6 @@ def _claim_board(config: CollectConfig, out: Path, pending: list[int]):
     return board
 
 
-class _Assembler:
-    """Collects rows per plan item and commits each episode when its last row arrives."""
-
-    def __init__(self, plan: RunPlan, buffer: RunBuffer, config: CollectConfig, out: Path):
-        self.plan, self.buffer, self.config, self.out = plan, buffer, config, out
-        self.parts: dict[int, list] = {}
-        self.condition_index = {c: i for i, c in enumerate(plan.conditions)}
-        self.done = self.successes = self.decisions = 0
-
-    def add(self, batch) -> int:
-        """File each row of ``batch`` under its plan item; commit the episodes that ended."""
-        rows = batch.reshape(-1)
-        items = rows.get(ITEM_KEY).tolist()
-        done = rows.get(("next", "done")).reshape(len(items)).tolist()
-        committed = 0
-        for row, item, ended in zip(rows.unbind(0), items, done):  # one cheap view per row
-            if item == IDLE:
-                continue
-            self.parts.setdefault(item, []).append(row)
-            if ended:
-                self._commit(item)
-                committed += 1
-        return committed
-
-    def commit_lost(self, item: int, error: str) -> None:
-        """Store an episode whose worker process died: no decisions, failed, with the error."""
-        empty = TensorDict({}, batch_size=[0])
-        self.buffer.commit(episode_row(self.plan[item], None, error, self.config.first_k), empty)
-        self.done += 1
-
-    def _commit(self, item: int) -> None:
-        rows = torch.stack(self.parts.pop(item)).contiguous()
-        rows = rows[rows.get(("plan", "decision")).argsort()]
-        condition = self.condition_index[self.plan[item].condition]
-        table = decision_table(rows, self.config.thumbnail_size, condition)
-        row = episode_row(self.plan[item], table, episode_error(rows), self.config.first_k)
-        if self.config.video:
-            write_episode_video(rows, self.out / "videos" / f"{item:06d}.mp4", self.config.video_fps)
-        self.buffer.commit(row, table)
-        self.done += 1
-        self.successes += row.success
-        self.decisions += row.decisions
-
-
 class WorkerLost(RuntimeError):
     """A worker process died (a hard crash: the collector cannot go on as it is)."""
 
@@ -246,7 +201,7 @@ class _Progress:
     rows_after_first: int = 0  # for the steady-state rate (start-up excluded)
 
 
-def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: "_Assembler",
+def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: "EpisodeAssembler",
                  progress: _Progress, policy, policy_factory, isolated: bool) -> None:  # fmt: skip
     """Run ``items`` to completion with one collector; on a dead worker, say which items were in flight."""
     board = _claim_board(config, out, items)
@@ -305,7 +260,7 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     if not pending:
         return summary
     started_ray = config.backend == "ray" and _start_ray(config)
-    assembler = _Assembler(plan, buffer, config, out)
+    assembler = EpisodeAssembler(plan, buffer, config, out)
     track = _Progress(tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress), time.perf_counter())
     threads = torch.get_num_threads()  # TorchRL's process collectors change it; restored below
     suspects: list[int] = []
