@@ -1,4 +1,8 @@
-"""Crash-safe writes: a reader sees either nothing or the complete file or directory."""
+"""On-disk helpers shared by the datasets and run buffers.
+
+Crash-safe writes (a reader sees either nothing or the complete file or directory),
+JSON records read back into dataclasses, and the settings check of a resumed run.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,8 @@ import shutil
 import uuid
 from collections.abc import Callable
 from pathlib import Path
+
+from fabrivla_rl.errors import DataError
 
 
 def write_json_atomic(path: Path, payload: dict) -> None:
@@ -37,3 +43,16 @@ def commit_directory(final: Path, write: Callable[[Path], None]) -> None:
 def remove_partial_writes(root: Path, pattern: str) -> None:
     for tmp in root.glob(pattern):
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def read_record(cls, path: Path, what: str):
+    """``cls(**json)`` from ``path``; a missing or malformed file is a :class:`DataError`."""
+    try:
+        return cls(**json.loads(path.read_text()))
+    except (OSError, ValueError, TypeError) as err:
+        raise DataError(f"corrupt {what} {path}: {err}") from err
+
+
+def settings_changes(old: dict, new: dict) -> str:
+    """``"key: old -> new, ..."`` for every setting that differs ('' when none does)."""
+    return ", ".join(f"{k}: {old.get(k)!r} -> {v!r}" for k, v in new.items() if old.get(k) != v)

@@ -255,7 +255,8 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     out = Path(out)
     buffer = RunBuffer(out)
     buffer.init(config.identity(), plan)
-    pending = [it.item for it in plan if it.item not in buffer.committed()]
+    committed = buffer.committed()
+    pending = [it.item for it in plan if it.item not in committed]
     summary = {"planned": len(plan), "already_done": len(plan) - len(pending), "ran": 0, "seconds": 0.0}
     if not pending:
         return summary
@@ -265,8 +266,13 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     threads = torch.get_num_threads()  # TorchRL's process collectors change it; restored below
     suspects: list[int] = []
     try:
-        while todo := [i for i in pending if i not in buffer.committed()]:
-            isolate = [i for i in suspects if i in todo][:1]
+        while True:
+            committed = buffer.committed()  # one directory listing per attempt
+            todo = [i for i in pending if i not in committed]
+            if not todo:
+                break
+            suspects = [i for i in suspects if i not in committed]
+            isolate = suspects[:1]
             attempt = replace(config, backend="local", workers=1) if isolate else config
             try:
                 _run_attempt(isolate or todo, attempt, plan, out, assembler, track, policy, policy_factory,
@@ -281,7 +287,6 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
                 else:
                     raise EnvError(f"collection stopped: a worker died ({err}); complete episodes are kept — "
                                    "rerun the same command to resume") from err  # fmt: skip
-            suspects = [i for i in suspects if i not in buffer.committed()]
     finally:
         track.bar.close()
         torch.set_num_threads(threads)

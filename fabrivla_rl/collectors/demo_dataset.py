@@ -37,7 +37,13 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from fabrivla_rl.collectors.atomic import commit_directory, remove_partial_writes, write_json_atomic
+from fabrivla_rl.collectors.atomic import (
+    commit_directory,
+    read_record,
+    remove_partial_writes,
+    settings_changes,
+    write_json_atomic,
+)
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 1
@@ -59,10 +65,7 @@ class EpisodeRecord:
 
     @classmethod
     def from_json(cls, path: Path) -> "EpisodeRecord":
-        try:
-            return cls(**json.loads(path.read_text()))
-        except (OSError, ValueError, TypeError) as err:
-            raise DataError(f"corrupt episode record {path}: {err}") from err
+        return read_record(cls, path, "episode record")
 
 
 class DemoDataset:
@@ -92,9 +95,8 @@ class DemoDataset:
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / MANIFEST).exists():
             old = self.manifest()["settings"]
-            changed = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
-            if changed:
-                detail = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+            detail = settings_changes(old, settings)
+            if detail:
                 raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
         else:
             write_json_atomic(self.root / MANIFEST, {"schema_version": SCHEMA_VERSION, "settings": settings})

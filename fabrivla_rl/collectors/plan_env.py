@@ -169,8 +169,8 @@ class PlanEnv(EnvBase):
             out = self._placeholder(done=False)
             del out["reward"]
             return self._annotate(out)
-        self._cur.last = out
-        return self._annotate(out.clone(False))
+        self._cur.last = out  # placeholders clone it and annotate their copy
+        return self._annotate(out)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cur = self._cur
@@ -188,7 +188,7 @@ class PlanEnv(EnvBase):
             return self._annotate(self._placeholder(done=True), error)
         cur.last = out
         cur.decision += 1
-        return self._annotate(out.clone(False))
+        return self._annotate(out)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         for env in self._envs.values():

@@ -51,7 +51,13 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from fabrivla_rl.collectors.atomic import commit_directory, remove_partial_writes, write_json_atomic
+from fabrivla_rl.collectors.atomic import (
+    commit_directory,
+    read_record,
+    remove_partial_writes,
+    settings_changes,
+    write_json_atomic,
+)
 from fabrivla_rl.collectors.plan import RunPlan
 from fabrivla_rl.envs.mt50 import TASKS
 from fabrivla_rl.errors import DataError
@@ -84,10 +90,7 @@ class EpisodeRow:
 
     @classmethod
     def from_json(cls, path: Path) -> "EpisodeRow":
-        try:
-            return cls(**json.loads(path.read_text()))
-        except (OSError, ValueError, TypeError) as err:
-            raise DataError(f"corrupt episode row {path}: {err}") from err
+        return read_record(cls, path, "episode row")
 
 
 class RunBuffer:
@@ -102,9 +105,8 @@ class RunBuffer:
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / "run.json").exists():
             old = self.settings()
-            changed = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
-            if changed:
-                detail = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+            detail = settings_changes(old, settings)
+            if detail:
                 raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new --out")
             if self.plan() != plan:
                 raise DataError(f"{self.root} holds a run of another plan; use a new --out")
