@@ -158,6 +158,12 @@ def _line(r: dict) -> str:
             f"(start-up {r['startup_s']:.1f} s, {r['decisions']} decisions)")
 
 
+def paired_ratios(samples: dict) -> dict:
+    """Ours vs gymnasium at 2 envs within each round (the pair ran minutes apart, so drift cancels)."""
+    pairs = list(zip(samples["ours_2_batched"], samples["gym_2_async"]))
+    return {kind: [ours[kind] / gym[kind] for ours, gym in pairs] for kind in ("steady", "end_to_end")}
+
+
 def make_module(name: str):
     import fabrivla_rl  # noqa: F401
 
@@ -182,7 +188,7 @@ def make_policy(name: str):
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds; medians are reported")
     parser.add_argument("--episodes", type=int, default=12, help="episodes of reach-v3")
     parser.add_argument("--policy", default="small", help="small, tiny or expert")
     parser.add_argument("--image-size", type=int, default=112)
@@ -229,9 +235,12 @@ def main() -> None:
         ("ours_vs_gym_1_env", ("ours_1", "gym_1")), ("ours_vs_gym_2_envs_batched", ("ours_2_batched", "gym_2_async")),
         ("two_vs_one_worker_batched", ("ours_2_batched", "ours_1")),
         ("batched_vs_per_env_2_workers", ("ours_2_batched", "ours_2_per_env")))}  # fmt: skip
+    result["paired_ratios_per_round"] = paired_ratios(samples)
     for kind in ("steady", "end_to_end"):
         ratios = ", ".join(f"{k} {v:.2f}x" for k, v in result[f"ratios_{kind}"].items())
         print(f"threads={args.threads}, {kind}: {ratios}")
+    for kind, values in result["paired_ratios_per_round"].items():
+        print(f"ours vs gymnasium, 2 envs, per round ({kind}): " + " ".join(f"{v:.2f}x" for v in values))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2))
 

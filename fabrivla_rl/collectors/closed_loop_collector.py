@@ -199,6 +199,7 @@ class _Progress:
     t0: float
     first_batch_at: float | None = None
     rows_after_first: int = 0  # for the steady-state rate (start-up excluded)
+    last_batch_at: float | None = None  # after filing the last batch (worker shutdown excluded)
 
 
 def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: "EpisodeAssembler",
@@ -217,6 +218,7 @@ def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Pa
             else:
                 progress.rows_after_first += real
             committed = assembler.add(batch)
+            progress.last_batch_at = time.perf_counter()
             progress.bar.update(committed)
             idle_batches = 0 if committed or real else idle_batches + 1
             rate = assembler.decisions / max(time.perf_counter() - progress.t0, 1e-9)
@@ -299,7 +301,9 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     summary.update(ran=assembler.done, successes=assembler.successes, decisions=assembler.decisions,
                    seconds=end - track.t0, startup_s=first - track.t0)  # fmt: skip
     summary["decisions_per_s"] = summary["decisions"] / max(summary["seconds"], 1e-9)
-    summary["steady_decisions_per_s"] = track.rows_after_first / max(end - first, 1e-9)
+    # steady state: from the first batch to the last, without start-up and worker shutdown
+    last = track.last_batch_at or end
+    summary["steady_decisions_per_s"] = track.rows_after_first / max(last - first, 1e-9)
     return summary
 
 

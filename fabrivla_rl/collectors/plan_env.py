@@ -11,7 +11,8 @@ Each output carries, besides the decision env's keys (see
 :func:`fabrivla_rl.envs.factory.make_decision_env`):
 
 * ``("plan", "item" | "task_index" | "decision")``: which episode and decision this is;
-* ``("plan", "error")``: empty, or the error that ended the episode (the env caught it);
+* ``"plan_error"``: empty, or the error that ended the episode (the env caught it); a
+  root key, because TorchRL's shared-memory workers can write text only at the root;
 * ``("policy_query", "noise_seed")``: the seed of the next query's sampling noise, a
   function of (episode, decision) only.
 
@@ -41,7 +42,7 @@ PLAN_KEY = "plan"
 ITEM_KEY = (PLAN_KEY, "item")
 TASK_INDEX_KEY = (PLAN_KEY, "task_index")
 DECISION_KEY = (PLAN_KEY, "decision")
-ERROR_KEY = (PLAN_KEY, "error")
+ERROR_KEY = "plan_error"
 IDLE = -1
 _SCALAR = torch.Size([])
 
@@ -88,8 +89,8 @@ class PlanEnv(EnvBase):
             item=Unbounded(shape=(), dtype=torch.int64),
             task_index=Unbounded(shape=(), dtype=torch.int64),
             decision=Unbounded(shape=(), dtype=torch.int64),
-            error=NonTensor(shape=(), example_data=""),
         )
+        obs[ERROR_KEY] = NonTensor(shape=(), example_data="")
         obs[keys.POLICY_QUERY_KEY] = Composite(noise_seed=Unbounded(shape=(), dtype=torch.int64))
         # the seed is a state of the decision env (an input of its reset); here the plan
         # chooses it, so it is a plain observation (ParallelEnv stacks partial resets
@@ -132,9 +133,9 @@ class PlanEnv(EnvBase):
             if item is None
             else [item.item, TASKS.index(item.task), cur.decision, decision_noise_seed(item.noise_seed, cur.decision)]
         )
-        td.set(PLAN_KEY, TensorDict._new_unsafe(
-            {"item": ids[0], "task_index": ids[1], "decision": ids[2],
-             "error": NonTensorData(error, batch_size=_SCALAR, device="cpu")}, batch_size=_SCALAR))  # fmt: skip
+        td.set(PLAN_KEY, TensorDict._new_unsafe({"item": ids[0], "task_index": ids[1], "decision": ids[2]},
+                                                batch_size=_SCALAR))  # fmt: skip
+        td.set(ERROR_KEY, NonTensorData(error, batch_size=_SCALAR, device="cpu"))
         td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
         return td
 

@@ -105,7 +105,7 @@ def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: i
 
 def episode_error(rows: TensorDictBase) -> str | None:
     """The error text that ended the episode, if the env caught one."""
-    errors = rows.get(("next", *ERROR_KEY), None)
+    errors = rows.get(("next", ERROR_KEY), None)
     if errors is None:
         return None
     last = errors.tolist()[-1] if hasattr(errors, "tolist") else errors

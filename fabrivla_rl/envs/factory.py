@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
+from multiprocessing.connection import wait as connection_wait
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, ParallelEnv, Transform, TransformedEnv
 
 from fabrivla_rl.envs.executor import ChunkExecutor
@@ -31,24 +34,76 @@ def make_decision_env(
     )
 
 
-def make_parallel_env(num_workers: int, make_env: Callable[[], EnvBase], **parallel_kwargs) -> ParallelEnv:
-    """``ParallelEnv`` of ``num_workers`` copies of ``make_env`` (spawned processes).
+class LeanParallelEnv(ParallelEnv):
+    """TorchRL's ``ParallelEnv`` with two costs removed that matter on small machines.
 
-    Two choices matter on small machines (both measured in ``benchmarks/bench_env.py``):
+    * Shared-memory mode: the parent waits for its workers by spin-polling done flags,
+      which takes a core away from the workers it waits for. Here it sleeps on the
+      worker pipes, waking every 0.5 ms to look at the same flags.
+    * Pipe mode (``use_buffers=False``): every step pickles the whole input TensorDict
+      (the last observations, the policy's outputs) to every worker. Here a step sends
+      only what the workers' envs read: the action and state keys.
+
+    Results are unchanged; ``benchmarks/bench_collect.py`` measures the difference.
+    """
+
+    _POLL_S = 0.0005
+
+    def _wait_for_workers(self, workers_range):
+        if not self._use_buffers:
+            return super()._wait_for_workers(workers_range)
+        flags, index = self._shm_done_flags, self._worker_indices
+        waiting, deadline = list(workers_range), time.monotonic() + self.BATCHED_PIPE_TIMEOUT
+        while True:
+            waiting = [i for i in waiting if not flags[index[i]]]
+            if not waiting:
+                break
+            connection_wait([self.parent_channels[i] for i in waiting], timeout=self._POLL_S)
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"Failed to run all workers within the {self.BATCHED_PIPE_TIMEOUT} sec time "
+                                   "limit; raise it with the BATCHED_PIPE_TIMEOUT env variable.")  # fmt: skip
+            dead = [i for i in waiting if not self._workers[i].is_alive() and not flags[index[i]]]
+            if dead:
+                try:
+                    self._shutdown_workers()
+                finally:
+                    raise RuntimeError(f"Cannot proceed, worker {dead[0]} dead.")  # TorchRL's wording
+        for i in workers_range:
+            flags[index[i]] = 0
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not self._use_buffers:
+            read = self.__dict__.get("_keys_workers_read")
+            if read is None:
+                read = [*self.full_action_spec.keys(True, True), *self.full_state_spec.keys(True, True), "_step"]
+                self.__dict__["_keys_workers_read"] = read
+            tensordict = tensordict.select(*read, strict=False)
+        return super()._step(tensordict)
+
+
+def make_parallel_env(num_workers: int, make_env: Callable[[], EnvBase], **parallel_kwargs) -> ParallelEnv:
+    """A :class:`LeanParallelEnv` of ``num_workers`` copies of ``make_env`` (spawned processes).
+
+    Choices that matter on small machines (measured in ``benchmarks/bench_env.py`` and
+    ``benchmarks/bench_collect.py``):
 
     * software rendering starts one thread per core in every process; each worker gets
       its share instead (:func:`~fabrivla_rl.envs.rendering.render_threads_per_worker`);
-    * ParallelEnv's shared-buffer mode makes the parent spin-poll for results, which
-      steals a core from the workers; we default to ``use_buffers=False`` (event waits);
+    * shared-memory buffers (the default; ``use_buffers=False`` sends pickled
+      TensorDicts through pipes instead), with a parent that sleeps while it waits;
     * this process keeps its torch thread count (ParallelEnv changes it otherwise).
+
+    Text entries (instructions, error messages) travel beside the buffers; TorchRL's
+    shared-memory workers can write them only at the root of a TensorDict, so envs that
+    run here keep their text keys top-level.
     """
-    parallel_kwargs.setdefault("use_buffers", False)
+    parallel_kwargs.setdefault("use_buffers", True)
     # ParallelEnv would lower this process's torch threads by one per worker (and raise them
     # again on close); the caller's setting stays in force instead
     parallel_kwargs.setdefault("num_threads", torch.get_num_threads())
     if num_workers < 1:
         raise ConfigurationError(f"num_workers must be >= 1, got {num_workers}")
     with render_threads_per_worker(num_workers):
-        env = ParallelEnv(num_workers, make_env, mp_start_method="spawn", **parallel_kwargs)
+        env = LeanParallelEnv(num_workers, make_env, mp_start_method="spawn", **parallel_kwargs)
         env.start()
     return env

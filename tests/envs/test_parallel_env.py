@@ -1,0 +1,67 @@
+"""make_parallel_env: the same data as the envs stepped one by one, and a parent that does not spin."""
+
+import functools
+import time
+
+import pytest
+import torch
+
+from fabrivla_rl import keys
+from fabrivla_rl.envs import make_decision_env, make_parallel_env
+from tests.conftest import SMALL
+
+MAKE = functools.partial(make_decision_env, "reach-v3", n_exec=5, image_size=SMALL)
+ACTIONS = torch.linspace(-1.0, 1.0, 3 * 2 * 5 * 4).reshape(3, 2, 5, 4)
+
+
+def _serial_outputs(n_envs: int) -> list:
+    """Each step's outputs of ``n_envs`` fresh envs stepped in this process, stacked."""
+    envs = [MAKE() for _ in range(n_envs)]
+    try:
+        tds = [env.reset() for env in envs]
+        outs = []
+        for actions in ACTIONS:
+            for i, env in enumerate(envs):
+                tds[i].set(keys.ACTION_KEY, actions[i])
+                outs.append(env.step(tds[i].clone())["next"])
+        return outs
+    finally:
+        for env in envs:
+            env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("use_buffers", [True, False])
+def test_parallel_steps_match_the_envs_stepped_one_by_one(use_buffers):
+    serial = _serial_outputs(2)
+    env = make_parallel_env(2, MAKE, use_buffers=use_buffers)
+    try:
+        td = env.reset()
+        for step, actions in enumerate(ACTIONS):
+            td.set(keys.ACTION_KEY, actions)
+            out = env.step(td)["next"]
+            for i in range(2):
+                expected = serial[2 * step + i]
+                assert torch.equal(out[i][(*keys.IMAGE_KEY, "corner2")], expected[(*keys.IMAGE_KEY, "corner2")])
+                assert torch.equal(out[i][keys.PRIVILEGED_OBS_KEY], expected[keys.PRIVILEGED_OBS_KEY])
+                assert out[i][keys.INSTRUCTION_KEY] == expected[keys.INSTRUCTION_KEY]
+            td = out
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_parent_sleeps_while_shared_memory_workers_step():
+    """TorchRL's own wait spin-polls (parent CPU time = wall time); ours must not."""
+    env = make_parallel_env(2, functools.partial(MAKE, image_size=(224, 224)))
+    try:
+        td = env.reset()
+        wall, cpu = time.perf_counter(), time.process_time()
+        for actions in ACTIONS:
+            td.set(keys.ACTION_KEY, actions)
+            td = env.step(td)["next"]
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    finally:
+        env.close()
+    assert wall > 0.2  # three steps with renders: the workers really worked
+    assert cpu < 0.25 * wall, f"parent used {cpu:.2f} s of CPU over {wall:.2f} s of waiting"
