@@ -53,6 +53,23 @@ def read_record(cls, path: Path, what: str):
         raise DataError(f"corrupt {what} {path}: {err}") from err
 
 
+def read_versioned_json(path: Path, version: int, missing: str, what: str) -> dict:
+    """The JSON object at ``path``, which must carry ``schema_version == version``.
+
+    ``missing``: the error when there is no file; ``what`` names the file in the others.
+    """
+    if not path.exists():
+        raise DataError(missing)
+    try:
+        raw = json.loads(path.read_text())
+    except ValueError as err:
+        raise DataError(f"corrupt {what} {path}: {err}") from err
+    if raw.get("schema_version") != version:
+        raise DataError(f"{path.parent} has schema version {raw.get('schema_version')}, "
+                        f"this code reads version {version}")  # fmt: skip
+    return raw
+
+
 def settings_changes(old: dict, new: dict) -> str:
     """``"key: old -> new, ..."`` for every setting that differs ('' when none does)."""
     return ", ".join(f"{k}: {old.get(k)!r} -> {v!r}" for k, v in new.items() if old.get(k) != v)

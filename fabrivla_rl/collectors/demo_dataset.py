@@ -40,6 +40,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from fabrivla_rl.collectors.atomic import (
     commit_directory,
     read_record,
+    read_versioned_json,
     remove_partial_writes,
     settings_changes,
     write_json_atomic,
@@ -76,19 +77,8 @@ class DemoDataset:
 
     # -- manifest --------------------------------------------------------------
     def manifest(self) -> dict:
-        path = self.root / MANIFEST
-        if not path.exists():
-            raise DataError(f"{self.root} is not a demonstration dataset (no {MANIFEST})")
-        try:
-            manifest = json.loads(path.read_text())
-        except ValueError as err:
-            raise DataError(f"corrupt manifest {path}: {err}") from err
-        if manifest.get("schema_version") != SCHEMA_VERSION:
-            raise DataError(
-                f"{self.root} has schema version {manifest.get('schema_version')}, "
-                f"this code reads version {SCHEMA_VERSION}"
-            )
-        return manifest
+        missing = f"{self.root} is not a demonstration dataset (no {MANIFEST})"
+        return read_versioned_json(self.root / MANIFEST, SCHEMA_VERSION, missing, "manifest")
 
     def init(self, settings: dict) -> None:
         """Create the dataset, or check that an existing one used the same settings."""

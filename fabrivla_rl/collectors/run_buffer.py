@@ -54,6 +54,7 @@ from tensordict import TensorDict
 from fabrivla_rl.collectors.atomic import (
     commit_directory,
     read_record,
+    read_versioned_json,
     remove_partial_writes,
     settings_changes,
     write_json_atomic,
@@ -117,16 +118,8 @@ class RunBuffer:
         remove_partial_writes(self.root, "episodes/.tmp-*")
 
     def settings(self) -> dict:
-        path = self.root / "run.json"
-        if not path.exists():
-            raise DataError(f"{self.root} is not a run directory (no run.json)")
-        try:
-            raw = json.loads(path.read_text())
-        except ValueError as err:
-            raise DataError(f"corrupt {path}: {err}") from err
-        if raw.get("schema_version") != SCHEMA_VERSION:
-            raise DataError(f"{self.root}: buffer schema {raw.get('schema_version')}, this code reads {SCHEMA_VERSION}")
-        return raw["settings"]
+        missing = f"{self.root} is not a run directory (no run.json)"
+        return read_versioned_json(self.root / "run.json", SCHEMA_VERSION, missing, "run record")["settings"]
 
     def plan(self) -> RunPlan:
         return RunPlan.load(self.root / "plan.json")

@@ -73,6 +73,7 @@ class LeanParallelEnv(ParallelEnv):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self._use_buffers:
+            # via __dict__: ParallelEnv forwards unknown attributes to its workers
             read = self.__dict__.get("_keys_workers_read")
             if read is None:
                 read = [*self.full_action_spec.keys(True, True), *self.full_state_spec.keys(True, True), "_step"]
