@@ -5,6 +5,7 @@ import time
 
 import pytest
 import torch
+from torchrl.envs import ExcludeTransform
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs import make_decision_env, make_parallel_env
@@ -50,11 +51,25 @@ def test_parallel_steps_match_the_envs_stepped_one_by_one(use_buffers):
         env.close()
 
 
+def _make_without_text(image_size):
+    """A decision env with no text outputs: its workers send no pipe message after a step."""
+    env = MAKE(image_size=image_size)
+    env.append_transform(ExcludeTransform(keys.INSTRUCTION_KEY))
+    return env
+
+
 @pytest.mark.slow
-def test_parent_sleeps_while_shared_memory_workers_step():
-    """TorchRL's own wait spin-polls (parent CPU time = wall time); ours must not."""
-    env = make_parallel_env(2, functools.partial(MAKE, image_size=(224, 224)))
+@pytest.mark.parametrize("text", [True, False], ids=["text-outputs", "tensors-only"])
+def test_parent_sleeps_while_shared_memory_workers_step(text):
+    """TorchRL's own wait spin-polls (parent CPU time = wall time); ours sleeps.
+
+    With text outputs the workers' pipe messages wake the parent; without, it polls at
+    growing intervals. Polling every 0.5 ms cost ~7 % of a core (and slowed the workers).
+    """
+    make = functools.partial(MAKE if text else _make_without_text, image_size=(224, 224))
+    env = make_parallel_env(2, make)
     try:
+        assert bool(env.__dict__.get("_non_tensor_keys")) is text
         td = env.reset()
         wall, cpu = time.perf_counter(), time.process_time()
         for actions in ACTIONS:
@@ -64,4 +79,5 @@ def test_parent_sleeps_while_shared_memory_workers_step():
     finally:
         env.close()
     assert wall > 0.2  # three steps with renders: the workers really worked
-    assert cpu < 0.25 * wall, f"parent used {cpu:.2f} s of CPU over {wall:.2f} s of waiting"
+    # measured: 2 % with text outputs, 4 % without; spinning is 100 %, 0.5 ms polls 7 %
+    assert cpu < (0.05 if text else 0.10) * wall, f"parent used {cpu:.2f} s of CPU over {wall:.2f} s of waiting"
