@@ -9,13 +9,20 @@
 (c) two workers with batched policy forwards (one call per step in this process) vs
     per-env forwards (``MultiSyncCollector``: a policy copy per worker, batch 1).
 
-Every configuration runs the same number of decisions, in interleaved rounds (medians
-reported), end to end (construction, worker
-start-up and, for ours, the buffer writes included). Default policy: the ``small``
-FabriVLA config with random weights (episodes then run to the horizon, so each episode
-is exactly max_steps / H_e decisions).
+Two ways of measuring, both reported:
 
-Usage: python benchmarks/bench_collect.py [--threads 1] [--episodes 6] [--policy small|expert]
+* **interleaved turns** (the steady-state ratios of (a)): ours and the gymnasium loop
+  run at the same time in two threads of this process and take turns of one episode's
+  worth of policy calls (:mod:`turns`), so both meet the same machine conditions; each
+  pair of neighbouring turns gives one ratio; median and bootstrap 95 % interval;
+* **rounds**: every configuration runs the same number of decisions on its own, in
+  interleaved rounds (medians reported), end to end (construction, worker start-up and,
+  for ours, the buffer writes included) and steady (from the first batch to the last).
+
+Default policy: the ``small`` FabriVLA config with random weights (episodes then run to
+the horizon, so each episode is exactly max_steps / H_e decisions).
+
+Usage: python benchmarks/bench_collect.py [--threads 1] [--rounds 3] [--turn-episodes 30] [--policy small|expert]
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import os
 import shutil
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -39,10 +47,12 @@ from tensordict import TensorDict
 
 from fabrivla_rl import keys
 from fabrivla_rl.collectors import CollectConfig, RunPlan, collect
+from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY
 from fabrivla_rl.envs.metaworld_env import make_simulator
 from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TASKS
 from fabrivla_rl.envs.rendering import CameraRenderer, render_threads_per_worker
 from fabrivla_rl.envs.seeds import layout_rng, split_range
+from turns import Turns, median_with_ci
 
 # one task, so that neither side builds simulators after start-up (a plan env switching
 # tasks builds the new task's simulator at that reset: ~0.5 s, once per task and worker)
@@ -85,6 +95,19 @@ class GymDecisionEnv(gym.Env):
             if success or self.t >= self.max_steps:
                 break
         return self._obs(obs), float(reward), success, self.t >= self.max_steps, {}
+
+
+def render_here_first() -> None:
+    """Create this process's first GL context now, with llvmpipe's default thread count.
+
+    llvmpipe fixes a process's render threads when it creates its first context, and
+    ``AsyncVectorEnv`` builds one env in this process (for its spaces) inside
+    ``render_threads_per_worker``, which lowers the count for the workers it spawns: the
+    in-process (1-env) configurations measured after it would render with a worker's share.
+    """
+    sim = make_simulator(BENCH_TASKS[0])
+    sim.reset()
+    CameraRenderer(sim.model, ("corner2",), 16, 16).render(sim.data)
 
 
 def _make_gym_env(task, n_exec, camera, size, max_steps):
@@ -149,6 +172,48 @@ def ours(policy, policy_factory, workers: int, layout: str, episodes: int, n_exe
         shutil.rmtree(out, ignore_errors=True)
 
 
+def _real_decisions(td) -> int:
+    """Rows of a batch that belong to an episode (envs idle after the plan ran out excluded)."""
+    return int((td.get(ITEM_KEY) != IDLE).sum())
+
+
+def interleaved(policy, envs: int, episodes: int, n_exec: int, camera: str, size: int, max_steps: int) -> dict:
+    """Ours (batched, ``envs`` workers) and the gymnasium loop in alternating turns of one episode each."""
+    decisions_per_episode = -(-max_steps // n_exec)
+    turns = Turns(("ours", "gym"), calls=decisions_per_episode)
+    failures = []
+
+    def run(name, job):
+        try:
+            job()
+        except BaseException as err:  # reported below; the other pipeline must not wait for this one
+            failures.append(f"{name}: {err!r}")
+        finally:
+            turns.finish(name)
+
+    out = Path(tempfile.mkdtemp(prefix="bench_collect_"))
+    config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
+                           workers=envs)  # fmt: skip
+    ours_job = functools.partial(collect, RunPlan.build(list(BENCH_TASKS), episodes), out,
+                                 turns.gate("ours", policy, _real_decisions), config, progress=False)  # fmt: skip
+    gym_job = functools.partial(gym_loop, turns.gate("gym", policy), envs, episodes * decisions_per_episode,
+                                n_exec, camera, size, max_steps)  # fmt: skip
+    threads = [threading.Thread(target=run, args=(name, job)) for name, job in (("ours", ours_job), ("gym", gym_job))]
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    if failures:
+        raise RuntimeError("; ".join(failures))
+    ratios = turns.paired_ratios()
+    rates = {name: statistics.median(t.rate for t in turns.full(name)) for name in turns.names}
+    return {"turn_decisions": decisions_per_episode * envs, "paired_ratios": ratios,
+            "ratio": median_with_ci(ratios), "median_turn_rates": rates}  # fmt: skip
+
+
 def _median(values: list[dict]) -> dict:
     return {k: statistics.median(v[k] for v in values) for k in values[0]}
 
@@ -185,21 +250,9 @@ def make_policy(name: str):
     return FabriVLAPolicy(model, word_tokenizer(256)), model.config.n_exec
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds; medians are reported")
-    parser.add_argument("--episodes", type=int, default=12, help="episodes of reach-v3")
-    parser.add_argument("--policy", default="small", help="small, tiny or expert")
-    parser.add_argument("--image-size", type=int, default=112)
-    parser.add_argument("--max-steps", type=int, default=50)
-    parser.add_argument("--out", default="benchmarks/results/bench_collect.json")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    policy, n_exec = make_policy(args.policy)
-    camera, size, steps = "corner2", args.image_size, args.max_steps
-    result = {"torch_threads": args.threads, "cpu_count": os.cpu_count(), "policy": args.policy, "n_exec": n_exec,
-              "image_size": size, "max_steps": steps, "episodes": args.episodes, "tasks": list(BENCH_TASKS)}  # fmt: skip
+def rounds(args, policy, n_exec: int) -> dict:
+    """Every configuration on its own, ``args.rounds`` times in rotated order; medians and ratios."""
+    camera, size, steps, result = "corner2", args.image_size, args.max_steps, {}
     configs = {
         "ours_1": lambda: ours(policy, factory, 1, "batched", args.episodes, n_exec, camera, size, steps),
         "ours_2_batched": lambda: ours(policy, factory, 2, "batched", args.episodes, n_exec, camera, size, steps),
@@ -241,6 +294,41 @@ def main() -> None:
         print(f"threads={args.threads}, {kind}: {ratios}")
     for kind, values in result["paired_ratios_per_round"].items():
         print(f"ours vs gymnasium, 2 envs, per round ({kind}): " + " ".join(f"{v:.2f}x" for v in values))
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
+    parser.add_argument("--episodes", type=int, default=12, help="episodes of reach-v3 per configuration and round")
+    parser.add_argument("--turn-episodes", type=int, default=30,
+                        help="episodes per pipeline in the interleaved-turns comparison (0: skip it)")
+    parser.add_argument("--policy", default="small", help="small, tiny or expert")
+    parser.add_argument("--image-size", type=int, default=112)
+    parser.add_argument("--max-steps", type=int, default=50)
+    parser.add_argument("--out", default="benchmarks/results/bench_collect.json")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    render_here_first()
+    policy, n_exec = make_policy(args.policy)
+    camera, size, steps = "corner2", args.image_size, args.max_steps
+    result = {"torch_threads": args.threads, "cpu_count": os.cpu_count(), "policy": args.policy, "n_exec": n_exec,
+              "image_size": size, "max_steps": steps, "episodes": args.episodes, "tasks": list(BENCH_TASKS),
+              "turn_episodes": args.turn_episodes}  # fmt: skip
+    if args.turn_episodes:
+        result["interleaved"] = {}
+        for envs in (2, 1):
+            torch.set_num_threads(args.threads)
+            r = interleaved(policy, envs, args.turn_episodes, n_exec, camera, size, steps)
+            result["interleaved"][f"{envs}_env{'s' if envs > 1 else ''}"] = r
+            ci = r["ratio"]["ci"]
+            print(f"interleaved turns, {envs} env(s): ours vs gymnasium {r['ratio']['median']:.3f}x "
+                  f"(95% CI {ci[0]:.3f}-{ci[1]:.3f}, {r['ratio']['n']} pairs of {r['turn_decisions']}-decision turns; "
+                  f"turn medians ours {r['median_turn_rates']['ours']:.2f}, gym {r['median_turn_rates']['gym']:.2f} "
+                  "decisions/s)", flush=True)  # fmt: skip
+    if args.rounds:
+        result.update(rounds(args, policy, n_exec))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2))
 

@@ -97,7 +97,8 @@ def make_parallel_env(num_workers: int, make_env: Callable[[], EnvBase], **paral
     ``benchmarks/bench_collect.py``):
 
     * software rendering starts one thread per core in every process; each worker gets
-      its share instead (:func:`~fabrivla_rl.envs.rendering.render_threads_per_worker`);
+      its share instead (:func:`~fabrivla_rl.envs.rendering.render_threads_per_worker`),
+      while this process keeps all of its own (it renders at full speed afterwards);
     * shared-memory buffers (the default; ``use_buffers=False`` sends pickled
       TensorDicts through pipes instead), with a parent that sleeps while it waits;
     * this process keeps its torch thread count (ParallelEnv changes it otherwise).
@@ -112,7 +113,9 @@ def make_parallel_env(num_workers: int, make_env: Callable[[], EnvBase], **paral
     parallel_kwargs.setdefault("num_threads", torch.get_num_threads())
     if num_workers < 1:
         raise ConfigurationError(f"num_workers must be >= 1, got {num_workers}")
+    # built outside the block: ParallelEnv builds one env here for its specs, and llvmpipe
+    # fixes this process's render threads when the process creates its first GL context
+    env = LeanParallelEnv(num_workers, make_env, mp_start_method="spawn", **parallel_kwargs)
     with render_threads_per_worker(num_workers):
-        env = LeanParallelEnv(num_workers, make_env, mp_start_method="spawn", **parallel_kwargs)
-        env.start()
+        env.start()  # spawns the workers, which inherit their share
     return env

@@ -81,3 +81,31 @@ def test_parent_sleeps_while_shared_memory_workers_step(text):
     assert wall > 0.2  # three steps with renders: the workers really worked
     # measured: 2 % with text outputs, 4 % without; spinning is 100 %, 0.5 ms polls 7 %
     assert cpu < (0.05 if text else 0.10) * wall, f"parent used {cpu:.2f} s of CPU over {wall:.2f} s of waiting"
+
+
+def _render_threads_after(build_parallel_env_first: bool) -> int:
+    """In this (fresh) process: optionally build and close a 2-worker env, then render here; llvmpipe's threads."""
+    import os
+
+    if build_parallel_env_first:
+        make_parallel_env(2, MAKE).close()
+    env = MAKE()
+    env.reset()
+    env.close()
+    names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+    return sum(name.startswith("llvmpipe") for name in names)
+
+
+@pytest.mark.slow
+def test_this_process_keeps_its_render_threads_after_building_a_parallel_env():
+    """llvmpipe fixes a process's render threads at its first GL context; a parallel env must not lower ours."""
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:  # fresh processes
+        alone = pool.submit(_render_threads_after, False).result()
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:
+        after_parallel = pool.submit(_render_threads_after, True).result()
+    assert alone >= 1
+    assert after_parallel == alone
