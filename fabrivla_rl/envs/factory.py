@@ -42,7 +42,7 @@ class LeanParallelEnv(ParallelEnv):
       worker pipes. Workers whose envs have text outputs (instructions, error texts)
       send them through the pipe right after raising their flag, so that message wakes
       the parent; other workers are polled, at intervals growing from 0.5 to 2 ms.
-      (Even polling every 0.5 ms costs the workers ~15 % of their speed on 2 cores.)
+      (Polling every 0.5 ms took ~7 % of a core, which the workers lost on 2 cores.)
     * Pipe mode (``use_buffers=False``): every step pickles the whole input TensorDict
       (the last observations, the policy's outputs) to every worker. Here a step sends
       only what the workers' envs read: the action and state keys.

@@ -1,6 +1,9 @@
 """make_parallel_env: the same data as the envs stepped one by one, and a parent that does not spin."""
 
+import concurrent.futures
 import functools
+import multiprocessing
+import os
 import time
 
 import pytest
@@ -85,8 +88,6 @@ def test_parent_sleeps_while_shared_memory_workers_step(text):
 
 def _render_threads_after(build_parallel_env_first: bool) -> int:
     """In this (fresh) process: optionally build and close a 2-worker env, then render here; llvmpipe's threads."""
-    import os
-
     if build_parallel_env_first:
         make_parallel_env(2, MAKE).close()
     env = MAKE()
@@ -99,9 +100,8 @@ def _render_threads_after(build_parallel_env_first: bool) -> int:
 @pytest.mark.slow
 def test_this_process_keeps_its_render_threads_after_building_a_parallel_env():
     """llvmpipe fixes a process's render threads at its first GL context; a parallel env must not lower ours."""
-    import concurrent.futures
-    import multiprocessing
-
+    if not os.path.isdir("/proc/self/task"):
+        pytest.skip("counts threads through /proc (Linux)")
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:  # fresh processes
         alone = pool.submit(_render_threads_after, False).result()
