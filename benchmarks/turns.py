@@ -93,18 +93,18 @@ class Turns:
                 self._hand_over(time.perf_counter())
             self._cond.notify_all()
 
+    def _is_full(self, turn: Turn) -> bool:
+        return turn.calls == self.calls and turn.decisions == turn.batch_rows
+
     def full(self, name: str) -> list[Turn]:
         """``name``'s turns with ``calls`` calls and no idle rows (the last turns of a run have some)."""
-        return [t for t in self.turns if t.name == name and t.calls == self.calls and t.decisions == t.batch_rows]
+        return [t for t in self.turns if t.name == name and self._is_full(t)]
 
     def paired_ratios(self) -> list[float]:
         """Rate of ``names[0]`` over ``names[1]``, for each turn and the other's next turn (both full)."""
         first, second = self.names
-        ratios = []
-        for a, b in zip(self.turns, self.turns[1:]):
-            if a.name == first and b.name == second and all(t in self.full(t.name) for t in (a, b)):
-                ratios.append(a.rate / b.rate)
-        return ratios
+        return [a.rate / b.rate for a, b in zip(self.turns, self.turns[1:])
+                if (a.name, b.name) == (first, second) and self._is_full(a) and self._is_full(b)]  # fmt: skip
 
 
 def median_with_ci(values: list[float], confidence: float = 0.95) -> dict:
