@@ -39,6 +39,7 @@ from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
 LAYOUTS = ("batched", "per-env")
 BACKENDS = ("local", "ray")
+_RAY_CPUS_PER_WORKER = 1
 
 
 @dataclass(frozen=True)
@@ -104,11 +105,13 @@ def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy, poli
     if config.backend == "ray":
         from torchrl.collectors.distributed import RayCollector
 
+        # like Ray's own OMP_NUM_THREADS: the renderer stays within the CPUs Ray reserved
+        factory = replace(factory, render_threads=_RAY_CPUS_PER_WORKER)
         # RayCollector has no endless mode (total_frames=-1 yields nothing): a bound never reached
         return RayCollector([factory] * config.workers, frames_per_batch=1, total_frames=2**62,
                             collector_class=Collector,
                             collector_kwargs={"trust_policy": True, "use_buffers": False},
-                            remote_configs={"num_cpus": 1}, sync=False, **remote)  # fmt: skip
+                            remote_configs={"num_cpus": _RAY_CPUS_PER_WORKER}, sync=False, **remote)  # fmt: skip
     if config.workers > 1 and config.layout == "per-env":
         return MultiSyncCollector([factory] * config.workers, frames_per_batch=config.workers,
                                   cat_results="stack", **common, **remote)  # fmt: skip

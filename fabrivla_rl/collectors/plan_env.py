@@ -23,6 +23,7 @@ rebuilt for the next episode, so the run goes on.
 
 from __future__ import annotations
 
+import os
 import traceback
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
 from fabrivla_rl.envs.conditions import condition_transforms
 from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.mt50 import TASKS
+from fabrivla_rl.envs.rendering import set_render_threads
 
 PLAN_KEY = "plan"
 ITEM_KEY = (PLAN_KEY, "item")
@@ -206,14 +208,24 @@ def _describe(err: BaseException) -> str:
 
 @dataclass
 class PlanEnvFactory:
-    """Picklable constructor of :class:`PlanEnv`, for spawned and remote workers."""
+    """Picklable constructor of :class:`PlanEnv`, for spawned and remote workers.
+
+    ``render_threads``: software-render threads for the envs it builds in *other*
+    processes (Ray workers, which Ray starts without our environment variables); envs it
+    builds in the process that made it (a collector's spec env) leave that process's
+    renderer alone.
+    """
 
     items: list
     board: object
     n_exec: int
     env_kwargs: dict = field(default_factory=dict)
+    render_threads: int | None = None
+    creator_pid: int = field(default_factory=os.getpid)
 
     def __call__(self) -> PlanEnv:
         import fabrivla_rl  # noqa: F401  (GL backend before mujoco, in fresh workers)
 
+        if self.render_threads and os.getpid() != self.creator_pid:
+            set_render_threads(self.render_threads)
         return PlanEnv(self.items, self.board, n_exec=self.n_exec, env_kwargs=self.env_kwargs)

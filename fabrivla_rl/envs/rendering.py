@@ -106,6 +106,15 @@ class CameraRenderer:
             pass
 
 
+def set_render_threads(threads: int) -> None:
+    """Make this process's software renderer use ``threads`` threads, unless the user chose a number.
+
+    Effective only before the process creates its first GL context (llvmpipe fixes its
+    thread count then); worker processes call it before they build their simulators.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", str(max(1, int(threads))))
+
+
 @contextlib.contextmanager
 def render_threads_per_worker(num_workers: int) -> Iterator[None]:
     """Give each of ``num_workers`` processes started inside this block its share of cores.
