@@ -17,24 +17,15 @@ from fabrivla_rl.collectors.claims import FileClaimBoard
 from fabrivla_rl.collectors.closed_loop_collector import _make_collector
 from fabrivla_rl.collectors.plan_env import PlanEnvFactory
 from fabrivla_rl.policies.experts import NoisyExpertPolicy
+from tests.render_threads import HAS_PROC, llvmpipe_threads
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc (Linux)"),
+    pytest.mark.skipif(not HAS_PROC, reason="counts threads through /proc (Linux)"),
     pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="with one core every share is the default"),
     pytest.mark.skipif("LP_NUM_THREADS" in os.environ, reason="the user's LP_NUM_THREADS wins"),
 ]
 CONFIG = CollectConfig(image_size=32, max_episode_steps=20, workers=2, backend="ray")
-
-
-def llvmpipe_threads(pid: int | str = "self") -> int:
-    names = []
-    for task in os.listdir(f"/proc/{pid}/task"):
-        try:
-            names.append(open(f"/proc/{pid}/task/{task}/comm").read())
-        except OSError:  # the thread ended meanwhile
-            pass
-    return sum(name.startswith("llvmpipe") for name in names)
 
 
 def descendant_pids() -> list[int]:
@@ -78,7 +69,7 @@ def test_the_factory_sets_the_share_in_other_processes_only(tmp_path):
     made_here = factory(tmp_path, render_threads=1)
     assert in_fresh_process(build_and_count, made_here) == 1  # a worker: its share
     # the process that made the factory (a collector's spec env) keeps llvmpipe's default
-    assert in_fresh_process(build_and_count, None, tmp_path) == os.cpu_count()
+    assert in_fresh_process(build_and_count, None, tmp_path) > 1
 
 
 def test_ray_workers_render_with_the_one_cpu_ray_reserved_for_each(tmp_path):

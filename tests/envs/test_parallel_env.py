@@ -3,7 +3,6 @@
 import concurrent.futures
 import functools
 import multiprocessing
-import os
 import time
 
 import pytest
@@ -13,6 +12,7 @@ from torchrl.envs import ExcludeTransform
 from fabrivla_rl import keys
 from fabrivla_rl.envs import make_decision_env, make_parallel_env
 from tests.conftest import SMALL
+from tests.render_threads import HAS_PROC, llvmpipe_threads
 
 MAKE = functools.partial(make_decision_env, "reach-v3", n_exec=5, image_size=SMALL)
 ACTIONS = torch.linspace(-1.0, 1.0, 3 * 2 * 5 * 4).reshape(3, 2, 5, 4)
@@ -93,14 +93,13 @@ def _render_threads_after(build_parallel_env_first: bool) -> int:
     env = MAKE()
     env.reset()
     env.close()
-    names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
-    return sum(name.startswith("llvmpipe") for name in names)
+    return llvmpipe_threads()
 
 
 @pytest.mark.slow
 def test_this_process_keeps_its_render_threads_after_building_a_parallel_env():
     """llvmpipe fixes a process's render threads at its first GL context; a parallel env must not lower ours."""
-    if not os.path.isdir("/proc/self/task"):
+    if not HAS_PROC:
         pytest.skip("counts threads through /proc (Linux)")
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:  # fresh processes
