@@ -6,8 +6,6 @@ sets the count in the worker before it builds a simulator, and leaves the proces
 made it alone.
 """
 
-import concurrent.futures
-import multiprocessing
 import os
 
 import pytest
@@ -17,7 +15,7 @@ from fabrivla_rl.collectors.claims import FileClaimBoard
 from fabrivla_rl.collectors.closed_loop_collector import _make_collector
 from fabrivla_rl.collectors.plan_env import PlanEnvFactory
 from fabrivla_rl.policies.experts import NoisyExpertPolicy
-from tests.render_threads import HAS_PROC, llvmpipe_threads
+from tests.render_threads import HAS_PROC, descendant_pids, in_fresh_process, llvmpipe_threads
 
 pytestmark = [
     pytest.mark.slow,
@@ -26,22 +24,6 @@ pytestmark = [
     pytest.mark.skipif("LP_NUM_THREADS" in os.environ, reason="the user's LP_NUM_THREADS wins"),
 ]
 CONFIG = CollectConfig(image_size=32, max_episode_steps=20, workers=2, backend="ray")
-
-
-def descendant_pids() -> list[int]:
-    """This process's descendants (a local Ray instance starts its workers through its raylet)."""
-    parents = {}
-    for entry in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            parents[int(entry)] = int(open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()[1])
-        except OSError:
-            continue
-    found, frontier = [], [os.getpid()]
-    while frontier:
-        children = [pid for pid, parent in parents.items() if parent in frontier]
-        found += children
-        frontier = children
-    return found
 
 
 def factory(tmp_path, render_threads=None) -> PlanEnvFactory:
@@ -58,11 +40,6 @@ def build_and_count(make_env=None, tmp_path=None) -> int:
     threads = llvmpipe_threads()
     env.close()
     return threads
-
-
-def in_fresh_process(fn, *args) -> int:
-    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(fn, *args).result()
 
 
 def test_the_factory_sets_the_share_in_other_processes_only(tmp_path):

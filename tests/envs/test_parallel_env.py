@@ -1,8 +1,6 @@
 """make_parallel_env: the same data as the envs stepped one by one, and a parent that does not spin."""
 
-import concurrent.futures
 import functools
-import multiprocessing
 import time
 
 import pytest
@@ -12,7 +10,7 @@ from torchrl.envs import ExcludeTransform
 from fabrivla_rl import keys
 from fabrivla_rl.envs import make_decision_env, make_parallel_env
 from tests.conftest import SMALL
-from tests.render_threads import HAS_PROC, llvmpipe_threads
+from tests.render_threads import HAS_PROC, in_fresh_process, llvmpipe_threads
 
 MAKE = functools.partial(make_decision_env, "reach-v3", n_exec=5, image_size=SMALL)
 ACTIONS = torch.linspace(-1.0, 1.0, 3 * 2 * 5 * 4).reshape(3, 2, 5, 4)
@@ -101,10 +99,7 @@ def test_this_process_keeps_its_render_threads_after_building_a_parallel_env():
     """llvmpipe fixes a process's render threads at its first GL context; a parallel env must not lower ours."""
     if not HAS_PROC:
         pytest.skip("counts threads through /proc (Linux)")
-    context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:  # fresh processes
-        alone = pool.submit(_render_threads_after, False).result()
-    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:
-        after_parallel = pool.submit(_render_threads_after, True).result()
+    alone = in_fresh_process(_render_threads_after, False)
+    after_parallel = in_fresh_process(_render_threads_after, True)
     assert alone >= 1
     assert after_parallel == alone
