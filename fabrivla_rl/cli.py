@@ -15,35 +15,37 @@ import time
 from fabrivla_rl.errors import FabriVLAError
 
 
-def _tasks(args: argparse.Namespace) -> int:
-    from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TIERS
+def _say(*args, **kwargs) -> None:
+    print(*args, **kwargs)
 
-    for tier, tasks in TIERS.items():
-        print(f"{tier} ({len(tasks)})")
+
+def _tasks(args: argparse.Namespace) -> int:
+    from fabrivla_rl.envs import get_suite
+
+    suite = get_suite(args.suite)
+    for group, tasks in suite.groups.items():
+        print(f"{group} ({len(tasks)})")
         for task in tasks:
-            print(f"  {task:30s} {INSTRUCTIONS[task]}")
+            print(f"  {task:30s} {suite.instructions[task]}")
     return 0
+
+
+def _cameras(text: str | None) -> tuple[str, ...] | None:
+    return None if text is None else tuple(c for c in text.split(",") if c)
 
 
 def _collect_demos(args: argparse.Namespace) -> int:
     from fabrivla_rl.collectors.demos import DemoConfig, collect_demos
     from fabrivla_rl.collectors.summary import to_markdown
+    from fabrivla_rl.envs import get_suite
 
-    config = DemoConfig(
-        tasks=tuple(args.tasks.split(",")),
-        split=args.split,
-        episodes=args.episodes,
-        first_episode=args.first_episode,
-        cameras=tuple(c for c in args.cameras.split(",") if c),
-        image_size=args.image_size,
-        image_stride=args.image_stride,
-        max_episode_steps=args.max_steps,
-        keep_failed=args.keep_failed,
-        workers=args.workers,
-    )
+    config = DemoConfig(tasks=tuple(args.tasks.split(",")), split=args.split, episodes=args.episodes,
+                        first_episode=args.first_episode, cameras=_cameras(args.cameras), image_size=args.image_size,
+                        image_stride=args.image_stride, max_episode_steps=args.max_steps,
+                        keep_failed=args.keep_failed, workers=args.workers, suite=args.suite)  # fmt: skip
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)
-    print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)"))
+    print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)", get_suite(args.suite)))
     print(f"wrote {args.out}/summary.md and summary.json in {time.perf_counter() - t0:.0f} s")
     return 0
 
@@ -65,172 +67,77 @@ def _params(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    import json
-    import shutil
-    from pathlib import Path
+    from fabrivla_rl.pipelines.training import TrainRequest, train_policy
+    from fabrivla_rl.policies.fabrivla.train import TrainConfig
 
-    from fabrivla_rl.collectors.closed_loop_collector import CollectConfig, collect, success_rates
-    from fabrivla_rl.collectors.plan import RunPlan
-    from fabrivla_rl.collectors.demo_dataset import DemoDataset
-    from fabrivla_rl.collectors.run_buffer import RunBuffer
-    from fabrivla_rl.envs.mt50 import TASKS, resolve_tasks
-    from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
-    from fabrivla_rl.policies.fabrivla.data import build_samples
-    from fabrivla_rl.policies.fabrivla.evaluation import mean_chunk_baseline_error, policy_prefix_error
-    from fabrivla_rl.policies.fabrivla.tokenizer import make_tokenizer
-    from fabrivla_rl.policies.fabrivla.train import TrainConfig, train
-
-    config = preset(args.config, backbone_path=args.backbone)
-    tokenizer = make_tokenizer(config)
-    data = DemoDataset(args.data)
-    tasks = resolve_tasks(args.tasks) if args.tasks else None
-    samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, args.action_source, tasks)
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16,
                       checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
                       freeze_text=args.freeze_text, freeze_head=args.freeze_head)  # fmt: skip
-    report = train(config, samples, tokenizer, args.out, cfg, resume=args.resume, progress=not args.no_progress)
-    print(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
-          f"loss {report['first_loss']:.4f} -> {report['final_loss_mean_last_50']:.4f}")  # fmt: skip
-    model = load_policy(Path(args.out) / "checkpoint")
-    if args.heldout:
-        test = build_samples(DemoDataset(args.heldout), config.head.horizon, config.cameras, config.state_dim,
-                             args.action_source, tasks)  # fmt: skip
-        report["heldout_prefix_mae_policy"] = policy_prefix_error(model, tokenizer, test)
-        report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
-        print(f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
-              f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}")  # fmt: skip
-    if args.eval_episodes:
-        trained_tasks = sorted({TASKS[i] for i in samples.task_index.unique().tolist()}, key=TASKS.index)
-        size = data.manifest()["settings"]["image_size"]
-        run_dir = Path(args.out) / "closed_loop"
-        shutil.rmtree(run_dir, ignore_errors=True)  # a new checkpoint: earlier episodes do not count
-        collect(RunPlan.build(trained_tasks, args.eval_episodes), run_dir, FabriVLAPolicy(model, tokenizer),
-                CollectConfig(n_exec=config.n_exec, cameras=config.cameras, image_size=size,
-                              policy=str(Path(args.out) / "checkpoint")),
-                progress=not args.no_progress)  # fmt: skip
-        rates = success_rates(RunBuffer(run_dir))
-        report["closed_loop_success"] = rates
-        print("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
-    (Path(args.out) / "train.json").write_text(json.dumps(report, indent=2))
+    request = TrainRequest(data=args.data, out=args.out, config=args.config, tasks=args.tasks, backbone=args.backbone,
+                           action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
+                           train=cfg, resume=args.resume)  # fmt: skip
+    train_policy(request, progress=not args.no_progress, say=_say)
     return 0
 
 
 def _calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.collectors.demo_dataset import DemoDataset
-    from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy
-    from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
-    from fabrivla_rl.policies.jcac.conformal import exact_alpha
-    from fabrivla_rl.policies.jcac.decisions import expert_state_decisions, load_decisions, save_decisions
-    from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
-    from fabrivla_rl.studies.calibration import run_calibration_study
+    from fabrivla_rl.pipelines.calibration import calibrate_policy
 
-    exact_alpha(args.alpha)
+    datasets = {"scale_fit": args.scale_fit, "dev": args.dev, "calibration": args.calibration, "test": args.test}
+    report = calibrate_policy(args.policy, datasets, args.out, alpha=args.alpha, sigma_min=args.sigma_min,
+                              epochs=args.epochs, n_exec=args.n_exec, progress=not args.no_progress, say=_say)  # fmt: skip
     out = Path(args.out)
-    model = load_policy(args.policy)
-    policy = FabriVLAPolicy(model, load_tokenizer(Path(args.policy) / "tokenizer"))
-    cfg = model.config
-    tables = {}
-    for split, root in (("scale_fit", args.scale_fit), ("dev", args.dev), ("calibration", args.calibration),
-                        ("test", args.test)):  # fmt: skip
-        cache = out / "decisions" / split
-        if (cache / "decisions.json").exists():
-            tables[split] = load_decisions(cache)[0]
-        else:
-            tables[split] = expert_state_decisions(policy, DemoDataset(root), cfg.n_exec, progress=not args.no_progress)
-            save_decisions(tables[split], cache, split, cfg.n_exec, str(args.policy))
-    base = ScaleHeadConfig(context_dim=cfg.width, state_dim=cfg.head.action_dim, n_exec=cfg.n_exec,
-                           action_dim=cfg.valid_action_dims, sigma_min=args.sigma_min)  # fmt: skip
-    report = run_calibration_study(tables, args.alpha, out, base, epochs=args.epochs, progress=not args.no_progress)
     print((out / "calibration_report.md").read_text())
     print(f"wrote {out}/calibration_report.json, .md and .png")
     return 0 if report else 1
 
 
-def _collection_config(args: argparse.Namespace, loaded, cameras) -> "CollectConfig":  # noqa: F821
-    from fabrivla_rl.collectors.closed_loop_collector import CollectConfig
+def _collection_config(args: argparse.Namespace):
+    from fabrivla_rl.collectors import CollectConfig
 
-    return CollectConfig(n_exec=loaded.n_exec, cameras=tuple(cameras), image_size=args.image_size,
-                         max_episode_steps=args.max_steps, policy=loaded.label, workers=args.workers,
+    return CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
                          layout=args.layout, backend=args.backend, ray_address=args.ray_address,
                          video=args.video)  # fmt: skip
 
 
-def _duration(seconds: float) -> str:
-    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
-
-
-def _run_plan(plan, out, loaded, config, args) -> dict:
-    from fabrivla_rl.collectors.closed_loop_collector import collect, estimate_seconds
-
-    print(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
-          f"estimated at most {_duration(estimate_seconds(len(plan), config, loaded.per_query_s))}",
-          flush=True)  # fmt: skip
-    remote_workers = config.backend == "ray" or (config.workers > 1 and config.layout == "per-env")
-    if remote_workers and loaded.factory is not None:
-        summary = collect(plan, out, None, config, policy_factory=loaded.factory, progress=not args.no_progress)
-    else:
-        summary = collect(plan, out, loaded.module, config, progress=not args.no_progress)
-    if summary["already_done"]:
-        print(f"resumed: {summary['already_done']} of {summary['planned']} episodes were already on disk")
-    return summary
-
-
 def _collect(args: argparse.Namespace) -> int:
-    from fabrivla_rl.collectors.plan import RunPlan
-    from fabrivla_rl.envs.mt50 import resolve_tasks
-    from fabrivla_rl.policies.loading import load_collection_policy
+    from fabrivla_rl.pipelines.collection import PlanRequest, run_collection
 
-    cameras = tuple(c for c in args.cameras.split(",") if c)
-    loaded = load_collection_policy(args.policy, n_exec=args.n_exec, noise_std=args.noise_std, cameras=cameras,
-                                    jcac=args.jcac)  # fmt: skip
-    if args.plan:
-        plan = RunPlan.load(args.plan)
-    else:
-        plan = RunPlan.build(resolve_tasks(args.tasks), args.episodes, splits=args.splits.split(","),
-                             conditions=args.conditions.split(","), first_episode=args.first_episode)  # fmt: skip
-    config = _collection_config(args, loaded, loaded.cameras)
-    summary = _run_plan(plan, args.out, loaded, config, args)
+    request = PlanRequest(suite=args.suite, tasks=args.tasks, episodes=args.episodes, splits=tuple(args.splits.split(",")),
+                          conditions=tuple(args.conditions.split(",")), first_episode=args.first_episode,
+                          plan=args.plan)  # fmt: skip
+    summary = run_collection(request, args.out, args.policy, _collection_config(args), n_exec=args.n_exec,
+                             noise_std=args.noise_std, cameras=_cameras(args.cameras), jcac=args.jcac,
+                             progress=not args.no_progress, say=_say)  # fmt: skip
     if summary["ran"]:
         print(f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
               f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s")  # fmt: skip
-    print(f"buffers in {args.out} (load with fabrivla_rl.collectors.RunBuffer)")
+    print(f"buffers in {args.out} (load with fabrivla_rl.data.RunBuffer)")
     return 0
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from pathlib import Path
+    from fabrivla_rl.pipelines.evaluation import evaluate_policy
+    from fabrivla_rl.studies.evaluation import to_markdown
 
-    from fabrivla_rl.collectors.plan import RunPlan
-    from fabrivla_rl.collectors.run_buffer import RunBuffer
-    from fabrivla_rl.envs.mt50 import resolve_tasks
-    from fabrivla_rl.errors import ConfigurationError
-    from fabrivla_rl.policies.loading import load_collection_policy
-    from fabrivla_rl.studies.mt50_eval import report_from_run, to_markdown
+    report = evaluate_policy(args.policy, args.out, _collection_config(args), suite=args.suite, tasks=args.tasks,
+                             profile=args.profile, episodes=args.episodes, split=args.split, jcac=args.jcac,
+                             progress=not args.no_progress, say=_say)  # fmt: skip
+    print(to_markdown(report, f"{report['suite']} evaluation: {report['policy']}"))
+    print(f"wrote {args.out}/eval.json, eval.md and eval.png (run buffers in {args.out}/run) "
+          f"in {report['seconds']:.0f} s")  # fmt: skip
+    return 0
 
-    profiles = {"quick": 1, "full": 10}
-    if args.profile not in profiles:
-        raise ConfigurationError(f"unknown profile '{args.profile}'; choose quick or full")
-    episodes = args.episodes or profiles[args.profile]
-    tasks = resolve_tasks(args.tasks)
-    if args.policy == "expert":  # the reference upper bound: reactive, noiseless, state only
-        loaded = load_collection_policy("expert", n_exec=1, noise_std=0.0)
-        loaded.label = "scripted expert (reactive, H_e=1)"
-        cameras = ()
-    else:
-        loaded = load_collection_policy(args.policy, jcac=args.jcac)
-        cameras = loaded.cameras
-    plan = RunPlan.build(tasks, episodes, splits=[args.split])
-    config = _collection_config(args, loaded, cameras)
-    out = Path(args.out)
-    summary = _run_plan(plan, out / "run", loaded, config, args)
-    extra = {"policy": loaded.label, "episodes_per_task": episodes, "n_exec": loaded.n_exec,
-             "integration_steps": 50 if args.policy != "expert" else None, "horizon": args.max_steps,
-             "split": args.split, "seconds": summary["seconds"], "workers": config.workers}  # fmt: skip
-    report = report_from_run(RunBuffer(out / "run"), out, loaded.label, extra)
-    print(to_markdown(report, f"MT50 evaluation: {loaded.label}"))
-    print(f"wrote {out}/eval.json, eval.md and eval.png (run buffers in {out}/run) in {summary['seconds']:.0f} s")
+
+def _migrate(args: argparse.Namespace) -> int:
+    from fabrivla_rl.data.migrate import migrate
+    from fabrivla_rl.envs import get_suite
+
+    # schema 1 predates suites: every schema-1 directory is Meta-World MT50
+    kind = migrate(args.path, "mt50", list(get_suite("mt50").tasks))
+    print(f"converted the {kind} {args.path} to storage schema 2 (suite mt50)")
     return 0
 
 
@@ -241,29 +148,35 @@ def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
-    p.add_argument("--max-steps", type=int, default=400, help="episode horizon in control steps (default 400)")
+    p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
     p.add_argument("--no-progress", action="store_true")
+
+
+def _add_suite(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--suite", default="mt50", help="suite name or 'package.module:SUITE' (default mt50)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("tasks", help="list the MT50 tasks by tier with their instructions")
+    p = sub.add_parser("tasks", help="list a suite's tasks by group with their instructions")
+    _add_suite(p)
     p.set_defaults(run=_tasks)
 
     p = sub.add_parser("collect-demos", help="collect scripted-expert demonstrations (resumable)")
+    _add_suite(p)
     p.add_argument("--tasks", required=True, help="comma list of task names and/or tiers (easy, hard, all)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
     p.add_argument("--split", default="train", help="seed split: train, dev, scale-fit, calibration, test, eval")
     p.add_argument("--first-episode", type=int, default=0, help="index of the first episode in the split")
     p.add_argument("--out", required=True, help="dataset directory (created, or resumed)")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (0/1: in-process)")
-    p.add_argument("--cameras", default="corner2", help="comma list of cameras ('' for none)")
+    p.add_argument("--cameras", default=None, help="comma list of cameras ('' for none; default: the suite's)")
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--image-stride", type=int, default=5, help="store a frame every N control steps")
-    p.add_argument("--max-steps", type=int, default=400, help="episode horizon in control steps")
+    p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=_collect_demos)
@@ -295,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_train)
 
     p = sub.add_parser("calibrate", help="JCAC calibration study (Table 2) on expert-state decisions")
-    p.add_argument("--policy", required=True, help="a trained policy checkpoint directory (frozen)")
+    p.add_argument("--policy", required=True, help="a trained policy checkpoint directory (frozen), or 'expert'")
+    p.add_argument("--n-exec", type=int, default=None, help="executed horizon H_e (default: the policy's)")
     p.add_argument("--scale-fit", required=True, help="demonstrations of the scale-fit split")
     p.add_argument("--dev", required=True, help="demonstrations of the dev split (early stopping)")
     p.add_argument("--calibration", required=True, help="demonstrations of the calibration split")
@@ -308,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_calibrate)
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
+    _add_suite(p)
     p.add_argument("--policy", default="expert", help="'expert' (scripted expert + seeded noise) or a checkpoint")
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact (JSON) to attach after the policy")
     p.add_argument("--tasks", default="easy", help="comma list of tasks and/or tiers (default easy)")
@@ -316,14 +231,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--conditions", default="nominal", help="comma list of conditions (default nominal)")
     p.add_argument("--first-episode", type=int, default=0)
     p.add_argument("--plan", default=None, help="an explicit plan.json instead of --tasks/--episodes/...")
-    p.add_argument("--cameras", default="corner2", help="cameras of the expert policy ('' for none)")
-    p.add_argument("--n-exec", type=int, default=5, help="executed horizon H_e of the expert policy")
-    p.add_argument("--noise-std", type=float, default=0.1, help="noise of the expert policy, per action entry")
+    p.add_argument("--cameras", default=None, help="cameras ('' for none; default: the suite's, or the checkpoint's)")
+    p.add_argument("--n-exec", type=int, default=None, help="executed horizon H_e (default: the suite's or the checkpoint's)")
+    p.add_argument("--noise-std", type=float, default=None, help="noise of the expert policy, per action entry (0.1)")
     p.add_argument("--out", required=True, help="run directory (created, or resumed)")
     _add_collection_options(p, workers=2)
     p.set_defaults(run=_collect)
 
-    p = sub.add_parser("eval", help="MT50 closed-loop evaluation (per task, per tier, tier average)")
+    p = sub.add_parser("eval", help="closed-loop evaluation (per task, per group, group average)")
+    _add_suite(p)
     p.add_argument("--policy", default="expert", help="'expert' (scripted reference) or a checkpoint directory")
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact to attach (radii in the buffers)")
     p.add_argument("--tasks", default="all")
@@ -333,6 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="report directory; the run buffers go to OUT/run")
     _add_collection_options(p, workers=2)
     p.set_defaults(run=_eval)
+
+    p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
+    p.add_argument("path")
+    p.set_defaults(run=_migrate)
     return parser
 
 

@@ -37,6 +37,13 @@ __all__ = [
     "POLICY_CONTEXT_KEY",
     "POLICY_STATE_KEY",
     "NOISE_SEED_KEY",
+    "PLAN_KEY",
+    "PLAN_ITEM_KEY",
+    "PLAN_TASK_INDEX_KEY",
+    "PLAN_DECISION_KEY",
+    "PLAN_ERROR_KEY",
+    "JCAC_KEY",
+    "LATENCY_KEY",
 ]
 
 #: Root of simulator-only information. Scripted experts read it; policies never do.
@@ -71,3 +78,20 @@ POLICY_CONTEXT_KEY = (POLICY_QUERY_KEY, "context")
 POLICY_STATE_KEY = (POLICY_QUERY_KEY, "state")
 #: Input: seed of the sampling noise of this query (set per episode and decision by collectors).
 NOISE_SEED_KEY = (POLICY_QUERY_KEY, "noise_seed")
+#: Output: wall time of the policy (+JCAC) call that produced this row (set by collectors).
+LATENCY_KEY = (POLICY_QUERY_KEY, "latency_s")
+
+#: Root of what a plan env says about the episode it runs.
+PLAN_KEY = "plan"
+#: The plan item (episode id) of this row; -1 while the env idles (see collectors/idle.py).
+PLAN_ITEM_KEY = (PLAN_KEY, "item")
+#: Index of the row's task in its suite's task table.
+PLAN_TASK_INDEX_KEY = (PLAN_KEY, "task_index")
+#: Index of this decision within its episode.
+PLAN_DECISION_KEY = (PLAN_KEY, "decision")
+#: Empty, or the error text that ended the episode. A root key: TorchRL's shared-memory
+#: workers can write text only at the root of a TensorDict.
+PLAN_ERROR_KEY = "plan_error"
+
+#: Root of JCAC's outputs: ``sigma``, ``radius`` (= q̂σ), ``max_radius``, ``mean_radius``.
+JCAC_KEY = "jcac"

@@ -7,11 +7,12 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from fabrivla_rl.collectors.plan import RunPlan
-from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY
+from fabrivla_rl import keys
+from fabrivla_rl.collectors.idle import IDLE
 from fabrivla_rl.collectors.records import decision_table, episode_error, episode_row
-from fabrivla_rl.collectors.run_buffer import RunBuffer
 from fabrivla_rl.collectors.video import write_episode_video
+from fabrivla_rl.data.plan import RunPlan
+from fabrivla_rl.data.run_buffer import RunBuffer
 
 
 class EpisodeAssembler:
@@ -27,7 +28,7 @@ class EpisodeAssembler:
     def add(self, batch) -> int:
         """File each row of ``batch`` under its plan item; commit the episodes that ended."""
         rows = batch.reshape(-1)
-        items = rows.get(ITEM_KEY).tolist()
+        items = rows.get(keys.PLAN_ITEM_KEY).tolist()
         done = rows.get(("next", "done")).reshape(len(items)).tolist()
         committed = 0
         for row, item, ended in zip(rows.unbind(0), items, done):  # one cheap view per row
@@ -47,7 +48,7 @@ class EpisodeAssembler:
 
     def _commit(self, item: int) -> None:
         rows = torch.stack(self.parts.pop(item)).contiguous()
-        rows = rows[rows.get(("plan", "decision")).argsort()]
+        rows = rows[rows.get(keys.PLAN_DECISION_KEY).argsort()]
         condition = self.condition_index[self.plan[item].condition]
         table = decision_table(rows, self.config.thumbnail_size, condition)
         row = episode_row(self.plan[item], table, episode_error(rows), self.config.first_k)

@@ -1,22 +1,16 @@
 """Parallel closed-loop collection of a run plan with TorchRL collectors, into a run buffer.
 
-One collector frame is one decision (one policy query, one executed prefix). Layouts:
-
-* ``workers=1``: :class:`torchrl.collectors.Collector` over one plan env, in this process;
-* ``layout="batched"``: a ``Collector`` over a :class:`~torchrl.envs.ParallelEnv` of
-  ``workers`` plan envs; the policy runs here, once per step, on the stacked batch;
-* ``layout="per-env"``: a :class:`~torchrl.collectors.MultiSyncCollector`; every worker
-  process holds a copy of the policy and queries it for its own env (batch 1);
-* ``backend="ray"``: :class:`~torchrl.collectors.distributed.RayCollector` with one
-  single-env ``Collector`` per Ray worker (per-env forwards), on a local Ray instance
-  or on the cluster at ``ray_address``.
+One collector frame is one decision (one policy query, one executed prefix). The
+collector comes from the backend table of :mod:`fabrivla_rl.collectors.backends`
+(single, batched, per-env, Ray), chosen from the config; the caller gives the policy as a
+module and/or a picklable factory, and the backend takes what it needs.
 
 Workers claim plan items at their resets; this process assembles the decision rows of
 each episode from the yielded batches and commits the episode when its last decision
-arrives (:class:`~fabrivla_rl.collectors.run_buffer.RunBuffer`). The collector runs
-with no frame budget and stops when every pending plan item is on disk. A dead worker
-process is survived by rerunning the episodes it may have killed one at a time
-(:func:`collect`).
+arrives (:class:`~fabrivla_rl.data.RunBuffer`). The collector runs with no frame budget
+and stops when every pending plan item is on disk (the idle protocol of
+:mod:`fabrivla_rl.collectors.idle`). A dead worker process is survived by rerunning the
+episodes it may have killed one at a time (:func:`collect`).
 """
 
 from __future__ import annotations
@@ -29,27 +23,33 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
-from fabrivla_rl.collectors.plan import RunPlan
-from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY, PlanEnvFactory
 from fabrivla_rl.collectors.assembly import EpisodeAssembler
-from fabrivla_rl.collectors.records import TimedPolicy
-from fabrivla_rl.collectors.run_buffer import RunBuffer
+from fabrivla_rl.collectors.backends import PolicySource, choose_backend, make_collector, start_ray, stop_ray
+from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
+from fabrivla_rl.collectors.idle import STALL_BATCHES, real_count
+from fabrivla_rl.collectors.plan import check_plan
+from fabrivla_rl.collectors.plan_env import PlanEnvFactory
+from fabrivla_rl.data.plan import RunPlan
+from fabrivla_rl.data.run_buffer import RunBuffer
+from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
 LAYOUTS = ("batched", "per-env")
 BACKENDS = ("local", "ray")
-_RAY_CPUS_PER_WORKER = 1
 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """How to run a plan. The first five fields are the run's identity (checked on resume)."""
+    """How to run a plan. The first five fields are the run's identity (checked on resume).
 
-    n_exec: int = 5
-    cameras: tuple[str, ...] = ("corner2",)
+    ``n_exec``, ``cameras`` and ``max_episode_steps`` default to the plan's suite
+    (:meth:`for_suite`).
+    """
+
+    n_exec: int | None = None
+    cameras: tuple[str, ...] | None = None
     image_size: int = 112
-    max_episode_steps: int = 400
+    max_episode_steps: int | None = None
     policy: str = "expert+noise"  # a label of the policy (a checkpoint path, ...)
     workers: int = 1
     layout: str = "batched"
@@ -69,6 +69,16 @@ class CollectConfig:
             raise ConfigurationError(f"unknown backend '{self.backend}'; choose {' or '.join(BACKENDS)}")
         if self.first_k < 1:
             raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
+
+    def for_suite(self, suite) -> "CollectConfig":
+        """This config with the suite's defaults filled in."""
+        suite = get_suite(suite)
+        return replace(
+            self,
+            n_exec=suite.embodiment.n_exec if self.n_exec is None else self.n_exec,
+            cameras=suite.cameras if self.cameras is None else tuple(self.cameras),
+            max_episode_steps=suite.embodiment.horizon if self.max_episode_steps is None else self.max_episode_steps,
+        )
 
     def identity(self) -> dict:
         d = asdict(self)
@@ -90,66 +100,6 @@ def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) 
     speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
     startup = 1.0 if config.workers == 1 else 5.0  # spawning workers, building simulators
     return startup + plan_size * decisions * per_decision / max(speedup, 1.0)
-
-
-def _make_collector(config: CollectConfig, factory: PlanEnvFactory, policy, policy_factory, isolated: bool = False):
-    """The TorchRL collector of ``config``; per-worker policies come from ``policy_factory`` if given.
-
-    A factory matters for policies that cannot be pickled into worker processes (models
-    with local hooks, e.g. transformers' output-capturing hooks): each worker builds its own.
-    """
-    from torchrl.collectors import Collector, MultiSyncCollector
-
-    remote = {"policy_factory": _TimedFactory(policy_factory)} if policy_factory else {"policy": TimedPolicy(policy)}
-    common = dict(total_frames=-1, trust_policy=True, use_buffers=False, auto_register_policy_transforms=False)
-    if config.backend == "ray":
-        from torchrl.collectors.distributed import RayCollector
-
-        # like Ray's own OMP_NUM_THREADS: the renderer stays within the CPUs Ray reserved
-        factory = replace(factory, render_threads=_RAY_CPUS_PER_WORKER)
-        # RayCollector has no endless mode (total_frames=-1 yields nothing): a bound never reached
-        return RayCollector([factory] * config.workers, frames_per_batch=1, total_frames=2**62,
-                            collector_class=Collector,
-                            collector_kwargs={"trust_policy": True, "use_buffers": False},
-                            remote_configs={"num_cpus": _RAY_CPUS_PER_WORKER}, sync=False, **remote)  # fmt: skip
-    if config.workers > 1 and config.layout == "per-env":
-        return MultiSyncCollector([factory] * config.workers, frames_per_batch=config.workers,
-                                  cat_results="stack", **common, **remote)  # fmt: skip
-    local = TimedPolicy(policy if policy is not None else policy_factory())
-    if isolated:  # one env, but in its own process: a hard crash kills the worker, not us
-        from fabrivla_rl.envs.factory import make_parallel_env
-
-        return Collector(make_parallel_env(1, factory), local, frames_per_batch=1, **common)
-    if config.workers == 1:
-        return Collector(factory, local, frames_per_batch=1, **common)
-    from fabrivla_rl.envs.factory import make_parallel_env
-
-    return Collector(make_parallel_env(config.workers, factory), local, frames_per_batch=config.workers, **common)
-
-
-@dataclass
-class _TimedFactory:
-    """Builds the policy in the worker and wraps it in :class:`TimedPolicy` (picklable)."""
-
-    build: object
-
-    def __call__(self):
-        import fabrivla_rl  # noqa: F401
-
-        return TimedPolicy(self.build())
-
-
-def _start_ray(config: CollectConfig) -> bool:
-    """Connect to ``ray_address`` or start a local instance; True if this call started Ray."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    if config.ray_address:
-        ray.init(address=config.ray_address)
-    else:
-        ray.init(num_cpus=max(2, config.workers), include_dashboard=False)
-    return True
 
 
 def _claim_board(config: CollectConfig, out: Path, pending: list[int]):
@@ -205,17 +155,17 @@ class _Progress:
     last_batch_at: float | None = None  # after filing the last batch (worker shutdown excluded)
 
 
-def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: "EpisodeAssembler",
-                 progress: _Progress, policy, policy_factory, isolated: bool) -> None:  # fmt: skip
+def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: EpisodeAssembler,
+                 progress: _Progress, policy: PolicySource, backend: str) -> None:  # fmt: skip
     """Run ``items`` to completion with one collector; on a dead worker, say which items were in flight."""
     board = _claim_board(config, out, items)
     factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs())
-    collector = _make_collector(config, factory, policy, policy_factory, isolated=isolated)
+    collector = make_collector(config, factory, policy, backend)
     target = assembler.done + len(items)
     try:
         idle_batches = 0
         for batch in _batches(collector):
-            real = int((batch.get(ITEM_KEY) != IDLE).sum())
+            real = real_count(batch)
             if progress.first_batch_at is None:
                 progress.first_batch_at = time.perf_counter()
             else:
@@ -229,7 +179,7 @@ def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Pa
                                      decisions_per_s=f"{rate:.1f}", refresh=False)  # fmt: skip
             if assembler.done >= target:
                 return
-            if idle_batches > 200:  # every env idles but episodes are missing
+            if idle_batches > STALL_BATCHES:  # every env idles but episodes are missing
                 missing = sorted(set(items) - assembler.buffer.committed())
                 raise EnvError(f"{len(missing)} claimed episodes never finished (first: {missing[:5]}); "
                                "rerun the same command to resume")  # fmt: skip
@@ -240,13 +190,17 @@ def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Pa
         collector.shutdown()
 
 
-def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, policy_factory=None,
-            progress: bool = True) -> dict:  # fmt: skip
+def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig | None = None, *,
+            policy_factory=None, progress: bool = True) -> dict:  # fmt: skip
     """Run every plan item not yet in ``out`` (resuming), and return a short summary.
 
-    ``policy``: a TensorDict module (optionally followed by JCAC). Give ``policy_factory``
-    instead (a picklable callable returning one) when the policy cannot be pickled into
-    the per-env or Ray workers.
+    ``policy``: a TensorDict module (optionally followed by JCAC) for backends that run it
+    here; ``policy_factory``: a picklable callable that builds one, for backends that run
+    it in worker processes. Give either or both; the backend (see
+    :mod:`fabrivla_rl.collectors.backends`) takes what it needs.
+
+    Resuming first verifies every committed episode against its commit digest; corrupt
+    ones are moved aside and rerun (``summary["corrupt"]``).
 
     A worker process that dies (a hard simulator crash) takes the collector down with it;
     the episodes that were in flight become suspects and are rerun one at a time in a
@@ -254,18 +208,27 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
     and is stored as a failed episode with the error. Then the run goes on. (With
     ``workers=1`` the env runs in this process, so a hard crash ends the run; rerun to
     resume.)
+
+    Examples:
+        >>> plan = build_plan("mt50", ["reach-v3"], 2)
+        >>> collect(plan, "runs/demo", NoisyExpertPolicy("mt50", 5), CollectConfig(workers=2))["ran"]
+        2
     """
-    if (policy is None) == (policy_factory is None):
-        raise ConfigurationError("give exactly one of policy and policy_factory")
+    source = PolicySource(policy, policy_factory)
+    check_plan(plan)
+    suite = get_suite(plan.suite)
+    config = (config or CollectConfig()).for_suite(suite)
     out = Path(out)
     buffer = RunBuffer(out)
-    buffer.init(config.identity(), plan)
+    buffer.init(config.identity(), plan, list(suite.tasks))
+    corrupt = buffer.verify()
     committed = buffer.committed()
     pending = [it.item for it in plan if it.item not in committed]
-    summary = {"planned": len(plan), "already_done": len(plan) - len(pending), "ran": 0, "seconds": 0.0}
+    summary = {"planned": len(plan), "already_done": len(plan) - len(pending), "ran": 0, "seconds": 0.0,
+               "corrupt": corrupt}  # fmt: skip
     if not pending:
         return summary
-    started_ray = config.backend == "ray" and _start_ray(config)
+    started_ray = config.backend == "ray" and start_ray(config)
     assembler = EpisodeAssembler(plan, buffer, config, out)
     track = _Progress(tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress), time.perf_counter())
     threads = torch.get_num_threads()  # TorchRL's process collectors change it; restored below
@@ -279,9 +242,9 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
             suspects = [i for i in suspects if i not in committed]
             isolate = suspects[:1]
             attempt = replace(config, backend="local", workers=1) if isolate else config
+            backend = "isolated" if isolate else choose_backend(config)
             try:
-                _run_attempt(isolate or todo, attempt, plan, out, assembler, track, policy, policy_factory,
-                             isolated=bool(isolate))  # fmt: skip
+                _run_attempt(isolate or todo, attempt, plan, out, assembler, track, source, backend)
             except WorkerLost as err:
                 assembler.parts.clear()
                 if isolate:
@@ -296,9 +259,7 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
         track.bar.close()
         torch.set_num_threads(threads)
         if started_ray:
-            import ray
-
-            ray.shutdown()
+            stop_ray()
     end = time.perf_counter()
     first = track.first_batch_at or end
     summary.update(ran=assembler.done, successes=assembler.successes, decisions=assembler.decisions,
@@ -311,11 +272,3 @@ def collect(plan: RunPlan, out: str | Path, policy, config: CollectConfig, *, po
 
 
 __all__ = ["CollectConfig", "collect"]
-
-
-def success_rates(buffer: RunBuffer) -> dict[str, float]:
-    """Success rate per task of a run's episode table (episodes that failed to run count as failures)."""
-    flags: dict[str, list[bool]] = {}
-    for row in buffer.episode_rows():
-        flags.setdefault(row.task, []).append(row.success)
-    return {task: sum(f) / len(f) for task, f in flags.items()}

@@ -1,10 +1,9 @@
 """Expert demonstration collection: parallel, resumable, episode-atomic.
 
-Each work item is one ``(task, seed)`` episode of a split. Workers run Meta-World's
-scripted expert on :class:`~fabrivla_rl.envs.MetaWorldEnv`, render every
-``image_stride``-th observation, and commit the episode to a
-:class:`~fabrivla_rl.collectors.DemoDataset` themselves. Re-running the same command
-skips every episode already committed.
+Each work item is one ``(task, layout)`` episode of a split of one suite. Workers run the
+suite's scripted expert on its env, render every ``image_stride``-th observation, and
+commit the episode to a :class:`~fabrivla_rl.data.DemoDataset` themselves. Re-running
+the same command skips every episode already committed (after verifying it).
 """
 
 from __future__ import annotations
@@ -15,40 +14,51 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from fabrivla_rl import keys
-from fabrivla_rl.collectors.demo_dataset import DemoDataset, EpisodeRecord
 from fabrivla_rl.collectors.summary import summarize, write_summary
-from fabrivla_rl.envs.metaworld_env import DEFAULT_HORIZON, MetaWorldEnv
-from fabrivla_rl.envs.mt50 import TASKS, resolve_tasks
+from fabrivla_rl.data.demo_dataset import DemoDataset, EpisodeRecord
+from fabrivla_rl.envs.factory import make_control_env
 from fabrivla_rl.envs.rendering import render_threads_per_worker
-from fabrivla_rl.envs.seeds import split_range
+from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.policies.experts import ScriptedExpert
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """What to collect. ``settings()`` must match when a dataset is resumed."""
+    """What to collect. ``settings()`` must match when a dataset is resumed.
+
+    ``cameras`` and ``max_episode_steps`` default to the suite's.
+
+    Examples:
+        >>> collect_demos(DemoConfig(("reach-v3",), episodes=2, image_size=64), "runs/demos")
+    """
 
     tasks: tuple[str, ...]
     split: str = "train"
     episodes: int = 10
     first_episode: int = 0
-    cameras: tuple[str, ...] = ("corner2",)
+    cameras: tuple[str, ...] | None = None
     image_size: int = 224
     image_stride: int = 5
-    max_episode_steps: int = DEFAULT_HORIZON
+    max_episode_steps: int | None = None
     keep_failed: bool = False
     workers: int = 2
+    suite: str = "mt50"
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        object.__setattr__(self, "tasks", tuple(resolve_tasks(list(self.tasks))))
-        split_range(self.split)
+        suite = get_suite(self.suite)
+        object.__setattr__(self, "tasks", tuple(suite.resolve_tasks(list(self.tasks))))
+        if self.cameras is None:
+            object.__setattr__(self, "cameras", suite.cameras)
+        if self.max_episode_steps is None:
+            object.__setattr__(self, "max_episode_steps", suite.embodiment.horizon)
+        suite.layouts.split(self.split)
         if self.episodes < 1:
             raise ConfigurationError(f"--episodes must be >= 1, got {self.episodes}")
         if self.image_stride < 1:
@@ -57,12 +67,13 @@ class DemoConfig:
             raise ConfigurationError(f"--workers must be >= 0, got {self.workers}")
 
     def seeds(self) -> list[int]:
-        split = split_range(self.split)
+        split = get_suite(self.suite).layouts.split(self.split)
         return [split.seed(i) for i in range(self.first_episode, self.first_episode + self.episodes)]
 
     def settings(self) -> dict:
         return {
-            "split": self.split,
+            "suite": self.suite,
+            "split": get_suite(self.suite).layouts.split(self.split).split,
             "cameras": list(self.cameras),
             "image_size": self.image_size,
             "image_stride": self.image_stride,
@@ -72,15 +83,17 @@ class DemoConfig:
 
 
 # -- one episode (runs in a worker) ---------------------------------------------
-_ENVS: dict[tuple, MetaWorldEnv] = {}  # per-process cache: building a task costs ~0.5 s
+_ENVS: dict[tuple, object] = {}  # per-process cache: building a task costs ~0.5 s
+_EXPERTS: dict[tuple, object] = {}
 
 
-def _env_for(task: str, settings: dict) -> MetaWorldEnv:
-    key = (task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"])
+def _env_for(task: str, settings: dict):
+    key = (settings["suite"], task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"])
     if key not in _ENVS:
-        _ENVS[key] = MetaWorldEnv(
+        _ENVS[key] = make_control_env(
+            settings["suite"],
             task,
-            cameras=settings["cameras"],
+            cameras=tuple(settings["cameras"]),
             image_size=(settings["image_size"],) * 2,
             max_episode_steps=settings["max_episode_steps"],
         )
@@ -90,12 +103,15 @@ def _env_for(task: str, settings: dict) -> MetaWorldEnv:
 def run_expert_episode(task: str, seed: int, settings: dict) -> tuple[TensorDict, TensorDict]:
     """Roll the scripted expert out once; return ``(steps, frames)`` (see DemoDataset)."""
     env = _env_for(task, settings)
-    expert = ScriptedExpert(task)
+    suite = get_suite(settings["suite"])
+    expert = _EXPERTS.get((settings["suite"], task))
+    if expert is None:
+        expert = _EXPERTS[settings["suite"], task] = suite.make_expert(task)
     stride = settings["image_stride"]
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
     steps, frames = [], [td.get(keys.IMAGE_KEY, None)]
     while True:
-        raw = torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))
+        raw = torch.from_numpy(np.asarray(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()), dtype=np.float32))
         t = len(steps)
         request = torch.tensor((t + 1) % stride == 0)
         out = env.step(TensorDict({keys.ACTION_KEY: raw, keys.RENDER_REQUEST_KEY: request}))["next"]
@@ -121,8 +137,8 @@ def run_expert_episode(task: str, seed: int, settings: dict) -> tuple[TensorDict
     length = len(steps)
     t_idx = torch.arange(length)
     steps_td["seed"] = torch.full((length,), seed)
-    steps_td["episode"] = torch.full((length,), seed - split_range(settings["split"]).start)
-    steps_td["task_index"] = torch.full((length,), TASKS.index(task))
+    steps_td["episode"] = torch.full((length,), seed - suite.layouts.split(settings["split"]).start)
+    steps_td["task_index"] = torch.full((length,), suite.tasks.index(task))
     steps_td["frame_index"] = t_idx // stride
     steps_td["has_frame"] = t_idx % stride == 0
     frame_steps = torch.arange(0, length, stride)
@@ -140,7 +156,7 @@ def collect_one(root: str, task: str, seed: int, settings: dict) -> EpisodeRecor
     except ConfigurationError:  # bad settings fail the whole run, not one episode
         raise
     except Exception as err:  # a simulator failure must not stop the run
-        _ENVS.pop(next((k for k in _ENVS if k[0] == task), None), None)
+        _ENVS.pop(next((k for k in _ENVS if k[1] == task), None), None)
         record = EpisodeRecord(task, seed, settings["split"], False, 0, None, False, f"{type(err).__name__}: {err}")
         dataset.write_episode(record, None, None)
         return record
@@ -157,7 +173,12 @@ def collect_demos(config: DemoConfig, out: str | Path, *, progress: bool = True)
     """Collect what ``config`` asks for into ``out`` (resuming), and write the summary table."""
     dataset = DemoDataset(out)
     settings = config.settings()
-    dataset.init(settings)
+    suite = get_suite(config.suite)
+    dataset.init(settings, config.suite, list(suite.tasks))
+    corrupt = dataset.verify()
+    if corrupt:
+        print(f"{len(corrupt)} committed episode(s) changed after their commit and will be rerun: "
+              f"{', '.join(sorted(corrupt))}")  # fmt: skip
     todo = [(t, s) for t in config.tasks for s in config.seeds() if not dataset.is_done(t, s)]
     total = len(config.tasks) * config.episodes
     bar = tqdm(total=total, initial=total - len(todo), desc="expert demos", unit="ep", disable=not progress)
@@ -187,8 +208,8 @@ def collect_demos(config: DemoConfig, out: str | Path, *, progress: bool = True)
                     raise
     finally:
         bar.close()
-    rows = summarize(dataset.records(), config.tasks, config.seeds())
-    write_summary(rows, Path(out), title=f"Scripted-expert demonstrations ({config.split} split)")
+    rows = summarize(dataset.records(), config.tasks, config.seeds(), suite)
+    write_summary(rows, Path(out), f"Scripted-expert demonstrations ({config.split} split)", suite)
     return rows
 
 

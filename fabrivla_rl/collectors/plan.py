@@ -1,47 +1,26 @@
-"""The run plan: every episode a collection will run, listed explicitly and saved with it.
+"""Building and checking run plans against their suite.
 
-A plan is tasks x splits x seeds x conditions, enumerated task-major so that a worker
-claiming items in order mostly stays on one task (and keeps its simulator warm). Each
-item fixes everything that determines its episode: the layout seed, the condition and
-the noise seed of its policy queries. Which worker runs it does not matter, so buffers
-are identical for any number of workers.
+A plan is tasks x splits x episodes x conditions of one suite, enumerated task-major so
+that a worker claiming items in order mostly stays on one task (and keeps its simulator
+warm). Each item fixes everything that determines its episode: the suite, the layout id,
+the condition and the noise seed of its policy queries. Which worker runs it does not
+matter, so buffers are identical for any number of workers.
 
 Noise is seeded per (episode, decision) by :func:`decision_noise_seed`. The episode part
-depends on (task, seed) but not on the condition, so the nominal and the perturbed runs
+depends on (task, layout) but not on the condition, so the nominal and the perturbed runs
 of one layout see the same sampling noise (common random numbers for paired studies).
 """
 
 from __future__ import annotations
 
-import json
-import zlib
-from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from collections.abc import Sequence
 
+from fabrivla_rl.data.plan import PlanItem, RunPlan
 from fabrivla_rl.envs.conditions import check_condition
-from fabrivla_rl.envs.mt50 import check_task
-from fabrivla_rl.envs.seeds import split_range
+from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError, DataError
 
-PLAN_VERSION = 1
 _NOISE_MODULUS = 2**62
-
-
-@dataclass(frozen=True)
-class PlanItem:
-    """One episode of the plan; ``item`` is its index in the plan and its id in the buffers."""
-
-    item: int
-    task: str
-    split: str
-    episode: int  # index within the split
-    seed: int  # layout seed (a pure function of split and episode)
-    condition: str = "nominal"
-
-    @property
-    def noise_seed(self) -> int:
-        return zlib.crc32(f"{self.task}/{self.seed}".encode())
 
 
 def decision_noise_seed(episode_noise_seed: int, decision: int) -> int:
@@ -49,71 +28,49 @@ def decision_noise_seed(episode_noise_seed: int, decision: int) -> int:
     return (episode_noise_seed * 1_000_003 + decision) % _NOISE_MODULUS
 
 
-class RunPlan(Sequence[PlanItem]):
-    """An ordered, validated list of :class:`PlanItem`."""
+def build_plan(
+    suite: str, tasks: Sequence[str] | str, episodes: int, *, splits: Sequence[str] = ("eval",),
+    conditions: Sequence[str] = ("nominal",), first_episode: int = 0,
+) -> RunPlan:  # fmt: skip
+    """tasks x splits x episodes x conditions of ``suite``, task-major.
 
-    def __init__(self, items: Iterable[PlanItem]):
-        self.items = tuple(items)
-        for i, it in enumerate(self.items):
-            if it.item != i:
-                raise ConfigurationError(f"plan item {i} carries id {it.item}; ids must be 0..n-1 in order")
-        keys = [(it.task, it.seed, it.condition) for it in self.items]
-        if len(set(keys)) != len(keys):
-            raise ConfigurationError("the plan lists the same (task, seed, condition) twice")
+    Examples:
+        >>> plan = build_plan("mt50", ["reach-v3"], 2, conditions=["nominal", "fault@3"])
+        >>> [(it.task, it.seed, it.condition) for it in plan][:2]
+        [('reach-v3', 140000, 'nominal'), ('reach-v3', 140000, 'fault@3')]
+    """
+    table = get_suite(suite)
+    if episodes < 1:
+        raise ConfigurationError(f"episodes per task must be >= 1, got {episodes}")
+    if not tasks:
+        raise ConfigurationError("the plan needs at least one task")
+    tasks = table.resolve_tasks(tasks)
+    conditions = [check_condition(c) for c in conditions]
+    items = []
+    for task in tasks:
+        for split in splits:
+            layouts = table.layouts.split(split)
+            for episode in range(first_episode, first_episode + episodes):
+                for condition in conditions:
+                    seed = layouts.seed(episode)
+                    items.append(PlanItem(len(items), suite, task, layouts.split, episode, seed, condition))
+    return RunPlan(items)
 
-    @classmethod
-    def build(
-        cls, tasks: Sequence[str], episodes: int, *, splits: Sequence[str] = ("eval",),
-        conditions: Sequence[str] = ("nominal",), first_episode: int = 0,
-    ) -> "RunPlan":  # fmt: skip
-        """tasks x splits x episodes x conditions, task-major."""
-        if episodes < 1:
-            raise ConfigurationError(f"episodes per task must be >= 1, got {episodes}")
-        if not tasks:
-            raise ConfigurationError("the plan needs at least one task")
-        conditions = [check_condition(c) for c in conditions]
-        items = []
-        for task in tasks:
-            check_task(task)
-            for split in splits:
-                seeds = split_range(split)
-                for episode in range(first_episode, first_episode + episodes):
-                    for condition in conditions:
-                        items.append(PlanItem(len(items), task, seeds.split, episode, seeds.seed(episode), condition))
-        return cls(items)
 
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def __getitem__(self, index):
-        return self.items[index]
-
-    @property
-    def conditions(self) -> list[str]:
-        """The plan's conditions in order of first appearance (decision rows store their index)."""
-        return list(dict.fromkeys(it.condition for it in self.items))
-
-    def to_json(self) -> dict:
-        return {"version": PLAN_VERSION, "items": [asdict(it) for it in self.items]}
-
-    def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_json(), indent=1))
-
-    @classmethod
-    def load(cls, path: str | Path) -> "RunPlan":
+def check_plan(plan: RunPlan) -> RunPlan:
+    """``plan`` if its suite, tasks, layouts and conditions are valid, else a :class:`DataError`."""
+    if not len(plan):
+        raise DataError("the plan is empty")
+    suite = get_suite(plan.suite)
+    for it in plan:
         try:
-            raw = json.loads(Path(path).read_text())
-            if raw.get("version") != PLAN_VERSION:
-                raise DataError(f"{path}: plan version {raw.get('version')}, expected {PLAN_VERSION}")
-            items = [PlanItem(**it) for it in raw["items"]]
-        except (OSError, ValueError, TypeError, KeyError) as err:
-            raise DataError(f"cannot read run plan {path}: {err}") from err
-        for it in items:
-            check_task(it.task)
+            suite.check_task(it.task)
             check_condition(it.condition)
-            if it.seed != split_range(it.split).seed(it.episode):
-                raise DataError(f"{path}: item {it.item} has seed {it.seed}, not episode {it.episode} of {it.split}")
-        return cls(items)
+        except ConfigurationError as err:
+            raise DataError(f"plan item {it.item}: {err}") from None
+        if it.seed != suite.layouts.seed(it.split, it.episode):
+            raise DataError(f"plan item {it.item} has seed {it.seed}, not episode {it.episode} of {it.split}")
+    return plan
 
-    def __eq__(self, other) -> bool:
-        return isinstance(other, RunPlan) and self.items == other.items
+
+__all__ = ["PlanItem", "RunPlan", "build_plan", "check_plan", "decision_noise_seed"]

@@ -3,14 +3,14 @@
 At every reset the env claims the next unclaimed plan item from a shared board
 (:mod:`fabrivla_rl.collectors.claims`), switches to that item's task and condition (its
 decision envs are cached) and resets with the item's layout seed. Once the plan is
-exhausted it idles: resets return a placeholder with ``("plan", "item") == -1`` and
-every step ends the placeholder episode at once, so TorchRL collectors, which run for
-a frame budget, can keep stepping until the driver has every episode it needs.
+exhausted it idles (see :mod:`fabrivla_rl.collectors.idle`), so TorchRL collectors, which
+run for a frame budget, can keep stepping until the driver has every episode it needs.
 
 Each output carries, besides the decision env's keys (see
 :func:`fabrivla_rl.envs.factory.make_decision_env`):
 
-* ``("plan", "item" | "task_index" | "decision")``: which episode and decision this is;
+* ``("plan", "item" | "task_index" | "decision")``: which episode and decision this is
+  (``task_index`` into the suite's task table);
 * ``"plan_error"``: empty, or the error that ended the episode (the env caught it); a
   root key, because TorchRL's shared-memory workers can write text only at the root;
 * ``("policy_query", "noise_seed")``: the seed of the next query's sampling noise, a
@@ -34,18 +34,16 @@ from torchrl.data import Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
+from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
 from fabrivla_rl.envs.conditions import condition_transforms
 from fabrivla_rl.envs.factory import make_decision_env
-from fabrivla_rl.envs.mt50 import TASKS
 from fabrivla_rl.envs.rendering import set_render_threads
+from fabrivla_rl.envs.suite import get_suite
 
-PLAN_KEY = "plan"
-ITEM_KEY = (PLAN_KEY, "item")
-TASK_INDEX_KEY = (PLAN_KEY, "task_index")
-DECISION_KEY = (PLAN_KEY, "decision")
-ERROR_KEY = "plan_error"
-IDLE = -1
+PLAN_KEY, ITEM_KEY, TASK_INDEX_KEY, DECISION_KEY = (keys.PLAN_KEY, keys.PLAN_ITEM_KEY, keys.PLAN_TASK_INDEX_KEY,
+                                                    keys.PLAN_DECISION_KEY)  # fmt: skip
+ERROR_KEY = keys.PLAN_ERROR_KEY
 _SCALAR = torch.Size([])
 
 
@@ -62,11 +60,19 @@ class PlanEnv(EnvBase):
     """Runs claimed plan items through cached decision envs (one task + condition each).
 
     Args:
-        items: the plan's items (indexable by item id).
+        items: the plan's items (indexable by item id; one suite).
         board: an object with ``claim() -> int | None``.
         n_exec: executed horizon H_e.
-        env_kwargs: passed to :class:`~fabrivla_rl.envs.MetaWorldEnv` (cameras, image_size, ...).
+        env_kwargs: passed to the suite's env (cameras, image_size, max_episode_steps).
         cache_size: decision envs kept alive per worker (plans are task-major).
+
+    Examples:
+        >>> from fabrivla_rl.collectors.claims import FileClaimBoard
+        >>> plan = build_plan("mt50", ["reach-v3"], 2)
+        >>> board = FileClaimBoard("/tmp/claims"); board.reset([0, 1])
+        >>> env = PlanEnv(list(plan), board, n_exec=5, env_kwargs={"image_size": (32, 32)})
+        >>> env.reset()["plan", "item"], env.reset()["plan", "item"], env.reset()["plan", "item"]
+        (tensor(0), tensor(1), tensor(-1))
     """
 
     batch_locked = True
@@ -74,6 +80,7 @@ class PlanEnv(EnvBase):
     def __init__(self, items, board, *, n_exec: int, env_kwargs: dict | None = None, cache_size: int = 2):
         super().__init__(device="cpu", batch_size=())
         self._items = list(items)
+        self._suite = get_suite(self._items[0].suite)
         self._board = board
         self._n_exec = n_exec
         self._env_kwargs = dict(env_kwargs or {})
@@ -110,7 +117,7 @@ class PlanEnv(EnvBase):
         env = self._envs.pop(key, None)
         if env is None:
             control, decision = condition_transforms(condition)
-            env = make_decision_env(task, n_exec=self._n_exec, control_transforms=control,
+            env = make_decision_env(self._suite, task, n_exec=self._n_exec, control_transforms=control,
                                     decision_transforms=decision, **self._env_kwargs)  # fmt: skip
         self._envs[key] = env
         while len(self._envs) > self._cache_size:
@@ -133,7 +140,8 @@ class PlanEnv(EnvBase):
         ids = torch.tensor(
             [IDLE, IDLE, cur.decision, 0]
             if item is None
-            else [item.item, TASKS.index(item.task), cur.decision, decision_noise_seed(item.noise_seed, cur.decision)]
+            else [item.item, self._suite.tasks.index(item.task), cur.decision,
+                  decision_noise_seed(item.noise_seed, cur.decision)]
         )
         td.set(PLAN_KEY, TensorDict._new_unsafe({"item": ids[0], "task_index": ids[1], "decision": ids[2]},
                                                 batch_size=_SCALAR))  # fmt: skip
@@ -142,13 +150,7 @@ class PlanEnv(EnvBase):
         return td
 
     def _placeholder(self, done: bool) -> TensorDictBase:
-        td = (self._idle_template if self._cur.last is None else self._cur.last).clone()
-        for key in ("done", "terminated", "truncated"):
-            td.set(key, torch.tensor([done]))
-        td.set("reward", torch.zeros(1))
-        if keys.EXECUTOR_KEY in td.keys():  # nothing of a placeholder step was executed
-            td.set(keys.EXECUTOR_KEY, td.get(keys.EXECUTOR_KEY).zero_())
-        return td
+        return placeholder(self._idle_template if self._cur.last is None else self._cur.last, done)
 
     # -- env API ---------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:

@@ -5,25 +5,24 @@ from __future__ import annotations
 import time
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from fabrivla_rl import keys
-from fabrivla_rl.collectors.plan import PlanItem
-from fabrivla_rl.collectors.plan_env import DECISION_KEY, ERROR_KEY, IDLE, ITEM_KEY, TASK_INDEX_KEY
-from fabrivla_rl.collectors.run_buffer import EpisodeRow
+from fabrivla_rl.collectors.idle import all_idle
+from fabrivla_rl.data.decision_table import decision_rows
+from fabrivla_rl.data.plan import PlanItem
+from fabrivla_rl.data.run_buffer import EpisodeRow
 
-LATENCY_KEY = (keys.POLICY_QUERY_KEY, "latency_s")
-_JCAC = "jcac"
+LATENCY_KEY = keys.LATENCY_KEY
 
 
 class TimedPolicy(TensorDictModuleBase):
     """Times each policy call (``("policy_query", "latency_s")``) and skips batches of idle envs.
 
-    Idle envs (plan exhausted, ``("plan", "item") == -1``) still get stepped by the
-    collector; when a whole batch is idle the wrapped policy is not called and its
-    outputs are zeros of the shapes it wrote last.
+    Idle envs (see :mod:`fabrivla_rl.collectors.idle`) still get stepped by the collector;
+    when a whole batch is idle the wrapped policy is not called and its outputs are zeros
+    of the shapes it wrote last.
     """
 
     def __init__(self, policy):
@@ -34,10 +33,8 @@ class TimedPolicy(TensorDictModuleBase):
         self._idle_outputs: TensorDictBase | None = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        items = tensordict.get(ITEM_KEY, None)
         idle = self._idle_outputs
-        if (items is not None and idle is not None and idle.batch_size == tensordict.batch_size
-                and bool((items == IDLE).all())):  # fmt: skip
+        if idle is not None and idle.batch_size == tensordict.batch_size and all_idle(tensordict):
             return tensordict.update(idle)
         t0 = time.perf_counter()
         out = self.policy(tensordict)
@@ -49,63 +46,38 @@ class TimedPolicy(TensorDictModuleBase):
         return out
 
 
-def _optional(rows: TensorDictBase, key, shape: tuple) -> torch.Tensor:
-    value = rows.get(key, None)
-    if value is None:
-        return torch.full((len(rows), *shape), float("nan"))
-    return value.float()
-
-
-def thumbnails(images: TensorDictBase, size: int) -> TensorDict:
-    """Area-downscaled uint8 copies of each camera's frames (``(N, 3, size, size)``)."""
-    out = {}
-    for cam in images.keys():
-        frames = images.get(cam).float()
-        out[cam] = F.interpolate(frames, size=(size, size), mode="area").round().clamp(0, 255).to(torch.uint8)
-    return TensorDict(out, batch_size=images.batch_size)
-
-
 def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: int = 0) -> TensorDict:
     """The decision-table rows of one episode (``rows``: its collector rows, in decision order).
 
     ``condition_index``: the episode's condition, as an index into the plan's conditions.
     """
-    n = len(rows)
     nxt = rows.get("next")
-    prefix = rows.get(keys.ACTION_KEY).float()
-    h_e, d = prefix.shape[1:]
-    radius = _optional(rows, (_JCAC, "radius"), (h_e, d))
-    columns = {
-        "item": rows.get(ITEM_KEY).clone(),
-        "task_index": rows.get(TASK_INDEX_KEY).clone(),
-        "condition_index": torch.full((n,), condition_index, dtype=torch.int64),
-        "seed": rows.get(keys.EPISODE_SEED_KEY).clone(),
-        "decision": rows.get(DECISION_KEY).clone(),
-        "step": rows.get(keys.STEP_COUNT_KEY).clone(),
-        "prefix": prefix,
-        "executed": nxt.get((keys.EXECUTOR_KEY, "executed_actions")).float(),
-        "executed_steps": nxt.get(keys.EXECUTED_STEPS_KEY).clone(),
-        "prefix_success": nxt.get(keys.PREFIX_SUCCESS_KEY).reshape(n).clone(),
-        "observed_state": rows.get(keys.STATE_KEY).float(),
-        "state": _optional(rows, keys.POLICY_STATE_KEY, (0,)),
-        "context": _optional(rows, keys.POLICY_CONTEXT_KEY, (0,)),
-        "sigma": _optional(rows, (_JCAC, "sigma"), (h_e, d)),
-        "radius": radius,
-        "max_radius": radius.flatten(1).amax(1),
-        "mean_radius": radius.flatten(1).mean(1),
-        "reference": torch.full((n, h_e, d), float("nan")),
-        "score": torch.full((n,), float("nan")),
-        "latency_s": _optional(rows, LATENCY_KEY, ()).double(),
-    }
-    images = rows.get(keys.IMAGE_KEY, None)
-    if images is not None and thumbnail_size > 0:
-        columns["thumbnail"] = thumbnails(images, thumbnail_size)
-    return TensorDict(columns, batch_size=[n])
+    jcac = rows.get(keys.JCAC_KEY, None)
+    return decision_rows(
+        prefix=rows.get(keys.ACTION_KEY),
+        item=rows.get(keys.PLAN_ITEM_KEY),
+        task_index=rows.get(keys.PLAN_TASK_INDEX_KEY),
+        condition_index=torch.tensor(condition_index),
+        seed=rows.get(keys.EPISODE_SEED_KEY),
+        decision=rows.get(keys.PLAN_DECISION_KEY),
+        step=rows.get(keys.STEP_COUNT_KEY),
+        executed=nxt.get((keys.EXECUTOR_KEY, "executed_actions")),
+        executed_steps=nxt.get(keys.EXECUTED_STEPS_KEY),
+        prefix_success=nxt.get(keys.PREFIX_SUCCESS_KEY),
+        observed_state=rows.get(keys.STATE_KEY),
+        state=rows.get(keys.POLICY_STATE_KEY, None),
+        context=rows.get(keys.POLICY_CONTEXT_KEY, None),
+        sigma=None if jcac is None else jcac.get("sigma", None),
+        radius=None if jcac is None else jcac.get("radius", None),
+        latency_s=rows.get(LATENCY_KEY, None),
+        images=rows.get(keys.IMAGE_KEY, None),
+        thumbnail_size=thumbnail_size,
+    )
 
 
 def episode_error(rows: TensorDictBase) -> str | None:
     """The error text that ended the episode, if the env caught one."""
-    errors = rows.get(("next", ERROR_KEY), None)
+    errors = rows.get(("next", keys.PLAN_ERROR_KEY), None)
     if errors is None:
         return None
     last = errors.tolist()[-1] if hasattr(errors, "tolist") else errors
@@ -128,6 +100,7 @@ def episode_row(item: PlanItem, table: TensorDict | None, error: str | None, fir
             max_radius, max_first_k = float(radii.max()), float(radii[:first_k].max())
     return EpisodeRow(
         item=item.item,
+        suite=item.suite,
         task=item.task,
         split=item.split,
         episode=item.episode,

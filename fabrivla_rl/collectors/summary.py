@@ -8,14 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from fabrivla_rl.collectors.demo_dataset import EpisodeRecord
-from fabrivla_rl.envs.mt50 import TIER_OF, mt50_average, tier_scores
+from fabrivla_rl.analysis.success import average_of_groups, group_scores
+from fabrivla_rl.data.demo_dataset import EpisodeRecord
+from fabrivla_rl.envs.suite import Suite
 
-COLUMNS = ("task", "tier", "attempted", "succeeded", "discarded", "errors", "success_rate",
+COLUMNS = ("task", "group", "attempted", "succeeded", "discarded", "errors", "success_rate",
            "mean_length", "mean_first_success")  # fmt: skip
 
 
-def summarize(records: Sequence[EpisodeRecord], tasks: Sequence[str], seeds: Sequence[int]) -> list[dict]:
+def summarize(records: Sequence[EpisodeRecord], tasks: Sequence[str], seeds: Sequence[int], suite: Suite) -> list[dict]:
     """One row per task over the episodes of ``seeds`` (other records in the dataset are ignored)."""
     wanted = set(seeds)
     rows = []
@@ -26,7 +27,7 @@ def summarize(records: Sequence[EpisodeRecord], tasks: Sequence[str], seeds: Seq
         rows.append(
             {
                 "task": task,
-                "tier": TIER_OF[task],
+                "group": suite.group_of(task),
                 "attempted": len(recs),
                 "succeeded": len(ok),
                 "discarded": sum(not r.kept for r in recs),
@@ -39,7 +40,7 @@ def summarize(records: Sequence[EpisodeRecord], tasks: Sequence[str], seeds: Seq
     return rows
 
 
-def to_markdown(rows: Sequence[dict], title: str) -> str:
+def to_markdown(rows: Sequence[dict], title: str, suite: Suite) -> str:
     def fmt(v):
         return f"{v:.2f}" if isinstance(v, float) else str(v)
 
@@ -50,16 +51,16 @@ def to_markdown(rows: Sequence[dict], title: str) -> str:
     discarded = sum(r["discarded"] for r in rows)
     lines += ["", f"Total: {succeeded}/{attempted} successful episodes kept, {discarded} discarded."]
     rates = {r["task"]: r["success_rate"] for r in rows if r["attempted"]}
-    tiers = tier_scores(rates)
-    lines.append("Tier success: " + ", ".join(f"{t} {s:.2f}" for t, s in tiers.items() if not np.isnan(s)) + ".")
-    if not any(np.isnan(s) for s in tiers.values()):
-        lines.append(f"MT50 average (mean of the four tier scores): {mt50_average(rates):.3f}.")
+    scores = group_scores(rates, suite.groups)
+    lines.append("Group success: " + ", ".join(f"{g} {s:.2f}" for g, s in scores.items() if not np.isnan(s)) + ".")
+    if not any(np.isnan(s) for s in scores.values()):
+        lines.append(f"Average ({suite.group_average}): {average_of_groups(rates, suite.groups):.3f}.")
     return "\n".join(lines) + "\n"
 
 
-def write_summary(rows: Sequence[dict], out: Path, title: str) -> str:
+def write_summary(rows: Sequence[dict], out: Path, title: str, suite: Suite) -> str:
     """Write ``summary.md`` and ``summary.json`` into ``out``; return the Markdown."""
-    markdown = to_markdown(rows, title)
+    markdown = to_markdown(rows, title, suite)
     (out / "summary.md").write_text(markdown)
-    (out / "summary.json").write_text(json.dumps({"title": title, "rows": list(rows)}, indent=2))
+    (out / "summary.json").write_text(json.dumps({"title": title, "suite": suite.name, "rows": list(rows)}, indent=2))
     return markdown

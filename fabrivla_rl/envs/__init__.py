@@ -1,21 +1,29 @@
-"""Simulated suites as TorchRL environments, and the decision-level chunk executor."""
+"""Simulated suites as TorchRL environments, and the decision-level chunk executor.
 
-from fabrivla_rl.envs.executor import ChunkExecutor
-from fabrivla_rl.envs.factory import make_decision_env, make_parallel_env
-from fabrivla_rl.envs.metaworld_env import MetaWorldEnv
-from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TASKS, TIERS, mt50_average, tier_scores
+Importing this package loads the suite protocol and registry only: no simulator and no
+TorchRL. The executor and env factories (which import TorchRL) load on first use.
+"""
+
 from fabrivla_rl.envs.seeds import SPLITS, split_range
+from fabrivla_rl.envs.suite import SUITES, Embodiment, Layouts, Suite, get_suite, load_reference
 
-__all__ = [
-    "ChunkExecutor",
-    "INSTRUCTIONS",
-    "MetaWorldEnv",
-    "SPLITS",
-    "TASKS",
-    "TIERS",
-    "make_decision_env",
-    "make_parallel_env",
-    "mt50_average",
-    "split_range",
-    "tier_scores",
-]
+_LAZY = {
+    "ChunkExecutor": "fabrivla_rl.envs.executor",
+    "ControlStepEnv": "fabrivla_rl.envs.executor",
+    "RecordExecutedAction": "fabrivla_rl.envs.executor",
+    "make_control_env": "fabrivla_rl.envs.factory",
+    "make_decision_env": "fabrivla_rl.envs.factory",
+    "make_parallel_env": "fabrivla_rl.envs.factory",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'fabrivla_rl.envs' has no attribute {name!r}")
+
+
+__all__ = ["SPLITS", "SUITES", "Embodiment", "Layouts", "Suite", "get_suite", "load_reference", "split_range",
+           *_LAZY]  # fmt: skip

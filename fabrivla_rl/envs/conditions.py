@@ -1,10 +1,12 @@
 """Named run conditions: which transforms sit around the executor for an episode.
 
-A condition is a string a run plan can carry and a spawned worker can rebuild:
-``"nominal"`` (no transforms) or ``"<name>@<argument>"`` for a registered factory.
-Each factory returns ``(control_step_transforms, decision_transforms)`` in the order of
-the executor contract (see :mod:`fabrivla_rl.envs.executor`). Perturbations register
-themselves here with :func:`register_condition`.
+A condition is a string a run plan carries and any worker rebuilds from the string
+alone: ``"<name>"`` or ``"<name>@<argument>"``, where ``<name>`` is a key of the explicit
+table :data:`CONDITIONS` or a ``"package.module:factory"`` reference to a factory defined
+anywhere importable (nothing is registered at import time, so a spawned or remote worker
+needs no import side effect). A factory takes the argument string (or ``None``) and
+returns ``(control_step_transforms, decision_transforms)`` in the order of the executor
+contract (see :mod:`fabrivla_rl.envs.executor`).
 
 Built in besides ``nominal``, for testing how pipelines survive failures: ``fault@<k>``
 raises inside the simulator step at control step ``k`` of every episode; ``crash@<k>``
@@ -23,13 +25,6 @@ from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError
 
 ConditionFactory = Callable[[str | None], tuple[list[Transform], list[Transform]]]
-_REGISTRY: dict[str, ConditionFactory] = {}
-
-
-def register_condition(name: str, factory: ConditionFactory) -> None:
-    if "@" in name:
-        raise ConfigurationError(f"condition names cannot contain '@': {name!r}")
-    _REGISTRY[name] = factory
 
 
 def _split(condition: str) -> tuple[str, str | None]:
@@ -43,11 +38,23 @@ def check_condition(condition: str) -> str:
     return condition
 
 
+def condition_factory(name: str) -> ConditionFactory:
+    """The factory of a built-in condition name or of a ``module:factory`` reference."""
+    if name in CONDITIONS:
+        return CONDITIONS[name]
+    if ":" in name:
+        from fabrivla_rl.envs.suite import load_reference
+
+        return load_reference(name, "condition factory")
+    raise ConfigurationError(f"unknown condition '{name}'; built in: {', '.join(sorted(CONDITIONS))} "
+                             "(or give 'package.module:factory')")  # fmt: skip
+
+
 def condition_transforms(condition: str) -> tuple[list[Transform], list[Transform]]:
+    """``(control_step_transforms, decision_transforms)`` of a condition string."""
     name, argument = _split(condition)
-    if name not in _REGISTRY:
-        raise ConfigurationError(f"unknown condition '{condition}'; known: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name](argument)
+    control, decision = condition_factory(name)(argument)
+    return list(control), list(decision)
 
 
 class InjectedFault(RuntimeError):
@@ -96,8 +103,16 @@ def _at_step(name: str, argument: str | None) -> int:
     return step
 
 
-register_condition("nominal", _nominal)
-register_condition("fault", lambda argument: ([FaultInjection(_at_step("fault", argument))], []))
-register_condition("crash", lambda argument: ([ProcessCrash(_at_step("crash", argument))], []))
+def _fault(argument: str | None):
+    return [FaultInjection(_at_step("fault", argument))], []
 
-__all__ = ["FaultInjection", "InjectedFault", "ProcessCrash", "check_condition", "condition_transforms", "register_condition"]
+
+def _crash(argument: str | None):
+    return [ProcessCrash(_at_step("crash", argument))], []
+
+
+#: The built-in conditions (later issues add perturbations to this table, explicitly).
+CONDITIONS: dict[str, ConditionFactory] = {"nominal": _nominal, "fault": _fault, "crash": _crash}
+
+__all__ = ["CONDITIONS", "FaultInjection", "InjectedFault", "ProcessCrash", "check_condition", "condition_factory",
+           "condition_transforms"]

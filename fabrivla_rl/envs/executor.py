@@ -9,10 +9,26 @@ and transforms placed after it act once per decision::
 
 Only the last control step of a prefix renders (plus reset and the step that ends an
 episode), so one decision costs one render.
+
+Two paths, one result:
+
+* **lean**: nothing sits between the base env and the executor, and the base env
+  implements :class:`ControlStepEnv`; the executor drives it without building a
+  TensorDict per intermediate control step;
+* **general**: anything else; every control step goes through the env's ``_step`` and
+  the control-step transforms beneath the executor.
+
+Both read the clipped action the simulator applied from ``executed_action``; an env that
+does not write it gets :class:`RecordExecutedAction` beneath the executor
+(:func:`fabrivla_rl.envs.make_decision_env` adds it), and the executor refuses, at
+construction, an env that has neither.
 """
 
 from __future__ import annotations
 
+from typing import Protocol
+
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, TensorSpec
@@ -23,6 +39,70 @@ from fabrivla_rl.errors import ConfigurationError, EnvError
 
 _RENDER, _NO_RENDER = torch.tensor(True), torch.tensor(False)
 _SCALAR = torch.Size([])
+
+
+class ControlStepEnv(Protocol):
+    """The lean control-step protocol a base env may implement for the chunk executor.
+
+    * ``control_step(action) -> (done, success)``: apply one action without building a
+      TensorDict;
+    * ``last_executed_action``: the clipped action (numpy, ``(d,)``) the last call applied;
+    * ``control_output(render) -> TensorDict``: the output of the last control step
+      (``_step`` must equal ``control_step`` followed by ``control_output``);
+    * ``_step`` with ``replay_last_step`` in its input returns the last transition again
+      without stepping (the executor's way out when the episode ended inside a prefix).
+    """
+
+    def control_step(self, action) -> tuple[bool, bool]: ...
+
+    @property
+    def last_executed_action(self) -> np.ndarray: ...
+
+    def control_output(self, render: bool) -> TensorDictBase: ...
+
+
+def implements_control_step(env) -> bool:
+    """Whether ``env``'s class implements :class:`ControlStepEnv` (checked on the class, so no
+    property is evaluated)."""
+    return all(hasattr(type(env), name) for name in ("control_step", "last_executed_action", "control_output"))
+
+
+class RecordExecutedAction(Transform):
+    """Writes ``executed_action``: the action clipped to the action spec's bounds.
+
+    The adapter for envs that do not report what they applied; it sits beneath the chunk
+    executor (a control-step transform). For an unbounded action spec the action is
+    recorded as given.
+
+    Examples:
+        >>> env = TransformedEnv(base, Compose(RecordExecutedAction(), ChunkExecutor(5)))
+    """
+
+    def __init__(self):
+        super().__init__(in_keys=[], out_keys=[keys.EXECUTED_ACTION_KEY])
+
+    def _bounds(self):
+        spec = self.parent.full_action_spec[keys.ACTION_KEY]
+        low, high = getattr(spec.space, "low", None), getattr(spec.space, "high", None)
+        return low, high
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        spec = self.parent.full_action_spec[keys.ACTION_KEY]
+        observation_spec[keys.EXECUTED_ACTION_KEY] = spec.clone().to(torch.float32)
+        return observation_spec
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(keys.ACTION_KEY)
+        low, high = self._bounds()
+        if low is not None:
+            action = torch.minimum(torch.maximum(action, low.to(action)), high.to(action))
+        next_tensordict.set(keys.EXECUTED_ACTION_KEY, action.to(torch.float32))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        shape = self.parent.full_action_spec[keys.ACTION_KEY].shape
+        tensordict_reset.set(keys.EXECUTED_ACTION_KEY, torch.zeros(shape))
+        return tensordict_reset
 
 
 class ChunkExecutor(Transform):
@@ -36,12 +116,13 @@ class ChunkExecutor(Transform):
 
     It replaces :class:`torchrl.envs.MultiAction` here: it steps the parent env through
     its private ``_step`` (no per-step spec processing, no ``step_mdp`` copies), or,
-    with no control-step transforms, through the base env's lean ``control_step``;
+    with no control-step transforms, through the base env's :class:`ControlStepEnv`;
     ``benchmarks/bench_env.py`` measures both against the raw simulator and MultiAction.
 
     Examples:
-        >>> from fabrivla_rl.envs import MetaWorldEnv
-        >>> env = TransformedEnv(MetaWorldEnv("reach-v3", image_size=(64, 64)), ChunkExecutor(5))
+        >>> from fabrivla_rl.envs import get_suite
+        >>> base = get_suite("mt50").make_env("reach-v3", image_size=(64, 64))
+        >>> env = TransformedEnv(base, ChunkExecutor(5))
         >>> td = env.reset()
         >>> td["action"] = torch.zeros(5, 4)
         >>> env.step(td)["next", "executor", "executed_steps"]
@@ -67,6 +148,11 @@ class ChunkExecutor(Transform):
         return input_spec
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if keys.EXECUTED_ACTION_KEY not in observation_spec.keys():
+            raise ConfigurationError(
+                f"the chunk executor needs '{keys.EXECUTED_ACTION_KEY}' from the env beneath it; this env does "
+                "not write it: put RecordExecutedAction() beneath the executor (make_decision_env does)"
+            )
         d = self.parent.full_action_spec[keys.ACTION_KEY].shape[-1]
         observation_spec[keys.EXECUTOR_KEY] = Composite(
             executed_steps=Bounded(0, self.n_exec, shape=(), dtype=torch.int64),
@@ -77,13 +163,7 @@ class ChunkExecutor(Transform):
 
     # -- hooks -----------------------------------------------------------------
     def _lean_base(self) -> EnvBase | None:
-        """The base env, when nothing sits between it and us and it offers the lean protocol.
-
-        The protocol (see :class:`~fabrivla_rl.envs.MetaWorldEnv`): ``control_step(action)``
-        steps without building a TensorDict, ``last_executed_action`` is the clipped action
-        it applied, and a ``_step`` input carrying ``REPLAY_LAST_STEP_KEY`` returns the last
-        transition without stepping (used when the episode ended inside the prefix).
-        """
+        """The base env, when nothing sits between it and us and it is a :class:`ControlStepEnv`."""
         parent = self.parent
         cached = self._lean_cache.get(id(parent))
         if cached is None:
@@ -96,7 +176,7 @@ class ChunkExecutor(Transform):
             isinstance(parent, TransformedEnv)
             and isinstance(parent.transform, Compose)
             and not len(parent.transform)
-            and hasattr(parent.base_env, "control_step")
+            and implements_control_step(parent.base_env)
         ):
             return parent.base_env
         return None

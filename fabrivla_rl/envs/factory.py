@@ -10,28 +10,50 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, ParallelEnv, Transform, TransformedEnv
 
-from fabrivla_rl.envs.executor import ChunkExecutor
-from fabrivla_rl.envs.metaworld_env import MetaWorldEnv
+from fabrivla_rl import keys
+from fabrivla_rl.envs.executor import ChunkExecutor, RecordExecutedAction
 from fabrivla_rl.envs.rendering import render_threads_per_worker
+from fabrivla_rl.envs.suite import Suite, get_suite
 from fabrivla_rl.errors import ConfigurationError
 
 
+def _adapters(base: EnvBase) -> list[Transform]:
+    """What a suite env needs beneath the executor: the executed-action adapter if it writes none."""
+    return [] if keys.EXECUTED_ACTION_KEY in base.full_observation_spec.keys() else [RecordExecutedAction()]
+
+
+def make_control_env(suite: str | Suite, task: str, **env_kwargs) -> EnvBase:
+    """One task's base env of ``suite``, reporting ``executed_action`` (adapted if it does not)."""
+    base = get_suite(suite).make_env(task, **env_kwargs)
+    adapters = _adapters(base)
+    return TransformedEnv(base, Compose(*adapters)) if adapters else base
+
+
 def make_decision_env(
+    suite: str | Suite,
     task: str,
     *,
-    n_exec: int = 5,
+    n_exec: int | None = None,
     control_transforms: Sequence[Transform] = (),
     decision_transforms: Sequence[Transform] = (),
     **env_kwargs,
 ) -> TransformedEnv:
-    """``MetaWorldEnv`` -> control-step transforms -> ``ChunkExecutor`` -> decision transforms.
+    """Suite env -> control-step transforms -> ``ChunkExecutor`` -> decision transforms.
 
-    One ``step`` of the result is one policy decision (``n_exec`` control steps).
+    One ``step`` of the result is one policy decision (``n_exec`` control steps; default:
+    the suite's H_e).
+
+    Examples:
+        >>> env = make_decision_env("mt50", "reach-v3", n_exec=5, image_size=(64, 64))
+        >>> td = env.reset(); td["action"] = torch.zeros(5, 4)
+        >>> env.step(td)["next", "executor", "executed_steps"]
+        tensor(5)
     """
-    base = MetaWorldEnv(task, **env_kwargs)
-    return TransformedEnv(
-        base, Compose(*control_transforms, ChunkExecutor(n_exec), *decision_transforms)
-    )
+    suite = get_suite(suite)
+    base = suite.make_env(task, **env_kwargs)
+    n_exec = suite.embodiment.n_exec if n_exec is None else n_exec
+    transforms = [*_adapters(base), *control_transforms]
+    return TransformedEnv(base, Compose(*transforms, ChunkExecutor(n_exec), *decision_transforms))
 
 
 class LeanParallelEnv(ParallelEnv):

@@ -1,5 +1,5 @@
-"""Policies: scripted experts now; FabriVLA and JCAC modules build on the same keys."""
+"""Policies: FabriVLA, JCAC, and the noisy-expert stand-in; each suite's scripted expert lives in its suite."""
 
-from fabrivla_rl.policies.experts import ScriptedExpert
+from fabrivla_rl.policies.noisy_expert import NoisyExpertPolicy
 
-__all__ = ["ScriptedExpert"]
+__all__ = ["NoisyExpertPolicy"]

@@ -1,4 +1,10 @@
-"""Build the policy a collection runs from its command-line description."""
+"""Build the policy a collection runs from its description (``"expert"`` or a checkpoint).
+
+Options that do not apply to a policy are refused, never ignored: a checkpoint samples its
+own noise (``noise_std``) and sees the cameras it was trained on (``cameras``); its H_e
+can be changed (``n_exec``, 1..H), and then the policy's fingerprint changes with it, so
+a JCAC calibration made at another H_e is refused.
+"""
 
 from __future__ import annotations
 
@@ -12,10 +18,13 @@ from fabrivla_rl.errors import ConfigurationError, DataError
 class LoadedPolicy:
     module: object  # a TensorDict module: reads one observation per row, writes the prefix
     label: str
+    suite: str
     n_exec: int
     cameras: tuple[str, ...]
     per_query_s: float  # rough cost of one query on this CPU, for run-time estimates
+    fingerprint: str  # identity of the policy as queried (config + weights + H_e); JCAC checks it
     factory: "PolicySpec | None" = None  # rebuilds the module in worker processes (None: pickle it)
+    integration_steps: int | None = None  # N Euler steps of a flow-matching policy
 
 
 @dataclass(frozen=True)
@@ -23,54 +32,81 @@ class PolicySpec:
     """A picklable recipe for the policy module, for workers that must build their own copy."""
 
     spec: str
-    n_exec: int = 5
-    noise_std: float = 0.1
-    cameras: tuple[str, ...] = ("corner2",)
+    suite: str | None = None
+    n_exec: int | None = None
+    noise_std: float | None = None
+    cameras: tuple[str, ...] | None = None
     jcac: str | None = None
 
     def __call__(self):
         import fabrivla_rl  # noqa: F401
 
-        return load_collection_policy(self.spec, n_exec=self.n_exec, noise_std=self.noise_std,
+        return load_collection_policy(self.spec, suite=self.suite, n_exec=self.n_exec, noise_std=self.noise_std,
                                       cameras=self.cameras, jcac=self.jcac).module  # fmt: skip
 
 
-def load_collection_policy(spec: str, *, n_exec: int = 5, noise_std: float = 0.1, cameras=("corner2",),
-                           jcac: str | None = None) -> LoadedPolicy:  # fmt: skip
-    """``spec``: ``"expert"`` (scripted expert + seeded noise) or a FabriVLA checkpoint directory.
+def load_collection_policy(spec: str, *, suite: str | None = None, n_exec: int | None = None,
+                           noise_std: float | None = None, cameras=None, jcac: str | None = None) -> LoadedPolicy:  # fmt: skip
+    """``spec``: ``"expert"`` (the suite's scripted expert + seeded noise) or a FabriVLA checkpoint.
 
-    ``jcac``: a calibration artifact (JSON) whose ``head`` names the scale head directory;
-    the JCAC module is appended after the policy.
+    ``None`` options take the policy's own values (the suite's H_e and cameras and noise
+    0.1 for the expert; the checkpoint's config otherwise). ``jcac``: a calibration artifact
+    (JSON) whose ``head`` names the scale head directory; it must have been fitted on this
+    policy (same fingerprint); the JCAC module is appended after the policy.
     """
     if spec == "expert":
-        from fabrivla_rl.policies.experts import NoisyExpertPolicy
-
-        label = f"scripted expert + N(0, {noise_std:g}²) noise, H_e={n_exec}"
-        loaded = LoadedPolicy(NoisyExpertPolicy(n_exec, noise_std), label, n_exec, tuple(cameras), 0.001)
+        loaded = _expert(suite or "mt50", n_exec, noise_std, cameras)
     else:
-        from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy
-        from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
-
-        if not Path(spec).is_dir():
-            raise ConfigurationError(f"--policy must be 'expert' or a checkpoint directory; {spec} is neither")
-        model = load_policy(spec)
-        policy = FabriVLAPolicy(model, load_tokenizer(Path(spec) / "tokenizer"))
-        cfg = model.config
-        # transformers models carry local hooks that do not pickle: workers rebuild the policy
-        factory = PolicySpec(spec, jcac=jcac)
-        loaded = LoadedPolicy(policy, f"FabriVLA {spec}", cfg.n_exec, tuple(cfg.cameras), 0.15, factory)
+        loaded = _checkpoint(spec, suite, n_exec, noise_std, cameras, jcac)
     if jcac:
-        loaded.module = _with_jcac(loaded.module, jcac)
+        loaded.module = _with_jcac(loaded.module, jcac, loaded.fingerprint)
         loaded.label += f" + JCAC {jcac}"
     return loaded
 
 
-def _with_jcac(policy, artifact: str):
+def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
+    from fabrivla_rl.envs.suite import get_suite
+    from fabrivla_rl.policies.noisy_expert import NoisyExpertPolicy
+
+    table = get_suite(suite)
+    n_exec = table.embodiment.n_exec if n_exec is None else int(n_exec)
+    noise_std = 0.1 if noise_std is None else float(noise_std)
+    policy = NoisyExpertPolicy(suite, n_exec, noise_std)
+    label = f"scripted expert + N(0, {noise_std:g}²) noise, H_e={n_exec}"
+    cameras = table.cameras if cameras is None else tuple(cameras)
+    return LoadedPolicy(policy, label, suite, n_exec, cameras, 0.001, policy.fingerprint())
+
+
+def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPolicy:
+    from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, checkpoint_fingerprint, load_policy
+    from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
+
+    if not Path(spec).is_dir():
+        raise ConfigurationError(f"--policy must be 'expert' or a checkpoint directory; {spec} is neither")
+    if noise_std is not None:
+        raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
+    model = load_policy(spec)
+    cfg = model.config
+    if cameras is not None and tuple(cameras) != tuple(cfg.cameras):
+        raise ConfigurationError(f"{spec} was trained on cameras {list(cfg.cameras)}; it cannot run on "
+                                 f"{list(cameras)} (leave --cameras out)")  # fmt: skip
+    if suite is not None and suite != cfg.suite:
+        raise ConfigurationError(f"{spec} was trained for suite {cfg.suite}, not {suite}")
+    policy = FabriVLAPolicy(model, load_tokenizer(Path(spec) / "tokenizer"), n_exec=n_exec)
+    fingerprint = checkpoint_fingerprint(spec, policy.n_exec)
+    # transformers models carry local hooks that do not pickle: workers rebuild the policy
+    factory = PolicySpec(spec, n_exec=n_exec, jcac=jcac)
+    return LoadedPolicy(policy, f"FabriVLA {spec}", cfg.suite, policy.n_exec, tuple(cfg.cameras), 0.15, fingerprint,
+                        factory, integration_steps=cfg.euler_steps)  # fmt: skip
+
+
+def _with_jcac(policy, artifact: str, fingerprint: str):
     from tensordict.nn import TensorDictSequential
 
     from fabrivla_rl.policies.jcac import Calibration, JCACModule, load_head
 
     calibration = Calibration.load(artifact)
+    calibration.check_policy(fingerprint, artifact)
     head_dir = Path(calibration.head)
     if not head_dir.is_absolute() and not head_dir.exists():
         head_dir = Path(artifact).parent / "heads" / head_dir.name

@@ -23,13 +23,18 @@ METHODS = {"global": "Global radius", "mlp": "MLP head", "transformer": "JCAC"}
 ALPHA_GRID = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5]
 
 
-def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHeadConfig, epochs: int = 200,
+def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHeadConfig, *, tasks: list[str],
+                          policy_fingerprint: str | None = None, epochs: int = 200,
                           progress: bool = True) -> dict:  # fmt: skip
-    """``tables``: split name (scale_fit, dev, calibration, test) -> decision TensorDict."""
+    """``tables``: split name (scale_fit, dev, calibration, test) -> decision TensorDict.
+
+    ``tasks``: the task table the rows' ``task_index`` indexes; ``policy_fingerprint``:
+    the frozen policy's identity, recorded in every calibration artifact.
+    """
     out.mkdir(parents=True, exist_ok=True)
     data = {k: as_decisions(v) for k, v in tables.items()}
-    ids = {k: episode_ids(v) for k, v in tables.items()}
-    report = {"alpha": alpha, "units": "env action units", "n": {k: len(v) for k, v in data.items()}, "methods": {}}
+    ids = {k: episode_ids(v, tasks) for k, v in tables.items()}
+    report = {"alpha": alpha, "units": "env action units", "policy_fingerprint": policy_fingerprint, "n": {k: len(v) for k, v in data.items()}, "methods": {}}
     curves, scatter = {}, {}
     sigmas = {}
     for kind, label in METHODS.items():
@@ -42,7 +47,8 @@ def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHead
         cal_scores = joint_scores(cal.reference, cal.prefix, sig["calibration"])
         art = calibrate(cal_scores, alpha, calibration_ids=ids["calibration"],
                         fit_ids=ids["scale_fit"] + ids["dev"], test_ids=ids["test"],
-                        sigma_min=cfg.sigma_min, head=str(out / "heads" / kind))  # fmt: skip
+                        sigma_min=cfg.sigma_min, head=str(out / "heads" / kind),
+                        policy_fingerprint=policy_fingerprint)  # fmt: skip
         art.save(out / f"calibration_{kind}.json")
         sigmas[kind] = (art, sig["test"])
         test_scores = joint_scores(test.reference, test.prefix, sig["test"]).numpy()

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from fabrivla_rl.collectors import CollectConfig, DemoConfig, DemoDataset, RunBuffer, RunPlan, collect, collect_demos
-from fabrivla_rl.envs.mt50 import TASKS
-from fabrivla_rl.policies.experts import NoisyExpertPolicy
+from fabrivla_rl.collectors import CollectConfig, DemoConfig, build_plan, collect, collect_demos
+from fabrivla_rl.data import DemoDataset, RunBuffer
+from fabrivla_rl.policies import NoisyExpertPolicy
 from tests.golden.projection import demo_digests, run_digests
 
 GOLDEN = Path(__file__).with_name("mt50_digests.json")
@@ -22,14 +22,14 @@ DEMO_TASKS = ["reach-v3", "drawer-open-v3"]
 
 def _run_projection(tmp_path) -> dict:
     out = tmp_path / "run"
-    plan = RunPlan.build(RUN_TASKS, 2)
+    plan = build_plan("mt50", RUN_TASKS, 2)
     config = CollectConfig(image_size=32, max_episode_steps=60, thumbnail_size=16, workers=1)
-    collect(plan, out, NoisyExpertPolicy(5, noise_std=0.1), config, progress=False)
+    collect(plan, out, NoisyExpertPolicy("mt50", 5, noise_std=0.1), config, progress=False)
     buffer = RunBuffer(out)
     episodes = []
     for row in buffer.episode_rows():
         table = buffer.episode_decisions(row.item)
-        assert [TASKS[i] for i in table["task_index"].unique().tolist()] == [row.task]
+        assert [buffer.tasks[i] for i in table["task_index"].unique().tolist()] == [row.task]
         episodes.append({"task": row.task, "seed": row.seed, "success": row.success, "length": row.length,
                          "table": table})  # fmt: skip
     return run_digests(episodes)

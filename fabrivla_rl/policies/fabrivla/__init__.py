@@ -1,6 +1,6 @@
 """FabriVLA: truncated InternVL3.5 backbone, shallow-layer fusion, gated flow-matching head."""
 
-from fabrivla_rl.policies.fabrivla.checkpoint import count_parameters, load_policy, save_policy
+from fabrivla_rl.policies.fabrivla.checkpoint import checkpoint_fingerprint, count_parameters, load_policy, save_policy
 from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig, HeadConfig, preset
 from fabrivla_rl.policies.fabrivla.model import FabriVLA
 from fabrivla_rl.policies.fabrivla.policy import FabriVLAPolicy
@@ -9,6 +9,7 @@ __all__ = [
     "FabriVLA",
     "FabriVLAConfig",
     "FabriVLAPolicy",
+    "checkpoint_fingerprint",
     "HeadConfig",
     "count_parameters",
     "load_policy",

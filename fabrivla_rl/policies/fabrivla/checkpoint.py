@@ -6,6 +6,7 @@ weights whose names or shapes do not match it.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -76,3 +77,16 @@ def count_parameters(model: FabriVLA) -> dict[str, int]:
     counts = {name: sum(p.numel() for p in module.parameters()) for name, module in parts.items()}
     counts["total"] = sum(p.numel() for p in model.parameters())
     return counts
+
+
+def checkpoint_fingerprint(path: str | Path, n_exec: int) -> str:
+    """The identity of a checkpoint as queried at H_e = ``n_exec``: a digest of its config,
+    normalisation statistics and weights. JCAC calibrations record it and refuse others."""
+    path = Path(path)
+    h = hashlib.sha256()
+    for name in (CONFIG, NORMS, WEIGHTS):
+        try:
+            h.update(name.encode() + b"\0" + (path / name).read_bytes())
+        except OSError as err:
+            raise DataError(f"{path} is not a complete FabriVLA checkpoint: {err}") from err
+    return f"fabrivla:{h.hexdigest()[:16]}:n_exec={int(n_exec)}"

@@ -37,7 +37,8 @@ class FabriVLAConfig:
     shallow_layer: int = 6  # m: tapped and fused with layer M
     fusion: bool = True
     head: HeadConfig = field(default_factory=HeadConfig)
-    embodiment: int = 0
+    suite: str = "mt50"  # the suite it is trained for (its instructions, embodiment and cameras)
+    embodiment: int = 0  # the suite's embodiment index in the head
     valid_action_dims: int = 4  # d
     state_dim: int = 4  # valid state dims before padding to D
     n_exec: int = 5  # H_e
@@ -149,6 +150,24 @@ def tiny_config() -> FabriVLAConfig:
 
 
 PRESETS = {"paper": paper_config, "small": small_config, "tiny": tiny_config}
+
+
+def for_suite(config: FabriVLAConfig, suite) -> FabriVLAConfig:
+    """``config`` adapted to a suite: its embodiment index, action and state widths, H_e and cameras."""
+    from fabrivla_rl.envs.suite import get_suite
+
+    table = get_suite(suite)
+    body = table.embodiment
+    n_exec = config.n_exec if config.suite == table.name or body.n_exec > config.head.horizon else body.n_exec
+    return preset_from(config, suite=suite, embodiment=body.head_index, valid_action_dims=body.action_dim,
+                       state_dim=body.state_dim, n_exec=n_exec, cameras=tuple(table.cameras))  # fmt: skip
+
+
+def preset_from(config: FabriVLAConfig, **overrides) -> FabriVLAConfig:
+    for key, value in overrides.items():
+        setattr(config, key, value)
+    config.__post_init__()
+    return config
 
 
 def preset(name: str, **overrides) -> FabriVLAConfig:

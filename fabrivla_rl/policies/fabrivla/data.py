@@ -13,8 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fabrivla_rl.collectors.demo_dataset import DemoDataset
-from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TASKS
+from fabrivla_rl.data.demo_dataset import DemoDataset
 from fabrivla_rl.errors import ConfigurationError, DataError
 
 
@@ -24,14 +23,20 @@ class ChunkSamples:
     state: torch.Tensor  # (N, state_dim)
     actions: torch.Tensor  # (N, H, d)
     action_is_pad: torch.Tensor  # (N, H) bool
-    task_index: torch.Tensor  # (N,)
+    task_index: torch.Tensor  # (N,) into ``tasks``
     episode_seed: torch.Tensor  # (N,)
+    tasks: tuple[str, ...] = ()  # the dataset's task table
+    task_instructions: tuple[str, ...] = ()  # one per entry of ``tasks``
 
     def __len__(self) -> int:
         return self.frames.shape[0]
 
     def instructions(self, index: torch.Tensor) -> list[str]:
-        return [INSTRUCTIONS[TASKS[i]] for i in self.task_index[index].tolist()]
+        return [self.task_instructions[i] for i in self.task_index[index].tolist()]
+
+    def task_names(self) -> list[str]:
+        """The tasks present, in task-table order."""
+        return [self.tasks[i] for i in sorted(self.task_index.unique().tolist())]
 
     def all_actions(self) -> torch.Tensor:
         return self.actions[~self.action_is_pad]
@@ -71,11 +76,16 @@ def build_samples(
             out["seed"].append(record.seed)
     if not out["frames"]:
         raise DataError(f"{dataset.root} holds no training samples for these tasks")
+    from fabrivla_rl.envs.suite import get_suite
+
+    suite, table = get_suite(dataset.suite), dataset.tasks
     return ChunkSamples(
         frames=torch.stack(out["frames"]),
         state=torch.stack(out["state"]).float(),
         actions=torch.stack(out["actions"]).float(),
         action_is_pad=torch.stack(out["pad"]),
-        task_index=torch.tensor([TASKS.index(t) for t in out["task"]]),
+        task_index=torch.tensor([table.index(t) for t in out["task"]]),
         episode_seed=torch.tensor(out["seed"]),
+        tasks=tuple(table),
+        task_instructions=tuple(suite.instructions[t] for t in table),
     )

@@ -19,7 +19,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from fabrivla_rl import keys
-from fabrivla_rl.errors import EnvError
+from fabrivla_rl.errors import ConfigurationError, EnvError
 from fabrivla_rl.policies.fabrivla.model import FabriVLA
 from fabrivla_rl.policies.fabrivla.processor import PromptBuilder, preprocess_images
 
@@ -30,15 +30,27 @@ class FabriVLAPolicy(TensorDictModuleBase):
     Noise: if the tensordict carries ``policy_query/noise_seed`` (int64, one per row),
     each row's initial noise comes from a generator seeded with it (collectors seed it
     per episode and decision); otherwise from ``generator`` or torch's global RNG.
+    ``n_exec`` overrides the executed horizon H_e of the config (1..H).
+
+    Examples:
+        >>> model = load_policy("runs/policy_small/checkpoint")
+        >>> policy = FabriVLAPolicy(model, load_tokenizer("runs/policy_small/checkpoint/tokenizer"))
+        >>> td = policy(env.reset())            # one query
+        >>> td["action"].shape, td["policy_query", "context"].shape
+        (torch.Size([5, 4]), torch.Size([128]))
     """
 
     in_keys = [keys.IMAGE_KEY, keys.STATE_KEY, keys.INSTRUCTION_KEY]
     out_keys = [keys.ACTION_CHUNK_KEY, keys.ACTION_KEY, keys.POLICY_CONTEXT_KEY, keys.POLICY_STATE_KEY]
 
-    def __init__(self, model: FabriVLA, tokenizer, generator: torch.Generator | None = None):
+    def __init__(self, model: FabriVLA, tokenizer, generator: torch.Generator | None = None,
+                 n_exec: int | None = None):  # fmt: skip
         super().__init__()
         self.model = model.eval()
         self.config = model.config
+        self.n_exec = self.config.n_exec if n_exec is None else int(n_exec)
+        if not 1 <= self.n_exec <= self.config.head.horizon:
+            raise ConfigurationError(f"H_e={self.n_exec} must be in 1..H={self.config.head.horizon} for this policy")
         self.prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
         self.generator = generator
 
@@ -73,7 +85,7 @@ class FabriVLAPolicy(TensorDictModuleBase):
         chunk = self.model.action_norm.denormalize(chunk_n)
         out = {
             keys.ACTION_CHUNK_KEY: chunk,
-            keys.ACTION_KEY: chunk[:, : self.config.n_exec, : self.config.valid_action_dims],
+            keys.ACTION_KEY: chunk[:, : self.n_exec, : self.config.valid_action_dims],
             keys.POLICY_CONTEXT_KEY: query.pooled_context,
             keys.POLICY_STATE_KEY: query.state,
         }

@@ -3,7 +3,7 @@
 * :class:`PromptBuilder`: images and instruction as one interleaved token sequence,
   ``<img><IMG_CONTEXT>*n</img>`` per camera view followed by the instruction.
 * :func:`word_tokenizer`: the offline tokenizer of the small configs: a word-level
-  vocabulary over the MT50 instructions, built with the ``tokenizers`` library (no
+  vocabulary over a suite's instructions, built with the ``tokenizers`` library (no
   download). The ``paper`` config reads the tokenizer of its checkpoint directory.
 * :func:`preprocess_images`: uint8 CHW frames -> normalised pixel values at the vision
   tower's resolution (ImageNet mean/std, as InternVL's image processor).
@@ -25,15 +25,18 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
-def word_tokenizer(vocab_size: int, corpus: Sequence[str] | None = None):
-    """A fast word-level tokenizer whose ids 0..4 are pad, unk, <img>, <IMG_CONTEXT>, </img>."""
+def word_tokenizer(vocab_size: int, corpus: Sequence[str] | str = "mt50"):
+    """A fast word-level tokenizer whose ids 0..4 are pad, unk, <img>, <IMG_CONTEXT>, </img>.
+
+    ``corpus``: the instructions to cover, or a suite reference whose instructions to use.
+    """
     from tokenizers import Tokenizer, models, normalizers, pre_tokenizers
     from transformers import PreTrainedTokenizerFast
 
-    if corpus is None:
-        from fabrivla_rl.envs.mt50 import INSTRUCTIONS
+    if isinstance(corpus, str):
+        from fabrivla_rl.envs.suite import get_suite
 
-        corpus = list(INSTRUCTIONS.values())
+        corpus = list(get_suite(corpus).instructions.values())
     words = sorted({w for text in corpus for w in text.lower().replace(",", " ,").split()})
     specials = [PAD, UNK, IMG_START, IMG_CONTEXT, IMG_END]
     if len(specials) + len(words) > vocab_size:

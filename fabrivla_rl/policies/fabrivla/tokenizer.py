@@ -16,7 +16,7 @@ from fabrivla_rl.policies.fabrivla.processor import word_tokenizer
 
 def make_tokenizer(config: FabriVLAConfig):
     if config.tokenizer == "word":
-        return word_tokenizer(int(config.backbone["text_config"]["vocab_size"]))
+        return word_tokenizer(int(config.backbone["text_config"]["vocab_size"]), config.suite)
     if config.tokenizer == "checkpoint":
         if not config.backbone_path:
             raise ConfigurationError("this config reads its tokenizer from a checkpoint: pass --backbone PATH")

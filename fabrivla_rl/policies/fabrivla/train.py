@@ -127,7 +127,11 @@ def train(
     config: FabriVLAConfig, samples: ChunkSamples, tokenizer, out: str | Path, cfg: TrainConfig,
     resume: bool = False, progress: bool = True,
 ) -> dict:  # fmt: skip
-    """Train and checkpoint into ``out``; returns the training summary (also ``out/train.json``)."""
+    """Train and checkpoint into ``out`` (``checkpoint/``, ``loss.png``); returns the training summary.
+
+    The caller writes the run's record (:func:`fabrivla_rl.pipelines.training.train_policy`
+    writes ``train.json`` once, with the held-out and closed-loop checks).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoint"
@@ -185,7 +189,6 @@ def train(
         "final_loss_mean_last_50": sum(summary["losses"][-50:]) / len(summary["losses"][-50:]),
         "samples": len(samples),
     }
-    (out / "train.json").write_text(json.dumps(report, indent=2))
     return report
 
 

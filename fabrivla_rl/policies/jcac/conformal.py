@@ -22,7 +22,7 @@ import torch
 
 from fabrivla_rl.errors import CalibrationError, DataError
 
-ARTIFACT_VERSION = 1
+ARTIFACT_VERSION = 2
 
 
 def exact_alpha(alpha) -> Fraction:
@@ -113,7 +113,14 @@ class Calibration:
     head: str  # a reference to the scale head (path or name)
     calibration_fingerprint: str
     fit_fingerprint: str | None = None
+    policy_fingerprint: str | None = None  # the frozen policy (config + weights + H_e) it was fitted on
     version: int = ARTIFACT_VERSION
+
+    def check_policy(self, fingerprint: str, where: str = "") -> None:
+        """Refuse to attach this calibration to another policy than the one it was fitted on."""
+        if self.policy_fingerprint != fingerprint:
+            raise DataError(f"the JCAC calibration {where} was fitted on policy {self.policy_fingerprint}, "
+                            f"not on this one ({fingerprint}); recalibrate it for this checkpoint and H_e")  # fmt: skip
 
     def radius(self, sigma: torch.Tensor) -> torch.Tensor:
         return self.q_hat * sigma
@@ -128,6 +135,9 @@ class Calibration:
             artifact = cls(**raw)
         except (OSError, ValueError, TypeError) as err:
             raise DataError(f"cannot read calibration artifact {path}: {err}") from err
+        if artifact.version == 1:
+            raise DataError(f"{path} is a version-1 calibration artifact, which records no policy identity; "
+                            "recalibrate with: fabrivla-rl calibrate")  # fmt: skip
         if artifact.version != ARTIFACT_VERSION:
             raise DataError(f"{path}: calibration artifact version {artifact.version}, expected {ARTIFACT_VERSION}")
         exact_alpha(artifact.alpha)
@@ -136,7 +146,7 @@ class Calibration:
 
 def calibrate(
     scores, alpha, *, calibration_ids: Iterable, fit_ids: Iterable = (), test_ids: Iterable = (),
-    sigma_min: float = 0.0, head: str = "",
+    sigma_min: float = 0.0, head: str = "", policy_fingerprint: str | None = None,
 ) -> Calibration:  # fmt: skip
     """Compute q̂ from calibration scores, refusing splits that share episodes."""
     calibration_ids = list(calibration_ids)
@@ -154,4 +164,5 @@ def calibrate(
         head=head,
         calibration_fingerprint=fingerprint(calibration_ids),
         fit_fingerprint=fingerprint(fit_ids) if fit_ids else None,
+        policy_fingerprint=policy_fingerprint,
     )

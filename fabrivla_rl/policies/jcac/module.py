@@ -16,7 +16,7 @@ from fabrivla_rl import keys
 from fabrivla_rl.errors import CalibrationError
 from fabrivla_rl.policies.jcac.conformal import Calibration, in_joint_box
 
-JCAC_KEY = "jcac"
+JCAC_KEY = keys.JCAC_KEY
 
 
 class JCACModule(TensorDictModuleBase):

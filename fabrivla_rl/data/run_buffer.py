@@ -15,30 +15,17 @@ resuming runs exactly the plan items that have no directory. Why not one shared
 would leave rows of half-finished episodes and no record of where the good ones end.
 :meth:`RunBuffer.replay_buffer` loads the decisions into a TorchRL replay buffer.
 
-Decision rows (one per policy query; columns whose source is absent hold NaN):
+``run.json`` carries the suite reference and its task table (``task_index`` in the
+decision rows indexes it) and the conditions (``condition_index``). Decision rows: see
+:mod:`fabrivla_rl.data.decision_table`. One run holds one suite.
 
-=================  ==========  =====================================================
-item, task_index   int64       plan item (episode id) and index into MT50 ``TASKS``
-condition_index    int64       index into the plan's conditions (``run.json``)
-seed, decision     int64       layout seed; decision index within the episode
-step               int64       control steps executed before this decision
-prefix             (H_e, d)    the executed prefix Â the policy commanded (env units)
-executed           (H_e, d)    what the simulator applied (clipped; 0 after the end)
-executed_steps     int64       control steps this decision ran
-prefix_success     bool        success raised during this decision
-observed_state     (4,)        the proprioceptive state the policy saw
-state, context     (D,), (e,)  the policy's normalised padded state and pooled context
-sigma, radius      (H_e, d)    JCAC's σ and q̂σ (NaN without JCAC)
-max_radius,        float32     max and mean of ``radius``
-mean_radius
-reference, score   (H_e, d),   reference prefix A* and its score max|A*−Â|/σ, for
-                   float32     expert-state decisions (NaN in closed-loop runs)
-latency_s          float64     wall time of the policy (+JCAC) call for this row's batch
-thumbnail/<cam>    uint8       (3, s, s) downscaled frame the policy saw
-=================  ==========  =====================================================
+Resuming verifies each committed episode against the digest written at its commit
+(:meth:`RunBuffer.verify`); corrupt ones are moved aside and rerun.
 
-The first seven plus ``prefix``, ``reference``, ``context`` and ``state`` are the
-columns of the expert-state decision format of :mod:`fabrivla_rl.policies.jcac.decisions`.
+Examples:
+    >>> run = RunBuffer("runs/collect_demo")
+    >>> decisions, episodes = run.decisions(), run.episodes()       # TensorDicts
+    >>> df = run.decisions_frame()                                  # pandas, with task names
 """
 
 from __future__ import annotations
@@ -51,21 +38,22 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from fabrivla_rl.collectors.atomic import (
+from fabrivla_rl.data.atomic import (
     commit_directory,
+    quarantine,
     read_record,
     read_versioned_json,
     remove_partial_writes,
     settings_changes,
+    verify_directory,
     write_json_atomic,
 )
-from fabrivla_rl.collectors.plan import RunPlan
-from fabrivla_rl.envs.mt50 import TASKS
+from fabrivla_rl.data.decision_table import CONDITION_INDEX, TASK_INDEX, THUMBNAIL, TIMING_COLUMNS
+from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.errors import DataError
 
-SCHEMA_VERSION = 1
-#: Columns that measure time and so differ between otherwise identical runs.
-TIMING_COLUMNS = ("latency_s",)
+SCHEMA_VERSION = 2
+__all__ = ["EpisodeRow", "RunBuffer", "SCHEMA_VERSION", "TIMING_COLUMNS"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +61,7 @@ class EpisodeRow:
     """One row of the episode table (``episode.json``)."""
 
     item: int
+    suite: str
     task: str
     split: str
     episode: int
@@ -95,14 +84,17 @@ class EpisodeRow:
 
 
 class RunBuffer:
-    """Writer and reader of one run directory."""
+    """Writer and reader of one run directory (see the module docstring for the layout)."""
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
 
     # -- set-up ------------------------------------------------------------------
-    def init(self, settings: dict, plan: RunPlan) -> None:
-        """Create the run, or check that an existing one has the same settings and plan."""
+    def init(self, settings: dict, plan: RunPlan, tasks: list[str]) -> None:
+        """Create the run, or check that an existing one has the same settings and plan.
+
+        ``tasks``: the suite's task table (decision rows store indices into it).
+        """
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / "run.json").exists():
             old = self.settings()
@@ -113,13 +105,23 @@ class RunBuffer:
                 raise DataError(f"{self.root} holds a run of another plan; use a new --out")
         else:
             plan.save(self.root / "plan.json")
-            meta = {"schema_version": SCHEMA_VERSION, "settings": settings, "conditions": plan.conditions}
+            meta = {"schema_version": SCHEMA_VERSION, "settings": settings, "conditions": plan.conditions,
+                    "suite": plan.suite, "tasks": list(tasks)}  # fmt: skip
             write_json_atomic(self.root / "run.json", meta)
         remove_partial_writes(self.root, "episodes/.tmp-*")
 
-    def settings(self) -> dict:
+    def record(self) -> dict:
+        """``run.json``: schema version, settings, suite, task table, conditions."""
         missing = f"{self.root} is not a run directory (no run.json)"
-        return read_versioned_json(self.root / "run.json", SCHEMA_VERSION, missing, "run record")["settings"]
+        return read_versioned_json(self.root / "run.json", SCHEMA_VERSION, missing, "run record")
+
+    def settings(self) -> dict:
+        return self.record()["settings"]
+
+    @property
+    def tasks(self) -> list[str]:
+        """The task table that ``task_index`` indexes."""
+        return self.record()["tasks"]
 
     def plan(self) -> RunPlan:
         return RunPlan.load(self.root / "plan.json")
@@ -129,8 +131,22 @@ class RunBuffer:
         return self.root / "episodes" / f"{item:06d}"
 
     def committed(self) -> set[int]:
-        """Ids of the plan items whose episodes are on disk."""
+        """Ids of the plan items whose episodes are on disk (a directory listing; see :meth:`verify`)."""
         return {int(p.name) for p in (self.root / "episodes").glob("[0-9]*") if p.is_dir()}
+
+    def verify(self) -> dict[int, str]:
+        """Check every committed episode against its commit digest; move corrupt ones aside.
+
+        Returns ``item -> what was wrong`` for the episodes moved aside (they count as not
+        done, so a resume reruns them).
+        """
+        corrupt = {}
+        for item in sorted(self.committed()):
+            problem = verify_directory(self._episode_dir(item))
+            if problem is not None:
+                corrupt[item] = problem
+                quarantine(self._episode_dir(item))
+        return corrupt
 
     def commit(self, row: EpisodeRow, decisions: TensorDict) -> None:
         """Write one episode (its row and its decision rows) atomically."""
@@ -196,10 +212,11 @@ class RunBuffer:
         """
         import pandas as pd
 
-        table = self.decisions().exclude("thumbnail")
-        conditions = self.plan().conditions
-        data = {"task": [TASKS[i] for i in table["task_index"].tolist()],
-                "condition": [conditions[i] for i in table["condition_index"].tolist()]}
+        table = self.decisions().exclude(THUMBNAIL)
+        record = self.record()
+        tasks, conditions = record["tasks"], record["conditions"]
+        data = {"task": [tasks[i] for i in table[TASK_INDEX].tolist()],
+                "condition": [conditions[i] for i in table[CONDITION_INDEX].tolist()]}  # fmt: skip
         for key in table.keys(include_nested=True, leaves_only=True):
             value = table.get(key)
             name = key if isinstance(key, str) else "/".join(key)

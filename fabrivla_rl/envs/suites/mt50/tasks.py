@@ -1,18 +1,12 @@
-"""The MT50 task table: difficulty tiers, one instruction per task, and the tier average.
+"""The MT50 task table: difficulty tiers, one instruction per task, the paper's Table 1.
 
 Tiers follow the split used by Evo-1 and LeRobot (easy 28, medium 11, hard 6,
 very hard 5). The reported MT50 average is the mean of the four tier scores, not the
-mean over the 50 tasks (the tiers are unequal in size).
+mean over the 50 tasks (the tiers are unequal in size): see
+:func:`fabrivla_rl.analysis.success.average_of_groups`. Pure Python: no simulator.
 """
 
 from __future__ import annotations
-
-import difflib
-from collections.abc import Mapping
-
-import numpy as np
-
-from fabrivla_rl.errors import ConfigurationError
 
 TIERS: dict[str, tuple[str, ...]] = {
     "easy": (
@@ -95,54 +89,15 @@ INSTRUCTIONS: dict[str, str] = {
 
 #: All 50 task names, in tier order.
 TASKS: tuple[str, ...] = tuple(t for tier in TIERS.values() for t in tier)
-TIER_OF: dict[str, str] = {t: tier for tier, tasks in TIERS.items() for t in tasks}
 
-
-def check_task(name: str) -> str:
-    """Return ``name`` if it is an MT50 task, else raise with the closest names."""
-    if name in INSTRUCTIONS:
-        return name
-    close = difflib.get_close_matches(name, TASKS, n=3)
-    hint = f"; did you mean {', '.join(close)}?" if close else "; run 'fabrivla-rl tasks' for the list"
-    raise ConfigurationError(f"unknown Meta-World MT50 task '{name}'{hint}")
-
-
-def resolve_tasks(spec: str | list[str]) -> list[str]:
-    """Expand a comma list of task names and tier names (``easy``, ``hard``, ``all``)."""
-    items = spec.split(",") if isinstance(spec, str) else list(spec)
-    out: list[str] = []
-    for item in (s.strip() for s in items):
-        if not item:
-            continue
-        if item == "all":
-            out.extend(TASKS)
-        elif item.replace("-", "_") in TIERS:
-            out.extend(TIERS[item.replace("-", "_")])
-        else:
-            out.append(check_task(item))
-    if not out:
-        raise ConfigurationError("no tasks given")
-    return list(dict.fromkeys(out))
-
-
-def tier_scores(success_rate: Mapping[str, float]) -> dict[str, float]:
-    """Mean success per tier over the tasks present in ``success_rate``; NaN for empty tiers."""
-    for task in success_rate:
-        check_task(task)
-    scores = {}
-    for tier, tasks in TIERS.items():
-        vals = [float(success_rate[t]) for t in tasks if t in success_rate]
-        scores[tier] = float(np.mean(vals)) if vals else float("nan")
-    return scores
-
-
-def mt50_average(success_rate: Mapping[str, float]) -> float:
-    """The paper's reported average: the mean of the four tier scores.
-
-    Every tier must have at least one task, otherwise the average is undefined.
-    """
-    scores = tier_scores(success_rate)
-    missing = [tier for tier, s in scores.items() if np.isnan(s)]
-    if missing:
-        raise ConfigurationError(f"MT50 average needs every tier; no tasks for {', '.join(missing)}")
-    return float(np.mean(list(scores.values())))
+#: Table 1 of the paper: per-tier MT50 success (%) as reported by each method's paper.
+PAPER_TABLE1 = {
+    "TinyVLA": (77.6, 21.5, 11.4, 15.8),
+    "pi0": (71.8, 48.2, 41.7, 30.0),
+    "SmolVLA": (87.1, 51.8, 70.0, 64.0),
+    "RoboTron-Mani": (85.5, 67.7, 76.7, 81.0),
+    "Evo-1": (89.2, 76.8, 77.2, 79.2),
+    "Evo-Depth": (83.1, 84.7, 87.3, 82.4),
+    "LA4VLA": (88.9, 94.5, 66.7, 100.0),
+    "FabriVLA (paper)": (95.0, 88.2, 86.7, 90.0),
+}

@@ -2,7 +2,7 @@
 
 Layout (schema version :data:`SCHEMA_VERSION`)::
 
-    <root>/manifest.json                       settings every episode was collected with
+    <root>/manifest.json                       suite, task table, settings of every episode
     <root>/episodes/<task>/<seed>/meta.json    one successful (or kept) episode
     <root>/episodes/<task>/<seed>/steps/       TensorDict memmap, batch [T]
     <root>/episodes/<task>/<seed>/frames/      TensorDict memmap, batch [F] (every image_stride steps)
@@ -12,8 +12,8 @@ Layout (schema version :data:`SCHEMA_VERSION`)::
 acting), ``privileged/observation``, ``raw_action`` (the expert's output), ``action``
 (what the simulator executed: clipped to [-1, 1]), ``reward``, ``success`` (after the
 step), ``terminated``, ``truncated``, the ids ``step``, ``seed``, ``episode`` (index in
-the split; the split itself is in ``meta.json``) and ``task_index`` (into
-:data:`fabrivla_rl.envs.mt50.TASKS`), and
+the split; the split itself is in ``meta.json``) and ``task_index`` (into the manifest's
+task table), and
 ``frame_index`` (index into ``frames`` of the newest frame at or before t) with
 ``has_frame``. ``frames`` holds ``step`` and ``image/<camera>`` (uint8, 3xHxW).
 
@@ -21,8 +21,15 @@ Why not one shared ``LazyMemmapStorage``: it keeps its length in memory until
 ``dumps()``, so a killed run can lose or corrupt what it wrote, and parallel workers
 would share one write cursor. Per-episode shards in the same memmap format are written
 by one worker each into a temporary directory and renamed into place (atomic on POSIX),
-so an interrupted run leaves only complete episodes and resuming is a directory listing.
+so an interrupted run leaves only complete episodes; resuming checks each committed
+episode against the digest written at its commit and reruns the corrupt ones.
 :meth:`DemoDataset.replay_buffer` loads them into a TorchRL replay buffer.
+
+Examples:
+    >>> data = DemoDataset("runs/demos")
+    >>> data.suite, data.tasks[:2]
+    ('mt50', ['button-press-v3', 'button-press-topdown-v3'])
+    >>> for record, steps, frames in data.episodes(): ...
 """
 
 from __future__ import annotations
@@ -35,19 +42,20 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from fabrivla_rl.collectors.atomic import (
+from fabrivla_rl.data.atomic import (
     commit_directory,
+    quarantine,
     read_record,
     read_versioned_json,
     remove_partial_writes,
     settings_changes,
+    verify_directory,
     write_json_atomic,
 )
 from fabrivla_rl.errors import DataError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MANIFEST = "manifest.json"
 
 
@@ -80,17 +88,36 @@ class DemoDataset:
         missing = f"{self.root} is not a demonstration dataset (no {MANIFEST})"
         return read_versioned_json(self.root / MANIFEST, SCHEMA_VERSION, missing, "manifest")
 
-    def init(self, settings: dict) -> None:
-        """Create the dataset, or check that an existing one used the same settings."""
+    @property
+    def suite(self) -> str:
+        return self.manifest()["suite"]
+
+    @property
+    def tasks(self) -> list[str]:
+        """The task table that the steps' ``task_index`` indexes."""
+        return self.manifest()["tasks"]
+
+    def init(self, settings: dict, suite: str, tasks: list[str]) -> None:
+        """Create the dataset, or check that an existing one used the same suite and settings."""
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / MANIFEST).exists():
-            old = self.manifest()["settings"]
-            detail = settings_changes(old, settings)
+            old = self.manifest()
+            detail = settings_changes(old["settings"] | {"suite": old["suite"]}, settings | {"suite": suite})
             if detail:
                 raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
         else:
-            write_json_atomic(self.root / MANIFEST, {"schema_version": SCHEMA_VERSION, "settings": settings})
+            manifest = {"schema_version": SCHEMA_VERSION, "suite": suite, "tasks": list(tasks), "settings": settings}
+            write_json_atomic(self.root / MANIFEST, manifest)
         remove_partial_writes(self.root, "episodes/*/.tmp-*")
+
+    def verify(self) -> dict[str, str]:
+        """Check every kept episode against its commit digest; move corrupt ones aside (rerun on resume)."""
+        corrupt = {}
+        for path in sorted(self.root.glob("episodes/*/[0-9]*")):
+            if path.is_dir() and (problem := verify_directory(path)) is not None:
+                corrupt[f"{path.parent.name}/{int(path.name)}"] = problem
+                quarantine(path)
+        return corrupt
 
     # -- episodes --------------------------------------------------------------
     def _episode_dir(self, task: str, seed: int) -> Path:
@@ -141,8 +168,10 @@ class DemoDataset:
             if record.kept:
                 yield (record, *self.load_episode(record.task, record.seed))
 
-    def replay_buffer(self) -> TensorDictReplayBuffer:
+    def replay_buffer(self):
         """All kept steps (without frames) in a TorchRL replay buffer, for sampling."""
+        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
         steps = [s.to_tensordict() for _, s, _ in self.episodes()]
         if not steps:
             raise DataError(f"{self.root} holds no kept episodes")

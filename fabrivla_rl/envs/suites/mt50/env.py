@@ -1,4 +1,4 @@
-"""Meta-World MT50 tasks as TorchRL environments with the canonical VLA keys.
+"""Meta-World MT50 tasks as TorchRL environments with the canonical VLA keys (imports ``metaworld``).
 
 One env object runs one task. Keys (see :mod:`fabrivla_rl.keys`):
 
@@ -29,9 +29,9 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs.mt50 import INSTRUCTIONS, check_task
 from fabrivla_rl.envs.rendering import CameraRenderer
 from fabrivla_rl.envs.seeds import layout_rng
+from fabrivla_rl.envs.suites.mt50 import SUITE
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 STATE_DIM = 4
@@ -99,6 +99,7 @@ class MetaWorldEnv(EnvBase):
     one of ``set_seed(s)``: ``s, s+1, ...``.
 
     Examples:
+        >>> from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
         >>> env = MetaWorldEnv("reach-v3", image_size=(64, 64))
         >>> td = env.reset(TensorDict({"episode_seed": 7}))
         >>> td["observation", "image", "corner2"].shape
@@ -119,8 +120,8 @@ class MetaWorldEnv(EnvBase):
         max_episode_steps: int = DEFAULT_HORIZON,
     ):
         super().__init__(device="cpu", batch_size=())
-        self.task = check_task(task)
-        self.instruction = INSTRUCTIONS[self.task]
+        self.task = SUITE.check_task(task)
+        self.instruction = SUITE.instructions[self.task]
         self._sim = make_simulator(self.task)
         if not 1 <= max_episode_steps <= self._sim.max_path_length:
             raise ConfigurationError(
@@ -236,7 +237,7 @@ class MetaWorldEnv(EnvBase):
         self.control_step(action)
         return self.control_output(render=bool(tensordict.get(keys.RENDER_REQUEST_KEY, True)))
 
-    # -- the lean control-step protocol the chunk executor uses ------------------
+    # -- the lean control-step protocol (fabrivla_rl.envs.executor.ControlStepEnv) --
     def control_step(self, action: torch.Tensor | np.ndarray) -> tuple[bool, bool]:
         """Apply one action; return ``(done, success)`` without building a TensorDict.
 

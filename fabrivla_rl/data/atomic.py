@@ -1,11 +1,13 @@
 """On-disk helpers shared by the datasets and run buffers.
 
 Crash-safe writes (a reader sees either nothing or the complete file or directory),
-JSON records read back into dataclasses, and the settings check of a resumed run.
+content digests written at commit and checked before a resume skips an episode, JSON
+records read back into dataclasses, and the settings check of a resumed run.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -23,17 +25,55 @@ def write_json_atomic(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+DIGEST_FILE = ".digest"
+
+
+def directory_digest(root: Path) -> str:
+    """SHA-256 over the relative paths and bytes of every file under ``root`` (but the digest file)."""
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name != DIGEST_FILE):
+        h.update(str(path.relative_to(root)).encode() + b"\0")
+        with path.open("rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def write_digest(root: Path) -> None:
+    (root / DIGEST_FILE).write_text(directory_digest(root))
+
+
+def verify_directory(root: Path) -> str | None:
+    """``None`` if ``root`` still holds what was committed, else what is wrong (one line)."""
+    try:
+        expected = (root / DIGEST_FILE).read_text().strip()
+    except OSError:
+        return f"{root} has no commit digest"
+    if directory_digest(root) != expected:
+        return f"{root} changed after it was committed (digest mismatch)"
+    return None
+
+
+def quarantine(root: Path) -> Path:
+    """Move a corrupt committed directory aside (``.corrupt-<name>-<id>``) so that it is rerun."""
+    target = root.parent / f".corrupt-{root.name}-{uuid.uuid4().hex[:8]}"
+    os.replace(root, target)
+    return target
+
+
 def commit_directory(final: Path, write: Callable[[Path], None]) -> None:
     """Fill a temporary sibling of ``final`` with ``write(tmp)``, then rename it into place.
 
     The rename is atomic on POSIX, so a process killed at any point leaves either no
     ``final`` or a complete one; leftovers are ``.tmp-*`` siblings that
-    :func:`remove_partial_writes` deletes.
+    :func:`remove_partial_writes` deletes. A digest of the contents is written last
+    (:func:`verify_directory` checks it before a resume counts the directory as done).
     """
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.parent / f".tmp-{final.name}-{uuid.uuid4().hex}"
     try:
         write(tmp)
+        write_digest(tmp)
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -57,6 +97,7 @@ def read_versioned_json(path: Path, version: int, missing: str, what: str) -> di
     """The JSON object at ``path``, which must carry ``schema_version == version``.
 
     ``missing``: the error when there is no file; ``what`` names the file in the others.
+    Schema 1 (MT50-only, before suites) is refused with the command that converts it.
     """
     if not path.exists():
         raise DataError(missing)
@@ -64,6 +105,9 @@ def read_versioned_json(path: Path, version: int, missing: str, what: str) -> di
         raw = json.loads(path.read_text())
     except ValueError as err:
         raise DataError(f"corrupt {what} {path}: {err}") from err
+    if raw.get("schema_version") == 1 and version == 2:
+        raise DataError(f"{path.parent} uses storage schema 1 (MT50 only, no suite names); convert it in place "
+                        f"with: fabrivla-rl migrate {path.parent}")  # fmt: skip
     if raw.get("schema_version") != version:
         raise DataError(f"{path.parent} has schema version {raw.get('schema_version')}, "
                         f"this code reads version {version}")  # fmt: skip

@@ -1,0 +1,193 @@
+"""The suite protocol: what a simulated benchmark declares so the whole pipeline can run it.
+
+A suite is one folder under :mod:`fabrivla_rl.envs.suites` (or any importable module)
+exposing a :class:`Suite`: its tasks and task groups, one instruction per task, the
+embodiment (action and state widths, default H_e and horizon, the policy head's
+embodiment index), its layouts per split, and *references* (``"module:attribute"``) to
+its env class and scripted expert. References are imported only when an env or expert
+is built, so reading a suite's task table never loads its simulator.
+
+Suites are named by a **reference**: a registered name (:data:`SUITES`) or
+``"package.module:ATTRIBUTE"``. Plans record the reference, so a spawned or remote
+worker rebuilds the suite from the plan alone.
+
+The env contract (what ``make_env(task, ...)`` must return): an unbatched TorchRL
+``EnvBase`` with the canonical keys of :mod:`fabrivla_rl.keys` —
+``("observation", "state")``, ``("observation", "image", <camera>)`` (uint8
+``(3, H, W)``, on steps that render), ``language_instruction``, ``success``,
+``step_count``, ``done``/``terminated``/``truncated``; ``episode_seed`` as a *state* key
+(the layout id: a seed for sampled layouts, an index into the fixed initial states
+otherwise) that ``reset`` reads; ``("privileged", "observation")`` if it has a scripted
+expert. Optional: ``executed_action`` (else :class:`~fabrivla_rl.envs.executor.RecordExecutedAction`
+derives it from the action spec), honouring ``render_request=False``, and the lean
+:class:`~fabrivla_rl.envs.executor.ControlStepEnv` protocol.
+
+Examples:
+    >>> from fabrivla_rl.envs import get_suite
+    >>> suite = get_suite("mt50")           # loads no simulator
+    >>> len(suite.tasks), suite.embodiment.action_dim, suite.layouts.seed("eval", 0)
+    (50, 4, 140000)
+    >>> env = suite.make_env("reach-v3", cameras=("corner2",), image_size=(64, 64))  # imports metaworld
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from fabrivla_rl.envs.seeds import SeedRange
+from fabrivla_rl.errors import ConfigurationError
+
+#: Registered suites: name -> reference of the module attribute holding its :class:`Suite`.
+SUITES: dict[str, str] = {
+    "mt50": "fabrivla_rl.envs.suites.mt50:SUITE",
+}
+
+
+def load_reference(reference: str, what: str = "object"):
+    """The attribute named by ``"package.module:attribute"``; a clear error if it cannot be imported."""
+    module, sep, attribute = reference.partition(":")
+    if not sep or not module or not attribute:
+        raise ConfigurationError(f"a {what} reference looks like 'package.module:attribute', got {reference!r}")
+    try:
+        return getattr(importlib.import_module(module), attribute)
+    except ImportError as err:
+        raise ConfigurationError(f"cannot import the {what} {reference!r}: {err}") from err
+    except AttributeError:
+        raise ConfigurationError(f"module {module!r} has no {what} {attribute!r}") from None
+
+
+@dataclass(frozen=True)
+class Embodiment:
+    """The robot a suite drives: widths of its action and state, default execution settings."""
+
+    name: str
+    action_dim: int  # d
+    state_dim: int  # proprioceptive state entries
+    n_exec: int  # default executed horizon H_e
+    horizon: int  # default episode horizon (control steps)
+    head_index: int  # the policy head's embodiment embedding (0 Meta-World arm, 1 D1-T, ...)
+
+
+@dataclass(frozen=True)
+class Layouts:
+    """Initial layouts per split, as disjoint id ranges.
+
+    ``kind="sampled"``: ids are seeds of a layout generator (any number per split).
+    ``kind="fixed"``: ids index a fixed list of ``count`` initial states per task (as LIBERO
+    ships them); the ranges must lie inside it. Episode ``i`` of a split has id ``start + i``.
+    """
+
+    kind: str
+    ranges: Mapping[str, SeedRange]
+    count: int | None = None  # size of the fixed list (kind="fixed")
+
+    def __post_init__(self):
+        if self.kind not in ("sampled", "fixed"):
+            raise ConfigurationError(f"layout kind must be 'sampled' or 'fixed', got {self.kind!r}")
+        spans = sorted((r.start, r.stop, name) for name, r in self.ranges.items())
+        for (_, stop, a), (start, _, b) in zip(spans, spans[1:]):
+            if start < stop:
+                raise ConfigurationError(f"layout splits {a} and {b} overlap")
+        if self.kind == "fixed" and (self.count is None or any(r.stop > self.count for r in self.ranges.values())):
+            raise ConfigurationError(f"fixed layouts need every split inside 0..{self.count}")
+
+    def split(self, split: str) -> SeedRange:
+        name = split.replace("-", "_")
+        if name not in self.ranges:
+            raise ConfigurationError(f"unknown split '{split}'; choose one of {', '.join(self.ranges)}")
+        return self.ranges[name]
+
+    def seed(self, split: str, episode: int) -> int:
+        """The layout id of episode ``episode`` of ``split``."""
+        return self.split(split).seed(episode)
+
+    def split_of(self, seed: int) -> str:
+        for r in self.ranges.values():
+            if seed in r:
+                return r.split
+        raise ConfigurationError(f"layout {seed} lies in no split")
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A benchmark suite: task table, embodiment, layouts and lazy references to its env and expert."""
+
+    name: str
+    tasks: tuple[str, ...]
+    groups: Mapping[str, tuple[str, ...]]  # task groups, e.g. MT50's difficulty tiers
+    instructions: Mapping[str, str]
+    embodiment: Embodiment
+    layouts: Layouts
+    cameras: tuple[str, ...]  # default cameras
+    env: str  # reference of the env class: (task, *, cameras, image_size, max_episode_steps) -> EnvBase
+    expert: str | None = None  # reference of the scripted expert class: (task) -> .act(privileged) -> action
+    group_average: str = "mean of the task-group scores"  # how the suite's headline number is formed
+    reference_results: Mapping[str, tuple[float, ...]] = field(default_factory=dict)  # published, per group (%)
+    description: str = ""
+
+    def __post_init__(self):
+        missing = [t for t in self.tasks if t not in self.instructions]
+        grouped = [t for g in self.groups.values() for t in g]
+        if missing or sorted(grouped) != sorted(self.tasks):
+            raise ConfigurationError(f"suite {self.name}: every task needs one instruction and one group")
+
+    # -- task table ------------------------------------------------------------
+    def check_task(self, name: str) -> str:
+        """``name`` if it is a task of this suite, else an error naming the closest ones."""
+        if name in self.instructions:
+            return name
+        close = difflib.get_close_matches(name, self.tasks, n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else f"; run 'fabrivla-rl tasks --suite {self.name}'"
+        raise ConfigurationError(f"unknown {self.description or self.name} task '{name}'{hint}")
+
+    def resolve_tasks(self, spec: str | list[str]) -> list[str]:
+        """Expand a comma list of task names and group names (and ``all``)."""
+        items = spec.split(",") if isinstance(spec, str) else list(spec)
+        out: list[str] = []
+        for item in (s.strip() for s in items):
+            if not item:
+                continue
+            if item == "all":
+                out.extend(self.tasks)
+            elif item.replace("-", "_") in self.groups:
+                out.extend(self.groups[item.replace("-", "_")])
+            else:
+                out.append(self.check_task(item))
+        if not out:
+            raise ConfigurationError("no tasks given")
+        return list(dict.fromkeys(out))
+
+    def task_index(self, task: str) -> int:
+        return self.tasks.index(self.check_task(task))
+
+    def group_of(self, task: str) -> str:
+        return next(g for g, tasks in self.groups.items() if task in tasks)
+
+    # -- simulator (imported only here) -----------------------------------------
+    def make_env(self, task: str, **kwargs):
+        """One task's base env (see the env contract in the module docstring)."""
+        cls = load_reference(self.env, "env")
+        return cls(self.check_task(task), **kwargs)
+
+    def make_expert(self, task: str):
+        if self.expert is None:
+            raise ConfigurationError(f"suite {self.name} has no scripted expert")
+        return load_reference(self.expert, "expert")(self.check_task(task))
+
+
+def get_suite(reference: str | Suite) -> Suite:
+    """The suite of a registered name (``"mt50"``) or a ``"module:attribute"`` reference."""
+    if isinstance(reference, Suite):
+        return reference
+    if reference in SUITES:
+        return load_reference(SUITES[reference], "suite")
+    if ":" not in str(reference):
+        raise ConfigurationError(f"unknown suite '{reference}'; registered: {', '.join(SUITES)} "
+                                 "(or give 'package.module:ATTRIBUTE')")  # fmt: skip
+    suite = load_reference(reference, "suite")
+    if not isinstance(suite, Suite):
+        raise ConfigurationError(f"{reference} is not a Suite")
+    return suite

@@ -1,0 +1,59 @@
+"""Closed-loop collection of a plan with a described policy (the ``collect`` command)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from fabrivla_rl.collectors import CollectConfig, build_plan, check_plan, collect
+from fabrivla_rl.collectors.closed_loop_collector import estimate_seconds
+from fabrivla_rl.data import RunPlan
+from fabrivla_rl.policies.loading import LoadedPolicy, load_collection_policy
+
+
+@dataclass
+class PlanRequest:
+    """A plan to build (``tasks`` x ``splits`` x ``episodes`` x ``conditions``) or to load (``plan``)."""
+
+    suite: str = "mt50"
+    tasks: str = "easy"
+    episodes: int = 1
+    splits: tuple[str, ...] = ("eval",)
+    conditions: tuple[str, ...] = ("nominal",)
+    first_episode: int = 0
+    plan: str | None = None  # a plan.json
+
+    def build(self) -> RunPlan:
+        if self.plan:
+            return check_plan(RunPlan.load(self.plan))
+        return build_plan(self.suite, self.tasks, self.episodes, splits=self.splits, conditions=self.conditions,
+                          first_episode=self.first_episode)  # fmt: skip
+
+
+def duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def run_plan(plan: RunPlan, out, loaded: LoadedPolicy, config: CollectConfig, progress: bool = True,
+             say=print) -> dict:  # fmt: skip
+    """Collect ``plan`` into ``out`` with ``loaded``, saying the estimated time first."""
+    config = replace(config, n_exec=loaded.n_exec, cameras=tuple(loaded.cameras), policy=loaded.label)
+    config = config.for_suite(plan.suite)
+    estimate = estimate_seconds(len(plan), config, loaded.per_query_s)
+    say(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
+        f"estimated at most {duration(estimate)}", flush=True)  # fmt: skip
+    summary = collect(plan, out, loaded.module, config, policy_factory=loaded.factory, progress=progress)
+    if summary["corrupt"]:
+        say(f"{len(summary['corrupt'])} committed episode(s) changed after their commit and were rerun: "
+            f"{sorted(summary['corrupt'])}")  # fmt: skip
+    if summary["already_done"]:
+        say(f"resumed: {summary['already_done']} of {summary['planned']} episodes were already on disk")
+    return summary
+
+
+def run_collection(request: PlanRequest, out, policy: str, config: CollectConfig, *, n_exec=None, noise_std=None,
+                   cameras=None, jcac=None, progress: bool = True, say=print) -> dict:  # fmt: skip
+    """Load the policy, build the plan, collect it; return the collector's summary."""
+    plan = request.build()
+    loaded = load_collection_policy(policy, suite=plan.suite if policy == "expert" else None, n_exec=n_exec,
+                                    noise_std=noise_std, cameras=cameras, jcac=jcac)  # fmt: skip
+    return run_plan(plan, out, loaded, config, progress=progress, say=say)

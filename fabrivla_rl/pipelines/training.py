@@ -1,0 +1,85 @@
+"""Training a FabriVLA policy end to end, with its checks (the ``train`` command).
+
+samples from a demonstration dataset -> :func:`~fabrivla_rl.policies.fabrivla.train.train`
+-> held-out executed-prefix error beside a per-task mean-chunk baseline -> closed-loop
+success on the trained tasks (optional) -> ``train.json``, written once.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fabrivla_rl.data import DemoDataset, RunBuffer
+from fabrivla_rl.policies.fabrivla.train import TrainConfig
+
+
+@dataclass
+class TrainRequest:
+    data: str
+    out: str
+    config: str = "small"
+    tasks: str | None = None  # restrict to these tasks (default: all in the dataset)
+    backbone: str | None = None
+    action_source: str = "executed"
+    heldout: str | None = None
+    eval_episodes: int = 0
+    train: TrainConfig = field(default_factory=TrainConfig)
+    resume: bool = False
+
+
+def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> dict:
+    """Train, check and record; returns the report also written to ``out/train.json``."""
+    from fabrivla_rl.envs.suite import get_suite
+    from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
+    from fabrivla_rl.policies.fabrivla.config import for_suite
+    from fabrivla_rl.policies.fabrivla.data import build_samples
+    from fabrivla_rl.policies.fabrivla.evaluation import mean_chunk_baseline_error, policy_prefix_error
+    from fabrivla_rl.policies.fabrivla.tokenizer import make_tokenizer
+    from fabrivla_rl.policies.fabrivla.train import train
+
+    data = DemoDataset(request.data)
+    suite = get_suite(data.suite)
+    config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
+    tokenizer = make_tokenizer(config)
+    tasks = suite.resolve_tasks(request.tasks) if request.tasks else None
+    samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, request.action_source, tasks)
+    report = train(config, samples, tokenizer, request.out, request.train, resume=request.resume, progress=progress)
+    say(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
+        f"loss {report['first_loss']:.4f} -> {report['final_loss_mean_last_50']:.4f}")  # fmt: skip
+    checkpoint = Path(request.out) / "checkpoint"
+    report |= {"suite": data.suite, "data": str(request.data), "config": request.config}
+    if request.heldout or request.eval_episodes:
+        model = load_policy(checkpoint)
+    if request.heldout:
+        test = build_samples(DemoDataset(request.heldout), config.head.horizon, config.cameras, config.state_dim,
+                             request.action_source, tasks)  # fmt: skip
+        report["heldout_prefix_mae_policy"] = policy_prefix_error(model, tokenizer, test)
+        report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
+        say(f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
+            f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}")  # fmt: skip
+    if request.eval_episodes:
+        from fabrivla_rl.collectors import CollectConfig, build_plan, collect
+
+        run_dir = Path(request.out) / "closed_loop"
+        shutil.rmtree(run_dir, ignore_errors=True)  # a new checkpoint: earlier episodes do not count
+        size = data.manifest()["settings"]["image_size"]
+        plan = build_plan(data.suite, samples.task_names(), request.eval_episodes)
+        collect(plan, run_dir, FabriVLAPolicy(model, tokenizer),
+                CollectConfig(n_exec=config.n_exec, cameras=config.cameras, image_size=size, policy=str(checkpoint)),
+                progress=progress)  # fmt: skip
+        rates = success_rates(RunBuffer(run_dir))
+        report["closed_loop_success"] = rates
+        say("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
+    (Path(request.out) / "train.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def success_rates(buffer: RunBuffer) -> dict[str, float]:
+    """Success rate per task of a run's episode table (episodes that failed to run count as failures)."""
+    flags: dict[str, list[bool]] = {}
+    for row in buffer.episode_rows():
+        flags.setdefault(row.task, []).append(row.success)
+    return {task: sum(f) / len(f) for task, f in flags.items()}
