@@ -4,17 +4,17 @@ import pytest
 
 from fabrivla_rl.analysis.success import success_summary
 from fabrivla_rl.cli import main
-from fabrivla_rl.envs.mt50 import TASKS, TIERS
+from fabrivla_rl.envs.suites.mt50 import TASKS, TIERS
 
 
 def test_success_summary_averages_tiers_and_gives_wilson_intervals():
     outcomes = {t: [True, True] for t in TIERS["easy"]} | {t: [False, True] for t in TASKS if t not in TIERS["easy"]}
-    s = success_summary(outcomes)
-    assert s["tiers"]["easy"]["rate"] == 1.0 and s["tiers"]["hard"]["rate"] == 0.5
-    assert s["average_of_tiers"] == pytest.approx((1.0 + 0.5 * 3) / 4)
+    s = success_summary(outcomes, TIERS)
+    assert s["groups"]["easy"]["rate"] == 1.0 and s["groups"]["hard"]["rate"] == 0.5
+    assert s["average_of_groups"] == pytest.approx((1.0 + 0.5 * 3) / 4)
     lo, hi = s["tasks"]["reach-v3"]["wilson95"]
     assert 0.3 < lo < 0.5 and hi == pytest.approx(1.0)
-    assert "average_of_tiers" not in success_summary({"reach-v3": [True]})
+    assert "average_of_groups" not in success_summary({"reach-v3": [True]}, TIERS)
 
 
 def test_eval_cli_with_the_expert(tmp_path, capsys):

@@ -86,8 +86,10 @@ class CollectConfig:
                 if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy")}  # fmt: skip
 
     def env_kwargs(self) -> dict:
-        return {"cameras": tuple(self.cameras), "image_size": (self.image_size, self.image_size),
-                "max_episode_steps": self.max_episode_steps}  # fmt: skip
+        """Keyword arguments of the suite env (settings left to the suite are left out)."""
+        kwargs = {"cameras": None if self.cameras is None else tuple(self.cameras),
+                  "image_size": (self.image_size, self.image_size), "max_episode_steps": self.max_episode_steps}
+        return {k: v for k, v in kwargs.items() if v is not None}
 
 
 def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) -> float:

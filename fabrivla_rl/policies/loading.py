@@ -82,7 +82,7 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
     from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
     if not Path(spec).is_dir():
-        raise ConfigurationError(f"--policy must be 'expert' or a checkpoint directory; {spec} is neither")
+        raise ConfigurationError(f"--policy must be 'expert' or a checkpoint directory; {spec} is not a FabriVLA checkpoint")
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
     model = load_policy(spec)

@@ -11,10 +11,10 @@ import pytest
 import torch
 from tensordict.nn import TensorDictSequential
 
-from fabrivla_rl.collectors import CollectConfig, RunBuffer, RunPlan, collect
-from fabrivla_rl.collectors.run_buffer import TIMING_COLUMNS
+from fabrivla_rl.collectors import CollectConfig, RunBuffer, build_plan, collect
+from fabrivla_rl.data.run_buffer import TIMING_COLUMNS
 from fabrivla_rl.errors import DataError
-from fabrivla_rl.policies.experts import NoisyExpertPolicy
+from fabrivla_rl.policies import NoisyExpertPolicy
 from tests.collectors.conftest import jcac_for_expert
 
 TASKS = ["reach-v3", "button-press-v3"]
@@ -22,12 +22,12 @@ SMALL = dict(image_size=32, max_episode_steps=100, thumbnail_size=8)
 
 
 def expert_with_jcac():
-    return TensorDictSequential(NoisyExpertPolicy(5, noise_std=0.1), jcac_for_expert())
+    return TensorDictSequential(NoisyExpertPolicy("mt50", 5, noise_std=0.1), jcac_for_expert())
 
 
 def run(tmp_path, name, policy=None, plan=None, **config):
     out = tmp_path / name
-    plan = plan or RunPlan.build(TASKS, 2)
+    plan = plan or build_plan("mt50", TASKS, 2)
     collect(plan, out, policy or expert_with_jcac(), CollectConfig(**(SMALL | config)), progress=False)
     return RunBuffer(out)
 
@@ -54,7 +54,7 @@ def expert_reference(tmp_path_factory):
     (A JCAC head evaluated on a batch of two rounds differently from one row at a time, so
     runs with JCAC are identical only for the same batch layout.)
     """
-    return run(tmp_path_factory.mktemp("ref"), "expert_one_worker", NoisyExpertPolicy(5, noise_std=0.1), workers=1)
+    return run(tmp_path_factory.mktemp("ref"), "expert_one_worker", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=1)
 
 
 def test_decision_rows_agree_with_their_episode_rows(reference):
@@ -98,7 +98,7 @@ def test_loaders_give_tensordicts_frames_and_a_replay_buffer(reference):
 @pytest.mark.slow
 def test_buffers_are_identical_for_one_and_two_workers_in_both_layouts(expert_reference, tmp_path):
     def expert():
-        return NoisyExpertPolicy(5, noise_std=0.1)
+        return NoisyExpertPolicy("mt50", 5, noise_std=0.1)
 
     assert_same_buffers(expert_reference, run(tmp_path, "batched", expert(), workers=2, layout="batched"))
     assert_same_buffers(expert_reference, run(tmp_path, "per_env", expert(), workers=2, layout="per-env"))
@@ -106,7 +106,7 @@ def test_buffers_are_identical_for_one_and_two_workers_in_both_layouts(expert_re
 
 @pytest.mark.slow
 def test_ray_backend_writes_the_same_buffers(expert_reference, reference, tmp_path):
-    assert_same_buffers(expert_reference, run(tmp_path, "ray", NoisyExpertPolicy(5, noise_std=0.1), workers=2,
+    assert_same_buffers(expert_reference, run(tmp_path, "ray", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=2,
                                               backend="ray"))  # fmt: skip
     # with JCAC too: Ray workers, like the reference, query one row at a time
     assert_same_buffers(reference, run(tmp_path, "ray_jcac", workers=2, backend="ray"))
@@ -122,7 +122,7 @@ def test_learned_tiny_policy_gives_identical_buffers_for_the_same_layout(tmp_pat
     model.action_norm.fit(torch.tensor([[-1.0] * 4, [1.0] * 4]))
     model.state_norm.fit(torch.tensor([[-0.5, 0.3, 0.0, -1.0], [0.5, 0.9, 0.3, 1.0]]))
     policy = FabriVLAPolicy(model, word_tokenizer(256))
-    plan = RunPlan.build(["reach-v3"], 3)
+    plan = build_plan("mt50", ["reach-v3"], 3)
     kwargs = dict(n_exec=model.config.n_exec, cameras=model.config.cameras, image_size=32, max_episode_steps=30)
     a = run(tmp_path, "a", policy, plan, workers=2, **kwargs)
     b = run(tmp_path, "b", policy, plan, workers=2, **kwargs)
@@ -132,7 +132,7 @@ def test_learned_tiny_policy_gives_identical_buffers_for_the_same_layout(tmp_pat
 
 
 def test_an_env_that_raises_fails_its_episode_and_the_run_goes_on(tmp_path):
-    plan = RunPlan.build(["reach-v3"], 2, conditions=["nominal", "fault@12"])
+    plan = build_plan("mt50", ["reach-v3"], 2, conditions=["nominal", "fault@12"])
     buffer = run(tmp_path, "faulty", plan=plan, workers=1)
     rows = {r.item: r for r in buffer.episode_rows()}
     assert sorted(rows) == [0, 1, 2, 3]
@@ -147,17 +147,17 @@ def test_an_env_that_raises_fails_its_episode_and_the_run_goes_on(tmp_path):
 
 
 def test_resuming_with_other_settings_is_refused(tmp_path):
-    run(tmp_path, "r", plan=RunPlan.build(["reach-v3"], 1), workers=1)
+    run(tmp_path, "r", plan=build_plan("mt50", ["reach-v3"], 1), workers=1)
     with pytest.raises(DataError, match="other settings"):
-        run(tmp_path, "r", plan=RunPlan.build(["reach-v3"], 1), workers=1, n_exec=3)
+        run(tmp_path, "r", plan=build_plan("mt50", ["reach-v3"], 1), workers=1, n_exec=3)
     with pytest.raises(DataError, match="another plan"):
-        run(tmp_path, "r", plan=RunPlan.build(["reach-v3"], 2), workers=1)
+        run(tmp_path, "r", plan=build_plan("mt50", ["reach-v3"], 2), workers=1)
 
 
 def test_video_has_one_frame_per_decision_plus_the_last(tmp_path):
     import imageio.v3 as iio
 
-    buffer = run(tmp_path, "video", plan=RunPlan.build(["reach-v3"], 1), workers=1, video=True)
+    buffer = run(tmp_path, "video", plan=build_plan("mt50", ["reach-v3"], 1), workers=1, video=True)
     frames = iio.imread(tmp_path / "video" / "videos" / "000000.mp4")
     assert frames.shape[0] == buffer.episode_rows()[0].decisions + 1
     assert frames.shape[1:] == (32, 32, 3)
@@ -193,8 +193,8 @@ def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
 @pytest.mark.slow
 def test_a_worker_that_dies_fails_its_episode_and_the_run_goes_on(tmp_path):
     """crash@12 kills the worker process (like a segfault): suspects are rerun alone, the culprit is marked."""
-    plan = RunPlan.build(["reach-v3"], 2, conditions=["nominal", "crash@12"])
-    buffer = run(tmp_path, "crashing", NoisyExpertPolicy(5, noise_std=0.1), plan, workers=2, max_episode_steps=60)
+    plan = build_plan("mt50", ["reach-v3"], 2, conditions=["nominal", "crash@12"])
+    buffer = run(tmp_path, "crashing", NoisyExpertPolicy("mt50", 5, noise_std=0.1), plan, workers=2, max_episode_steps=60)
     rows = {r.item: r for r in buffer.episode_rows()}
     assert sorted(rows) == [0, 1, 2, 3]
     for item, row in rows.items():

@@ -6,7 +6,7 @@ import torch
 
 from fabrivla_rl.collectors import DemoConfig, DemoDataset, collect_demos
 from fabrivla_rl.collectors.demos import run_expert_episode
-from fabrivla_rl.envs.mt50 import TASKS
+from fabrivla_rl.envs.suites.mt50 import TASKS
 from fabrivla_rl.envs.seeds import SPLITS
 from fabrivla_rl.errors import ConfigurationError, DataError
 

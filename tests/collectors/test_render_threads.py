@@ -10,11 +10,11 @@ import os
 
 import pytest
 
-from fabrivla_rl.collectors import CollectConfig, RunPlan
+from fabrivla_rl.collectors import CollectConfig, build_plan
 from fabrivla_rl.collectors.claims import FileClaimBoard
-from fabrivla_rl.collectors.closed_loop_collector import _make_collector
+from fabrivla_rl.collectors.backends import PolicySource, make_collector, start_ray, stop_ray
 from fabrivla_rl.collectors.plan_env import PlanEnvFactory
-from fabrivla_rl.policies.experts import NoisyExpertPolicy
+from fabrivla_rl.policies import NoisyExpertPolicy
 from tests.render_threads import HAS_PROC, descendant_pids, in_fresh_process, llvmpipe_threads
 
 pytestmark = [
@@ -27,7 +27,7 @@ CONFIG = CollectConfig(image_size=32, max_episode_steps=20, workers=2, backend="
 
 
 def factory(tmp_path, render_threads=None) -> PlanEnvFactory:
-    plan = RunPlan.build(["reach-v3"], 1)
+    plan = build_plan("mt50", ["reach-v3"], 1)
     board = FileClaimBoard(tmp_path / ".claims")
     board.reset([it.item for it in plan])
     return PlanEnvFactory(list(plan), board, CONFIG.n_exec, CONFIG.env_kwargs(), render_threads=render_threads)
@@ -50,16 +50,14 @@ def test_the_factory_sets_the_share_in_other_processes_only(tmp_path):
 
 
 def test_ray_workers_render_with_the_one_cpu_ray_reserved_for_each(tmp_path):
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False)
+    start_ray(CONFIG)
     try:
-        collector = _make_collector(CONFIG, factory(tmp_path), NoisyExpertPolicy(5, noise_std=0.1), None)
+        collector = make_collector(CONFIG, factory(tmp_path), PolicySource(NoisyExpertPolicy("mt50", 5, noise_std=0.1)))
         try:
             next(iter(collector))  # a worker has built and rendered
             counts = [n for n in map(llvmpipe_threads, descendant_pids()) if n]
         finally:
             collector.shutdown()
     finally:
-        ray.shutdown()
+        stop_ray()
     assert counts and counts == [1] * len(counts)

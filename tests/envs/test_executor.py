@@ -5,7 +5,8 @@ from torchrl.envs import Compose, StepCounter, Transform, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs import ChunkExecutor, MetaWorldEnv, make_decision_env
+from fabrivla_rl.envs import ChunkExecutor, make_decision_env
+from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 from fabrivla_rl.errors import ConfigurationError, EnvError
 from tests.conftest import SMALL
 
@@ -26,7 +27,7 @@ def _prefix(n=5, scale=0.8):
 
 @pytest.mark.parametrize("n_exec", [1, 5, 10])
 def test_runs_exactly_n_exec_steps_and_renders_once_per_decision(n_exec):
-    env = make_decision_env("reach-v3", n_exec=n_exec, image_size=SMALL)
+    env = make_decision_env("mt50", "reach-v3", n_exec=n_exec, image_size=SMALL)
     check_env_specs(env, seed=0)
     assert env.full_action_spec["action"].shape == (n_exec, 4)
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 1}))
@@ -42,7 +43,7 @@ def test_runs_exactly_n_exec_steps_and_renders_once_per_decision(n_exec):
 
 
 def test_episode_end_inside_a_prefix_stops_early():
-    env = make_decision_env("reach-v3", n_exec=5, image_size=SMALL, max_episode_steps=7)
+    env = make_decision_env("mt50", "reach-v3", n_exec=5, image_size=SMALL, max_episode_steps=7)
     td = env.reset()
     td["action"] = _prefix()
     td = env.step(td)["next"]
@@ -57,9 +58,9 @@ def test_episode_end_inside_a_prefix_stops_early():
 
 
 def test_success_inside_prefix_is_reported():
-    from fabrivla_rl.policies import ScriptedExpert
+    from fabrivla_rl.envs.suites.mt50.expert import ScriptedExpert
 
-    env = make_decision_env("reach-v3", n_exec=1, cameras=())
+    env = make_decision_env("mt50", "reach-v3", n_exec=1, cameras=())
     ro = env.rollout(400, ScriptedExpert("reach-v3", n_exec=1))
     assert ro["next", keys.PREFIX_SUCCESS_KEY][-1].item()
     assert ro["next", "terminated"][-1].item()
@@ -89,8 +90,8 @@ def test_control_step_transforms_act_at_every_control_step():
 
 
 def test_lean_and_transform_paths_agree():
-    lean = make_decision_env("push-v3", cameras=())
-    generic = make_decision_env("push-v3", cameras=(), control_transforms=[StepCounter(step_count_key="n")])
+    lean = make_decision_env("mt50", "push-v3", cameras=())
+    generic = make_decision_env("mt50", "push-v3", cameras=(), control_transforms=[StepCounter(step_count_key="n")])
     outs = []
     for env in (lean, generic):
         td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 4}))
@@ -103,7 +104,7 @@ def test_lean_and_transform_paths_agree():
 
 
 def test_bad_prefix_and_config_are_clear_errors():
-    env = make_decision_env("reach-v3", cameras=())
+    env = make_decision_env("mt50", "reach-v3", cameras=())
     td = env.reset()
     td["action"] = torch.zeros(3, 4)
     with pytest.raises(EnvError, match=r"prefixes of shape \(5, d\)"):
@@ -117,7 +118,7 @@ def test_bad_prefix_and_config_are_clear_errors():
 
 def test_decision_env_reset_uses_the_requested_seed():
     """TransformedEnv forwards only state keys to the base reset: the seed must be one."""
-    env = make_decision_env("reach-v3", n_exec=5, cameras=())
+    env = make_decision_env("mt50", "reach-v3", n_exec=5, cameras=())
     a = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 140_003}))
     b = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 140_003}))
     c = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 140_004}))

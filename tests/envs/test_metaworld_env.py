@@ -7,7 +7,9 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs import TASKS, MetaWorldEnv, make_decision_env
+from fabrivla_rl.envs import make_decision_env
+from fabrivla_rl.envs.suites.mt50 import TASKS
+from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 from fabrivla_rl.errors import ConfigurationError, EnvError
 from tests.conftest import SMALL
 
@@ -48,7 +50,7 @@ def test_frames_change_between_decisions_after_renderers_were_closed():
     for task in ("reach-v3", "door-open-v3", "push-v3"):
         MetaWorldEnv(task, image_size=SMALL).close()
     gc.collect()
-    env = make_decision_env("reach-v3", image_size=SMALL)
+    env = make_decision_env("mt50", "reach-v3", image_size=SMALL)
     td = env.reset()
     frames = [td[keys.IMAGE_KEY]["corner2"].clone()]
     for _ in range(4):
@@ -94,7 +96,7 @@ def test_terminates_at_first_success_and_truncates_at_horizon():
     with pytest.raises(EnvError, match="reset first"):
         env.step(td[-1]["next"].set("action", torch.zeros(4)))
 
-    from fabrivla_rl.policies import ScriptedExpert
+    from fabrivla_rl.envs.suites.mt50.expert import ScriptedExpert
 
     env = MetaWorldEnv("reach-v3", cameras=())
     td = env.rollout(400, ScriptedExpert("reach-v3"), break_when_any_done=True)

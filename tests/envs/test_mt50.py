@@ -3,8 +3,20 @@ import math
 import metaworld.env_dict
 import pytest
 
-from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TASKS, TIERS, check_task, mt50_average, resolve_tasks, tier_scores
+from fabrivla_rl.analysis.success import average_of_groups, group_scores
+from fabrivla_rl.envs import get_suite
+from fabrivla_rl.envs.suites.mt50 import INSTRUCTIONS, TASKS, TIERS
 from fabrivla_rl.errors import ConfigurationError
+
+SUITE = get_suite("mt50")
+
+
+def tier_scores(rates):
+    return group_scores(rates, TIERS)
+
+
+def mt50_average(rates):
+    return average_of_groups(rates, TIERS)
 
 
 def test_tiers_partition_metaworld_mt50():
@@ -24,20 +36,20 @@ def test_average_is_mean_of_tier_scores_not_of_tasks():
 
 
 def test_average_needs_every_tier():
-    with pytest.raises(ConfigurationError, match="very_hard"):
+    with pytest.raises(ValueError, match="very_hard"):
         mt50_average({t: 1.0 for t in TASKS if t not in TIERS["very_hard"]})
     assert math.isnan(tier_scores({"reach-v3": 1.0})["hard"])
 
 
 def test_unknown_task_names_are_clear_errors():
     with pytest.raises(ConfigurationError, match="did you mean reach-v3"):
-        check_task("reach-v2")
-    with pytest.raises(ConfigurationError):
+        SUITE.check_task("reach-v2")
+    with pytest.raises(ValueError):
         tier_scores({"not-a-task": 1.0})
 
 
 def test_resolve_tasks_expands_tiers_and_dedups():
-    assert resolve_tasks("hard,push-v3") == list(TIERS["hard"])
-    assert resolve_tasks("all") == list(TASKS)
+    assert SUITE.resolve_tasks("hard,push-v3") == list(TIERS["hard"])
+    assert SUITE.resolve_tasks("all") == list(TASKS)
     with pytest.raises(ConfigurationError):
-        resolve_tasks(" , ")
+        SUITE.resolve_tasks(" , ")

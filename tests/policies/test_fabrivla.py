@@ -146,7 +146,7 @@ def test_policy_module_writes_the_documented_keys_with_seeded_noise(tiny_model, 
     from fabrivla_rl.envs import make_decision_env
 
     policy = FabriVLAPolicy(tiny_model, tokenizer)
-    env = make_decision_env("reach-v3", n_exec=3, image_size=(28, 28))
+    env = make_decision_env("mt50", "reach-v3", n_exec=3, image_size=(28, 28))
     td = env.reset()
     td.set(keys.NOISE_SEED_KEY, torch.tensor([7]))
     out = policy(td.clone())

@@ -93,7 +93,7 @@ def test_head_round_trip_and_jcac_module(tmp_path, tiny_model, tokenizer):
 
     art = calibrate(torch.rand(20) + 1, 0.1, calibration_ids=range(20))
     step = TensorDictSequential(FabriVLAPolicy(tiny_model, tokenizer), JCACModule(head, art))
-    env = make_decision_env("reach-v3", n_exec=3, image_size=(28, 28))
+    env = make_decision_env("mt50", "reach-v3", n_exec=3, image_size=(28, 28))
     td = step(env.reset())
     radius = td["jcac", "radius"]
     assert radius.shape == (3, 4) and torch.allclose(radius, art.q_hat * td["jcac", "sigma"])

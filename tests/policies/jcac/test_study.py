@@ -5,7 +5,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from fabrivla_rl.collectors import DemoDataset
+from fabrivla_rl.data import DemoDataset
 from fabrivla_rl.errors import CalibrationError
 from fabrivla_rl.policies.fabrivla import FabriVLAPolicy
 from fabrivla_rl.policies.jcac.decisions import expert_state_decisions, load_decisions, save_decisions
@@ -21,14 +21,12 @@ def test_expert_state_decisions_are_seeded_per_episode(demo_root, tiny_model, to
     assert torch.equal(table["step"], again["step"]) and torch.equal(table["prefix"], again["prefix"])
     assert len(table) == len(ds.records())  # one decision per episode
     for row in table:
-        from fabrivla_rl.envs.mt50 import TASKS
-
-        steps, _ = ds.load_episode(TASKS[int(row["task_index"])], int(row["seed"]))
+        steps, _ = ds.load_episode(ds.tasks[int(row["task_index"])], int(row["seed"]))
         t = int(row["step"])
         assert steps["has_frame"][t] and t + 3 <= len(steps)
         assert torch.equal(row["reference"], steps["action"][t : t + 3])
     assert table["prefix"].shape[1:] == (3, 4) and table["context"].shape[1:] == (tiny_model.config.width,)
-    save_decisions(table, tmp_path / "d", "test", 3, "tiny")
+    save_decisions(table, tmp_path / "d", {"split": "test", "n_exec": 3, "policy": "tiny"})
     loaded, meta = load_decisions(tmp_path / "d")
     assert meta["count"] == len(table) and torch.equal(loaded["prefix"], table["prefix"])
 
@@ -48,7 +46,7 @@ def test_calibration_study_writes_table2(tmp_path):
     tables = {"scale_fit": _table(600, 110_000, rng), "dev": _table(200, 100_000, rng),
               "calibration": _table(300, 120_000, rng), "test": _table(400, 130_000, rng)}  # fmt: skip
     base = ScaleHeadConfig(context_dim=16, state_dim=8, width=32, layers=1, heads=2, mlp_hidden=32)
-    report = run_calibration_study(tables, 0.1, tmp_path, base, epochs=30, progress=False)
+    report = run_calibration_study(tables, 0.1, tmp_path, base, tasks=["a-task"], epochs=30, progress=False)
     jcac, glob = report["methods"]["JCAC"], report["methods"]["Global radius"]
     for m in report["methods"].values():
         lo, hi = m["coverage_wilson95"]
@@ -62,7 +60,7 @@ def test_calibration_study_writes_table2(tmp_path):
     assert json.loads((tmp_path / "calibration_report.json").read_text())["units"] == "env action units"
     tables["test"] = _table(400, 120_000, rng)  # the same episodes as calibration
     with pytest.raises(CalibrationError, match="both the calibration and the test"):
-        run_calibration_study(tables, 0.1, tmp_path / "bad", base, epochs=2, progress=False)
+        run_calibration_study(tables, 0.1, tmp_path / "bad", base, tasks=["a-task"], epochs=2, progress=False)
 
 
 @pytest.mark.parametrize(
