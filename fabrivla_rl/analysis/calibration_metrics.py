@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from fractions import Fraction
+
 import numpy as np
 from scipy import stats
 from statsmodels.stats.proportion import proportion_confint
@@ -36,5 +39,14 @@ def table2_row(radius: np.ndarray, residual: np.ndarray, global_radius: float) -
 
 
 def coverage_curve(test_scores: np.ndarray, calibration_scores: np.ndarray, alphas, quantile) -> list[float]:
-    """Empirical joint coverage on test scores at each α, with q̂ from ``quantile(cal, α)``."""
-    return [float((test_scores <= quantile(calibration_scores, a)).mean()) for a in alphas]
+    """Empirical joint coverage on test scores at each α, with q̂ from ``quantile(cal, α)``.
+
+    NaN at the α for which the calibration set is too small (n < ⌈1/α⌉ − 1: no conformal rank).
+    """
+    n = len(calibration_scores)
+
+    def defined(a) -> bool:
+        return n >= math.ceil(1 / Fraction(str(a))) - 1
+
+    return [float((test_scores <= quantile(calibration_scores, a)).mean()) if defined(a) else float("nan")
+            for a in alphas]  # fmt: skip

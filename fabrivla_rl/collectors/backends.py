@@ -160,16 +160,27 @@ def start_ray(config) -> bool:
         return True
     import ray._private.ray_constants as ray_constants
 
+    _restore.update(env=os.environ.get(_LOOPBACK_ENV), constant=ray_constants.ENABLE_RAY_CLUSTER)
     os.environ[_LOOPBACK_ENV] = "0"
     ray_constants.ENABLE_RAY_CLUSTER = False
     ray.init(num_cpus=max(2, config.workers), include_dashboard=False)
     return True
 
 
+_restore: dict = {}
+
+
 def stop_ray() -> None:
+    """Shut down the Ray that :func:`start_ray` started, and undo its loopback setting."""
     import ray
-    import ray._private.ray_constants as ray_constants
 
     ray.shutdown()
-    if os.environ.pop(_LOOPBACK_ENV, None) is not None:
-        ray_constants.ENABLE_RAY_CLUSTER = True
+    if _restore:
+        import ray._private.ray_constants as ray_constants
+
+        ray_constants.ENABLE_RAY_CLUSTER = _restore["constant"]
+        if _restore["env"] is None:
+            os.environ.pop(_LOOPBACK_ENV, None)
+        else:
+            os.environ[_LOOPBACK_ENV] = _restore["env"]
+        _restore.clear()

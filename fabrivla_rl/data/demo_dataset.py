@@ -148,8 +148,8 @@ class DemoDataset:
     def records(self) -> list[EpisodeRecord]:
         """Every committed episode record, kept and discarded, sorted by (task, seed)."""
         self.manifest()
-        out = [EpisodeRecord.from_json(p) for p in self.root.glob("episodes/*/*/meta.json")]
-        out += [EpisodeRecord.from_json(p) for p in self.root.glob("episodes/*/*.skip.json")]
+        out = [EpisodeRecord.from_json(p) for p in self.root.glob("episodes/*/[0-9]*/meta.json")]
+        out += [EpisodeRecord.from_json(p) for p in self.root.glob("episodes/*/[0-9]*.skip.json")]
         return sorted(out, key=lambda r: (r.task, r.seed))
 
     def load_episode(self, task: str, seed: int) -> tuple[TensorDict, TensorDict]:

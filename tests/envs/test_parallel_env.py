@@ -12,7 +12,7 @@ from fabrivla_rl.envs import make_decision_env, make_parallel_env
 from tests.conftest import SMALL
 from tests.render_threads import HAS_PROC, in_fresh_process, llvmpipe_threads
 
-MAKE = functools.partial(make_decision_env, "reach-v3", n_exec=5, image_size=SMALL)
+MAKE = functools.partial(make_decision_env, "mt50", "reach-v3", n_exec=5, image_size=SMALL)
 ACTIONS = torch.linspace(-1.0, 1.0, 3 * 2 * 5 * 4).reshape(3, 2, 5, 4)
 
 

@@ -1,0 +1,122 @@
+"""A second suite defined in the tests runs through the whole pipeline without library changes.
+
+plan -> parallel collect (batched, per-env spawned workers, Ray workers) -> buffers ->
+evaluation report -> demonstrations -> expert-state decisions -> calibration, with the toy
+suite's own task names in the tables and a run condition defined in a test module.
+"""
+
+import json
+
+import pytest
+import torch
+
+from fabrivla_rl.collectors import CollectConfig, DemoConfig, build_plan, collect, collect_demos
+from fabrivla_rl.data import DemoDataset, PlanItem, RunBuffer, RunPlan
+from fabrivla_rl.data.decision_table import TIMING_COLUMNS
+from fabrivla_rl.envs import get_suite, make_decision_env
+from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.policies import NoisyExpertPolicy
+from fabrivla_rl.policies.jcac.decisions import expert_state_decisions
+from fabrivla_rl.studies.evaluation import report_from_run
+from tests.toy_suite import REFERENCE, TASKS
+
+SCALED = "tests.toy_suite:scaled@0.5"
+CONFIG = dict(image_size=16, thumbnail_size=8)
+
+
+def toy_plan():
+    return build_plan(REFERENCE, "all", 2, conditions=["nominal", SCALED])
+
+
+def run(tmp_path, name, **config):
+    out = tmp_path / name
+    collect(toy_plan(), out, NoisyExpertPolicy(REFERENCE, 4, noise_std=0.05), CollectConfig(**(CONFIG | config)),
+            progress=False)  # fmt: skip
+    return RunBuffer(out)
+
+
+@pytest.fixture(scope="module")
+def batched(tmp_path_factory):
+    return run(tmp_path_factory.mktemp("toy"), "batched", workers=2)
+
+
+def same_tables(a: RunBuffer, b: RunBuffer) -> None:
+    da, db = a.decisions().exclude(*TIMING_COLUMNS), b.decisions().exclude(*TIMING_COLUMNS)
+    for key in da.keys(True, True):
+        assert torch.equal(da.get(key).nan_to_num(-7), db.get(key).nan_to_num(-7)), key
+    assert [r.success for r in a.episode_rows()] == [r.success for r in b.episode_rows()]
+
+
+def test_the_toy_suite_declares_a_fixed_layout_list_with_disjoint_splits():
+    suite = get_suite(REFERENCE)
+    assert suite.layouts.kind == "fixed" and suite.layouts.seed("eval", 0) == 36
+    with pytest.raises(ConfigurationError, match="outside split 'eval'"):
+        suite.layouts.seed("eval", 4)
+    with pytest.raises(ConfigurationError, match="unknown toy point mass task 'reach-up'"):
+        build_plan(REFERENCE, ["reach-up"], 1)
+    mixed = [build_plan(REFERENCE, ["reach-left"], 1)[0], PlanItem(1, "mt50", "reach-v3", "eval", 0, 140000)]
+    with pytest.raises(ConfigurationError, match="a run holds one suite"):
+        RunPlan(mixed)
+
+
+def test_an_env_without_executed_action_gets_the_adapter_and_the_general_path():
+    env = make_decision_env(REFERENCE, "reach-left", image_size=(16, 16))
+    assert type(env.transform[0]).__name__ == "RecordExecutedAction"
+    td = env.reset()
+    td["action"] = torch.tensor([[2.0, -0.5]] * 4)
+    out = env.step(td)["next"]
+    assert out["executor", "executed_steps"] == 4
+    assert torch.equal(out["executor", "executed_actions"], torch.tensor([[1.0, -0.5]] * 4))  # clipped
+
+
+def test_plan_to_buffers_with_the_suites_own_names(batched):
+    record = batched.record()
+    assert record["suite"] == REFERENCE and record["tasks"] == list(TASKS)
+    frame = batched.decisions_frame()
+    assert set(frame["task"]) == set(TASKS) and set(frame["condition"]) == {"nominal", SCALED}
+    assert {r.suite for r in batched.episode_rows()} == {REFERENCE}
+    decisions = batched.decisions()
+    assert decisions["prefix"].shape[1:] == (4, 2) and decisions["observed_state"].shape[1:] == (2,)
+    assert decisions["thumbnail", "top"].shape[1:] == (3, 8, 8)
+    rows = batched.episode_rows()
+    assert all(not r.failed for r in rows) and sum(r.success for r in rows) >= 6
+    scaled = [r for r in rows if r.condition == SCALED]
+    for row in scaled:  # the condition built in each worker: the env received half the command
+        table = batched.episode_decisions(row.item)
+        full = table["executed_steps"] == 4
+        assert torch.allclose(table["executed"][full], (0.5 * table["prefix"][full]).clamp(-1, 1))
+
+
+def test_evaluation_report_uses_the_suites_groups(batched, tmp_path):
+    report = report_from_run(batched, tmp_path, "noisy expert", {})
+    assert set(report["groups"]) == {"left", "right"} and report["suite"] == "toy"
+    assert report["tasks"]["reach-left"]["episodes"] == 4
+    assert 0 <= report["average_of_groups"] <= 1
+    assert json.loads((tmp_path / "eval.json").read_text())["groups"]["left"]["tasks"] == 1
+    assert (tmp_path / "eval.png").stat().st_size > 1000
+
+
+def test_demonstrations_and_expert_state_decisions(tmp_path):
+    root = tmp_path / "demos"
+    rows = collect_demos(DemoConfig(TASKS, suite=REFERENCE, split="test", episodes=3, image_size=16, image_stride=1,
+                                    workers=0), root, progress=False)  # fmt: skip
+    assert [r["group"] for r in rows] == ["left", "right"] and all(r["succeeded"] == 3 for r in rows)
+    data = DemoDataset(root)
+    assert data.suite == REFERENCE and data.tasks == list(TASKS)
+    table = expert_state_decisions(NoisyExpertPolicy(REFERENCE, 4, noise_std=0.0), data, n_exec=4, progress=False)
+    assert len(table) == 6 and table["prefix"].shape[1:] == (4, 2)
+    assert {data.tasks[i] for i in table["task_index"].tolist()} == set(TASKS)
+    assert table["seed"].min() >= 32 and table["seed"].max() < 36  # the test split of the fixed list
+    assert torch.isfinite(table["reference"]).all() and table["item"].eq(-1).all()
+    # the noiseless expert's prefix repeats its action, which is also what the demonstration executed next
+    assert torch.allclose(table["prefix"][:, 0], table["reference"][:, 0].clamp(-1, 1), atol=1e-6)
+
+
+@pytest.mark.slow
+def test_spawned_per_env_workers_rebuild_the_suite_and_condition_from_the_plan(batched, tmp_path):
+    same_tables(batched, run(tmp_path, "per_env", workers=2, layout="per-env"))
+
+
+@pytest.mark.slow
+def test_ray_workers_rebuild_the_suite_and_condition_from_the_plan(batched, tmp_path):
+    same_tables(batched, run(tmp_path, "ray", workers=2, backend="ray"))
