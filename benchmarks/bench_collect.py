@@ -46,10 +46,11 @@ import torch
 from tensordict import TensorDict
 
 from fabrivla_rl import keys
-from fabrivla_rl.collectors import CollectConfig, RunPlan, collect
-from fabrivla_rl.collectors.plan_env import IDLE, ITEM_KEY
-from fabrivla_rl.envs.metaworld_env import make_simulator
-from fabrivla_rl.envs.mt50 import INSTRUCTIONS, TASKS
+from fabrivla_rl.collectors import CollectConfig, build_plan, collect
+from fabrivla_rl.collectors.idle import IDLE
+from fabrivla_rl.keys import PLAN_ITEM_KEY as ITEM_KEY
+from fabrivla_rl.envs.suites.mt50 import INSTRUCTIONS, TASKS
+from fabrivla_rl.envs.suites.mt50.env import make_simulator
 from fabrivla_rl.envs.rendering import CameraRenderer, render_threads_per_worker
 from fabrivla_rl.envs.seeds import layout_rng, split_range
 from turns import Turns, median_with_ci
@@ -157,7 +158,7 @@ def ours(policy, policy_factory, workers: int, layout: str, episodes: int, n_exe
          max_steps: int) -> tuple[float, int]:  # fmt: skip
     out = Path(tempfile.mkdtemp(prefix="bench_collect_"))
     try:
-        plan = RunPlan.build(list(BENCH_TASKS), episodes)
+        plan = build_plan("mt50", list(BENCH_TASKS), episodes)
         config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
                                workers=workers, layout=layout)  # fmt: skip
         t0 = time.perf_counter()
@@ -194,7 +195,7 @@ def interleaved(policy, envs: int, episodes: int, n_exec: int, camera: str, size
     out = Path(tempfile.mkdtemp(prefix="bench_collect_"))
     config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
                            workers=envs)  # fmt: skip
-    ours_job = functools.partial(collect, RunPlan.build(list(BENCH_TASKS), episodes), out,
+    ours_job = functools.partial(collect, build_plan("mt50", list(BENCH_TASKS), episodes), out,
                                  turns.gate("ours", policy, _real_decisions), config, progress=False)  # fmt: skip
     gym_job = functools.partial(gym_loop, turns.gate("gym", policy), envs, episodes * decisions_per_episode,
                                 n_exec, camera, size, max_steps)  # fmt: skip
@@ -237,9 +238,9 @@ def make_module(name: str):
 
 def make_policy(name: str):
     if name == "expert":
-        from fabrivla_rl.policies.experts import NoisyExpertPolicy
+        from fabrivla_rl.policies import NoisyExpertPolicy
 
-        return NoisyExpertPolicy(5, 0.1), 5
+        return NoisyExpertPolicy("mt50", 5, 0.1), 5
     from fabrivla_rl.policies.fabrivla import FabriVLA, FabriVLAPolicy, preset
     from fabrivla_rl.policies.fabrivla.processor import word_tokenizer
 

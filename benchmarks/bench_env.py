@@ -25,7 +25,8 @@ import numpy as np
 import torch
 from torchrl.envs import MultiAction, TransformedEnv
 
-from fabrivla_rl.envs import MetaWorldEnv, make_decision_env, make_parallel_env
+from fabrivla_rl.envs import make_decision_env, make_parallel_env
+from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 
 
 def raw_gym_step_cost(task: str, steps: int, rng: np.random.Generator) -> float:
@@ -72,7 +73,7 @@ def episode_time(env, n_exec: int, rng: np.random.Generator) -> tuple[float, int
 
 
 def parallel_rate(task: str, workers: int, decisions: int, n_exec: int, size: int) -> float:
-    make = functools.partial(make_decision_env, task, n_exec=n_exec, image_size=(size, size))
+    make = functools.partial(make_decision_env, "mt50", task, n_exec=n_exec, image_size=(size, size))
     env = make() if workers == 1 else make_parallel_env(workers, make)
     td = env.reset()
     shape = (n_exec, 4) if workers == 1 else (workers, n_exec, 4)
@@ -125,7 +126,7 @@ def main() -> None:
 
 def measure_control_step_cost(args, rng) -> dict:
     """(a) no rendering; the three paths interleaved over several rounds, medians reported."""
-    ours = make_decision_env(args.task, n_exec=args.n_exec, cameras=())
+    ours = make_decision_env("mt50", args.task, n_exec=args.n_exec, cameras=())
     multi = TransformedEnv(MetaWorldEnv(args.task, cameras=()), MultiAction(stack_rewards=False))
     costs = {"raw_gym": [], "executor": [], "multiaction": []}
     for _ in range(args.rounds):
@@ -146,7 +147,7 @@ def measure_control_step_cost(args, rng) -> dict:
 def measure_render_schedule(args, rng) -> dict:
     """(b) one 400-step episode: frames once per decision vs at every control step."""
     size = (args.image_size, args.image_size)
-    t_decision, r_decision = episode_time(make_decision_env(args.task, n_exec=args.n_exec, image_size=size), args.n_exec, rng)
+    t_decision, r_decision = episode_time(make_decision_env("mt50", args.task, n_exec=args.n_exec, image_size=size), args.n_exec, rng)
     t_every, r_every = episode_time(MetaWorldEnv(args.task, image_size=size), args.n_exec, rng)
     print(f"(b) 400-step episode, {args.image_size}px: per decision {t_decision:.2f} s ({r_decision} renders),"
           f" every step {t_every:.2f} s ({r_every} renders) -> {t_every / t_decision:.2f}x")
