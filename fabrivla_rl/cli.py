@@ -12,6 +12,7 @@ import argparse
 import sys
 import time
 
+from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
 
 
@@ -154,7 +155,7 @@ def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
 
 
 def _add_suite(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--suite", default="mt50", help="suite name or 'package.module:SUITE' (default mt50)")
+    p.add_argument("--suite", default=DEFAULT_SUITE, help=f"suite name or 'package.module:SUITE' (default {DEFAULT_SUITE})")
 
 
 def build_parser() -> argparse.ArgumentParser:

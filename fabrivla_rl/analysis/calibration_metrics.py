@@ -6,11 +6,14 @@ import math
 from fractions import Fraction
 
 import numpy as np
-from scipy import stats
-from statsmodels.stats.proportion import proportion_confint
+
+# SciPy and statsmodels are imported where used: together they cost ~1 s at import, which
+# every CLI command paid through the demo summary
 
 
 def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
+    from statsmodels.stats.proportion import proportion_confint
+
     lo, hi = proportion_confint(successes, trials, alpha=1 - level, method="wilson")
     return float(lo), float(hi)
 
@@ -23,6 +26,8 @@ def table2_row(radius: np.ndarray, residual: np.ndarray, global_radius: float) -
     max_residual = residual.reshape(n, -1).max(axis=1)
     lo, hi = wilson_interval(int(inside.sum()), n)
     if np.ptp(max_radius) > 0 and np.ptp(max_residual) > 0:
+        from scipy import stats
+
         corr = float(stats.pearsonr(max_radius, max_residual).statistic)
     else:
         corr = float("nan")  # a constant radius has no correlation with anything

@@ -24,7 +24,7 @@ from fabrivla_rl.collectors.summary import summarize, write_summary
 from fabrivla_rl.data.demo_dataset import DemoDataset, EpisodeRecord
 from fabrivla_rl.envs.factory import make_control_env
 from fabrivla_rl.envs.rendering import render_threads_per_worker
-from fabrivla_rl.envs.suite import get_suite
+from fabrivla_rl.envs.suite import DEFAULT_SUITE, get_suite
 from fabrivla_rl.errors import ConfigurationError
 
 
@@ -48,7 +48,7 @@ class DemoConfig:
     max_episode_steps: int | None = None
     keep_failed: bool = False
     workers: int = 2
-    suite: str = "mt50"
+    suite: str = DEFAULT_SUITE
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):

@@ -78,7 +78,14 @@ class EpisodeRecord:
 
 
 class DemoDataset:
-    """Reader and writer of one dataset directory."""
+    """Reader and writer of one dataset directory (see the module docstring for the layout).
+
+    Examples:
+        >>> data = DemoDataset("runs/demos")
+        >>> steps, frames = data.load_episode("reach-v3", 0)
+        >>> steps["action"].shape, frames["image", "corner2"].dtype
+        (torch.Size([57, 4]), torch.uint8)
+    """
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)

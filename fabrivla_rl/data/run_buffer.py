@@ -84,7 +84,15 @@ class EpisodeRow:
 
 
 class RunBuffer:
-    """Writer and reader of one run directory (see the module docstring for the layout)."""
+    """Writer and reader of one run directory (see the module docstring for the layout).
+
+    Examples:
+        >>> run = RunBuffer("runs/collect_demo")
+        >>> run.record()["suite"], len(run.episode_rows())
+        ('mt50', 10)
+        >>> run.decisions_frame().groupby("task")["max_radius"].mean()
+        >>> batch = run.replay_buffer().sample(256)
+    """
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)

@@ -5,7 +5,7 @@ TorchRL. The executor and env factories (which import TorchRL) load on first use
 """
 
 from fabrivla_rl.envs.seeds import SPLITS, split_range
-from fabrivla_rl.envs.suite import SUITES, Embodiment, Layouts, Suite, get_suite, load_reference
+from fabrivla_rl.envs.suite import DEFAULT_SUITE, SUITES, Embodiment, Layouts, Suite, get_suite, load_reference
 
 _LAZY = {
     "ChunkExecutor": "fabrivla_rl.envs.executor",
@@ -25,5 +25,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'fabrivla_rl.envs' has no attribute {name!r}")
 
 
-__all__ = ["SPLITS", "SUITES", "Embodiment", "Layouts", "Suite", "get_suite", "load_reference", "split_range",
+__all__ = ["DEFAULT_SUITE", "SPLITS", "SUITES", "Embodiment", "Layouts", "Suite", "get_suite", "load_reference", "split_range",
            *_LAZY]  # fmt: skip

@@ -44,6 +44,8 @@ from fabrivla_rl.errors import ConfigurationError
 SUITES: dict[str, str] = {
     "mt50": "fabrivla_rl.envs.suites.mt50:SUITE",
 }
+#: The suite that commands and configs use when none is named.
+DEFAULT_SUITE = "mt50"
 
 
 def load_reference(reference: str, what: str = "object"):

@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 from fabrivla_rl.collectors import CollectConfig, build_plan, check_plan, collect
 from fabrivla_rl.collectors.closed_loop_collector import estimate_seconds
 from fabrivla_rl.data import RunPlan
+from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.policies.loading import LoadedPolicy, load_collection_policy
 
 
@@ -14,7 +15,7 @@ from fabrivla_rl.policies.loading import LoadedPolicy, load_collection_policy
 class PlanRequest:
     """A plan to build (``tasks`` x ``splits`` x ``episodes`` x ``conditions``) or to load (``plan``)."""
 
-    suite: str = "mt50"
+    suite: str = DEFAULT_SUITE
     tasks: str = "easy"
     episodes: int = 1
     splits: tuple[str, ...] = ("eval",)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from fabrivla_rl.collectors import CollectConfig, build_plan
 from fabrivla_rl.data import RunBuffer
+from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.pipelines.collection import run_plan
 from fabrivla_rl.policies.loading import load_collection_policy
@@ -14,7 +15,7 @@ from fabrivla_rl.studies.evaluation import report_from_run
 PROFILES = {"quick": 1, "full": 10}
 
 
-def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str = "mt50", tasks: str = "all",
+def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str = DEFAULT_SUITE, tasks: str = "all",
                     profile: str = "full", episodes: int | None = None, split: str = "eval",
                     jcac: str | None = None, progress: bool = True, say=print) -> dict:  # fmt: skip
     """Run the evaluation protocol; write ``eval.json``, ``eval.md`` and ``eval.png`` into ``out``.

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError, DataError
 
 
@@ -55,7 +56,7 @@ def load_collection_policy(spec: str, *, suite: str | None = None, n_exec: int |
     policy (same fingerprint); the JCAC module is appended after the policy.
     """
     if spec == "expert":
-        loaded = _expert(suite or "mt50", n_exec, noise_std, cameras)
+        loaded = _expert(suite or DEFAULT_SUITE, n_exec, noise_std, cameras)
     else:
         loaded = _checkpoint(spec, suite, n_exec, noise_std, cameras, jcac)
     if jcac:

@@ -11,6 +11,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError, DataError
 
 
@@ -37,7 +38,7 @@ class FabriVLAConfig:
     shallow_layer: int = 6  # m: tapped and fused with layer M
     fusion: bool = True
     head: HeadConfig = field(default_factory=HeadConfig)
-    suite: str = "mt50"  # the suite it is trained for (its instructions, embodiment and cameras)
+    suite: str = DEFAULT_SUITE  # the suite it is trained for (its instructions, embodiment and cameras)
     embodiment: int = 0  # the suite's embodiment index in the head
     valid_action_dims: int = 4  # d
     state_dim: int = 4  # valid state dims before padding to D

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
+from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError, DataError
 
 IMG_START, IMG_CONTEXT, IMG_END = "<img>", "<IMG_CONTEXT>", "</img>"
@@ -25,7 +26,7 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
-def word_tokenizer(vocab_size: int, corpus: Sequence[str] | str = "mt50"):
+def word_tokenizer(vocab_size: int, corpus: Sequence[str] | str = DEFAULT_SUITE):
     """A fast word-level tokenizer whose ids 0..4 are pad, unk, <img>, <IMG_CONTEXT>, </img>.
 
     ``corpus``: the instructions to cover, or a suite reference whose instructions to use.

@@ -20,6 +20,17 @@ JCAC_KEY = keys.JCAC_KEY
 
 
 class JCACModule(TensorDictModuleBase):
+    """σ and the calibrated radius q̂σ of one policy query, appended after the policy.
+
+    Examples:
+        >>> calibration = Calibration.load("runs/cal/calibration_transformer.json")
+        >>> head, _ = load_head("runs/cal/heads/transformer")
+        >>> policy = TensorDictSequential(fabrivla_policy, JCACModule(head, calibration))
+        >>> td = policy(observation)
+        >>> td["jcac", "radius"].shape, td["jcac", "max_radius"]      # (H_e, d), a scalar
+        >>> inside, score = policy[-1].contains(td, reference_prefix)
+    """
+
     in_keys = [keys.ACTION_KEY, keys.POLICY_CONTEXT_KEY, keys.POLICY_STATE_KEY]
     out_keys = [(JCAC_KEY, k) for k in ("sigma", "radius", "max_radius", "mean_radius")]
 
