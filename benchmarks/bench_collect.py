@@ -50,7 +50,7 @@ from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 from fabrivla_rl.collectors.idle import IDLE
 from fabrivla_rl.keys import PLAN_ITEM_KEY as ITEM_KEY
 from fabrivla_rl.envs.suites.mt50 import INSTRUCTIONS, TASKS
-from fabrivla_rl.envs.suites.mt50.env import make_simulator
+from fabrivla_rl.envs.suites.mt50.env import ROTATE_180, make_simulator
 from fabrivla_rl.envs.rendering import CameraRenderer, render_threads_per_worker
 from fabrivla_rl.envs.seeds import layout_rng, split_range
 from turns import Turns, median_with_ci
@@ -66,7 +66,7 @@ class GymDecisionEnv(gym.Env):
     def __init__(self, task: str, n_exec: int, camera: str, size: int, max_steps: int):
         self.task, self.n_exec, self.max_steps = task, n_exec, max_steps
         self.sim = make_simulator(task)
-        self.renderer = CameraRenderer(self.sim.model, (camera,), size, size)
+        self.renderer = CameraRenderer(self.sim.model, (camera,), size, size, rotate_180=ROTATE_180)
         self.camera = camera
         self.episode = 0
         self.observation_space = gym.spaces.Dict({

@@ -48,7 +48,7 @@ __all__ = [
 
 #: Root of simulator-only information. Scripted experts read it; policies never do.
 PRIVILEGED_KEY = "privileged"
-#: Meta-World's full 39-dim observation (hand, gripper, objects, previous frame, goal).
+#: The suite's full simulator observation (on MT50: hand, gripper, objects, previous frame, goal).
 PRIVILEGED_OBS_KEY = (PRIVILEGED_KEY, "observation")
 #: The action the simulator actually applied at a control step (clipped to the action box).
 EXECUTED_ACTION_KEY = "executed_action"

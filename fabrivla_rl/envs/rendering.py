@@ -15,14 +15,15 @@ import torch
 
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
-#: Cameras whose MJCF frame renders the scene upside down; we rotate them by 180 degrees
-#: so that every image is upright (floor at the bottom, robot base towards the viewer).
-#: This matches LeRobot's handling of Meta-World's ``corner2`` camera.
-ROTATE_180 = frozenset({"corner", "corner2", "corner3", "corner4"})
 
 
 class CameraRenderer:
     """Renders a fixed set of named cameras of one MuJoCo model into uint8 CHW tensors.
+
+    ``rotate_180``: cameras whose MJCF frame renders the scene upside down (a property of
+    the suite's scene); their frames are rotated by 180 degrees so that every image is
+    upright. Frames of the other cameras are flipped vertically only (OpenGL reads the
+    bottom row first).
 
     Built on MuJoCo's low-level API rather than :class:`mujoco.Renderer`, whose
     ``close`` (also run by its ``__del__``) destroys its GL context *before* freeing its
@@ -32,7 +33,8 @@ class CameraRenderer:
     is freed, and at every render.
     """
 
-    def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], height: int, width: int):
+    def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], height: int, width: int,
+                 rotate_180: frozenset[str] = frozenset()):  # fmt: skip
         known = [model.camera(i).name for i in range(model.ncam)]
         unknown = [c for c in cameras if c not in known]
         if unknown:
@@ -42,6 +44,7 @@ class CameraRenderer:
         if height < 8 or width < 8:
             raise ConfigurationError(f"image size must be at least 8x8, got {height}x{width}")
         self.cameras = tuple(cameras)
+        self.rotate_180 = frozenset(rotate_180)
         self.height, self.width = height, width
         self.render_count = 0
         self._model = model
@@ -85,8 +88,8 @@ class CameraRenderer:
             mujoco.mjr_render(self._rect, self._scene, self._context)
             pixels = np.empty((self.height, self.width, 3), dtype=np.uint8)
             mujoco.mjr_readPixels(pixels, None, self._rect, self._context)
-            # OpenGL reads bottom row first; cameras in ROTATE_180 are mounted upside down
-            pixels = pixels[:, ::-1] if name in ROTATE_180 else pixels[::-1]
+            # OpenGL reads bottom row first; cameras in rotate_180 are mounted upside down
+            pixels = pixels[:, ::-1] if name in self.rotate_180 else pixels[::-1]
             frames[name] = torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
         self.render_count += 1
         return frames

@@ -34,6 +34,10 @@ from fabrivla_rl.envs.seeds import layout_rng
 from fabrivla_rl.envs.suites.mt50 import SUITE
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
+#: Cameras whose MJCF frame renders the scene upside down; we rotate them by 180 degrees
+#: so that every image is upright (floor at the bottom, robot base towards the viewer).
+#: This matches LeRobot's handling of Meta-World's ``corner2`` camera.
+ROTATE_180 = frozenset({"corner", "corner2", "corner3", "corner4"})
 STATE_DIM = 4
 PRIVILEGED_DIM = 39
 ACTION_DIM = 4
@@ -130,7 +134,7 @@ class MetaWorldEnv(EnvBase):
         self.max_episode_steps = int(max_episode_steps)
         self.cameras = tuple(cameras)
         self._renderer = (
-            CameraRenderer(self._sim.model, self.cameras, *image_size) if self.cameras else None
+            CameraRenderer(self._sim.model, self.cameras, *image_size, rotate_180=ROTATE_180) if self.cameras else None
         )
         self._next_seed = 0
         self._ep = _Episode()
