@@ -20,7 +20,7 @@ def to_markdown(summary: dict, title: str) -> str:
         lo, hi = v["wilson95_pooled"]
         lines.append(f"| {group} | {v['tasks']} | {v['rate']:.3f} | {lo:.3f}–{hi:.3f} |")
     if "average_of_groups" in summary:
-        lines += ["", f"Average ({summary['group_average']}): **{summary['average_of_groups']:.3f}**"]
+        lines += ["", f"Average: **{summary['average_of_groups']:.3f}** ({summary['group_average']})"]
     lines += ["", "| task | episodes | success | 95% Wilson |", "|---|---|---|---|"]
     for task, v in summary["tasks"].items():
         lo, hi = v["wilson95"]

@@ -21,7 +21,7 @@ SUITE = Suite(
     cameras=("corner2",),
     env="fabrivla_rl.envs.suites.mt50.env:MetaWorldEnv",
     expert="fabrivla_rl.envs.suites.mt50.expert:ScriptedExpert",
-    group_average="mean of the four tier scores (the paper's MT50 average)",
+    group_average="mean of the four tier scores, the paper's MT50 average",
     reference_results=PAPER_TABLE1,
 )
 
