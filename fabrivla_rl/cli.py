@@ -16,10 +16,6 @@ from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
 
 
-def _say(*args, **kwargs) -> None:
-    print(*args, **kwargs)
-
-
 def _tasks(args: argparse.Namespace) -> int:
     from fabrivla_rl.envs import get_suite
 
@@ -77,7 +73,7 @@ def _train(args: argparse.Namespace) -> int:
     request = TrainRequest(data=args.data, out=args.out, config=args.config, tasks=args.tasks, backbone=args.backbone,
                            action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
                            train=cfg, resume=args.resume)  # fmt: skip
-    train_policy(request, progress=not args.no_progress, say=_say)
+    train_policy(request, progress=not args.no_progress)
     return 0
 
 
@@ -88,7 +84,7 @@ def _calibrate(args: argparse.Namespace) -> int:
 
     datasets = {"scale_fit": args.scale_fit, "dev": args.dev, "calibration": args.calibration, "test": args.test}
     report = calibrate_policy(args.policy, datasets, args.out, alpha=args.alpha, sigma_min=args.sigma_min,
-                              epochs=args.epochs, n_exec=args.n_exec, progress=not args.no_progress, say=_say)  # fmt: skip
+                              epochs=args.epochs, n_exec=args.n_exec, progress=not args.no_progress)  # fmt: skip
     out = Path(args.out)
     print((out / "calibration_report.md").read_text())
     print(f"wrote {out}/calibration_report.json, .md and .png")
@@ -111,7 +107,7 @@ def _collect(args: argparse.Namespace) -> int:
                           plan=args.plan)  # fmt: skip
     summary = run_collection(request, args.out, args.policy, _collection_config(args), n_exec=args.n_exec,
                              noise_std=args.noise_std, cameras=_cameras(args.cameras), jcac=args.jcac,
-                             progress=not args.no_progress, say=_say)  # fmt: skip
+                             progress=not args.no_progress)  # fmt: skip
     if summary["ran"]:
         print(f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
               f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s")  # fmt: skip
@@ -125,7 +121,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     report = evaluate_policy(args.policy, args.out, _collection_config(args), suite=args.suite, tasks=args.tasks,
                              profile=args.profile, episodes=args.episodes, split=args.split, jcac=args.jcac,
-                             progress=not args.no_progress, say=_say)  # fmt: skip
+                             progress=not args.no_progress)  # fmt: skip
     print(to_markdown(report, f"{report['suite']} evaluation: {report['policy']}"))
     print(f"wrote {args.out}/eval.json, eval.md and eval.png (run buffers in {args.out}/run) "
           f"in {report['seconds']:.0f} s")  # fmt: skip

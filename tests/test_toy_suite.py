@@ -69,6 +69,19 @@ def test_an_env_without_executed_action_gets_the_adapter_and_the_general_path():
     assert torch.equal(out["executor", "executed_actions"], torch.tensor([[1.0, -0.5]] * 4))  # clipped
 
 
+def test_an_executor_over_an_env_without_executed_action_says_what_to_add():
+    from torchrl.envs import TransformedEnv
+
+    from fabrivla_rl.envs import ChunkExecutor
+    from tests.toy_suite import PointMassEnv
+
+    env = TransformedEnv(PointMassEnv("reach-left"), ChunkExecutor(4))
+    with pytest.raises(ConfigurationError, match="put RecordExecutedAction"):
+        env.reset()
+    with pytest.raises(ConfigurationError, match="put RecordExecutedAction"):
+        env.observation_spec
+
+
 def test_plan_to_buffers_with_the_suites_own_names(batched):
     record = batched.record()
     assert record["suite"] == REFERENCE and record["tasks"] == list(TASKS)

@@ -38,6 +38,17 @@ from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 _RENDER, _NO_RENDER = torch.tensor(True), torch.tensor(False)
+_MISSING_EXECUTED = (
+    f"the chunk executor needs '{keys.EXECUTED_ACTION_KEY}' from the env beneath it; this env does not write "
+    "it: put RecordExecutedAction() beneath the executor (make_decision_env does)"
+)
+
+
+def _executed(td: TensorDictBase) -> torch.Tensor:
+    executed = td.get(keys.EXECUTED_ACTION_KEY, None)
+    if executed is None:
+        raise ConfigurationError(_MISSING_EXECUTED)
+    return executed
 _SCALAR = torch.Size([])
 
 
@@ -149,10 +160,7 @@ class ChunkExecutor(Transform):
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         if keys.EXECUTED_ACTION_KEY not in observation_spec.keys():
-            raise ConfigurationError(
-                f"the chunk executor needs '{keys.EXECUTED_ACTION_KEY}' from the env beneath it; this env does "
-                "not write it: put RecordExecutedAction() beneath the executor (make_decision_env does)"
-            )
+            raise ConfigurationError(_MISSING_EXECUTED)
         d = self.parent.full_action_spec[keys.ACTION_KEY].shape[-1]
         observation_spec[keys.EXECUTOR_KEY] = Composite(
             executed_steps=Bounded(0, self.n_exec, shape=(), dtype=torch.int64),
@@ -218,7 +226,7 @@ class ChunkExecutor(Transform):
         prefix, executed = decision["prefix"], decision["executed"]
         success = decision["success"]
         if not decision["done"]:  # the env's own step ran an action: account for it
-            executed.append(next_tensordict.get(keys.EXECUTED_ACTION_KEY))
+            executed.append(_executed(next_tensordict))
             success |= next_tensordict.get(keys.SUCCESS_KEY).item()
         done = next_tensordict.get("done").item()
         if not decision["lean"]:
@@ -229,7 +237,7 @@ class ChunkExecutor(Transform):
                 next_tensordict.set(keys.ACTION_KEY, prefix[n])
                 next_tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if n == self.n_exec - 1 else _NO_RENDER)
                 next_tensordict = step(next_tensordict)
-                executed.append(next_tensordict.get(keys.EXECUTED_ACTION_KEY))
+                executed.append(_executed(next_tensordict))
                 success |= next_tensordict.get(keys.SUCCESS_KEY).item()
                 done = next_tensordict.get("done").item()
         n = len(executed)
@@ -250,5 +258,5 @@ class ChunkExecutor(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self._decision = {}
-        d = tensordict_reset.get(keys.EXECUTED_ACTION_KEY).shape[-1]
+        d = _executed(tensordict_reset).shape[-1]
         return self._write_report(tensordict_reset, 0, False, torch.zeros(self.n_exec, d))

@@ -157,11 +157,11 @@ def for_suite(config: FabriVLAConfig, suite) -> FabriVLAConfig:
     """``config`` adapted to a suite: its embodiment index, action and state widths, H_e and cameras."""
     from fabrivla_rl.envs.suite import get_suite
 
-    table = get_suite(suite)
-    body = table.embodiment
-    n_exec = config.n_exec if config.suite == table.name or body.n_exec > config.head.horizon else body.n_exec
+    body = get_suite(suite).embodiment
+    # the preset's H_e was chosen for its own suite; another suite brings its default (within H)
+    n_exec = config.n_exec if suite == config.suite else min(body.n_exec, config.head.horizon)
     return preset_from(config, suite=suite, embodiment=body.head_index, valid_action_dims=body.action_dim,
-                       state_dim=body.state_dim, n_exec=n_exec, cameras=tuple(table.cameras))  # fmt: skip
+                       state_dim=body.state_dim, n_exec=n_exec, cameras=tuple(get_suite(suite).cameras))  # fmt: skip
 
 
 def preset_from(config: FabriVLAConfig, **overrides) -> FabriVLAConfig:
