@@ -39,7 +39,8 @@ def _collect_demos(args: argparse.Namespace) -> int:
     config = DemoConfig(tasks=tuple(args.tasks.split(",")), split=args.split, episodes=args.episodes,
                         first_episode=args.first_episode, cameras=_cameras(args.cameras), image_size=args.image_size,
                         image_stride=args.image_stride, max_episode_steps=args.max_steps,
-                        keep_failed=args.keep_failed, workers=args.workers, suite=args.suite)  # fmt: skip
+                        keep_failed=args.keep_failed, workers=args.workers, suite=args.suite,
+                        render_preset=args.render_preset)  # fmt: skip
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)
     print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)", get_suite(args.suite)))
@@ -96,7 +97,7 @@ def _collection_config(args: argparse.Namespace):
 
     return CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
                          layout=args.layout, backend=args.backend, ray_address=args.ray_address,
-                         video=args.video)  # fmt: skip
+                         video=args.video, render_preset=args.render_preset)  # fmt: skip
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -145,9 +146,17 @@ def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
+    _add_render_preset(p)
     p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
     p.add_argument("--no-progress", action="store_true")
+
+
+def _add_render_preset(p: argparse.ArgumentParser) -> None:
+    from fabrivla_rl.envs.rendering import DEFAULT_PRESET, RENDER_PRESETS
+
+    p.add_argument("--render-preset", default=DEFAULT_PRESET, choices=list(RENDER_PRESETS),
+                   help=f"render settings (default {DEFAULT_PRESET}; legacy: the scene's own, as before presets)")
 
 
 def _add_suite(p: argparse.ArgumentParser) -> None:
@@ -173,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cameras", default=None, help="comma list of cameras ('' for none; default: the suite's)")
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--image-stride", type=int, default=5, help="store a frame every N control steps")
+    _add_render_preset(p)
     p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -31,6 +31,7 @@ from fabrivla_rl.collectors.plan import check_plan
 from fabrivla_rl.collectors.plan_env import PlanEnvFactory
 from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.data.run_buffer import RunBuffer
+from fabrivla_rl.envs.rendering import DEFAULT_PRESET, render_preset
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
@@ -49,6 +50,7 @@ class CollectConfig:
     n_exec: int | None = None
     cameras: tuple[str, ...] | None = None
     image_size: int = 112
+    render_preset: str = DEFAULT_PRESET
     max_episode_steps: int | None = None
     policy: str = "expert+noise"  # a label of the policy (a checkpoint path, ...)
     workers: int = 1
@@ -67,6 +69,7 @@ class CollectConfig:
             raise ConfigurationError(f"unknown layout '{self.layout}'; choose {' or '.join(LAYOUTS)}")
         if self.backend not in BACKENDS:
             raise ConfigurationError(f"unknown backend '{self.backend}'; choose {' or '.join(BACKENDS)}")
+        render_preset(self.render_preset)
         if self.first_k < 1:
             raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
 
@@ -83,12 +86,13 @@ class CollectConfig:
     def identity(self) -> dict:
         d = asdict(self)
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()
-                if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy")}  # fmt: skip
+                if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy", "render_preset")}  # fmt: skip
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of the suite env (settings left to the suite are left out)."""
         kwargs = {"cameras": None if self.cameras is None else tuple(self.cameras),
-                  "image_size": (self.image_size, self.image_size), "max_episode_steps": self.max_episode_steps}
+                  "image_size": (self.image_size, self.image_size), "max_episode_steps": self.max_episode_steps,
+                  "render_preset": self.render_preset}
         return {k: v for k, v in kwargs.items() if v is not None}
 
 

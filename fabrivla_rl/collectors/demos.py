@@ -23,7 +23,7 @@ from fabrivla_rl import keys
 from fabrivla_rl.collectors.summary import summarize, write_summary
 from fabrivla_rl.data.demo_dataset import DemoDataset, EpisodeRecord
 from fabrivla_rl.envs.factory import make_control_env
-from fabrivla_rl.envs.rendering import render_threads_per_worker
+from fabrivla_rl.envs.rendering import DEFAULT_PRESET, LEGACY_PRESET, render_preset, render_threads_per_worker
 from fabrivla_rl.envs.suite import DEFAULT_SUITE, get_suite
 from fabrivla_rl.errors import ConfigurationError
 
@@ -49,6 +49,7 @@ class DemoConfig:
     keep_failed: bool = False
     workers: int = 2
     suite: str = DEFAULT_SUITE
+    render_preset: str = DEFAULT_PRESET
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -59,6 +60,7 @@ class DemoConfig:
         if self.max_episode_steps is None:
             object.__setattr__(self, "max_episode_steps", suite.embodiment.horizon)
         suite.layouts.split(self.split)
+        render_preset(self.render_preset)
         if self.episodes < 1:
             raise ConfigurationError(f"--episodes must be >= 1, got {self.episodes}")
         if self.image_stride < 1:
@@ -79,6 +81,7 @@ class DemoConfig:
             "image_stride": self.image_stride,
             "max_episode_steps": self.max_episode_steps,
             "keep_failed": self.keep_failed,
+            "render_preset": self.render_preset,
         }
 
 
@@ -88,7 +91,9 @@ _EXPERTS: dict[tuple, object] = {}
 
 
 def _env_for(task: str, settings: dict):
-    key = (settings["suite"], task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"])
+    preset = settings.get("render_preset", LEGACY_PRESET)
+    key = (settings["suite"], task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"],
+           preset)  # fmt: skip
     if key not in _ENVS:
         _ENVS[key] = make_control_env(
             settings["suite"],
@@ -96,6 +101,7 @@ def _env_for(task: str, settings: dict):
             cameras=tuple(settings["cameras"]),
             image_size=(settings["image_size"],) * 2,
             max_episode_steps=settings["max_episode_steps"],
+            render_preset=preset,
         )
     return _ENVS[key]
 

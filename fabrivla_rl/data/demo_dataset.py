@@ -56,6 +56,8 @@ from fabrivla_rl.data.atomic import (
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 2
+#: What a dataset that records no render preset was rendered with (see fabrivla_rl.envs.rendering).
+LEGACY_PRESET = "legacy"
 MANIFEST = "manifest.json"
 
 
@@ -109,7 +111,8 @@ class DemoDataset:
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / MANIFEST).exists():
             old = self.manifest()
-            detail = settings_changes(old["settings"] | {"suite": old["suite"]}, settings | {"suite": suite})
+            recorded = {"render_preset": LEGACY_PRESET} | old["settings"] | {"suite": old["suite"]}
+            detail = settings_changes(recorded, settings | {"suite": suite})
             if detail:
                 raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
         else:

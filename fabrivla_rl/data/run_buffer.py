@@ -53,6 +53,8 @@ from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 2
+#: What a run that records no render preset was rendered with (see fabrivla_rl.envs.rendering).
+LEGACY_PRESET = "legacy"
 __all__ = ["EpisodeRow", "RunBuffer", "SCHEMA_VERSION", "TIMING_COLUMNS"]
 
 
@@ -105,7 +107,7 @@ class RunBuffer:
         """
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / "run.json").exists():
-            old = self.settings()
+            old = {"render_preset": LEGACY_PRESET} | self.settings()
             detail = settings_changes(old, settings)
             if detail:
                 raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new --out")

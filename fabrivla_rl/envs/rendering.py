@@ -6,6 +6,7 @@ The OpenGL backend is chosen when mujoco is first imported (see :mod:`fabrivla_r
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 from collections.abc import Iterator
 
@@ -14,6 +15,61 @@ import numpy as np
 import torch
 
 from fabrivla_rl.errors import ConfigurationError, EnvError
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderPreset:
+    """Render settings that cost CPU time and change pixels, chosen per env and recorded with runs.
+
+    ``None`` keeps what the scene's model says. ``buffer="image"`` sizes the offscreen
+    framebuffer to the image (MuJoCo's default is 640×480 whatever the image size).
+    """
+
+    name: str
+    shadow_size: int | None = None  # model.vis.quality.shadowsize
+    samples: int | None = None  # model.vis.quality.offsamples (multisampling)
+    buffer: str = "model"  # "model": at least the model's offscreen size; "image": exactly the image
+    shadows: bool = True
+
+    def apply(self, model: mujoco.MjModel, height: int, width: int) -> None:
+        """Set the model's visual options; call before creating the render context."""
+        if self.shadow_size is not None:
+            model.vis.quality.shadowsize = self.shadow_size
+        if self.samples is not None:
+            model.vis.quality.offsamples = self.samples
+        if self.buffer == "image":
+            model.vis.global_.offwidth, model.vis.global_.offheight = width, height
+        else:  # the offscreen framebuffer must hold the image
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+
+
+#: ``legacy``: the scene's own settings (MT50: 4096² shadow map, 4× MSAA, 640×480 buffer),
+#: bit for bit what runs, datasets and checkpoints without a preset were made with.
+#: ``faithful``: a 1024² shadow map, the rest as legacy (images within a fraction of a grey
+#: level of legacy). ``fast``: the cheapest settings that keep shadows (512² shadow map, no
+#: MSAA, a buffer the size of the image). Measured in ``benchmarks/bench_render.py``.
+RENDER_PRESETS: dict[str, RenderPreset] = {
+    p.name: p
+    for p in (
+        RenderPreset("legacy"),
+        RenderPreset("faithful", shadow_size=1024),
+        RenderPreset("fast", shadow_size=512, samples=0, buffer="image"),
+    )
+}
+#: What a manifest, run or checkpoint that records no preset was rendered with.
+LEGACY_PRESET = "legacy"
+#: The preset of new runs, datasets and checkpoints: 1.6x cheaper frames than legacy at a
+#: mean difference under 0.1/255, so policies trained on legacy frames see the same images.
+DEFAULT_PRESET = "faithful"
+
+
+def render_preset(name: str | RenderPreset) -> RenderPreset:
+    if isinstance(name, RenderPreset):
+        return name
+    if name not in RENDER_PRESETS:
+        raise ConfigurationError(f"unknown render preset '{name}'; choose one of {', '.join(RENDER_PRESETS)}")
+    return RENDER_PRESETS[name]
 
 
 
@@ -34,7 +90,7 @@ class CameraRenderer:
     """
 
     def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], height: int, width: int,
-                 rotate_180: frozenset[str] = frozenset()):  # fmt: skip
+                 rotate_180: frozenset[str] = frozenset(), preset: str | RenderPreset = LEGACY_PRESET):  # fmt: skip
         known = [model.camera(i).name for i in range(model.ncam)]
         unknown = [c for c in cameras if c not in known]
         if unknown:
@@ -44,14 +100,13 @@ class CameraRenderer:
         if height < 8 or width < 8:
             raise ConfigurationError(f"image size must be at least 8x8, got {height}x{width}")
         self.cameras = tuple(cameras)
+        self.preset = render_preset(preset)
         self.rotate_180 = frozenset(rotate_180)
         self.height, self.width = height, width
         self.render_count = 0
         self._model = model
         self._gl = None
-        # the offscreen framebuffer must hold the image
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self.preset.apply(model, height, width)
         try:
             self._gl = mujoco.GLContext(width, height)
             self._gl.make_current()
@@ -67,6 +122,8 @@ class CameraRenderer:
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
         self._scene = mujoco.MjvScene(model, maxgeom=10_000)
         self._option = mujoco.MjvOption()
+        if not self.preset.shadows:
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         self._rect = mujoco.MjrRect(0, 0, width, height)
         self._cams = []
         for name in self.cameras:

@@ -39,6 +39,9 @@ def run_plan(plan: RunPlan, out, loaded: LoadedPolicy, config: CollectConfig, pr
     """Collect ``plan`` into ``out`` with ``loaded``, saying the estimated time first."""
     config = replace(config, n_exec=loaded.n_exec, cameras=tuple(loaded.cameras), policy=loaded.label)
     config = config.for_suite(plan.suite)
+    if loaded.render_preset is not None and loaded.render_preset != config.render_preset and config.cameras:
+        say(f"warning: {loaded.label} was trained on '{loaded.render_preset}' frames; this run renders with "
+            f"'{config.render_preset}' (--render-preset {loaded.render_preset} to match)")  # fmt: skip
     estimate = estimate_seconds(len(plan), config, loaded.per_query_s)
     say(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
         f"estimated at most {duration(estimate)}", flush=True)  # fmt: skip

@@ -43,6 +43,7 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
     data = DemoDataset(request.data)
     suite = get_suite(data.suite)
     config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
+    config.render_preset = data.manifest()["settings"].get("render_preset", "legacy")
     tokenizer = make_tokenizer(config)
     tasks = suite.resolve_tasks(request.tasks) if request.tasks else None
     samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, request.action_source, tasks)
@@ -68,7 +69,8 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         size = data.manifest()["settings"]["image_size"]
         plan = build_plan(data.suite, samples.task_names(), request.eval_episodes)
         collect(plan, run_dir, FabriVLAPolicy(model, tokenizer),
-                CollectConfig(n_exec=config.n_exec, cameras=config.cameras, image_size=size, policy=str(checkpoint)),
+                CollectConfig(n_exec=config.n_exec, cameras=config.cameras, image_size=size, policy=str(checkpoint),
+                              render_preset=config.render_preset),
                 progress=progress)  # fmt: skip
         rates = success_rates(RunBuffer(run_dir))
         report["closed_loop_success"] = rates

@@ -26,6 +26,7 @@ class LoadedPolicy:
     fingerprint: str  # identity of the policy as queried (config + weights + H_e); JCAC checks it
     factory: "PolicySpec | None" = None  # rebuilds the module in worker processes (None: pickle it)
     integration_steps: int | None = None  # N Euler steps of a flow-matching policy
+    render_preset: str | None = None  # the frames a learned policy was trained on (None: any)
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
     # transformers models carry local hooks that do not pickle: workers rebuild the policy
     factory = PolicySpec(spec, n_exec=n_exec, jcac=jcac)
     return LoadedPolicy(policy, f"FabriVLA {spec}", cfg.suite, policy.n_exec, tuple(cfg.cameras), 0.15, fingerprint,
-                        factory, integration_steps=cfg.euler_steps)  # fmt: skip
+                        factory, integration_steps=cfg.euler_steps, render_preset=cfg.render_preset)  # fmt: skip
 
 
 def _with_jcac(policy, artifact: str, fingerprint: str):

@@ -99,3 +99,23 @@ def test_schema_1_buffers_are_refused_with_the_command_that_converts_them(tmp_pa
     assert DemoDataset(demos).tasks[0] == "button-press-v3" and len(DemoDataset(demos).records()) == 1
     with pytest.raises(DataError, match="not a schema-1 run"):
         migrate(run_dir, "mt50", [])
+
+
+def test_render_presets_are_recorded_and_old_records_mean_legacy(tmp_path):
+    out = tmp_path / "run"
+    plan = build_plan("mt50", ["reach-v3"], 1)
+    config = CollectConfig(image_size=16, max_episode_steps=5, workers=1, render_preset="fast")
+    collect(plan, out, NoisyExpertPolicy("mt50", 5), config, progress=False)
+    assert RunBuffer(out).settings()["render_preset"] == "fast"
+    with pytest.raises(DataError, match="render_preset: 'fast' -> 'legacy'"):
+        collect(plan, out, NoisyExpertPolicy("mt50", 5), CollectConfig(image_size=16, max_episode_steps=5, workers=1,
+                                                                   render_preset="legacy"), progress=False)  # fmt: skip
+    # a run recorded before presets existed was rendered with legacy: resuming it with legacy is the same run
+    meta = json.loads((out / "run.json").read_text())
+    del meta["settings"]["render_preset"]
+    (out / "run.json").write_text(json.dumps(meta))
+    legacy = CollectConfig(image_size=16, max_episode_steps=5, workers=1, render_preset="legacy")
+    assert collect(plan, out, NoisyExpertPolicy("mt50", 5), legacy, progress=False)["already_done"] == 1
+    demos = DemoConfig(("reach-v3",), episodes=1, image_size=16, max_episode_steps=5, keep_failed=True, workers=0)
+    collect_demos(demos, tmp_path / "demos", progress=False)
+    assert DemoDataset(tmp_path / "demos").manifest()["settings"]["render_preset"] == demos.render_preset == "faithful"

@@ -1,7 +1,8 @@
 """Nothing of MT50 changes: a fixed plan and a small demo collection reproduce committed digests.
 
 The digests in ``mt50_digests.json`` were written by this test's ``--regenerate`` path
-(``FABRIVLA_REGENERATE_GOLDEN=1``) on the code before the multi-suite refactor.
+(``FABRIVLA_REGENERATE_GOLDEN=1``) on the code before the multi-suite refactor, before render
+presets existed: the ``legacy`` preset must reproduce them bit for bit.
 """
 
 import json
@@ -23,7 +24,7 @@ DEMO_TASKS = ["reach-v3", "drawer-open-v3"]
 def _run_projection(tmp_path) -> dict:
     out = tmp_path / "run"
     plan = build_plan("mt50", RUN_TASKS, 2)
-    config = CollectConfig(image_size=32, max_episode_steps=60, thumbnail_size=16, workers=1)
+    config = CollectConfig(image_size=32, max_episode_steps=60, thumbnail_size=16, workers=1, render_preset="legacy")
     collect(plan, out, NoisyExpertPolicy("mt50", 5, noise_std=0.1), config, progress=False)
     buffer = RunBuffer(out)
     episodes = []
@@ -38,7 +39,7 @@ def _run_projection(tmp_path) -> dict:
 def _demo_projection(tmp_path) -> dict:
     root = tmp_path / "demos"
     collect_demos(DemoConfig(tuple(DEMO_TASKS), episodes=2, image_size=28, image_stride=3, workers=0,
-                             max_episode_steps=150, keep_failed=True), root, progress=False)  # fmt: skip
+                             max_episode_steps=150, keep_failed=True, render_preset="legacy"), root, progress=False)  # fmt: skip
     data = DemoDataset(root)
     return demo_digests([(r.task, r.seed, r.success, r.length, s, f) for r, s, f in data.episodes()])
 

@@ -38,7 +38,7 @@ def test_calibrate_rebuilds_cached_decisions_made_by_another_checkpoint(calibrat
         assert torch.equal(table_a["seed"], table_b["seed"])  # the same states ...
         assert not torch.equal(table_a["prefix"], table_b["prefix"])  # ... queried by the other policy
     said = []
-    calibrate_policy(toy_checkpoints[1], toy_demos, out, epochs=3, progress=False, say=said.append)
+    calibrate_policy(toy_checkpoints[1], toy_demos, out, epochs=3, progress=False, say=lambda line, **_: said.append(line))
     assert sum("reusing" in line for line in said) == 4  # the same policy reuses its own decisions
 
 
@@ -92,3 +92,21 @@ def test_eval_reports_the_integration_steps_of_the_policy(toy_checkpoints, tmp_p
     expert = evaluate_policy("expert", tmp_path / "expert", config, suite=REFERENCE, tasks="reach-left", episodes=1,
                              **QUIET)  # fmt: skip
     assert expert["integration_steps"] is None and expert["n_exec"] == 1
+
+
+def test_a_policy_run_with_other_frames_than_it_was_trained_on_gets_one_warning(toy_checkpoints, tmp_path):
+    said = []
+
+    def say(line, **_):
+        said.append(line)
+
+    config = CollectConfig(image_size=28, workers=1, max_episode_steps=4)  # the default preset, faithful
+    evaluate_policy(toy_checkpoints[0], tmp_path / "a", config, tasks="reach-left", episodes=1, progress=False,
+                    say=say)  # fmt: skip
+    warnings = [line for line in said if line.startswith("warning:")]
+    assert len(warnings) == 1 and "trained on 'legacy' frames" in warnings[0] and "'faithful'" in warnings[0]
+    said.clear()
+    matched = CollectConfig(image_size=28, workers=1, max_episode_steps=4, render_preset="legacy")
+    evaluate_policy(toy_checkpoints[0], tmp_path / "b", matched, tasks="reach-left", episodes=1, progress=False,
+                    say=say)  # fmt: skip
+    assert not [line for line in said if line.startswith("warning:")]

@@ -45,6 +45,7 @@ class FabriVLAConfig:
     n_exec: int = 5  # H_e
     euler_steps: int = 50  # N
     cameras: tuple[str, ...] = ("corner2",)
+    render_preset: str = "legacy"  # the frames it was trained on (checkpoints without the field: legacy)
     tokenizer: str = "word"  # "word": offline word-level vocabulary; "checkpoint": from the backbone dir
     backbone_path: str | None = None  # a local HF InternVL checkpoint directory
 

@@ -29,7 +29,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs.rendering import CameraRenderer
+from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer, render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
 from fabrivla_rl.envs.suites.mt50 import SUITE
 from fabrivla_rl.errors import ConfigurationError, EnvError
@@ -97,6 +97,8 @@ class MetaWorldEnv(EnvBase):
         cameras: camera names to render (empty for state-only); default ``("corner2",)``.
         image_size: ``(height, width)`` of every camera frame.
         max_episode_steps: truncation horizon in control steps (400, as in the paper).
+        render_preset: a :data:`~fabrivla_rl.envs.rendering.RENDER_PRESETS` name (shadow map,
+            multisampling, offscreen buffer); ``legacy`` is Meta-World's own settings.
 
     The layout of an episode is a pure function of ``(task, episode_seed)``. A reset
     takes the seed from the input's ``episode_seed`` entry when present, else the next
@@ -122,6 +124,7 @@ class MetaWorldEnv(EnvBase):
         cameras: tuple[str, ...] | list[str] = ("corner2",),
         image_size: tuple[int, int] = (224, 224),
         max_episode_steps: int = DEFAULT_HORIZON,
+        render_preset: str = LEGACY_PRESET,
     ):
         super().__init__(device="cpu", batch_size=())
         self.task = SUITE.check_task(task)
@@ -133,8 +136,11 @@ class MetaWorldEnv(EnvBase):
             )
         self.max_episode_steps = int(max_episode_steps)
         self.cameras = tuple(cameras)
+        self.render_preset = check_preset(render_preset).name
         self._renderer = (
-            CameraRenderer(self._sim.model, self.cameras, *image_size, rotate_180=ROTATE_180) if self.cameras else None
+            CameraRenderer(self._sim.model, self.cameras, *image_size, rotate_180=ROTATE_180, preset=render_preset)
+            if self.cameras
+            else None
         )
         self._next_seed = 0
         self._ep = _Episode()
