@@ -5,9 +5,14 @@
     length (two 448² views: 2 x (256 + 2) image tokens + a 12-token instruction + the
     state token), and at the small config's; backbone excluded from both sides;
 (b) the small config's full per-query latency (preprocessing + backbone + 50 steps) at
-    batch 1 and 8.
+    batch 1 and 8;
+(c) milliseconds per Euler step, the reference loop over ``FlowHead.velocity`` vs the lean
+    ``EulerSampler`` (alternating rounds, medians), small dims at batch 1 and 8, paper dims
+    (head only) at batch 1;
+(d) the JCAC Transformer head at the paper's dims (565,636 parameters) at batch 1 and 64
+    (median, P90), and split-conformal calibration at n = 1,000.
 
-Usage: python benchmarks/bench_policy.py [--threads 2] [--out benchmarks/results/bench_policy.json]
+Usage: python benchmarks/bench_policy.py [--threads 2] [--parts abcd] [--out benchmarks/results/bench_policy.json]
 """
 
 from __future__ import annotations
@@ -81,26 +86,123 @@ def small_query_latency(batch: int, repeats: int) -> float:
     return min(run() for _ in range(repeats))
 
 
+def sampler_steps(config, views: int, steps: int, rounds: int, batch: int) -> dict:
+    """Milliseconds per Euler step: the reference loop over ``FlowHead.velocity`` vs
+    :class:`EulerSampler`, in alternating rounds on the same query (medians)."""
+    import statistics
+
+    from fabrivla_rl.policies.fabrivla.sampler import EulerSampler
+
+    torch.manual_seed(0)
+    width, cfg = config.width, config.head
+    head = FlowHead(width, cfg).eval()
+    n_ctx = context_length(config, views)
+    embodiment = torch.zeros(batch, dtype=torch.long)
+    with torch.no_grad():
+        cache = head.prepare(torch.randn(batch, n_ctx, width), torch.ones(batch, n_ctx, dtype=torch.bool),
+                             torch.zeros(batch, cfg.action_dim), embodiment)  # fmt: skip
+    noise = torch.rand(batch, cfg.horizon, cfg.action_dim) * 2 - 1
+    sampler = EulerSampler(head)
+    d = config.valid_action_dims
+
+    @torch.no_grad()
+    def reference() -> float:
+        t0 = time.perf_counter()
+        x = noise
+        for i in range(steps):
+            v = head.velocity(x, torch.full((batch,), i / steps), cache, embodiment)
+            v[..., d:] = -noise[..., d:]
+            x = x + v / steps
+        return (time.perf_counter() - t0) / steps
+
+    def lean() -> float:
+        t0 = time.perf_counter()
+        sampler.sample(cache, embodiment, noise, steps, d)
+        return (time.perf_counter() - t0) / steps
+
+    reference(), lean()  # warm-up
+    ref, new = [], []
+    for _ in range(rounds):
+        ref.append(reference())
+        new.append(lean())
+    r, n = statistics.median(ref), statistics.median(new)
+    return {"batch": batch, "width": width, "blocks": cfg.blocks, "reference_ms_per_step": r * 1e3,
+            "sampler_ms_per_step": n * 1e3, "speedup": r / n, "rounds": rounds}  # fmt: skip
+
+
+def jcac_latency(batch: int, repeats: int) -> dict:
+    """The JCAC Transformer head at the paper's dims (e = 1024, H_e = 5, d = 4, D = 24): per-call
+    latency at ``batch`` (median and P90 of ``repeats`` calls)."""
+    import numpy as np
+
+    from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig, count_parameters, make_head
+
+    torch.manual_seed(0)
+    head = make_head(ScaleHeadConfig(kind="transformer")).eval()
+    prefix, context, state = torch.randn(batch, 5, 4), torch.randn(batch, 1024), torch.randn(batch, 24)
+    times = []
+    with torch.inference_mode():
+        for _ in range(20):
+            head(prefix, context, state)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            head(prefix, context, state)
+            times.append(time.perf_counter() - t0)
+    return {"batch": batch, "parameters": count_parameters(head), "median_ms": float(np.median(times)) * 1e3,
+            "p90_ms": float(np.percentile(times, 90)) * 1e3, "calls": repeats}  # fmt: skip
+
+
+def calibration_time(n: int, repeats: int = 5) -> float:
+    """Seconds to calibrate q̂ from ``n`` decisions (scores from σ of the head, then the conformal rank)."""
+    from fabrivla_rl.policies.jcac.conformal import calibrate, joint_scores
+
+    g = torch.Generator().manual_seed(0)
+    prefix, reference = torch.randn(n, 5, 4, generator=g), torch.randn(n, 5, 4, generator=g)
+    sigma = torch.rand(n, 5, 4, generator=g) + 0.1
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        calibrate(joint_scores(reference, prefix, sigma), 0.1, calibration_ids=range(n))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the sampler comparison (c)")
+    parser.add_argument("--parts", default="abcd", help="which measurements to run (subset of 'abcd')")
     parser.add_argument("--out", default="benchmarks/results/bench_policy.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"threads: torch={torch.get_num_threads()}  cpus={os.cpu_count()}  Euler steps N={args.steps}")
     result = {"torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(), "euler_steps": args.steps}
-    for name, views, batch in (("paper", 2, 1), ("paper", 2, 8), ("small", 1, 1)):
+    for name, views, batch in (("paper", 2, 1), ("paper", 2, 8), ("small", 1, 1)) if "a" in args.parts else ():
         r = head_sampling(preset(name), views, args.steps, args.repeats if batch == 1 else 1, batch)
         result[f"head_{name}_batch{batch}"] = r
         print(f"(a) head only, {name} dims, batch {batch} (e={r['width']}, L={r['blocks']}, H={r['horizon']}, "
               f"{r['context_tokens']} context tokens): cached K/V {r['cached_s'] * 1e3:.0f} ms, "
               f"recomputed {r['recomputed_s'] * 1e3:.0f} ms -> {r['speedup']:.2f}x")  # fmt: skip
-    for batch in (1, 8):
+    for batch in (1, 8) if "b" in args.parts else ():
         s = small_query_latency(batch, args.repeats)
         result[f"small_query_s_batch{batch}"] = s
         print(f"(b) small config, full query at batch {batch}: {s * 1e3:.0f} ms ({s / batch * 1e3:.0f} ms per sample)")
+    for name, views, batch in (("small", 1, 1), ("small", 1, 8), ("paper", 2, 1)) if "c" in args.parts else ():
+        r = sampler_steps(preset(name), views, args.steps, args.rounds if name == "small" else 2, batch)
+        result[f"sampler_{name}_batch{batch}"] = r
+        print(f"(c) Euler step, {name} dims (head only), batch {batch}: reference {r['reference_ms_per_step']:.2f} ms, "
+              f"lean sampler {r['sampler_ms_per_step']:.2f} ms -> {r['speedup']:.2f}x fewer ms per step")  # fmt: skip
+    for batch in (1, 64) if "d" in args.parts else ():
+        r = jcac_latency(batch, 500 if batch == 1 else 100)
+        result[f"jcac_head_batch{batch}"] = r
+        print(f"(d) JCAC Transformer head ({r['parameters']:,} parameters), batch {batch}: median {r['median_ms']:.3f} ms, "
+              f"P90 {r['p90_ms']:.3f} ms")  # fmt: skip
+    if "d" in args.parts:
+        seconds = calibration_time(1000)
+        result["jcac_calibration_s_n1000"] = seconds
+        print(f"(d) split-conformal calibration at n = 1,000 (scores + exact rank): {seconds * 1e3:.2f} ms")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

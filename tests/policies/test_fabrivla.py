@@ -102,9 +102,12 @@ def test_euler_with_one_step_is_one_velocity_step_and_seeded(tiny_model, prompts
     x0 = torch.rand((4, 8, 24), generator=torch.Generator().manual_seed(0)) * 2 - 1
     with torch.no_grad():
         v = tiny_model.head.velocity(x0, torch.zeros(4), q.cache, tiny_model._embodiment(4, "cpu"))
-    one = tiny_model.sample(q, x0, steps=1)
+    one = tiny_model.sample(q, x0, steps=1, reference=True)
     assert torch.equal(one[..., :4], (x0 + v)[..., :4])
     assert torch.equal(one[..., 4:], torch.zeros_like(one[..., 4:]))  # padded dims follow (1 - t) ε to 0
+    lean = tiny_model.sample(q, x0, steps=1)  # the default, lean sampler: the same step to float round-off
+    torch.testing.assert_close(lean, one)
+    assert torch.equal(lean[..., 4:], torch.zeros_like(lean[..., 4:]))
     assert torch.equal(tiny_model.sample(q, x0, steps=10), tiny_model.sample(q, x0.clone(), steps=10))
     # cached K, V give the same field as recomputing them
     torch.testing.assert_close(tiny_model.sample(q, x0, steps=5), tiny_model.sample(q, x0, steps=5, recompute_kv=True))

@@ -67,8 +67,19 @@ class FabriVLA(nn.Module):
         return (err * valid).sum() / valid.sum().clamp_min(1)
 
     # -- inference -------------------------------------------------------------------
+    def sampler(self):
+        """The lean Euler sampler of this model's head (rebuilt after in-place weight updates)."""
+        from fabrivla_rl.policies.fabrivla.sampler import EulerSampler
+
+        sampler = self.__dict__.get("_euler_sampler")
+        if sampler is None or sampler.stale():
+            sampler = EulerSampler(self.head)
+            self.__dict__["_euler_sampler"] = sampler
+        return sampler
+
     @torch.no_grad()
-    def sample(self, query: Query, noise: torch.Tensor, steps: int | None = None, recompute_kv: bool = False):
+    def sample(self, query: Query, noise: torch.Tensor, steps: int | None = None, recompute_kv: bool = False,
+               reference: bool = False):  # fmt: skip
         """Integrate the velocity field with N uniform Euler steps from t=0 (noise) to t=1.
 
         The loss never constrains the velocity on the padded dims, so there it is replaced
@@ -76,12 +87,18 @@ class FabriVLA(nn.Module):
         x_t = (1 − t) ε as in training instead of drifting out of distribution and
         corrupting the valid dims through the action encoder. Returns the normalised chunk
         ``(B, H, D)`` (padded dims end at 0).
+
+        By default the steps run in :class:`~fabrivla_rl.policies.fabrivla.sampler.EulerSampler`
+        (the same arithmetic, less per-step overhead); ``reference=True`` (or ``recompute_kv``,
+        for benchmarking) runs this loop over :meth:`FlowHead.velocity` instead.
         """
         steps = steps or self.config.euler_steps
         d = self.config.valid_action_dims
         x = noise
         b = x.shape[0]
         embodiment = self._embodiment(b, x.device)
+        if not (reference or recompute_kv):
+            return self.sampler().sample(query.cache, embodiment, noise, steps, d)
         for i in range(steps):
             t = torch.full((b,), i / steps, device=x.device)
             v = self.head.velocity(x, t, query.cache, embodiment, recompute_kv=recompute_kv)
