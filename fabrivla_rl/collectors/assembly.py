@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from fabrivla_rl import keys
 from fabrivla_rl.collectors.idle import IDLE
-from fabrivla_rl.collectors.records import decision_table, episode_error, episode_row
+from fabrivla_rl.collectors.records import FILED_KEYS, decision_table, episode_error, episode_row
 from fabrivla_rl.collectors.video import write_episode_video
 from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.data.run_buffer import RunBuffer
@@ -27,7 +27,7 @@ class EpisodeAssembler:
 
     def add(self, batch) -> int:
         """File each row of ``batch`` under its plan item; commit the episodes that ended."""
-        rows = batch.reshape(-1)
+        rows = batch.reshape(-1).select(*FILED_KEYS, strict=False)
         items = rows.get(keys.PLAN_ITEM_KEY).tolist()
         done = rows.get(("next", "done")).reshape(len(items)).tolist()
         committed = 0

@@ -15,6 +15,14 @@ from fabrivla_rl.data.plan import PlanItem
 from fabrivla_rl.data.run_buffer import EpisodeRow
 
 LATENCY_KEY = keys.LATENCY_KEY
+#: The entries of a collector row that the decision table, the episode row and videos read;
+#: the assembler files only these (a row has ~45 leaves; fewer leaves make filing and the
+#: per-episode stack cheaper).
+FILED_KEYS = (
+    keys.ACTION_KEY, keys.PLAN_KEY, keys.EPISODE_SEED_KEY, keys.STEP_COUNT_KEY, keys.STATE_KEY, keys.IMAGE_KEY,
+    keys.POLICY_QUERY_KEY, keys.JCAC_KEY, ("next", keys.EXECUTOR_KEY), ("next", keys.PLAN_ERROR_KEY), ("next", "done"),
+    ("next", *keys.IMAGE_KEY),
+)  # fmt: skip
 
 
 class TimedPolicy(TensorDictModuleBase):

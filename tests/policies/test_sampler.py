@@ -65,3 +65,22 @@ def test_a_models_chunks_are_unchanged_and_weights_updated_in_place_are_seen(tin
     assert model.sampler() is not first  # rebuilt from the new weights
     assert torch.allclose(model.sample(query, noise), model.sample(query, noise, reference=True), atol=1e-5)
     assert model.sampler() is model.sampler()  # and cached while nothing changes
+
+
+def test_a_trained_checkpoints_chunks_are_unchanged_to_round_off(tiny_samples, tokenizer, tmp_path):
+    from fabrivla_rl.policies.fabrivla import load_policy
+    from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
+    from fabrivla_rl.policies.fabrivla.train import TrainConfig, make_batch, train
+
+    train(preset("tiny"), tiny_samples, tokenizer, tmp_path, TrainConfig(steps=8, batch_size=4, warmup_steps=2),
+          progress=False)  # fmt: skip
+    model = load_policy(tmp_path / "checkpoint")
+    prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
+    b = make_batch(model, prompts, tiny_samples, torch.arange(4))
+    with torch.no_grad():
+        query = model.query(b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
+    noise = torch.rand(4, 8, 24, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    reference = model.action_norm.denormalize(model.sample(query, noise, reference=True))
+    lean = model.action_norm.denormalize(model.sample(query, noise))
+    assert any(block.gate.item() != 0 for block in model.head.blocks)  # training opened the gates
+    torch.testing.assert_close(lean, reference, rtol=1e-4, atol=1e-5)
