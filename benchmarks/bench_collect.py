@@ -58,6 +58,9 @@ from turns import Turns, median_with_ci
 # one task, so that neither side builds simulators after start-up (a plan env switching
 # tasks builds the new task's simulator at that reset: ~0.5 s, once per task and worker)
 BENCH_TASKS = ("reach-v3",)
+#: Both sides render with the same preset: this benchmark compares pipelines, not render
+#: settings (bench_render.py and bench_closed_loop.py measure those).
+BENCH_PRESET = "legacy"
 
 
 class GymDecisionEnv(gym.Env):
@@ -66,7 +69,7 @@ class GymDecisionEnv(gym.Env):
     def __init__(self, task: str, n_exec: int, camera: str, size: int, max_steps: int):
         self.task, self.n_exec, self.max_steps = task, n_exec, max_steps
         self.sim = make_simulator(task)
-        self.renderer = CameraRenderer(self.sim.model, (camera,), size, size, rotate_180=ROTATE_180)
+        self.renderer = CameraRenderer(self.sim.model, (camera,), size, size, rotate_180=ROTATE_180, preset=BENCH_PRESET)
         self.camera = camera
         self.episode = 0
         self.observation_space = gym.spaces.Dict({
@@ -160,7 +163,7 @@ def ours(policy, policy_factory, workers: int, layout: str, episodes: int, n_exe
     try:
         plan = build_plan("mt50", list(BENCH_TASKS), episodes)
         config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
-                               workers=workers, layout=layout)  # fmt: skip
+                               workers=workers, layout=layout, render_preset=BENCH_PRESET)  # fmt: skip
         t0 = time.perf_counter()
         if layout == "per-env":  # each worker builds its own copy (transformers hooks do not pickle)
             summary = collect(plan, out, None, config, policy_factory=policy_factory, progress=False)
@@ -194,7 +197,7 @@ def interleaved(policy, envs: int, episodes: int, n_exec: int, camera: str, size
 
     out = Path(tempfile.mkdtemp(prefix="bench_collect_"))
     config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
-                           workers=envs)  # fmt: skip
+                           workers=envs, render_preset=BENCH_PRESET)  # fmt: skip
     ours_job = functools.partial(collect, build_plan("mt50", list(BENCH_TASKS), episodes), out,
                                  turns.gate("ours", policy, _real_decisions), config, progress=False)  # fmt: skip
     gym_job = functools.partial(gym_loop, turns.gate("gym", policy), envs, episodes * decisions_per_episode,
