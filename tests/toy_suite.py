@@ -44,7 +44,8 @@ class PointMassEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, task: str, *, cameras=("top",), image_size=(16, 16), max_episode_steps: int = 40,
-                 render_preset: str = "legacy"):  # fmt: skip  (drawn by hand: presets do not apply)
+                 render_preset: str = "legacy"):  # fmt: skip
+        # render_preset is part of the env contract; frames drawn by hand have no settings to apply
         super().__init__(device="cpu", batch_size=())
         self.task, self.cameras, self.size = task, tuple(cameras), tuple(image_size)
         self.max_episode_steps = max_episode_steps
