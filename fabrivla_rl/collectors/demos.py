@@ -23,7 +23,7 @@ from fabrivla_rl import keys
 from fabrivla_rl.collectors.summary import summarize, write_summary
 from fabrivla_rl.data.demo_dataset import DemoDataset, EpisodeRecord
 from fabrivla_rl.envs.factory import make_control_env
-from fabrivla_rl.envs.rendering import DEFAULT_PRESET, LEGACY_PRESET, render_preset, render_threads_per_worker
+from fabrivla_rl.envs.rendering import DEFAULT_PRESET, render_preset, render_threads_per_worker
 from fabrivla_rl.envs.suite import DEFAULT_SUITE, get_suite
 from fabrivla_rl.errors import ConfigurationError
 
@@ -91,7 +91,7 @@ _EXPERTS: dict[tuple, object] = {}
 
 
 def _env_for(task: str, settings: dict):
-    preset = settings.get("render_preset", LEGACY_PRESET)
+    preset = settings["render_preset"]
     key = (settings["suite"], task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"],
            preset)  # fmt: skip
     if key not in _ENVS:

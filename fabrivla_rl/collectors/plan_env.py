@@ -81,6 +81,7 @@ class PlanEnv(EnvBase):
         super().__init__(device="cpu", batch_size=())
         self._items = list(items)
         self._suite = get_suite(self._items[0].suite)
+        self._task_index = {task: i for i, task in enumerate(self._suite.tasks)}
         self._board = board
         self._n_exec = n_exec
         self._env_kwargs = dict(env_kwargs or {})
@@ -140,7 +141,7 @@ class PlanEnv(EnvBase):
         ids = torch.tensor(
             [IDLE, IDLE, cur.decision, 0]
             if item is None
-            else [item.item, self._suite.tasks.index(item.task), cur.decision,
+            else [item.item, self._task_index[item.task], cur.decision,
                   decision_noise_seed(item.noise_seed, cur.decision)]
         )
         td.set(PLAN_KEY, TensorDict._new_unsafe({"item": ids[0], "task_index": ids[1], "decision": ids[2]},

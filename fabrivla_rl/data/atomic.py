@@ -61,6 +61,17 @@ def quarantine(root: Path) -> Path:
     return target
 
 
+def quarantine_corrupt(directories) -> dict[Path, str]:
+    """Verify committed directories; move the corrupt ones aside. Returns ``path -> what was wrong``."""
+    corrupt = {}
+    for path in directories:
+        problem = verify_directory(path)
+        if problem is not None:
+            corrupt[path] = problem
+            quarantine(path)
+    return corrupt
+
+
 def commit_directory(final: Path, write: Callable[[Path], None]) -> None:
     """Fill a temporary sibling of ``final`` with ``write(tmp)``, then rename it into place.
 
@@ -114,6 +125,15 @@ def read_versioned_json(path: Path, version: int, missing: str, what: str) -> di
     return raw
 
 
+#: Settings that records written before they existed lack, with the value those records meant.
+LEGACY_PRESET = "legacy"
+SETTING_DEFAULTS = {"render_preset": LEGACY_PRESET}
+
+
 def settings_changes(old: dict, new: dict) -> str:
-    """``"key: old -> new, ..."`` for every setting that differs ('' when none does)."""
+    """``"key: old -> new, ..."`` for every setting that differs ('' when none does).
+
+    A setting ``old`` lacks counts as its :data:`SETTING_DEFAULTS` value.
+    """
+    old = SETTING_DEFAULTS | old
     return ", ".join(f"{k}: {old.get(k)!r} -> {v!r}" for k, v in new.items() if old.get(k) != v)

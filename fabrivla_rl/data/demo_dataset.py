@@ -45,19 +45,16 @@ from tensordict import TensorDict
 
 from fabrivla_rl.data.atomic import (
     commit_directory,
-    quarantine,
+    quarantine_corrupt,
     read_record,
     read_versioned_json,
     remove_partial_writes,
     settings_changes,
-    verify_directory,
     write_json_atomic,
 )
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 2
-#: What a dataset that records no render preset was rendered with (see fabrivla_rl.envs.rendering).
-LEGACY_PRESET = "legacy"
 MANIFEST = "manifest.json"
 
 
@@ -111,8 +108,7 @@ class DemoDataset:
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / MANIFEST).exists():
             old = self.manifest()
-            recorded = {"render_preset": LEGACY_PRESET} | old["settings"] | {"suite": old["suite"]}
-            detail = settings_changes(recorded, settings | {"suite": suite})
+            detail = settings_changes(old["settings"] | {"suite": old["suite"]}, settings | {"suite": suite})
             if detail:
                 raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
         else:
@@ -122,12 +118,8 @@ class DemoDataset:
 
     def verify(self) -> dict[str, str]:
         """Check every kept episode against its commit digest; move corrupt ones aside (rerun on resume)."""
-        corrupt = {}
-        for path in sorted(self.root.glob("episodes/*/[0-9]*")):
-            if path.is_dir() and (problem := verify_directory(path)) is not None:
-                corrupt[f"{path.parent.name}/{int(path.name)}"] = problem
-                quarantine(path)
-        return corrupt
+        episodes = sorted(p for p in self.root.glob("episodes/*/[0-9]*") if p.is_dir())
+        return {f"{path.parent.name}/{int(path.name)}": problem for path, problem in quarantine_corrupt(episodes).items()}
 
     # -- episodes --------------------------------------------------------------
     def _episode_dir(self, task: str, seed: int) -> Path:

@@ -40,12 +40,11 @@ from tensordict import TensorDict
 
 from fabrivla_rl.data.atomic import (
     commit_directory,
-    quarantine,
+    quarantine_corrupt,
     read_record,
     read_versioned_json,
     remove_partial_writes,
     settings_changes,
-    verify_directory,
     write_json_atomic,
 )
 from fabrivla_rl.data.decision_table import CONDITION_INDEX, TASK_INDEX, THUMBNAIL, TIMING_COLUMNS
@@ -53,8 +52,6 @@ from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.errors import DataError
 
 SCHEMA_VERSION = 2
-#: What a run that records no render preset was rendered with (see fabrivla_rl.envs.rendering).
-LEGACY_PRESET = "legacy"
 __all__ = ["EpisodeRow", "RunBuffer", "SCHEMA_VERSION", "TIMING_COLUMNS"]
 
 
@@ -107,8 +104,7 @@ class RunBuffer:
         """
         self.root.mkdir(parents=True, exist_ok=True)
         if (self.root / "run.json").exists():
-            old = {"render_preset": LEGACY_PRESET} | self.settings()
-            detail = settings_changes(old, settings)
+            detail = settings_changes(self.settings(), settings)
             if detail:
                 raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new --out")
             if self.plan() != plan:
@@ -150,13 +146,8 @@ class RunBuffer:
         Returns ``item -> what was wrong`` for the episodes moved aside (they count as not
         done, so a resume reruns them).
         """
-        corrupt = {}
-        for item in sorted(self.committed()):
-            problem = verify_directory(self._episode_dir(item))
-            if problem is not None:
-                corrupt[item] = problem
-                quarantine(self._episode_dir(item))
-        return corrupt
+        corrupt = quarantine_corrupt(self._episode_dir(item) for item in sorted(self.committed()))
+        return {int(path.name): problem for path, problem in corrupt.items()}
 
     def commit(self, row: EpisodeRow, decisions: TensorDict) -> None:
         """Write one episode (its row and its decision rows) atomically."""

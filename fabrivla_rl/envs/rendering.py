@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 import torch
 
+from fabrivla_rl.data.atomic import LEGACY_PRESET  # what a record without a preset was rendered with
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 
@@ -57,8 +58,6 @@ RENDER_PRESETS: dict[str, RenderPreset] = {
         RenderPreset("fast", shadow_size=512, samples=0, buffer="image"),
     )
 }
-#: What a manifest, run or checkpoint that records no preset was rendered with.
-LEGACY_PRESET = "legacy"
 #: The preset of new runs, datasets and checkpoints: 1.6x cheaper frames than legacy at a
 #: mean difference under 0.1/255, so policies trained on legacy frames see the same images.
 DEFAULT_PRESET = "faithful"

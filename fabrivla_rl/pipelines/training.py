@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fabrivla_rl.data import DemoDataset, RunBuffer
+from fabrivla_rl.data.atomic import SETTING_DEFAULTS
 from fabrivla_rl.policies.fabrivla.train import TrainConfig
 
 
@@ -43,7 +44,7 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
     data = DemoDataset(request.data)
     suite = get_suite(data.suite)
     config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
-    config.render_preset = data.manifest()["settings"].get("render_preset", "legacy")
+    config.render_preset = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
     tokenizer = make_tokenizer(config)
     tasks = suite.resolve_tasks(request.tasks) if request.tasks else None
     samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, request.action_source, tasks)

@@ -11,6 +11,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+from fabrivla_rl.data.atomic import LEGACY_PRESET
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError, DataError
 
@@ -45,7 +46,7 @@ class FabriVLAConfig:
     n_exec: int = 5  # H_e
     euler_steps: int = 50  # N
     cameras: tuple[str, ...] = ("corner2",)
-    render_preset: str = "legacy"  # the frames it was trained on (checkpoints without the field: legacy)
+    render_preset: str = LEGACY_PRESET  # the frames it was trained on (checkpoints without the field: legacy)
     tokenizer: str = "word"  # "word": offline word-level vocabulary; "checkpoint": from the backbone dir
     backbone_path: str | None = None  # a local HF InternVL checkpoint directory
 
@@ -158,11 +159,12 @@ def for_suite(config: FabriVLAConfig, suite) -> FabriVLAConfig:
     """``config`` adapted to a suite: its embodiment index, action and state widths, H_e and cameras."""
     from fabrivla_rl.envs.suite import get_suite
 
-    body = get_suite(suite).embodiment
+    table = get_suite(suite)
+    body = table.embodiment
     # the preset's H_e was chosen for its own suite; another suite brings its default (within H)
     n_exec = config.n_exec if suite == config.suite else min(body.n_exec, config.head.horizon)
     return preset_from(config, suite=suite, embodiment=body.head_index, valid_action_dims=body.action_dim,
-                       state_dim=body.state_dim, n_exec=n_exec, cameras=tuple(get_suite(suite).cameras))  # fmt: skip
+                       state_dim=body.state_dim, n_exec=n_exec, cameras=tuple(table.cameras))  # fmt: skip
 
 
 def preset_from(config: FabriVLAConfig, **overrides) -> FabriVLAConfig:
