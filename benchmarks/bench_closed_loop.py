@@ -1,7 +1,8 @@
 """Closed-loop decisions/s of ``collect``: the settings before the rendering/sampler work vs the new defaults.
 
 "before": the ``legacy`` render preset and the reference Euler loop; "now": the default
-preset (``faithful``) and the lean sampler. Both with the scripted expert + noise (one camera)
+preset (``fast``) and the lean sampler; "faithful": the ``faithful`` preset (legacy's images
+within 0.1/255) and the lean sampler. Both with the scripted expert + noise (one camera)
 and with the ``small`` FabriVLA policy (random weights: the cost is the same), on 1 and 2
 workers (batched layout), in alternating rounds on reach-v3. Reported: the median steady
 decisions/s (start-up excluded) and the ratio now / before per configuration.
@@ -47,7 +48,7 @@ def make_policy(name: str, reference_sampler: bool):
 
 def run(policy_name: str, setting: str, workers: int, args) -> float:
     policy = make_policy(policy_name, reference_sampler=setting == "before")
-    preset = "legacy" if setting == "before" else DEFAULT_PRESET
+    preset = {"before": "legacy", "faithful": "faithful", "now": DEFAULT_PRESET}[setting]
     config = CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=workers,
                            render_preset=preset)  # fmt: skip
     out = Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
@@ -70,10 +71,11 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     configs = [(p, w) for p in args.policies.split(",") for w in (1, 2)]
-    rates = {(p, w, s): [] for p, w in configs for s in ("before", "now")}
+    settings = ("before", "faithful", "now")
+    rates = {(p, w, s): [] for p, w in configs for s in settings}
     for r in range(args.rounds):
         for p, w in configs:
-            order = ("before", "now") if r % 2 == 0 else ("now", "before")
+            order = settings if r % 2 == 0 else settings[::-1]
             for setting in order:
                 rates[p, w, setting].append(run(p, setting, w, args))
                 print(f"round {r + 1} {p:6s} {w} worker(s) {setting:6s} {rates[p, w, setting][-1]:6.2f} decisions/s",
@@ -82,9 +84,11 @@ def main() -> None:
               "image_size": args.image_size, "max_steps": args.max_steps, "rounds": args.rounds, "configs": {}}  # fmt: skip
     print(f"\nsteady decisions/s, medians of {args.rounds} rounds (torch threads {args.threads}, {args.image_size}²):")
     for p, w in configs:
-        before, now = statistics.median(rates[p, w, "before"]), statistics.median(rates[p, w, "now"])
-        result["configs"][f"{p}_{w}"] = {"before": before, "now": now, "ratio": now / before}
-        print(f"  {p:6s} {w} worker(s): before {before:6.2f}  now {now:6.2f}  -> {now / before:.2f}x")
+        before, faithful, now = (statistics.median(rates[p, w, s]) for s in settings)
+        result["configs"][f"{p}_{w}"] = {"before": before, "faithful": faithful, "now": now, "ratio": now / before,
+                                         "faithful_ratio": faithful / before}  # fmt: skip
+        print(f"  {p:6s} {w} worker(s): before {before:6.2f}  faithful {faithful:6.2f} ({faithful / before:.2f}x)  "
+              f"now ({DEFAULT_PRESET}) {now:6.2f} ({now / before:.2f}x)")  # fmt: skip
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2))
     print(f"wrote {args.out}")

@@ -146,17 +146,18 @@ def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
-    _add_render_preset(p)
+    _add_render_preset(p, policy_default=True)
     p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
     p.add_argument("--no-progress", action="store_true")
 
 
-def _add_render_preset(p: argparse.ArgumentParser) -> None:
+def _add_render_preset(p: argparse.ArgumentParser, policy_default: bool = False) -> None:
     from fabrivla_rl.envs.rendering import DEFAULT_PRESET, RENDER_PRESETS
 
-    p.add_argument("--render-preset", default=DEFAULT_PRESET, choices=list(RENDER_PRESETS),
-                   help=f"render settings (default {DEFAULT_PRESET}; legacy: the scene's own, as before presets)")
+    default = f"a checkpoint's own preset, else {DEFAULT_PRESET}" if policy_default else DEFAULT_PRESET
+    p.add_argument("--render-preset", default=None if policy_default else DEFAULT_PRESET, choices=list(RENDER_PRESETS),
+                   help=f"render settings (default: {default}; legacy: the scene's own, as before presets)")
 
 
 def _add_suite(p: argparse.ArgumentParser) -> None:

@@ -44,13 +44,14 @@ class CollectConfig:
     """How to run a plan. The first five fields are the run's identity (checked on resume).
 
     ``n_exec``, ``cameras`` and ``max_episode_steps`` default to the plan's suite
-    (:meth:`for_suite`).
+    (:meth:`for_suite`); ``render_preset`` to :data:`DEFAULT_PRESET` (the ``collect`` and
+    ``eval`` commands first try the checkpoint's own preset).
     """
 
     n_exec: int | None = None
     cameras: tuple[str, ...] | None = None
     image_size: int = 112
-    render_preset: str = DEFAULT_PRESET
+    render_preset: str | None = None
     max_episode_steps: int | None = None
     policy: str = "expert+noise"  # a label of the policy (a checkpoint path, ...)
     workers: int = 1
@@ -69,7 +70,8 @@ class CollectConfig:
             raise ConfigurationError(f"unknown layout '{self.layout}'; choose {' or '.join(LAYOUTS)}")
         if self.backend not in BACKENDS:
             raise ConfigurationError(f"unknown backend '{self.backend}'; choose {' or '.join(BACKENDS)}")
-        render_preset(self.render_preset)
+        if self.render_preset is not None:
+            render_preset(self.render_preset)
         if self.first_k < 1:
             raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
 
@@ -81,6 +83,7 @@ class CollectConfig:
             n_exec=suite.embodiment.n_exec if self.n_exec is None else self.n_exec,
             cameras=suite.cameras if self.cameras is None else tuple(self.cameras),
             max_episode_steps=suite.embodiment.horizon if self.max_episode_steps is None else self.max_episode_steps,
+            render_preset=self.render_preset or DEFAULT_PRESET,
         )
 
     def identity(self) -> dict:

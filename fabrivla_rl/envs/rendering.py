@@ -58,9 +58,11 @@ RENDER_PRESETS: dict[str, RenderPreset] = {
         RenderPreset("fast", shadow_size=512, samples=0, buffer="image"),
     )
 }
-#: The preset of new runs, datasets and checkpoints: 1.6x cheaper frames than legacy at a
-#: mean difference under 0.1/255, so policies trained on legacy frames see the same images.
-DEFAULT_PRESET = "faithful"
+#: The preset of new datasets, checkpoints and expert runs: a third of legacy's frame time
+#: (``benchmarks/bench_render.py``). A learned policy is run on the frames it was trained on
+#: (its checkpoint's preset; legacy when it has none) unless a preset is asked for, so the
+#: default changes no committed result; ``faithful`` is there to extend a legacy dataset.
+DEFAULT_PRESET = "fast"
 
 
 def render_preset(name: str | RenderPreset) -> RenderPreset:

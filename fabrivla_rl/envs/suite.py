@@ -129,12 +129,16 @@ class Suite:
     group_average: str = "mean of the task-group scores"  # how the suite's headline number is formed
     reference_results: Mapping[str, tuple[float, ...]] = field(default_factory=dict)  # published, per group (%)
     description: str = ""
+    task_sets: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # named selections (e.g. MT10), not scored
 
     def __post_init__(self):
         missing = [t for t in self.tasks if t not in self.instructions]
         grouped = [t for g in self.groups.values() for t in g]
         if missing or sorted(grouped) != sorted(self.tasks):
             raise ConfigurationError(f"suite {self.name}: every task needs one instruction and one group")
+        unknown = [t for ts in self.task_sets.values() for t in ts if t not in self.instructions]
+        if unknown or set(self.task_sets) & set(self.groups):
+            raise ConfigurationError(f"suite {self.name}: task sets must name its tasks and differ from its groups")
 
     # -- task table ------------------------------------------------------------
     def check_task(self, name: str) -> str:
@@ -146,7 +150,7 @@ class Suite:
         raise ConfigurationError(f"unknown {self.description or self.name} task '{name}'{hint}")
 
     def resolve_tasks(self, spec: str | list[str]) -> list[str]:
-        """Expand a comma list of task names and group names (and ``all``)."""
+        """Expand a comma list of task names, group names, task-set names (e.g. ``mt10``) and ``all``."""
         items = spec.split(",") if isinstance(spec, str) else list(spec)
         out: list[str] = []
         for item in (s.strip() for s in items):
@@ -156,6 +160,8 @@ class Suite:
                 out.extend(self.tasks)
             elif item.replace("-", "_") in self.groups:
                 out.extend(self.groups[item.replace("-", "_")])
+            elif item in self.task_sets:
+                out.extend(self.task_sets[item])
             else:
                 out.append(self.check_task(item))
         if not out:

@@ -36,8 +36,14 @@ def duration(seconds: float) -> str:
 
 def run_plan(plan: RunPlan, out, loaded: LoadedPolicy, config: CollectConfig, progress: bool = True,
              say=print) -> dict:  # fmt: skip
-    """Collect ``plan`` into ``out`` with ``loaded``, saying the estimated time first."""
-    config = replace(config, n_exec=loaded.n_exec, cameras=tuple(loaded.cameras), policy=loaded.label)
+    """Collect ``plan`` into ``out`` with ``loaded``, saying the estimated time first.
+
+    Without a ``config.render_preset`` a learned policy renders with its checkpoint's preset;
+    another preset asked for explicitly is honoured with a one-line warning.
+    """
+    asked = config.render_preset
+    config = replace(config, n_exec=loaded.n_exec, cameras=tuple(loaded.cameras), policy=loaded.label,
+                     render_preset=asked or loaded.render_preset)  # a checkpoint sees its own frames by default
     config = config.for_suite(plan.suite)
     if loaded.render_preset is not None and loaded.render_preset != config.render_preset and config.cameras:
         say(f"warning: {loaded.label} was trained on '{loaded.render_preset}' frames; this run renders with "

@@ -13,6 +13,7 @@ from fabrivla_rl.collectors import CollectConfig, DemoConfig, build_plan, collec
 from fabrivla_rl.data import DemoDataset, RunBuffer
 from fabrivla_rl.data.decision_table import COLUMNS, decision_rows
 from fabrivla_rl.data.migrate import migrate
+from fabrivla_rl.envs.rendering import DEFAULT_PRESET
 from fabrivla_rl.errors import DataError
 from fabrivla_rl.policies import NoisyExpertPolicy
 from tests.toy_suite import REFERENCE, TASKS
@@ -118,4 +119,4 @@ def test_render_presets_are_recorded_and_old_records_mean_legacy(tmp_path):
     assert collect(plan, out, NoisyExpertPolicy("mt50", 5), legacy, progress=False)["already_done"] == 1
     demos = DemoConfig(("reach-v3",), episodes=1, image_size=16, max_episode_steps=5, keep_failed=True, workers=0)
     collect_demos(demos, tmp_path / "demos", progress=False)
-    assert DemoDataset(tmp_path / "demos").manifest()["settings"]["render_preset"] == demos.render_preset == "faithful"
+    assert DemoDataset(tmp_path / "demos").manifest()["settings"]["render_preset"] == demos.render_preset == DEFAULT_PRESET

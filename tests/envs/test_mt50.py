@@ -53,3 +53,12 @@ def test_resolve_tasks_expands_tiers_and_dedups():
     assert SUITE.resolve_tasks("all") == list(TASKS)
     with pytest.raises(ConfigurationError):
         SUITE.resolve_tasks(" , ")
+
+
+def test_the_mt10_task_set_is_metaworlds_and_not_a_scoring_group():
+    import metaworld
+
+    suite = get_suite("mt50")
+    assert suite.resolve_tasks("mt10") == list(metaworld.MT10(seed=0).train_classes)
+    assert "mt10" not in suite.groups  # task sets select tasks; tiers alone form the average
+    assert suite.resolve_tasks("mt10,reach-v3,button-press-v3")[-1] == "button-press-v3"

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from fabrivla_rl.collectors import CollectConfig
+from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.errors import ConfigurationError, DataError
 from fabrivla_rl.pipelines.calibration import calibrate_policy
 from fabrivla_rl.pipelines.evaluation import evaluate_policy
@@ -94,19 +95,20 @@ def test_eval_reports_the_integration_steps_of_the_policy(toy_checkpoints, tmp_p
     assert expert["integration_steps"] is None and expert["n_exec"] == 1
 
 
-def test_a_policy_run_with_other_frames_than_it_was_trained_on_gets_one_warning(toy_checkpoints, tmp_path):
+def test_a_policy_runs_on_its_own_frames_by_default_and_another_preset_warns_once(toy_checkpoints, tmp_path):
     said = []
 
     def say(line, **_):
         said.append(line)
 
-    config = CollectConfig(image_size=28, workers=1, max_episode_steps=4)  # the default preset, faithful
-    evaluate_policy(toy_checkpoints[0], tmp_path / "a", config, tasks="reach-left", episodes=1, progress=False,
-                    say=say)  # fmt: skip
-    warnings = [line for line in said if line.startswith("warning:")]
-    assert len(warnings) == 1 and "trained on 'legacy' frames" in warnings[0] and "'faithful'" in warnings[0]
-    said.clear()
-    matched = CollectConfig(image_size=28, workers=1, max_episode_steps=4, render_preset="legacy")
-    evaluate_policy(toy_checkpoints[0], tmp_path / "b", matched, tasks="reach-left", episodes=1, progress=False,
+    default = CollectConfig(image_size=28, workers=1, max_episode_steps=4)  # no preset asked for
+    evaluate_policy(toy_checkpoints[0], tmp_path / "a", default, tasks="reach-left", episodes=1, progress=False,
                     say=say)  # fmt: skip
     assert not [line for line in said if line.startswith("warning:")]
+    assert RunBuffer(tmp_path / "a" / "run").settings()["render_preset"] == "legacy"  # the checkpoint's frames
+    asked = CollectConfig(image_size=28, workers=1, max_episode_steps=4, render_preset="fast")
+    evaluate_policy(toy_checkpoints[0], tmp_path / "b", asked, tasks="reach-left", episodes=1, progress=False,
+                    say=say)  # fmt: skip
+    warnings = [line for line in said if line.startswith("warning:")]
+    assert len(warnings) == 1 and "trained on 'legacy' frames" in warnings[0] and "'fast'" in warnings[0]
+    assert RunBuffer(tmp_path / "b" / "run").settings()["render_preset"] == "fast"

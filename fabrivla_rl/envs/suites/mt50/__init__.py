@@ -8,7 +8,7 @@ standard seed split table :data:`fabrivla_rl.envs.seeds.SPLITS`.
 
 from fabrivla_rl.envs.seeds import SPLITS
 from fabrivla_rl.envs.suite import Embodiment, Layouts, Suite
-from fabrivla_rl.envs.suites.mt50.tasks import INSTRUCTIONS, PAPER_TABLE1, TASKS, TIERS
+from fabrivla_rl.envs.suites.mt50.tasks import INSTRUCTIONS, MT10, PAPER_TABLE1, TASKS, TIERS
 
 SUITE = Suite(
     name="mt50",
@@ -23,6 +23,7 @@ SUITE = Suite(
     expert="fabrivla_rl.envs.suites.mt50.expert:ScriptedExpert",
     group_average="mean of the four tier scores, the paper's MT50 average",
     reference_results=PAPER_TABLE1,
+    task_sets={"mt10": MT10},
 )
 
 __all__ = ["INSTRUCTIONS", "SUITE", "TASKS", "TIERS"]

@@ -101,3 +101,11 @@ PAPER_TABLE1 = {
     "LA4VLA": (88.9, 94.5, 66.7, 100.0),
     "FabriVLA (paper)": (95.0, 88.2, 86.7, 90.0),
 }
+
+
+#: Meta-World's MT10 benchmark (``metaworld.MT10``): ten tasks across the tiers, the
+#: reference policy's training set (``docs/reference_policy/``).
+MT10: tuple[str, ...] = (
+    "reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3",
+    "drawer-close-v3", "button-press-topdown-v3", "peg-insert-side-v3", "window-open-v3", "window-close-v3",
+)  # fmt: skip
