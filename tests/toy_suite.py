@@ -101,7 +101,8 @@ class PointMassEnv(EnvBase):
         state = INITIAL_STATES[self.task][seed]
         self._seed, self._t = seed, 0
         self._pos, self._goal = state[:2].copy(), state[2:].copy()
-        out = self._out(False, False, render=True)
+        render = True if tensordict is None else bool(tensordict.get(keys.RENDER_REQUEST_KEY, True))
+        out = self._out(False, False, render=render)
         del out["reward"]
         return out
 

@@ -11,9 +11,10 @@ One env object runs one task. Keys (see :mod:`fabrivla_rl.keys`):
 * ``language_instruction``, ``episode_seed``, ``step_count``, ``success``,
   ``executed_action`` (the clipped action the simulator applied).
 
-The env renders at a step only when the step's input does not carry
+The env renders at a step (or reset) only when the input does not carry
 ``render_request=False``, and always on the step that ends an episode; the chunk
-executor uses this to render once per decision.
+executor uses this to render once per decision, and the expert-state builder
+(:mod:`fabrivla_rl.collectors.expert_states`) to render one frame per episode.
 """
 
 from __future__ import annotations
@@ -234,7 +235,8 @@ class MetaWorldEnv(EnvBase):
         self._sim.np_random = layout_rng(self.task, self._ep.seed)
         self._sim._did_see_sim_exception = False
         obs, _ = self._sim.reset()
-        out = self._output(obs, np.zeros(ACTION_DIM), 0.0, False, False, render=True)
+        render = True if tensordict is None else bool(tensordict.get(keys.RENDER_REQUEST_KEY, True))
+        out = self._output(obs, np.zeros(ACTION_DIM), 0.0, False, False, render=render)
         del out["reward"]
         return out
 
