@@ -78,6 +78,33 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _per_task(args: argparse.Namespace, splits) -> dict:
+    return {s: getattr(args, s) for s in splits}
+
+
+def _jcac_design(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fabrivla_rl.pipelines.jcac_study import design_heads
+
+    design_heads(args.policy, args.out, args.decisions, tasks=args.tasks, per_task=_per_task(args, ("scale_fit", "dev")),
+                 alpha=args.alpha, image_size=args.image_size, workers=args.workers,
+                 progress=not args.no_progress)  # fmt: skip
+    print((Path(args.out) / "head_design.md").read_text())
+    return 0
+
+
+def _jcac_study(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fabrivla_rl.pipelines.jcac_study import run_study
+
+    run_study(args.policy, args.out, args.decisions, per_task=_per_task(args, ("calibration", "test")),
+              workers=args.workers, progress=not args.no_progress)  # fmt: skip
+    print((Path(args.out) / "calibration_report.md").read_text())
+    return 0
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -228,6 +255,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_calibrate)
+
+    p = sub.add_parser("jcac-design", help="JCAC at scale, stage 1: scale-fit and dev decisions, frozen head design")
+    p.add_argument("--policy", required=True, help="a trained policy checkpoint directory (frozen)")
+    p.add_argument("--tasks", default="mt10", help="task names, groups or task sets (default mt10)")
+    p.add_argument("--scale-fit", type=int, default=200, help="scale-fit episodes per task (default 200)")
+    p.add_argument("--dev", type=int, default=25, help="dev episodes per task (default 25)")
+    p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (default 0.1)")
+    p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", required=True, help="study directory: head_design.json/.md (then the report)")
+    p.add_argument("--decisions", required=True, help="where the decision tables go (large; not for docs/)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_jcac_design)
+
+    p = sub.add_parser("jcac-study", help="JCAC at scale, stage 2: calibration and test under the frozen design")
+    p.add_argument("--policy", required=True, help="the checkpoint the design was selected on")
+    p.add_argument("--calibration", type=int, default=100, help="calibration episodes per task (default 100)")
+    p.add_argument("--test", type=int, default=75, help="test episodes per task (default 75)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", required=True, help="the study directory of jcac-design")
+    p.add_argument("--decisions", required=True, help="the decision directory of jcac-design")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_jcac_study)
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
     _add_suite(p)

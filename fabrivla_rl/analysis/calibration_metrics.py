@@ -21,7 +21,7 @@ def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[f
 def table2_row(radius: np.ndarray, residual: np.ndarray, global_radius: float) -> dict:
     """Metrics for one method: ``radius`` and ``residual`` are ``(N, H_e, d)``, residual = |A* − Â|."""
     n = radius.shape[0]
-    inside = (residual <= radius).reshape(n, -1).all(axis=1)
+    inside = joint_inside(radius, residual)
     max_radius = radius.reshape(n, -1).max(axis=1)
     max_residual = residual.reshape(n, -1).max(axis=1)
     lo, hi = wilson_interval(int(inside.sum()), n)
@@ -55,3 +55,26 @@ def coverage_curve(test_scores: np.ndarray, calibration_scores: np.ndarray, alph
 
     return [float((test_scores <= quantile(calibration_scores, a)).mean()) if defined(a) else float("nan")
             for a in alphas]  # fmt: skip
+
+
+def joint_inside(radius: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """Per decision: whether every entry of the residual lies within the radius (the joint box)."""
+    n = radius.shape[0]
+    return (residual <= radius).reshape(n, -1).all(axis=1)
+
+
+def coverage_by_group(inside: np.ndarray, groups, target: float) -> dict[str, dict]:
+    """Joint coverage per group (e.g. task), with its Wilson interval and whether it holds the target.
+
+    The guarantee is marginal over the calibration distribution: groups may fall below the
+    target while the total holds it. ``n``-weighted group coverages sum back to the total.
+    """
+    inside, groups = np.asarray(inside, dtype=bool), np.asarray(groups)
+    out = {}
+    for g in dict.fromkeys(groups.tolist()):
+        hits = inside[groups == g]
+        lo, hi = wilson_interval(int(hits.sum()), len(hits))
+        out[str(g)] = {"n": int(len(hits)), "covered": int(hits.sum()), "coverage": float(hits.mean()),
+                       "wilson95": [lo, hi], "target_in_interval": lo <= target <= hi,
+                       "below_target": hi < target}  # fmt: skip
+    return out

@@ -24,6 +24,7 @@ with a digest; a resumed build skips the committed chunks that verify. On disk::
 
 from __future__ import annotations
 
+import atexit
 import json
 import multiprocessing as mp
 import os
@@ -31,7 +32,7 @@ import shutil
 import time
 import zlib
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +75,6 @@ class ExpertStateBuild:
     first_episode: int = 0
     chunk: int = 10
     thumbnail_size: int = 32
-    policy_fingerprint: str = field(default="", compare=False)
 
     def __post_init__(self):
         if self.episodes < 1 or self.chunk < 1 or self.n_exec < 1:
@@ -92,7 +92,15 @@ class ExpertStateBuild:
 
 
 # -- one episode ---------------------------------------------------------------------
-_CACHE: dict = {}
+_CACHE: dict = {}  # one env and expert per task and settings, per process
+
+
+@atexit.register
+def _close_cached_envs() -> None:
+    """Free the GL contexts while the interpreter can still do so (else OSMesa errors at exit)."""
+    for env, _ in _CACHE.values():
+        env.close(raise_if_closed=False)
+    _CACHE.clear()
 
 
 def _env_and_expert(build: ExpertStateBuild, task: str):

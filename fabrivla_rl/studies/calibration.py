@@ -1,7 +1,11 @@
 """The calibration study (Table 2): global radius vs MLP head vs JCAC on expert-state decisions.
 
-Heads are fit on the scale-fit split with early stopping on dev; each is calibrated on
-the calibration split and scored once on the test split. Radii are in env action units.
+Heads are fit on the scale-fit split with early stopping on dev (with the choices of a
+frozen :class:`~fabrivla_rl.policies.jcac.design.HeadDesign` when one is given); each is
+calibrated on the calibration split and scored once on the test split. Besides Table 2 the
+report gives coverage per task (the guarantee is marginal: it may fail inside a task while
+holding overall) and the radius–residual scatter coloured by task. Radii are in env action
+units.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fabrivla_rl.analysis.calibration_metrics import coverage_curve, table2_row
+from fabrivla_rl.analysis.calibration_metrics import coverage_by_group, coverage_curve, joint_inside, table2_row
 from fabrivla_rl.policies.jcac.conformal import calibrate, conformal_quantile, joint_scores
 from fabrivla_rl.policies.jcac.decisions import as_decisions, episode_ids
 from fabrivla_rl.policies.jcac.fit import fit_scale_head, save_head
@@ -24,22 +28,27 @@ ALPHA_GRID = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5]
 
 
 def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHeadConfig, *, tasks: list[str],
-                          policy_fingerprint: str | None = None, epochs: int = 200,
+                          policy_fingerprint: str | None = None, epochs: int = 200, design=None,
                           progress: bool = True) -> dict:  # fmt: skip
     """``tables``: split name (scale_fit, dev, calibration, test) -> decision TensorDict.
 
     ``tasks``: the task table the rows' ``task_index`` indexes; ``policy_fingerprint``:
-    the frozen policy's identity, recorded in every calibration artifact.
+    the frozen policy's identity, recorded in every calibration artifact; ``design``: a
+    frozen head design (else ``base`` and ``epochs`` for every kind).
     """
     out.mkdir(parents=True, exist_ok=True)
     data = {k: as_decisions(v) for k, v in tables.items()}
     ids = {k: episode_ids(v, tasks) for k, v in tables.items()}
-    report = {"alpha": alpha, "units": "env action units", "policy_fingerprint": policy_fingerprint, "n": {k: len(v) for k, v in data.items()}, "methods": {}}
+    report = {"alpha": alpha, "units": "env action units", "policy_fingerprint": policy_fingerprint,
+              "head_design": None if design is None else design.fingerprint(),
+              "n": {k: len(v) for k, v in data.items()}, "methods": {}}  # fmt: skip
     curves, scatter = {}, {}
     sigmas = {}
+    test_tasks = [tasks[i] for i in tables["test"]["task_index"].tolist()]
     for kind, label in METHODS.items():
-        cfg = replace(base, kind=kind)
-        head, history = fit_scale_head(cfg, data["scale_fit"], data["dev"], epochs=epochs, progress=progress)
+        cfg = replace(base, kind=kind) if design is None else design.config(kind, base)
+        fit = {"epochs": epochs} if design is None else design.fit
+        head, history = fit_scale_head(cfg, data["scale_fit"], data["dev"], progress=progress, **fit)
         save_head(head, cfg, out / "heads" / kind)
         with torch.no_grad():
             sig = {s: head(d.prefix, d.context, d.state) for s, d in data.items() if s in ("calibration", "test")}
@@ -63,11 +72,14 @@ def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHead
         art, sig = sigmas[kind]
         radius = (art.q_hat * sig).numpy()
         report["methods"][label] |= table2_row(radius, residual, global_radius)
+        report["methods"][label]["per_task"] = coverage_by_group(joint_inside(radius, residual), test_tasks, 1 - alpha)
         scatter[label] = (radius.reshape(len(radius), -1).max(1), residual.reshape(len(residual), -1).max(1))
     report["coverage_vs_alpha"] = {"alphas": ALPHA_GRID, **curves}
     (out / "calibration_report.json").write_text(json.dumps(report, indent=2))
     (out / "calibration_report.md").write_text(to_markdown(report))
     plot(scatter, curves, out)
+    if len(set(test_tasks)) > 1:
+        plot_by_task(*scatter[METHODS["transformer"]], test_tasks, global_radius, out / "radius_by_task.png")
     return report
 
 
@@ -88,7 +100,55 @@ def to_markdown(report: dict) -> str:
             f"{m['p95_max_radius']:.3f} | {m['pearson_max_radius_vs_max_residual']:.3f} | "
             f"{m['tighter_than_global_everywhere']:.1%} | {m['global_to_method_mean_radius']:.2f} |"
         )
+    lines += per_task_markdown(report, 1 - alpha)
     return "\n".join(lines) + "\n"
+
+
+def per_task_markdown(report: dict, target: float) -> list[str]:
+    """Coverage per task of every method, marking tasks whose Wilson interval lies below the target."""
+    methods = report["methods"]
+    tasks = list(next(iter(methods.values())).get("per_task", {}))
+    if len(tasks) < 2:
+        return []
+    lines = ["", f"Coverage per task on the test split (target {target:.0%}; the guarantee is marginal over "
+             "tasks; ▼: the task's 95% Wilson interval lies below the target):", "",
+             "| task | n | " + " | ".join(methods) + " |", "|---|---|" + "---|" * len(methods)]  # fmt: skip
+    for task in tasks:
+        cells = []
+        for m in methods.values():
+            row = m["per_task"][task]
+            cells.append(f"{row['coverage']:.3f}{' ▼' if row['below_target'] else ''}")
+        lines.append(f"| {task} | {methods[next(iter(methods))]['per_task'][task]['n']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def plot_by_task(max_radius: np.ndarray, max_residual: np.ndarray, tasks: list[str], global_radius: float,
+                 path: Path) -> None:  # fmt: skip
+    """JCAC's per-decision max radius against the max residual, one colour per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    floor = 1e-4
+    names = list(dict.fromkeys(tasks))
+    colours = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
+    tasks = np.asarray(tasks)
+    for i, name in enumerate(names):
+        m = tasks == name
+        ax.scatter(np.maximum(max_radius[m], floor), np.maximum(max_residual[m], floor), s=10, alpha=0.7,
+                   color=colours(i % colours.N), label=name)  # fmt: skip
+    lim = max(max_radius.max(), max_residual.max(), global_radius)
+    low = max(floor, min(max_radius.min(), max_residual[max_residual > 0].min(initial=lim)))
+    ax.plot([low, lim], [low, lim], "k--", lw=0.8, label="residual = radius")
+    ax.axvline(global_radius, color="grey", lw=0.8, ls=":", label="global radius")
+    ax.set(xscale="log", yscale="log", xlabel="JCAC per-decision max radius (env units)",
+           ylabel="per-decision max |A* − Â|", title="JCAC radius vs residual on the test split, by task")  # fmt: skip
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def plot(scatter: dict, curves: dict, out: Path) -> None:

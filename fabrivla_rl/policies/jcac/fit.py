@@ -39,7 +39,7 @@ def scale_nll(sigma: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
 
 def fit_scale_head(
     cfg: ScaleHeadConfig, fit: Decisions, dev: Decisions, *, epochs: int = 200, lr: float = 1e-3,
-    batch_size: int = 128, patience: int = 20, seed: int = 0, progress: bool = True,
+    batch_size: int = 128, patience: int = 20, seed: int = 0, weight_decay: float = 1e-4, progress: bool = True,
 ) -> tuple[torch.nn.Module, dict]:  # fmt: skip
     """Minimise L_scale on ``fit``; keep the weights with the lowest ``dev`` NLL."""
     head = make_head(cfg)
@@ -53,7 +53,9 @@ def fit_scale_head(
             raise CalibrationError(f"the {name} split contains NaN or infinite values")
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=1e-4)
+    if hasattr(head, "set_statistics"):  # input standardisation, from the fit split only
+        head.set_statistics(fit.prefix, fit.context, fit.state)
+    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=weight_decay)
     best, best_state, stale = float("inf"), None, 0
     bar = tqdm(range(epochs), desc=f"fit {cfg.kind} scale head", unit="epoch", disable=not progress)
     for _ in bar:

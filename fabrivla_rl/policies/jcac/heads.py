@@ -33,6 +33,7 @@ class ScaleHeadConfig:
     ffn_mult: int = 4
     mlp_hidden: int = 256
     sigma_min: float = 1e-3
+    standardize: bool = False  # inputs standardised with the fit split's mean and std (see Standardized)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -87,6 +88,33 @@ class GlobalScale(nn.Module):
 HEADS = {"transformer": TransformerScaleHead, "mlp": MLPScaleHead, "global": GlobalScale}
 
 
+class Standardized(nn.Module):
+    """A head whose inputs (context, state, prefix) are standardised per entry first.
+
+    The pooled context of a small policy has entries of very different scales, which a
+    softplus head fit with a few thousand decisions may not undo on its own; the statistics
+    come from the fit split only (:meth:`set_statistics`) and are saved with the weights.
+    σ stays in env action units: only the inputs are rescaled.
+    """
+
+    def __init__(self, head: nn.Module, cfg: ScaleHeadConfig):
+        super().__init__()
+        self.cfg, self.head = cfg, head
+        for name, shape in (("context", (cfg.context_dim,)), ("state", (cfg.state_dim,)),
+                            ("prefix", (cfg.n_exec, cfg.action_dim))):  # fmt: skip
+            self.register_buffer(f"{name}_mean", torch.zeros(shape))
+            self.register_buffer(f"{name}_std", torch.ones(shape))
+
+    def set_statistics(self, prefix: torch.Tensor, context: torch.Tensor, state: torch.Tensor) -> None:
+        for name, x in (("context", context), ("state", state), ("prefix", prefix)):
+            getattr(self, f"{name}_mean").copy_(x.mean(0))
+            getattr(self, f"{name}_std").copy_(x.std(0).clamp_min(1e-6))  # constant entries stay finite
+
+    def forward(self, prefix, context, state):
+        return self.head((prefix - self.prefix_mean) / self.prefix_std, (context - self.context_mean) / self.context_std,
+                         (state - self.state_mean) / self.state_std)  # fmt: skip
+
+
 def make_head(cfg: ScaleHeadConfig) -> nn.Module:
     from fabrivla_rl.errors import ConfigurationError
 
@@ -94,7 +122,8 @@ def make_head(cfg: ScaleHeadConfig) -> nn.Module:
         raise ConfigurationError(f"unknown scale head '{cfg.kind}'; choose one of {', '.join(HEADS)}")
     if cfg.sigma_min <= 0 and cfg.kind != "global":
         raise ConfigurationError("sigma_min must be > 0 so that scores stay finite")
-    return HEADS[cfg.kind](cfg)
+    head = HEADS[cfg.kind](cfg)
+    return Standardized(head, cfg) if cfg.standardize and cfg.kind != "global" else head
 
 
 def count_parameters(module: nn.Module) -> int:

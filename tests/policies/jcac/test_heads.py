@@ -103,3 +103,33 @@ def test_head_round_trip_and_jcac_module(tmp_path, tiny_model, tokenizer):
     assert inside.item() and score.item() <= art.q_hat
     inside, _ = module.contains(td, td[keys.ACTION_KEY] + 1.01 * radius)
     assert not inside.item()
+
+
+def test_standardised_heads_take_their_statistics_from_the_fit_split_and_round_trip(tmp_path):
+    from fabrivla_rl.policies.jcac.fit import scale_nll
+
+    g = torch.Generator().manual_seed(0)
+    n, e = 1200, 16
+    context = torch.randn(n, e, generator=g) * torch.logspace(-3, 3, e)  # entries of very different scales
+    state, prefix = torch.randn(n, 4, generator=g), torch.randn(n, 5, 4, generator=g)
+    scale = 0.05 + (context[:, -1:] > 0).float()[:, :, None] * torch.ones(n, 5, 4)  # set by the largest entry's sign
+    reference = prefix + scale * torch.randn(n, 5, 4, generator=g)
+    fit, dev = Decisions(prefix[:1000], reference[:1000], context[:1000], state[:1000]), \
+        Decisions(prefix[1000:], reference[1000:], context[1000:], state[1000:])  # fmt: skip
+    heads = {}
+    for standardize in (True, False):
+        cfg = ScaleHeadConfig(kind="mlp", context_dim=e, state_dim=4, mlp_hidden=32, standardize=standardize)
+        heads[standardize], _ = fit_scale_head(cfg, fit, dev, epochs=100, lr=3e-3, progress=False)
+    head = heads[True]
+    assert torch.allclose(head.context_mean, context[:1000].mean(0))  # from the fit split only
+    assert torch.allclose(head.context_std, context[:1000].std(0))
+    save_head(head, head.cfg, tmp_path / "h")
+    again, cfg = load_head(tmp_path / "h")
+    with torch.no_grad():
+        sigma = head(dev.prefix, dev.context, dev.state)
+        assert cfg.standardize and torch.equal(again(dev.prefix, dev.context, dev.state), sigma)
+        raw = heads[False](dev.prefix, dev.context, dev.state)
+    wide = dev.context[:, -1] > 0
+    assert sigma[wide].mean() > 3 * sigma[~wide].mean()  # it found the scale
+    residual = dev.reference - dev.prefix
+    assert scale_nll(sigma, residual) < scale_nll(raw, residual)  # and the unstandardised head did worse

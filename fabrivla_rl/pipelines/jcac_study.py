@@ -1,0 +1,189 @@
+"""JCAC at the paper's scale (the ``jcac-design`` and ``jcac-study`` commands).
+
+Two stages, so that nothing about the heads can depend on calibration or test decisions:
+
+1. :func:`design_heads` builds the scale-fit and dev expert-state decisions (one per
+   episode, rendering one frame each), selects every head choice on them and freezes the
+   result in ``head_design.json`` with its fingerprint;
+2. :func:`run_study` loads that design (refusing an edited one), builds the calibration and
+   test decisions (their ``decisions.json`` records the design's fingerprint), fits the
+   heads with the frozen choices, calibrates once, scores the test split once, and adds
+   the context-shift diagnostic.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from fabrivla_rl.collectors.expert_states import ExpertStateBuild, build_expert_state_decisions
+from fabrivla_rl.errors import ConfigurationError, DataError
+
+#: Episodes (= decisions) per task: with MT10's ten tasks, the paper's 2,000 / 250 / 1,000 / 750.
+PER_TASK = {"scale_fit": 200, "dev": 25, "calibration": 100, "test": 75}
+DESIGN_FILE = "head_design.json"
+
+
+def _builds(loaded, tasks: list[str], episodes: dict[str, int], image_size: int) -> dict[str, ExpertStateBuild]:
+    return {split: ExpertStateBuild(loaded.suite, tuple(tasks), split, n, n_exec=loaded.n_exec,
+                                    cameras=tuple(loaded.cameras), image_size=image_size,
+                                    render_preset=loaded.render_preset or "legacy")  # fmt: skip
+            for split, n in episodes.items()}
+
+
+def _load(policy: str):
+    from fabrivla_rl.policies.loading import load_collection_policy
+
+    loaded = load_collection_policy(policy)
+    if loaded.integration_steps is None:
+        raise ConfigurationError("the JCAC study needs a learned policy checkpoint (its context feeds the heads)")
+    return loaded
+
+
+def _base_config(table, n_exec: int):
+    from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
+
+    return ScaleHeadConfig(context_dim=table["context"].shape[-1], state_dim=table["state"].shape[-1], n_exec=n_exec,
+                           action_dim=table["prefix"].shape[-1])  # fmt: skip
+
+
+def design_heads(policy: str, out, decisions, *, tasks: str = "mt10", per_task: dict | None = None,
+                 alpha: float = 0.1, image_size: int = 112, workers: int = 2, grid: dict | None = None,
+                 progress: bool = True, say=print) -> dict:  # fmt: skip
+    """Stage 1: scale-fit and dev decisions, the head choices made on them, ``out/head_design.json``.
+
+    ``grid``: the candidates per head kind (default :data:`~fabrivla_rl.studies.head_selection.GRID`).
+    """
+    from fabrivla_rl.envs.suite import get_suite
+    from fabrivla_rl.policies.jcac.conformal import exact_alpha
+    from fabrivla_rl.policies.jcac.decisions import as_decisions
+    from fabrivla_rl.studies.head_selection import select_design
+
+    exact_alpha(alpha)
+    t0 = time.perf_counter()
+    loaded = _load(policy)
+    counts = {s: (per_task or PER_TASK)[s] for s in ("scale_fit", "dev")}
+    task_list = get_suite(loaded.suite).resolve_tasks(tasks)
+    builds = _builds(loaded, task_list, counts, image_size)
+    tables = {s: build_expert_state_decisions(loaded, b, Path(decisions) / s, workers=workers, progress=progress,
+                                              say=say) for s, b in builds.items()}  # fmt: skip
+    design = select_design(as_decisions(tables["scale_fit"]), as_decisions(tables["dev"]),
+                           _base_config(tables["scale_fit"], loaded.n_exec), alpha, grid=grid, progress=progress)  # fmt: skip
+    design.selection["builds"] = {s: b.identity() for s, b in builds.items()}
+    design.selection["policy_fingerprint"] = loaded.fingerprint
+    design.selection["seconds"] = time.perf_counter() - t0
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    design.save(out / DESIGN_FILE)
+    (out / "head_design.md").write_text(design_markdown(design))
+    say(f"froze the head design {design.fingerprint()} in {out / DESIGN_FILE} "
+        f"({time.perf_counter() - t0:.0f} s); calibration and test decisions do not exist yet")  # fmt: skip
+    return json.loads((out / DESIGN_FILE).read_text())
+
+
+def run_study(policy: str, out, decisions, *, per_task: dict | None = None, workers: int = 2,
+              progress: bool = True, say=print) -> dict:  # fmt: skip
+    """Stage 2: calibration and test decisions under the frozen design, Table 2, per-task coverage, context shift."""
+    from fabrivla_rl.policies.jcac.design import HeadDesign
+    from fabrivla_rl.studies.calibration import run_calibration_study
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    if not (out / DESIGN_FILE).exists():
+        raise DataError(f"{out / DESIGN_FILE} does not exist: run 'fabrivla-rl jcac-design' first")
+    design = HeadDesign.load(out / DESIGN_FILE)
+    loaded = _load(policy)
+    if design.selection.get("policy_fingerprint") != loaded.fingerprint:
+        raise DataError(f"{out / DESIGN_FILE} was selected on another policy's decisions")
+    fitted = {s: ExpertStateBuild(**_tuples(b)) for s, b in design.selection["builds"].items()}
+    first = next(iter(fitted.values()))
+    counts = {s: (per_task or PER_TASK)[s] for s in ("calibration", "test")}
+    builds = {**fitted, **_builds(loaded, list(first.tasks), counts, first.image_size)}
+    tables = {}
+    for split, build in builds.items():
+        meta = {"head_design": design.fingerprint()} if split in counts else {}
+        tables[split] = build_expert_state_decisions(loaded, build, Path(decisions) / split, workers=workers,
+                                                     meta=meta, progress=progress, say=say)  # fmt: skip
+    from fabrivla_rl.envs.suite import get_suite
+
+    tasks = list(get_suite(loaded.suite).tasks)
+    report = run_calibration_study(tables, design.alpha, out, _base_config(tables["scale_fit"], loaded.n_exec),
+                                   tasks=tasks, policy_fingerprint=loaded.fingerprint, design=design,
+                                   progress=progress)  # fmt: skip
+    report["context_shift"] = context_shift_report(tables, tasks, design.alpha, out)
+    report["policy"] = str(policy)
+    report["seconds"] = {"study": time.perf_counter() - t0, "design": design.selection.get("seconds")}
+    (out / "calibration_report.json").write_text(json.dumps(report, indent=2))
+    from fabrivla_rl.studies.calibration import to_markdown
+
+    (out / "calibration_report.md").write_text(to_markdown(report) + context_shift_markdown(report["context_shift"]))
+    say(f"study done in {time.perf_counter() - t0:.0f} s (design stage: {design.selection.get('seconds', 0):.0f} s)")
+    return report
+
+
+def context_shift_report(tables: dict, tasks: list[str], alpha: float, out: Path) -> dict:
+    """Fit on scale-fit contexts, threshold on calibration, distribution on test (overall and per task)."""
+    import numpy as np
+
+    from fabrivla_rl.policies.context_shift import ContextShiftMonitor
+
+    monitor = ContextShiftMonitor(k=5).fit(tables["scale_fit"]["context"])
+    threshold = monitor.calibrate(tables["calibration"]["context"], alpha)
+    monitor.save(out / "context_shift")
+    scores, flags = monitor.flag(tables["test"]["context"])
+    test_tasks = np.asarray([tasks[i] for i in tables["test"]["task_index"].tolist()])
+    per_task = {t: {"mean_score": float(scores[test_tasks == t].mean()), "flagged": float(flags[test_tasks == t].mean())}
+                for t in dict.fromkeys(test_tasks.tolist())}  # fmt: skip
+    _plot_context_scores(scores, threshold, out / "context_shift.png")
+    return {"k": monitor.k, "alpha": alpha, "threshold": threshold, "test_flagged": float(flags.mean()),
+            "test_score_quantiles": {str(q): float(np.quantile(scores, q)) for q in (0.1, 0.5, 0.9, 0.99)},
+            "per_task": per_task}  # fmt: skip
+
+
+def context_shift_markdown(cs: dict) -> str:
+    q = cs["test_score_quantiles"]
+    lines = ["", f"### Context-shift diagnostic (k = {cs['k']} nearest scale-fit contexts, cosine distance)", "",
+             f"Threshold (calibration split, α = {cs['alpha']}): **{cs['threshold']:.4f}**. Test decisions above it: "
+             f"**{cs['test_flagged']:.1%}** (exchangeable decisions: at most {cs['alpha']:.0%}). Test score quantiles "
+             f"10/50/90/99%: {q['0.1']:.4f} / {q['0.5']:.4f} / {q['0.9']:.4f} / {q['0.99']:.4f}.", "",
+             "| task | mean score | flagged |", "|---|---|---|"]  # fmt: skip
+    lines += [f"| {t} | {r['mean_score']:.4f} | {r['flagged']:.1%} |" for t, r in cs["per_task"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def design_markdown(design) -> str:
+    sel = design.selection
+    lines = [f"## Frozen scale-head design `{design.fingerprint()}`", "",
+             f"Selected on {sel['splits']['scale_fit']} scale-fit and {sel['splits']['dev']} dev decisions only, "
+             f"before any calibration or test decision existed. Criterion: {sel['criterion']}. Global radius on "
+             f"dev at the same criterion: {sel['global_dev_mean_radius']:.4f}. Fit: {design.fit}.", "",
+             "| kind | choices | dev mean radius | dev NLL | epochs | chosen |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for row in sel["candidates"]:
+        choices = {k: v for k, v in row.items() if k not in ("kind", "dev_mean_radius", "dev_nll", "epochs_run")}
+        chosen = "**yes**" if all(design.heads[row["kind"]].get(k) == v for k, v in choices.items()) else ""
+        lines.append(f"| {row['kind']} | {choices} | {row['dev_mean_radius']:.4f} | {row['dev_nll']:.4f} | "
+                     f"{row['epochs_run']} | {chosen} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _plot_context_scores(scores, threshold: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(scores, bins=40, color="tab:blue", alpha=0.8)
+    ax.axvline(threshold, color="tab:red", ls="--", label=f"threshold {threshold:.4f}")
+    ax.set(xlabel="mean cosine distance to 5 nearest scale-fit contexts", ylabel="test decisions",
+           title="Context-shift score on the test split")  # fmt: skip
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _tuples(identity: dict) -> dict:
+    fields = {k: v for k, v in identity.items() if k != "version"}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
