@@ -8,9 +8,17 @@ needs no import side effect). A factory takes the argument string (or ``None``) 
 returns ``(control_step_transforms, decision_transforms)`` in the order of the executor
 contract (see :mod:`fabrivla_rl.envs.executor`).
 
-Built in besides ``nominal``, for testing how pipelines survive failures: ``fault@<k>``
-raises inside the simulator step at control step ``k`` of every episode; ``crash@<k>``
-kills the process there (as a segfaulting simulator would).
+Built in besides ``nominal``: the perturbations of the stress study
+(:mod:`fabrivla_rl.envs.perturbations`: ``brightness@<factor>``, ``state-noise@<std>``,
+``delay@<steps>``, ``xyz-scale@<factor>``, ``displace@<step>:<dx>:<dy>``) and, for testing
+how pipelines survive failures, ``fault@<k>`` (raises inside the simulator step at control
+step ``k`` of every episode) and ``crash@<k>`` (kills the process there, as a segfaulting
+simulator would). Arguments are separated by ``:`` only: run commands split condition
+lists on commas.
+
+Conditions stack with ``+`` (``delay@1+brightness@0.6``): the parts' transforms are
+composed in the order written, from the simulator outwards: the first part's control-step
+transforms sit nearest the simulator, and its decision transforms nearest the executor.
 """
 
 from __future__ import annotations
@@ -51,10 +59,19 @@ def condition_factory(name: str) -> ConditionFactory:
 
 
 def condition_transforms(condition: str) -> tuple[list[Transform], list[Transform]]:
-    """``(control_step_transforms, decision_transforms)`` of a condition string."""
-    name, argument = _split(condition)
-    control, decision = condition_factory(name)(argument)
-    return list(control), list(decision)
+    """``(control_step_transforms, decision_transforms)`` of a condition string (``+`` stacks parts)."""
+    parts = condition.split("+")
+    if len(parts) > 1 and any(_split(p)[0] == "nominal" for p in parts):
+        raise ConfigurationError(f"'{condition}': nominal cannot be stacked with other conditions")
+    if len({_split(p)[0] for p in parts}) < len(parts):
+        raise ConfigurationError(f"'{condition}' names a condition twice")
+    control, decision = [], []
+    for part in parts:
+        name, argument = _split(part)
+        c, d = condition_factory(name)(argument)
+        control += list(c)
+        decision += list(d)
+    return control, decision
 
 
 class InjectedFault(RuntimeError):
@@ -111,8 +128,59 @@ def _crash(argument: str | None):
     return [ProcessCrash(_at_step("crash", argument))], []
 
 
-#: The built-in conditions (later issues add perturbations to this table, explicitly).
-CONDITIONS: dict[str, ConditionFactory] = {"nominal": _nominal, "fault": _fault, "crash": _crash}
+def _numbers(name: str, argument: str | None, count: int, kinds) -> list:
+    """``count`` ``:``-separated numbers of types ``kinds``, or a clear error naming the form."""
+    parts = [] if argument is None else argument.split(":")
+    try:
+        if len(parts) != count:
+            raise ValueError
+        return [kind(p) for kind, p in zip(kinds, parts)]
+    except ValueError:
+        form = ":".join(k.__name__ for k in kinds)
+        raise ConfigurationError(f"{name}@<{form}> needs {count} argument(s), got {argument!r}") from None
+
+
+def _brightness(argument):
+    from fabrivla_rl.envs.perturbations import Brightness
+
+    return [], [Brightness(*_numbers("brightness", argument, 1, [float]))]
+
+
+def _state_noise(argument):
+    from fabrivla_rl.envs.perturbations import StateNoise
+
+    return [], [StateNoise(*_numbers("state-noise", argument, 1, [float]))]
+
+
+def _delay(argument):
+    from fabrivla_rl.envs.perturbations import ActionDelay
+
+    return [ActionDelay(*_numbers("delay", argument, 1, [int]))], []
+
+
+def _xyz_scale(argument):
+    from fabrivla_rl.envs.perturbations import ActionScale
+
+    return [ActionScale(*_numbers("xyz-scale", argument, 1, [float]))], []
+
+
+def _displace(argument):
+    from fabrivla_rl.envs.perturbations import ObjectDisplacement
+
+    return [ObjectDisplacement(*_numbers("displace", argument, 3, [int, float, float]))], []
+
+
+#: The built-in conditions; a condition defined elsewhere is named by its ``module:factory``.
+CONDITIONS: dict[str, ConditionFactory] = {
+    "nominal": _nominal,
+    "brightness": _brightness,
+    "state-noise": _state_noise,
+    "delay": _delay,
+    "xyz-scale": _xyz_scale,
+    "displace": _displace,
+    "fault": _fault,
+    "crash": _crash,
+}
 
 __all__ = ["CONDITIONS", "FaultInjection", "InjectedFault", "ProcessCrash", "check_condition", "condition_factory",
            "condition_transforms"]

@@ -102,8 +102,15 @@ class RecordExecutedAction(Transform):
         observation_spec[keys.EXECUTED_ACTION_KEY] = spec.clone().to(torch.float32)
         return observation_spec
 
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # innermost transform: its inverse sees the action the base env will apply, after
+        # every control-step perturbation above it (_step only sees the commanded one)
+        self.__dict__["_applied"] = tensordict.get(keys.ACTION_KEY, None)
+        return tensordict
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION_KEY)
+        action = self.__dict__.get("_applied")
+        action = tensordict.get(keys.ACTION_KEY) if action is None else action
         low, high = self._bounds()
         if low is not None:
             action = torch.minimum(torch.maximum(action, low.to(action)), high.to(action))
@@ -230,7 +237,7 @@ class ChunkExecutor(Transform):
             success |= next_tensordict.get(keys.SUCCESS_KEY).item()
         done = next_tensordict.get("done").item()
         if not decision["lean"]:
-            step = self.parent._step
+            step = self._control_step
             while len(executed) < self.n_exec and not done:
                 n = len(executed)
                 # the intermediate transition is ours alone: feed it back as the next input
@@ -245,6 +252,35 @@ class ChunkExecutor(Transform):
         if n < self.n_exec:
             executed = torch.cat([executed, executed.new_zeros(self.n_exec - n, executed.shape[-1])])
         return self._write_report(next_tensordict, n, success, executed)
+
+    def _beneath(self) -> tuple[EnvBase, list[Transform]]:
+        """The base env and the transforms beneath this executor, as they are.
+
+        TorchRL's ``self.parent`` rebuilds the env beneath from *clones* of those
+        transforms, which would give stateful control-step transforms (an action delay) a
+        second, separate state for the intermediate steps of every prefix.
+        """
+        cached = self._lean_cache.get("beneath")
+        if cached is None:
+            container = self.__dict__["_container"]()
+            if isinstance(container, Compose):
+                transforms = list(container.transforms)
+                cached = (container.__dict__["_container"]().base_env, transforms[: transforms.index(self)])
+            else:
+                cached = (container.base_env, [])
+            self._lean_cache["beneath"] = cached
+        return cached
+
+    def _control_step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """One control step through the transforms beneath (as ``TransformedEnv._step`` does)."""
+        base, beneath = self._beneath()
+        applied = tensordict.clone(False)
+        for transform in reversed(beneath):
+            applied = transform._inv_call(applied)
+        next_tensordict = base._step(applied)
+        for transform in beneath:
+            next_tensordict = transform._step(tensordict, next_tensordict)
+        return next_tensordict
 
     @staticmethod
     def _write_report(td: TensorDictBase, n: int, success: bool, executed: torch.Tensor) -> TensorDictBase:

@@ -80,6 +80,44 @@ def make_simulator(task: str):
     return sim
 
 
+#: Tasks whose object is a fixture: the body Meta-World places at reset; a displacement
+#: moves it as a whole. Every other task whose object has a free joint moves through it.
+FIXTURE_BODIES = {
+    **dict.fromkeys(("button-press-v3", "button-press-topdown-v3", "button-press-topdown-wall-v3",
+                     "button-press-wall-v3", "handle-press-v3", "handle-press-side-v3", "handle-pull-v3",
+                     "handle-pull-side-v3"), "box"),  # fmt: skip
+    **dict.fromkeys(("door-open-v3", "door-close-v3", "door-lock-v3", "door-unlock-v3"), "door"),
+    **dict.fromkeys(("drawer-open-v3", "drawer-close-v3"), "drawer"),
+    **dict.fromkeys(("window-open-v3", "window-close-v3"), "window"),
+    **dict.fromkeys(("faucet-open-v3", "faucet-close-v3"), "faucetBase"),
+    "coffee-button-v3": "coffee_machine",
+    "dial-turn-v3": "dial",
+}
+#: World positions Meta-World caches at reset from a fixture's position (the success
+#: target among them); they move with the fixture so the task stays the same task.
+FIXTURE_CACHES = ("_target_pos", "obj_init_pos", "window_handle_pos_init", "_handle_init_pos")
+
+
+def displacement_mode(sim, task: str) -> tuple[str, int | str] | None:
+    """How a displacement moves ``task``'s object: ``("fixture", body)``, ``("free", joint)`` or ``None``."""
+    if task in FIXTURE_BODIES:
+        return "fixture", FIXTURE_BODIES[task]
+    import mujoco
+
+    m, d = sim.model, sim.data
+    obj = sim._get_pos_objects()[:3]
+    free = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    for j in free:  # the object's own free joint
+        if np.allclose(d.qpos[m.jnt_qposadr[j] : m.jnt_qposadr[j] + 3], obj, atol=1e-4):
+            return "free", j
+    nearest = int(np.linalg.norm(d.xpos - obj, axis=1).argmin())  # the object is a site of a free body
+    root = nearest
+    while m.body_parentid[root] != 0:
+        root = m.body_parentid[root]
+    owned = [j for j in free if m.jnt_bodyid[j] == root]
+    return ("free", owned[0]) if owned and np.linalg.norm(d.xpos[nearest] - obj) < 0.05 else None
+
+
 @dataclass(slots=True)
 class _Episode:
     """Per-episode counters, kept off the env object (EnvBase.__setattr__ is slow)."""
@@ -273,6 +311,35 @@ class MetaWorldEnv(EnvBase):
         ep.done = success or truncated
         ep.last = (obs, executed, float(reward), success, truncated)
         return ep.done, success
+
+    def displace_object(self, dx: float, dy: float) -> np.ndarray:
+        """Move the task's object by ``(dx, dy)`` in the table plane now; return its new position.
+
+        Free objects move through their joint (velocity zeroed); fixtures through their
+        body position, with the positions Meta-World cached from it at reset (the success
+        target among them) moved along. Raises :class:`EnvError` for tasks without a
+        movable object (see :func:`displacement_mode`).
+        """
+        import mujoco
+
+        sim = self._sim
+        mode = displacement_mode(sim, self.task)
+        if mode is None:
+            raise EnvError(f"{self.task}: object displacement does not apply (no free or fixture object)")
+        offset = np.array([dx, dy], dtype=np.float64)
+        m, d = sim.model, sim.data
+        if mode[0] == "free":
+            adr, dof = m.jnt_qposadr[mode[1]], m.jnt_dofadr[mode[1]]
+            d.qpos[adr : adr + 2] += offset
+            d.qvel[dof : dof + 6] = 0.0
+        else:
+            m.body(mode[1]).pos[:2] += offset
+            for name in FIXTURE_CACHES:
+                cached = getattr(sim, name, None)
+                if isinstance(cached, np.ndarray) and cached.shape[-1] == 3:
+                    setattr(sim, name, cached + np.array([dx, dy, 0.0]))
+        mujoco.mj_forward(m, d)
+        return sim._get_pos_objects()[:3].copy()
 
     @property
     def last_executed_action(self) -> np.ndarray:
