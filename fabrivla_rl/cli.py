@@ -105,6 +105,26 @@ def _jcac_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fabrivla_rl.pipelines.stress import StressPlan, declare, run_stress
+
+    if (args.plan or args.plan_arg) is None:
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError("give the study plan: fabrivla-rl study declare PLAN, or study stress --plan PLAN")
+    plan = StressPlan.load(args.plan or args.plan_arg)
+    if args.workers is not None:
+        plan = StressPlan(**{**plan.to_dict(), "conditions": plan.conditions, "workers": args.workers})
+    if args.study == "declare":
+        declare(plan)
+        return 0
+    run_stress(plan, progress=not args.no_progress)
+    print((Path(plan.out) / "stress_report.md").read_text())
+    return 0
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -278,6 +298,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--decisions", required=True, help="the decision directory of jcac-design")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_jcac_study)
+
+    p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks it, 'stress --plan PLAN' runs it")
+    p.add_argument("study", choices=["declare", "stress"])
+    p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
+    p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
+    p.add_argument("--workers", type=int, default=None, help="override the plan's worker count (not part of it)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_study)
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
     _add_suite(p)

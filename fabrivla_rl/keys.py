@@ -22,6 +22,7 @@ __all__ = [
     "INSTRUCTION_KEY",
     "OBSERVATION_KEY",
     "STATE_KEY",
+    "TRUE_STATE_KEY",
     "PRIVILEGED_KEY",
     "PRIVILEGED_OBS_KEY",
     "EXECUTED_ACTION_KEY",
@@ -46,6 +47,8 @@ __all__ = [
     "LATENCY_KEY",
 ]
 
+#: The simulator's proprioceptive state beside ``STATE_KEY`` (they differ under state noise).
+TRUE_STATE_KEY = (OBSERVATION_KEY, "true_state")
 #: Root of simulator-only information. Scripted experts read it; policies never do.
 PRIVILEGED_KEY = "privileged"
 #: The suite's full simulator observation (on MT50: hand, gripper, objects, previous frame, goal).

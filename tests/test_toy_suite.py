@@ -21,11 +21,12 @@ from fabrivla_rl.studies.evaluation import report_from_run
 from tests.toy_suite import REFERENCE, TASKS
 
 SCALED = "tests.toy_suite:scaled@0.5"
+PERTURBED = "state-noise@0.05+delay@1+brightness@0.6"  # stacked built-in perturbations
 CONFIG = dict(image_size=16, thumbnail_size=8)
 
 
 def toy_plan():
-    return build_plan(REFERENCE, "all", 2, conditions=["nominal", SCALED])
+    return build_plan(REFERENCE, "all", 2, conditions=["nominal", SCALED, PERTURBED])
 
 
 def run(tmp_path, name, **config):
@@ -86,7 +87,7 @@ def test_plan_to_buffers_with_the_suites_own_names(batched):
     record = batched.record()
     assert record["suite"] == REFERENCE and record["tasks"] == list(TASKS)
     frame = batched.decisions_frame()
-    assert set(frame["task"]) == set(TASKS) and set(frame["condition"]) == {"nominal", SCALED}
+    assert set(frame["task"]) == set(TASKS) and set(frame["condition"]) == {"nominal", SCALED, PERTURBED}
     assert {r.suite for r in batched.episode_rows()} == {REFERENCE}
     decisions = batched.decisions()
     assert decisions["prefix"].shape[1:] == (4, 2) and decisions["observed_state"].shape[1:] == (2,)
@@ -103,7 +104,7 @@ def test_plan_to_buffers_with_the_suites_own_names(batched):
 def test_evaluation_report_uses_the_suites_groups(batched, tmp_path):
     report = report_from_run(batched, tmp_path, "noisy expert", {})
     assert set(report["groups"]) == {"left", "right"} and report["suite"] == "toy"
-    assert report["tasks"]["reach-left"]["episodes"] == 4
+    assert report["tasks"]["reach-left"]["episodes"] == 6
     assert 0 <= report["average_of_groups"] <= 1
     assert json.loads((tmp_path / "eval.json").read_text())["groups"]["left"]["tasks"] == 1
     assert (tmp_path / "eval.png").stat().st_size > 1000
@@ -123,6 +124,18 @@ def test_demonstrations_and_expert_state_decisions(tmp_path):
     assert torch.isfinite(table["reference"]).all() and table["item"].eq(-1).all()
     # the noiseless expert's prefix repeats its action, which is also what the demonstration executed next
     assert torch.allclose(table["prefix"][:, 0], table["reference"][:, 0].clamp(-1, 1), atol=1e-6)
+
+
+def test_perturbed_episodes_store_what_the_policy_saw_and_the_truth(batched, tmp_path):
+    frame = batched.decisions_frame()
+    noisy = frame[frame["condition"] == PERTURBED]
+    clean = frame[frame["condition"] == "nominal"]
+    gap = lambda f: max(abs(a - b).max() for a, b in zip(f["observed_state"], f["true_state"]))  # noqa: E731
+    assert gap(clean) == 0 and 0 < gap(noisy) < 0.3  # noisy observed state; the true one beside it
+    rows = batched.decisions()
+    shown = rows["thumbnail", "top"][torch.tensor([c == PERTURBED for c in frame["condition"]])]
+    assert shown.max() <= round(255 * 0.6)  # thumbnails show the frames after brightness
+    same_tables(batched, run(tmp_path, "one_worker", workers=1))  # the same buffers from one worker
 
 
 @pytest.mark.slow

@@ -75,10 +75,17 @@ class ExpertStateBuild:
     first_episode: int = 0
     chunk: int = 10
     thumbnail_size: int = 32
+    condition: str = "nominal"  # decision-level perturbations only (what the policy sees at a static state)
 
     def __post_init__(self):
         if self.episodes < 1 or self.chunk < 1 or self.n_exec < 1:
             raise ConfigurationError("episodes, chunk and n_exec must be >= 1")
+        from fabrivla_rl.envs.conditions import condition_transforms
+
+        control, _ = condition_transforms(self.condition)
+        if control:
+            raise ConfigurationError(f"'{self.condition}' perturbs the dynamics (control steps), not a static state: "
+                                     "expert-state decisions can only carry decision-level perturbations")  # fmt: skip
 
     def chunks(self) -> list[tuple[str, int, int]]:
         """``(task, first, stop)`` episode-index ranges, task by task."""
@@ -88,6 +95,8 @@ class ExpertStateBuild:
 
     def identity(self) -> dict:
         d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+        if d["condition"] == "nominal":  # builds of clean states name no condition
+            del d["condition"]
         return {"version": BUILD_VERSION, **d}
 
 
@@ -114,6 +123,16 @@ def _env_and_expert(build: ExpertStateBuild, task: str):
                   "max_episode_steps": build.max_episode_steps or suite.embodiment.horizon}  # fmt: skip
         _CACHE[key] = (make_control_env(suite, task, **kwargs), suite.make_expert(task))
     return _CACHE[key]
+
+
+def _perceived(build: ExpertStateBuild, td):
+    """``td`` as the policy sees it under the build's (decision-level) condition."""
+    from fabrivla_rl.envs.conditions import condition_transforms
+
+    _, decision = condition_transforms(build.condition)
+    for transform in decision:  # each seeds itself from the episode, as at a reset
+        td = transform._reset(td, td)
+    return td
 
 
 def _reset(env, seed: int, render: bool):
@@ -153,6 +172,7 @@ def expert_state(build: ExpertStateBuild, task: str, seed: int) -> TensorDict | 
         td = _step(env, raw[k], render=k == t - 1)
     if not torch.equal(td.get(keys.STATE_KEY), states[t]):
         raise EnvError(f"{task}/{seed}: replaying the expert's actions did not reach the same state at step {t}")
+    td = _perceived(build, td.clone())
     return TensorDict(
         {
             keys.OBSERVATION_KEY: td.get(keys.OBSERVATION_KEY).clone(),
@@ -201,6 +221,7 @@ def chunk_rows(policy, build: ExpertStateBuild, task: str, first: int, stop: int
         seed=torch.tensor(seeds),
         step=batch["step"],
         observed_state=batch.get(keys.STATE_KEY),
+        true_state=batch.get(keys.TRUE_STATE_KEY, None),
         reference=batch["reference"],
         context=out.get(keys.POLICY_CONTEXT_KEY),
         state=out.get(keys.POLICY_STATE_KEY),

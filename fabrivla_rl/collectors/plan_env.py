@@ -102,6 +102,8 @@ class PlanEnv(EnvBase):
         )
         obs[ERROR_KEY] = NonTensor(shape=(), example_data="")
         obs[keys.POLICY_QUERY_KEY] = Composite(noise_seed=Unbounded(shape=(), dtype=torch.int64))
+        # the simulator's state beside the one the policy saw (they differ under state noise)
+        obs[keys.TRUE_STATE_KEY] = obs[keys.STATE_KEY].clone()
         # the seed is a state of the decision env (an input of its reset); here the plan
         # chooses it, so it is a plain observation (ParallelEnv stacks partial resets
         # from observation keys only)
@@ -148,6 +150,8 @@ class PlanEnv(EnvBase):
                                                 batch_size=_SCALAR))  # fmt: skip
         td.set(ERROR_KEY, NonTensorData(error, batch_size=_SCALAR, device="cpu"))
         td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
+        if keys.TRUE_STATE_KEY not in td.keys(True):  # nothing perturbed the state
+            td.set(keys.TRUE_STATE_KEY, td.get(keys.STATE_KEY))
         return td
 
     def _placeholder(self, done: bool) -> TensorDictBase:

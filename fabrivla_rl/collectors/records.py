@@ -19,7 +19,8 @@ LATENCY_KEY = keys.LATENCY_KEY
 #: the assembler files only these (a row has ~45 leaves; fewer leaves make filing and the
 #: per-episode stack cheaper).
 FILED_KEYS = (
-    keys.ACTION_KEY, keys.PLAN_KEY, keys.EPISODE_SEED_KEY, keys.STEP_COUNT_KEY, keys.STATE_KEY, keys.IMAGE_KEY,
+    keys.ACTION_KEY, keys.PLAN_KEY, keys.EPISODE_SEED_KEY, keys.STEP_COUNT_KEY, keys.STATE_KEY, keys.TRUE_STATE_KEY,
+    keys.IMAGE_KEY,
     keys.POLICY_QUERY_KEY, keys.JCAC_KEY, ("next", keys.EXECUTOR_KEY), ("next", keys.PLAN_ERROR_KEY), ("next", "done"),
     ("next", *keys.IMAGE_KEY),
 )  # fmt: skip
@@ -73,6 +74,7 @@ def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: i
         executed_steps=nxt.get(keys.EXECUTED_STEPS_KEY),
         prefix_success=nxt.get(keys.PREFIX_SUCCESS_KEY),
         observed_state=rows.get(keys.STATE_KEY),
+        true_state=rows.get(keys.TRUE_STATE_KEY, None),
         state=rows.get(keys.POLICY_STATE_KEY, None),
         context=rows.get(keys.POLICY_CONTEXT_KEY, None),
         sigma=None if jcac is None else jcac.get("sigma", None),

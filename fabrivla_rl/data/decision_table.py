@@ -11,7 +11,8 @@ prefix             (H_e, d)    the executed prefix Â the policy commanded (env 
 executed           (H_e, d)    what the simulator applied (clipped; 0 after the end)
 executed_steps     int64       control steps this decision ran
 prefix_success     bool        success raised during this decision
-observed_state     (s,)        the proprioceptive state the policy saw
+observed_state     (s,)        the proprioceptive state the policy saw (noisy under state noise)
+true_state         (s,)        the simulator's proprioceptive state (= observed_state unperturbed)
 state, context     (D,), (e,)  the policy's normalised padded state and pooled context
 sigma, radius      (H_e, d)    JCAC's σ and q̂σ (NaN without JCAC)
 max_radius,        float32     max and mean of ``radius``
@@ -35,13 +36,13 @@ ITEM, TASK_INDEX, CONDITION_INDEX, SEED, DECISION, STEP = (
     "item", "task_index", "condition_index", "seed", "decision", "step"
 )  # fmt: skip
 PREFIX, EXECUTED, EXECUTED_STEPS, PREFIX_SUCCESS = "prefix", "executed", "executed_steps", "prefix_success"
-OBSERVED_STATE, STATE, CONTEXT = "observed_state", "state", "context"
+OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT = "observed_state", "true_state", "state", "context"
 SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS = "sigma", "radius", "max_radius", "mean_radius"
 REFERENCE, SCORE, LATENCY, THUMBNAIL = "reference", "score", "latency_s", "thumbnail"
 
 #: Every column, in table order (``thumbnail`` is a sub-table keyed by camera).
 COLUMNS = (ITEM, TASK_INDEX, CONDITION_INDEX, SEED, DECISION, STEP, PREFIX, EXECUTED, EXECUTED_STEPS,
-           PREFIX_SUCCESS, OBSERVED_STATE, STATE, CONTEXT, SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS, REFERENCE,
+           PREFIX_SUCCESS, OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT, SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS, REFERENCE,
            SCORE, LATENCY, THUMBNAIL)  # fmt: skip
 #: Columns that measure time and so differ between otherwise identical runs.
 TIMING_COLUMNS = (LATENCY,)
@@ -71,7 +72,8 @@ def _floats(value, shape: tuple, dtype=torch.float32) -> torch.Tensor:
 
 def decision_rows(
     *, prefix: torch.Tensor, item=None, task_index=None, condition_index=None, seed=None, decision=None, step=None,
-    executed=None, executed_steps=None, prefix_success=None, observed_state=None, state=None, context=None,
+    executed=None, executed_steps=None, prefix_success=None, observed_state=None, true_state=None, state=None,
+    context=None,
     sigma=None, radius=None, reference=None, score=None, latency_s=None, images: TensorDictBase | None = None,
     thumbnail_size: int = 0,
 ) -> TensorDict:  # fmt: skip
@@ -102,6 +104,7 @@ def decision_rows(
         PREFIX_SUCCESS: torch.zeros(n, dtype=torch.bool) if prefix_success is None
         else torch.as_tensor(prefix_success).reshape(n).clone(),
         OBSERVED_STATE: vector(observed_state),
+        TRUE_STATE: vector(observed_state if true_state is None else true_state),
         STATE: vector(state),
         CONTEXT: vector(context),
         SIGMA: _floats(sigma, (n, h_e, d)),

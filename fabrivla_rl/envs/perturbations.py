@@ -28,7 +28,7 @@ from torchrl.envs import Transform
 from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
-TRUE_STATE_KEY = (keys.OBSERVATION_KEY, "true_state")
+TRUE_STATE_KEY = keys.TRUE_STATE_KEY
 
 
 def episode_generator(name: str, tensordict: TensorDictBase) -> torch.Generator:

@@ -102,17 +102,31 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
                         factory, integration_steps=cfg.euler_steps, render_preset=cfg.render_preset)  # fmt: skip
 
 
-def _with_jcac(policy, artifact: str, fingerprint: str):
-    from tensordict.nn import TensorDictSequential
-
-    from fabrivla_rl.policies.jcac import Calibration, JCACModule, load_head
-
-    calibration = Calibration.load(artifact)
-    calibration.check_policy(fingerprint, artifact)
+def jcac_head_dir(artifact: str, calibration) -> Path:
+    """The scale head directory an artifact names (as written, else ``heads/<name>`` beside it)."""
     head_dir = Path(calibration.head)
     if not head_dir.is_absolute() and not head_dir.exists():
         head_dir = Path(artifact).parent / "heads" / head_dir.name
     if not head_dir.exists():
         raise DataError(f"{artifact} names the scale head {calibration.head}, which does not exist")
+    return head_dir
+
+
+def load_jcac(artifact: str, fingerprint: str):
+    """``(head, calibration, head_dir)`` of a JCAC artifact fitted on the policy ``fingerprint``."""
+    from fabrivla_rl.policies.jcac import Calibration, load_head
+
+    calibration = Calibration.load(artifact)
+    calibration.check_policy(fingerprint, artifact)
+    head_dir = jcac_head_dir(artifact, calibration)
     head, _ = load_head(head_dir)
+    return head, calibration, head_dir
+
+
+def _with_jcac(policy, artifact: str, fingerprint: str):
+    from tensordict.nn import TensorDictSequential
+
+    from fabrivla_rl.policies.jcac import JCACModule
+
+    head, calibration, _ = load_jcac(artifact, fingerprint)
     return TensorDictSequential(policy, JCACModule(head, calibration))

@@ -1,0 +1,69 @@
+"""A small stress study on the toy suite: declared, run, reported; refused when anything changed."""
+
+import json
+import shutil
+
+import pytest
+
+from fabrivla_rl.cli import main
+from fabrivla_rl.pipelines.calibration import calibrate_policy
+from fabrivla_rl.pipelines.stress import StressPlan, run_stress
+
+QUIET = {"progress": False, "say": lambda *a, **k: None}
+CONDITIONS = ["nominal", "brightness@0.6", "state-noise@0.05", "delay@1", "tests.toy_suite:scaled@0.5"]
+
+
+@pytest.fixture(scope="module")
+def declared(toy_checkpoints, toy_demos, tmp_path_factory):
+    root = tmp_path_factory.mktemp("stress")
+    policy = root / "policy"
+    shutil.copytree(toy_checkpoints[0], policy)
+    calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
+    plan = {"out": str(root / "study"), "policy": str(policy), "jcac": str(root / "jcac" / "calibration_transformer.json"),
+            "tasks": "all", "episodes": 3, "conditions": CONDITIONS, "image_size": 28, "coverage_episodes": 3,
+            "n_boot": 200, "workers": 1}  # fmt: skip
+    path = root / "plan.json"
+    path.write_text(json.dumps(plan))
+    assert main(["study", "declare", str(path)]) == 0
+    return root, path
+
+
+def test_a_small_stress_run_reports_every_condition(declared):
+    root, path = declared
+    report = run_stress(StressPlan.load(path), **QUIET)
+    assert list(report["conditions"]) == CONDITIONS
+    for name, row in report["conditions"].items():
+        assert row["episodes"] == 6  # 2 tasks x 3 episodes
+        auroc = row["auroc_max_radius"]
+        assert auroc["defined"] == (0 < row["successes"] < row["episodes"])  # one class: "not defined", no crash
+        assert row["decision_max_radius"]["mean"] > 0
+    coverage = report["conditions"]
+    assert coverage["brightness@0.6"]["coverage"]["applies"] and coverage["delay@1"]["coverage"]["applies"] is False
+    assert coverage["nominal"]["coverage"]["n"] == coverage["state-noise@0.05"]["coverage"]["n"] >= 4
+    assert coverage["nominal"]["success_drop_points"] == 0
+    assert (root / "study" / "stress_report.png").exists()
+    assert "brightness@0.6" in (root / "study" / "stress_report.md").read_text()
+
+
+def test_the_study_refuses_to_run_after_the_plan_policy_or_calibration_changed(declared, toy_checkpoints, capsys):
+    root, path = declared
+    plan = json.loads(path.read_text())
+    changed = root / "changed.json"
+    changed.write_text(json.dumps({**plan, "episodes": 4}))
+    assert main(["study", "stress", "--plan", str(changed), "--no-progress"]) == 2
+    assert "the plan changed since this study was declared" in capsys.readouterr().err
+    artifact = json.loads((root / "jcac" / "calibration_transformer.json").read_text())
+    (root / "jcac" / "calibration_transformer.json").write_text(json.dumps({**artifact, "q_hat": artifact["q_hat"] * 2}))
+    try:
+        assert main(["study", "stress", "--plan", str(path), "--no-progress"]) == 2
+        assert "the calibration changed" in capsys.readouterr().err
+    finally:
+        (root / "jcac" / "calibration_transformer.json").write_text(json.dumps(artifact))
+    weights = root / "policy" / "model.safetensors"
+    original = weights.read_bytes()
+    shutil.copy(f"{toy_checkpoints[1]}/model.safetensors", weights)
+    try:
+        assert main(["study", "stress", "--plan", str(path), "--no-progress"]) == 2
+        assert "the policy" in capsys.readouterr().err
+    finally:
+        weights.write_bytes(original)
