@@ -90,7 +90,8 @@ class ContextShiftMonitor:
 
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
-        save_file({"fit_contexts": self.fit_contexts}, str(path / "fit_contexts.safetensors"))
+        # float32 on disk (half the size; distances change by round-off only)
+        save_file({"fit_contexts": self.fit_contexts.astype(np.float32)}, str(path / "fit_contexts.safetensors"))
         (path / "monitor.json").write_text(json.dumps({"k": self.k, "threshold": self.threshold, "alpha": self.alpha,
                                                        "metric": "cosine", "n_fit": len(self.fit_contexts)}, indent=2))  # fmt: skip
 
