@@ -115,11 +115,32 @@ def run_study(policy: str, out, decisions, *, per_task: dict | None = None, work
     report["policy"] = str(policy)
     report["seconds"] = {"study": time.perf_counter() - t0, "design": design.selection.get("seconds")}
     (out / "calibration_report.json").write_text(json.dumps(report, indent=2))
-    from fabrivla_rl.studies.calibration import to_markdown
-
-    (out / "calibration_report.md").write_text(to_markdown(report) + context_shift_markdown(report["context_shift"]))
+    (out / "calibration_report.md").write_text(study_markdown(report))
     say(f"study done in {time.perf_counter() - t0:.0f} s (design stage: {design.selection.get('seconds', 0):.0f} s)")
     return report
+
+
+#: The paper's Table 2 (FabriVLA-0.9B on MT50; 1,000 calibration and 750 test decisions), shown beside ours.
+PAPER_TABLE2 = {"Global radius": {"coverage": "89.33%", "mean_radius": 1.606},
+                "JCAC": {"coverage": "88.80% (86.3–90.9)", "mean_radius": 0.480, "corr": 0.901, "tighter": "65.7%",
+                         "ratio": 3.3}}  # fmt: skip
+
+
+def study_markdown(report: dict) -> str:
+    """Table 2, per-task coverage, the paper's numbers beside them, and the context-shift section."""
+    from fabrivla_rl.studies.calibration import to_markdown
+
+    g, j = PAPER_TABLE2["Global radius"], PAPER_TABLE2["JCAC"]
+    paper = ["", f"Policy `{report.get('policy')}` ({report['policy_fingerprint']}), head design "
+             f"`{report['head_design']}`. **A different model and scale from the paper's**, whose Table 2 (FabriVLA-0.9B "
+             f"on MT50, 1,000 calibration and 750 test decisions) reads: global radius coverage {g['coverage']}, mean "
+             f"radius {g['mean_radius']}; JCAC coverage {j['coverage']}, mean radius {j['mean_radius']}, correlation "
+             f"{j['corr']}, {j['tighter']} tighter than global, global/JCAC {j['ratio']}×."]  # fmt: skip
+    seconds = report.get("seconds", {})
+    if seconds.get("study"):
+        paper.append(f"\nTime on this machine: design stage {seconds.get('design') or 0:.0f} s, study stage "
+                     f"{seconds['study']:.0f} s.")  # fmt: skip
+    return to_markdown(report) + "\n".join(paper) + "\n" + context_shift_markdown(report["context_shift"])
 
 
 def context_shift_report(tables: dict, tasks: list[str], alpha: float, out: Path) -> dict:
