@@ -159,7 +159,15 @@ def _collect(args: argparse.Namespace) -> int:
     if summary["ran"]:
         print(f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
               f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s")  # fmt: skip
-    print(f"buffers in {args.out} (load with fabrivla_rl.data.RunBuffer)")
+    from pathlib import Path
+
+    from fabrivla_rl.data import RunBuffer
+    from fabrivla_rl.studies.evaluation import run_summary_markdown
+
+    table = run_summary_markdown(RunBuffer(args.out))
+    (Path(args.out) / "summary.md").write_text(f"## Success per task and condition ({args.policy})\n\n{table}")
+    print(table)
+    print(f"buffers in {args.out} (load with fabrivla_rl.data.RunBuffer); this table in {args.out}/summary.md")
     return 0
 
 

@@ -67,3 +67,21 @@ def test_collect_cli_writes_buffers_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     assert "1 of 1 episodes were already on disk" in capsys.readouterr().out
     assert main([*args, "--n-exec", "3"]) == 2  # other settings than the run on disk
+    assert (tmp_path / "run" / "summary.md").read_text().count("| reach-v3 | 1/1 |") == 1  # success per condition
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["study", "stress"], "give the study plan"),
+        (["study", "stress", "--plan", "no/such/plan.json"], "cannot read the study plan"),
+        (["jcac-study", "--policy", "p", "--out", "no/such/dir", "--decisions", "d"], "run 'fabrivla-rl jcac-design' first"),
+        (["collect", "--tasks", "reach-v3", "--conditions", "displace@30:0.05", "--out", "o"],
+         "displace@<int:float:float> needs 3 argument(s)"),
+    ],
+)
+def test_study_bad_input_is_one_line_and_nonzero(args, message):
+    result = _run(*args)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr

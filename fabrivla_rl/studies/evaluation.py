@@ -71,3 +71,23 @@ def report_from_run(buffer, out: Path, label: str, extra: dict) -> dict:
         failed += row.failed
     suite = get_suite(buffer.record()["suite"])
     return write_report(outcomes, out, label, extra | {"episodes_failed_to_run": failed}, suite)
+
+
+def run_summary_markdown(buffer) -> str:
+    """Success per task and condition of a run buffer (k/n), the table ``collect`` prints and writes."""
+    frame = buffer.episodes_frame()
+    conditions = list(dict.fromkeys(frame["condition"]))
+    lines = ["| task | " + " | ".join(f"`{c}`" for c in conditions) + " |", "|---|" + "---|" * len(conditions)]
+    for task in dict.fromkeys(frame["task"]):
+        cells = []
+        for c in conditions:
+            ep = frame[(frame["task"] == task) & (frame["condition"] == c)]
+            cells.append(f"{int(ep['success'].sum())}/{len(ep)}" if len(ep) else "—")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    totals = [frame[frame["condition"] == c] for c in conditions]
+    lines.append("| **all** | " + " | ".join(f"**{int(t['success'].sum())}/{len(t)}** ({t['success'].mean():.1%})"
+                                             for t in totals) + " |")  # fmt: skip
+    failed = int(frame["failed"].sum())
+    if failed:
+        lines.append(f"\n{failed} episode(s) could not run to their end (see `error` in the episode table).")
+    return "\n".join(lines) + "\n"
