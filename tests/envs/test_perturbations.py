@@ -119,3 +119,17 @@ def test_condition_names_parse_and_bad_ones_are_clear_errors():
         condition_transforms("blur@2")
     with pytest.raises(ConfigurationError, match=">= 1"):
         condition_transforms("delay@0")
+
+
+def test_a_grasped_object_is_still_the_one_displaced():
+    """Which joint moves is found on the freshly reset scene: in the hand, the peg is not the nearest body to itself."""
+    from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv, displacement_mode
+    from fabrivla_rl.envs.suites.mt50.expert import ScriptedExpert
+
+    env, expert = MetaWorldEnv("peg-insert-side-v3", cameras=()), ScriptedExpert("peg-insert-side-v3")
+    td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: SEED}))
+    for _ in range(70):  # the expert has picked the peg up by now
+        td = env.step(TensorDict({keys.ACTION_KEY: torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))}))["next"]  # fmt: skip
+    before = env._sim._get_pos_objects()[:3].copy()
+    assert before[2] > 0.05 and displacement_mode(env._sim, env.task) is None  # lifted: the heuristic alone fails
+    assert np.allclose(env.displace_object(0.05, 0.0) - before, [0.05, 0.0, 0.0], atol=1e-9)

@@ -44,6 +44,7 @@ PRIVILEGED_DIM = 39
 ACTION_DIM = 4
 DEFAULT_HORIZON = 400
 _SCALAR = torch.Size([])
+_UNKNOWN = object()
 
 
 def _require_metaworld():
@@ -183,6 +184,7 @@ class MetaWorldEnv(EnvBase):
         )
         self._next_seed = 0
         self._ep = _Episode()
+        self._displacement_mode = _UNKNOWN
         self._instruction = NonTensorData(self.instruction, batch_size=_SCALAR, device="cpu")
         self._make_specs(image_size)
 
@@ -273,6 +275,8 @@ class MetaWorldEnv(EnvBase):
         self._sim.np_random = layout_rng(self.task, self._ep.seed)
         self._sim._did_see_sim_exception = False
         obs, _ = self._sim.reset()
+        if self._displacement_mode is _UNKNOWN:  # found on a freshly reset scene, once
+            self._displacement_mode = displacement_mode(self._sim, self.task)
         render = True if tensordict is None else bool(tensordict.get(keys.RENDER_REQUEST_KEY, True))
         out = self._output(obs, np.zeros(ACTION_DIM), 0.0, False, False, render=render)
         del out["reward"]
@@ -317,13 +321,14 @@ class MetaWorldEnv(EnvBase):
 
         Free objects move through their joint (velocity zeroed); fixtures through their
         body position, with the positions Meta-World cached from it at reset (the success
-        target among them) moved along. Raises :class:`EnvError` for tasks without a
-        movable object (see :func:`displacement_mode`).
+        target among them) moved along. Which joint or body is found once, at the first
+        reset (a grasped object is no longer the nearest body to itself). Raises
+        :class:`EnvError` for tasks without a movable object (see :func:`displacement_mode`).
         """
         import mujoco
 
         sim = self._sim
-        mode = displacement_mode(sim, self.task)
+        mode = self._displacement_mode
         if mode is None:
             raise EnvError(f"{self.task}: object displacement does not apply (no free or fixture object)")
         offset = np.array([dx, dy], dtype=np.float64)
