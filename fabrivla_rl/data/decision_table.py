@@ -42,8 +42,8 @@ REFERENCE, SCORE, LATENCY, THUMBNAIL = "reference", "score", "latency_s", "thumb
 
 #: Every column, in table order (``thumbnail`` is a sub-table keyed by camera).
 COLUMNS = (ITEM, TASK_INDEX, CONDITION_INDEX, SEED, DECISION, STEP, PREFIX, EXECUTED, EXECUTED_STEPS,
-           PREFIX_SUCCESS, OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT, SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS, REFERENCE,
-           SCORE, LATENCY, THUMBNAIL)  # fmt: skip
+           PREFIX_SUCCESS, OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT, SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS,
+           REFERENCE, SCORE, LATENCY, THUMBNAIL)  # fmt: skip
 #: Columns that measure time and so differ between otherwise identical runs.
 TIMING_COLUMNS = (LATENCY,)
 

@@ -68,8 +68,9 @@ def design_heads(policy: str, out, decisions, *, tasks: str = "mt10", per_task: 
     builds = _builds(loaded, task_list, counts, image_size)
     tables = {s: build_expert_state_decisions(loaded, b, Path(decisions) / s, workers=workers, progress=progress,
                                               say=say) for s, b in builds.items()}  # fmt: skip
-    design = select_design(as_decisions(tables["scale_fit"]), as_decisions(tables["dev"]),
-                           _base_config(tables["scale_fit"], loaded.n_exec), alpha, grid=grid, progress=progress)  # fmt: skip
+    base = _base_config(tables["scale_fit"], loaded.n_exec)
+    design = select_design(as_decisions(tables["scale_fit"]), as_decisions(tables["dev"]), base, alpha, grid=grid,
+                           progress=progress)  # fmt: skip
     design.selection["builds"] = {s: b.identity() for s, b in builds.items()}
     design.selection["policy_fingerprint"] = loaded.fingerprint
     design.selection["seconds"] = time.perf_counter() - t0

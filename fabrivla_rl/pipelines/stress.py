@@ -28,8 +28,8 @@ class StressPlan:
     """A declared stress study.
 
     Examples:
-        >>> plan = StressPlan("docs/stress", "docs/reference_policy/checkpoint", "docs/jcac_mt10/calibration_transformer.json",
-        ...                   tasks="mt10", episodes=4, conditions=("nominal", "delay@1"))
+        >>> plan = StressPlan("docs/stress", "docs/reference_policy/checkpoint",
+        ...                   "docs/jcac_mt10/calibration_transformer.json", episodes=4, conditions=("nominal", "delay@1"))
         >>> plan.fingerprint() == StressPlan(**{**plan.to_dict(), "workers": 1}).fingerprint()  # workers do not count
         True
     """
@@ -82,7 +82,8 @@ class StressPlan:
             else:
                 data = json.loads(text)
         except ImportError:
-            raise ConfigurationError(f"{path}: YAML plans need PyYAML (pip install pyyaml); or write it as JSON") from None
+            raise ConfigurationError(f"{path}: YAML plans need PyYAML (pip install pyyaml); or write it as JSON") \
+                from None
         except (OSError, ValueError) as err:
             raise ConfigurationError(f"cannot read the study plan {path}: {err}") from err
         try:
@@ -130,7 +131,8 @@ def _check_lock(plan: StressPlan, lock: dict, say) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     record = {"fingerprints": lock, "plan": plan.to_dict()}
     path.write_text(json.dumps(record, indent=2))
-    say(f"declared the study in {path}: policy {lock['policy']}, calibration {lock['calibration']}, plan {lock['plan']}")
+    say(f"declared the study in {path}: policy {lock['policy']}, calibration {lock['calibration']}, "
+        f"plan {lock['plan']}")
     return record
 
 

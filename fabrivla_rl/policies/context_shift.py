@@ -92,8 +92,9 @@ class ContextShiftMonitor:
         path.mkdir(parents=True, exist_ok=True)
         # float32 on disk (half the size; distances change by round-off only)
         save_file({"fit_contexts": self.fit_contexts.astype(np.float32)}, str(path / "fit_contexts.safetensors"))
-        (path / "monitor.json").write_text(json.dumps({"k": self.k, "threshold": self.threshold, "alpha": self.alpha,
-                                                       "metric": "cosine", "n_fit": len(self.fit_contexts)}, indent=2))  # fmt: skip
+        meta = {"k": self.k, "threshold": self.threshold, "alpha": self.alpha, "metric": "cosine",
+                "n_fit": len(self.fit_contexts)}  # fmt: skip
+        (path / "monitor.json").write_text(json.dumps(meta, indent=2))
 
     @classmethod
     def load(cls, path: str | Path) -> "ContextShiftMonitor":

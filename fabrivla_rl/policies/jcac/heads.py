@@ -111,7 +111,8 @@ class Standardized(nn.Module):
             getattr(self, f"{name}_std").copy_(x.std(0).clamp_min(1e-6))  # constant entries stay finite
 
     def forward(self, prefix, context, state):
-        return self.head((prefix - self.prefix_mean) / self.prefix_std, (context - self.context_mean) / self.context_std,
+        return self.head((prefix - self.prefix_mean) / self.prefix_std,
+                         (context - self.context_mean) / self.context_std,
                          (state - self.state_mean) / self.state_std)  # fmt: skip
 
 
