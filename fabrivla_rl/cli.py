@@ -215,6 +215,14 @@ def _add_render_preset(p: argparse.ArgumentParser, policy_default: bool = False)
                    help=f"render settings (default: {default}; legacy: the scene's own, as before presets)")
 
 
+def _add_study_dirs(p: argparse.ArgumentParser) -> None:
+    """What both JCAC study stages take: workers, the study directory and the decision directory."""
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", required=True, help="study directory: head_design.json/.md, then the report")
+    p.add_argument("--decisions", required=True, help="where the decision tables go (large; not for docs/)")
+    p.add_argument("--no-progress", action="store_true")
+
+
 def _add_suite(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", default=DEFAULT_SUITE, help=f"suite name or 'package.module:SUITE' (default {DEFAULT_SUITE})")
 
@@ -291,20 +299,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dev", type=int, default=25, help="dev episodes per task (default 25)")
     p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (default 0.1)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", required=True, help="study directory: head_design.json/.md (then the report)")
-    p.add_argument("--decisions", required=True, help="where the decision tables go (large; not for docs/)")
-    p.add_argument("--no-progress", action="store_true")
+    _add_study_dirs(p)
     p.set_defaults(run=_jcac_design)
 
     p = sub.add_parser("jcac-study", help="JCAC at scale, stage 2: calibration and test under the frozen design")
     p.add_argument("--policy", required=True, help="the checkpoint the design was selected on")
     p.add_argument("--calibration", type=int, default=100, help="calibration episodes per task (default 100)")
     p.add_argument("--test", type=int, default=75, help="test episodes per task (default 75)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", required=True, help="the study directory of jcac-design")
-    p.add_argument("--decisions", required=True, help="the decision directory of jcac-design")
-    p.add_argument("--no-progress", action="store_true")
+    _add_study_dirs(p)
     p.set_defaults(run=_jcac_study)
 
     p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks it, 'stress --plan PLAN' runs it")

@@ -102,6 +102,7 @@ class ExpertStateBuild:
 
 # -- one episode ---------------------------------------------------------------------
 _CACHE: dict = {}  # one env and expert per task and settings, per process
+_PERCEPTION: dict = {}  # condition -> its decision-level transforms, built once per process
 
 
 @atexit.register
@@ -129,8 +130,12 @@ def _perceived(build: ExpertStateBuild, td):
     """``td`` as the policy sees it under the build's (decision-level) condition."""
     from fabrivla_rl.envs.conditions import condition_transforms
 
-    _, decision = condition_transforms(build.condition)
-    for transform in decision:  # each seeds itself from the episode, as at a reset
+    if build.condition not in _PERCEPTION:
+        _PERCEPTION[build.condition] = condition_transforms(build.condition)[1]
+    if not _PERCEPTION[build.condition]:
+        return td
+    td = td.clone()
+    for transform in _PERCEPTION[build.condition]:  # each seeds itself from the episode, as at a reset
         td = transform._reset(td, td)
     return td
 
@@ -172,7 +177,7 @@ def expert_state(build: ExpertStateBuild, task: str, seed: int) -> TensorDict | 
         td = _step(env, raw[k], render=k == t - 1)
     if not torch.equal(td.get(keys.STATE_KEY), states[t]):
         raise EnvError(f"{task}/{seed}: replaying the expert's actions did not reach the same state at step {t}")
-    td = _perceived(build, td.clone())
+    td = _perceived(build, td)
     return TensorDict(
         {
             keys.OBSERVATION_KEY: td.get(keys.OBSERVATION_KEY).clone(),

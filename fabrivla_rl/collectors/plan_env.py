@@ -150,7 +150,7 @@ class PlanEnv(EnvBase):
                                                 batch_size=_SCALAR))  # fmt: skip
         td.set(ERROR_KEY, NonTensorData(error, batch_size=_SCALAR, device="cpu"))
         td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
-        if keys.TRUE_STATE_KEY not in td.keys(True):  # nothing perturbed the state
+        if td.get(keys.TRUE_STATE_KEY, None) is None:  # nothing perturbed the state
             td.set(keys.TRUE_STATE_KEY, td.get(keys.STATE_KEY))
         return td
 

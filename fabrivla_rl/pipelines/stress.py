@@ -101,13 +101,17 @@ def calibration_fingerprint(artifact: str, head_dir: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def fingerprints(plan: StressPlan) -> dict:
-    """What the lock holds: the digests of the policy checkpoint, the JCAC artifact + head, and the plan."""
+def fingerprints(plan: StressPlan, frozen=None) -> dict:
+    """What the lock holds: the digests of the policy checkpoint, the JCAC artifact + head, and the plan.
+
+    ``frozen``: the plan's policy, already loaded without JCAC (else it is loaded here).
+    """
     from fabrivla_rl.policies.jcac import Calibration
     from fabrivla_rl.policies.loading import jcac_head_dir, load_collection_policy
 
     head_dir = jcac_head_dir(plan.jcac, Calibration.load(plan.jcac))
-    return {"policy": load_collection_policy(plan.policy).fingerprint,
+    frozen = frozen or load_collection_policy(plan.policy)
+    return {"policy": frozen.fingerprint,
             "calibration": calibration_fingerprint(plan.jcac, head_dir), "plan": plan.fingerprint()}  # fmt: skip
 
 
@@ -142,19 +146,19 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
 
     from fabrivla_rl.collectors import CollectConfig, build_plan
     from fabrivla_rl.pipelines.collection import run_plan
+    from fabrivla_rl.policies.loading import load_collection_policy
     from fabrivla_rl.studies.stress import coverage_under_conditions, stress_report
 
-    from fabrivla_rl.policies.loading import load_collection_policy
-
     t0 = time.perf_counter()
-    lock = fingerprints(plan)
+    frozen = load_collection_policy(plan.policy)  # without JCAC: the lock's identity, the expert-state queries
+    lock = fingerprints(plan, frozen)
     _check_lock(plan, lock, say)  # before anything runs
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
     run_plan_ = build_plan(loaded.suite, plan.tasks, plan.episodes, splits=(plan.split,), conditions=plan.conditions,
                            first_episode=plan.first_episode)  # fmt: skip
     config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)
-    coverage = coverage_under_conditions(plan, loaded, progress=progress, say=say)
+    coverage = coverage_under_conditions(plan, frozen, progress=progress, say=say)
     report = stress_report(plan, lock, coverage, seconds=time.perf_counter() - t0)
     say(f"stress study done in {time.perf_counter() - t0:.0f} s; report in {plan.out}/stress_report.md")
     return report

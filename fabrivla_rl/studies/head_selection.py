@@ -17,7 +17,7 @@ from tqdm.auto import tqdm
 from fabrivla_rl.policies.jcac.conformal import conformal_quantile, joint_scores
 from fabrivla_rl.policies.jcac.design import HeadDesign
 from fabrivla_rl.policies.jcac.fit import Decisions, fit_scale_head, scale_nll
-from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
+from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig, make_head
 
 #: The candidates per learned head kind: every combination of these choices.
 GRID: dict[str, dict[str, list]] = {
@@ -57,13 +57,10 @@ def select_design(scale_fit: Decisions, dev: Decisions, base: ScaleHeadConfig, a
         bar.set_postfix(kind=kind, radius=f"{radius:.3f}")
         if kind not in best or (radius, nll) < (best[kind]["dev_mean_radius"], best[kind]["dev_nll"]):
             best[kind] = row
-    global_radius, _ = dev_efficiency(_ones, dev, alpha)
+    global_radius, _ = dev_efficiency(make_head(ScaleHeadConfig(**{**base.to_dict(), "kind": "global"})), dev, alpha)
     selection = {"splits": {"scale_fit": len(scale_fit), "dev": len(dev)},
                  "criterion": "mean radius on dev at dev's own conformal quantile (alpha), then dev NLL",
                  "global_dev_mean_radius": global_radius, "candidates": scores}  # fmt: skip
     heads = {kind: {k: row[k] for k in grid[kind]} for kind, row in best.items()}
     return HeadDesign(heads, fit, alpha, selection)
 
-
-def _ones(prefix, context, state):
-    return torch.ones_like(prefix)

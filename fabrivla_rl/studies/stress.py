@@ -39,17 +39,20 @@ def _static(condition: str) -> bool:
     return not control
 
 
-def coverage_under_conditions(plan, loaded, *, progress: bool = True, say=print) -> dict:
-    """JCAC joint coverage on ``plan.coverage_episodes`` test-split expert states per task, per static condition."""
+def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print) -> dict:
+    """JCAC joint coverage on ``plan.coverage_episodes`` test-split expert states per task, per static condition.
+
+    ``frozen``: the plan's policy loaded without JCAC (the decisions need no radius; the
+    frozen head and q̂ are applied here).
+    """
     import torch
 
     from fabrivla_rl.collectors.expert_states import ExpertStateBuild, build_expert_state_decisions
     from fabrivla_rl.envs.suite import get_suite
-    from fabrivla_rl.policies.loading import load_collection_policy, load_jcac
+    from fabrivla_rl.policies.loading import load_jcac
 
     if plan.coverage_episodes == 0:
         return {}
-    frozen = load_collection_policy(plan.policy)  # the policy without JCAC: decisions carry no radius
     head, calibration, _ = load_jcac(plan.jcac, frozen.fingerprint)
     tasks = tuple(get_suite(frozen.suite).resolve_tasks(plan.tasks))
     out = {}
