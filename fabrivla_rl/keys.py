@@ -45,6 +45,8 @@ __all__ = [
     "PLAN_ERROR_KEY",
     "JCAC_KEY",
     "LATENCY_KEY",
+    "REFERENCE_KEY",
+    "PREFIX_LENGTH_KEY",
 ]
 
 #: The simulator's proprioceptive state beside ``STATE_KEY`` (they differ under state noise).
@@ -95,6 +97,13 @@ PLAN_DECISION_KEY = (PLAN_KEY, "decision")
 #: Empty, or the error text that ended the episode. A root key: TorchRL's shared-memory
 #: workers can write text only at the root of a TensorDict.
 PLAN_ERROR_KEY = "plan_error"
+
+#: The expert's reference prefix A* at this decision's state, found by simulator cloning
+#: (``(H_e, d)``; NaN where none was computed or the expert's look-ahead ended the episode).
+REFERENCE_KEY = ("reference", "prefix")
+#: Input of a variable-length chunk executor: how many of the prefix's H_e actions to run
+#: this decision (radius-triggered replanning, :mod:`fabrivla_rl.policies.replanning`).
+PREFIX_LENGTH_KEY = "prefix_length"
 
 #: Root of JCAC's outputs: ``sigma``, ``radius`` (= q̂σ), ``max_radius``, ``mean_radius``.
 JCAC_KEY = "jcac"

@@ -62,6 +62,9 @@ class CollectConfig:
     first_k: int = 5  # radius summary over the first k decisions of an episode
     video: bool = False
     video_fps: int = 10
+    reference_fraction: float = 0.0  # decisions that get an expert reference by simulator cloning
+    replan_threshold: float | None = None  # radius-triggered replanning (None: fixed H_e)
+    replan_steps: int = 1  # actions run when the radius exceeds the threshold
 
     def __post_init__(self):
         if self.workers < 1:
@@ -74,6 +77,14 @@ class CollectConfig:
             render_preset(self.render_preset)
         if self.first_k < 1:
             raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
+        if not 0 <= self.reference_fraction <= 1:
+            raise ConfigurationError(f"reference_fraction must be in [0, 1], got {self.reference_fraction}")
+        if self.replan_threshold is not None and (self.replan_threshold != self.replan_threshold
+                                                  or self.replan_threshold < 0):  # fmt: skip
+            raise ConfigurationError(f"the replanning threshold must be >= 0 (or inf), got {self.replan_threshold}")
+        if self.n_exec is not None and self.replan_threshold is not None and not 1 <= self.replan_steps < self.n_exec:
+            raise ConfigurationError(f"replan_steps must be in 1..{self.n_exec - 1} (H_e = {self.n_exec}), "
+                                     f"got {self.replan_steps}")  # fmt: skip
 
     def for_suite(self, suite) -> "CollectConfig":
         """This config with the suite's defaults filled in."""
@@ -88,8 +99,23 @@ class CollectConfig:
 
     def identity(self) -> dict:
         d = asdict(self)
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()
-                if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy", "render_preset")}  # fmt: skip
+        out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()
+               if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy", "render_preset")}  # fmt: skip
+        if self.reference_fraction:  # runs without them keep the identity they always had
+            out["reference_fraction"] = self.reference_fraction
+        if self.replan_threshold is not None:
+            out["replan"] = {"threshold": self.replan_threshold, "steps": self.replan_steps}
+        return out
+
+    def policy_source(self, policy, factory) -> tuple:
+        """``(policy, factory)`` with the replanning rule appended when this run replans."""
+        if self.replan_threshold is None:
+            return policy, factory
+        from fabrivla_rl.policies.replanning import ReplanningFactory, with_replanning
+
+        args = (self.replan_threshold, self.n_exec, self.replan_steps)
+        return (None if policy is None else with_replanning(policy, *args),
+                None if factory is None else ReplanningFactory(factory, *args))  # fmt: skip
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of the suite env (settings left to the suite are left out)."""
@@ -168,7 +194,9 @@ def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Pa
                  progress: _Progress, policy: PolicySource, backend: str) -> None:  # fmt: skip
     """Run ``items`` to completion with one collector; on a dead worker, say which items were in flight."""
     board = _claim_board(config, out, items)
-    factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs())
+    factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs(),
+                             reference_fraction=config.reference_fraction,
+                             variable_length=config.replan_threshold is not None)  # fmt: skip
     collector = make_collector(config, factory, policy, backend)
     target = assembler.done + len(items)
     try:
@@ -223,10 +251,10 @@ def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig |
         >>> collect(plan, "runs/demo", NoisyExpertPolicy("mt50", 5), CollectConfig(workers=2))["ran"]
         2
     """
-    source = PolicySource(policy, policy_factory)
     check_plan(plan)
     suite = get_suite(plan.suite)
     config = (config or CollectConfig()).for_suite(suite)
+    source = PolicySource(*config.policy_source(policy, policy_factory))
     out = Path(out)
     buffer = RunBuffer(out)
     buffer.init(config.identity(), plan, list(suite.tasks))

@@ -14,7 +14,11 @@ Each output carries, besides the decision env's keys (see
 * ``"plan_error"``: empty, or the error that ended the episode (the env caught it); a
   root key, because TorchRL's shared-memory workers can write text only at the root;
 * ``("policy_query", "noise_seed")``: the seed of the next query's sampling noise, a
-  function of (episode, decision) only.
+  function of (episode, decision) only;
+* with ``reference_fraction > 0``, ``("reference", "prefix")`` on each step's output: the
+  scripted expert's commanded prefix A* from the state this decision started at, found by
+  simulator cloning (:mod:`fabrivla_rl.envs.cloning`) at a seeded subset of decisions
+  (NaN elsewhere). The policy's episode is unchanged by it, bit for bit.
 
 A step that raises (a simulator instability, a failing transform) ends the episode with
 ``done`` and ``truncated`` set and the error text; the env that raised is discarded and
@@ -36,10 +40,12 @@ from torchrl.envs import EnvBase
 from fabrivla_rl import keys
 from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
+from fabrivla_rl.envs.cloning import cloned, expert_lookahead, reference_selected
 from fabrivla_rl.envs.conditions import condition_transforms
 from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.rendering import set_render_threads
 from fabrivla_rl.envs.suite import get_suite
+from fabrivla_rl.errors import ConfigurationError
 
 PLAN_KEY, ITEM_KEY, TASK_INDEX_KEY, DECISION_KEY = (keys.PLAN_KEY, keys.PLAN_ITEM_KEY, keys.PLAN_TASK_INDEX_KEY,
                                                     keys.PLAN_DECISION_KEY)  # fmt: skip
@@ -65,6 +71,9 @@ class PlanEnv(EnvBase):
         n_exec: executed horizon H_e.
         env_kwargs: passed to the suite's env (cameras, image_size, max_episode_steps).
         cache_size: decision envs kept alive per worker (plans are task-major).
+        reference_fraction: share of decisions that get an expert reference by cloning (0: none).
+        variable_length: the executor runs the input's ``prefix_length`` actions of each
+            prefix (radius-triggered replanning) instead of all H_e.
 
     Examples:
         >>> from fabrivla_rl.collectors.claims import FileClaimBoard
@@ -77,8 +86,14 @@ class PlanEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, items, board, *, n_exec: int, env_kwargs: dict | None = None, cache_size: int = 2):
+    def __init__(self, items, board, *, n_exec: int, env_kwargs: dict | None = None, cache_size: int = 2,
+                 reference_fraction: float = 0.0, variable_length: bool = False):  # fmt: skip
         super().__init__(device="cpu", batch_size=())
+        if not 0 <= reference_fraction <= 1:
+            raise ConfigurationError(f"reference_fraction must be in [0, 1], got {reference_fraction}")
+        self._reference_fraction = float(reference_fraction)
+        self._variable_length = bool(variable_length)
+        self._experts: dict = {}
         self._items = list(items)
         self._suite = get_suite(self._items[0].suite)
         self._task_index = {task: i for i, task in enumerate(self._suite.tasks)}
@@ -109,6 +124,9 @@ class PlanEnv(EnvBase):
         # from observation keys only)
         for key, spec in template.full_state_spec.items(True, True):
             obs[key] = spec.clone()
+        if self._reference_fraction > 0:
+            obs[keys.REFERENCE_KEY] = Unbounded(shape=template.full_action_spec[keys.ACTION_KEY].shape,
+                                                dtype=torch.float32)  # fmt: skip
         self.full_observation_spec = obs
         self.full_action_spec = template.full_action_spec.clone()
         self.full_reward_spec = template.full_reward_spec.clone()
@@ -121,7 +139,8 @@ class PlanEnv(EnvBase):
         if env is None:
             control, decision = condition_transforms(condition)
             env = make_decision_env(self._suite, task, n_exec=self._n_exec, control_transforms=control,
-                                    decision_transforms=decision, **self._env_kwargs)  # fmt: skip
+                                    decision_transforms=decision, variable_length=self._variable_length,
+                                    **self._env_kwargs)  # fmt: skip
         self._envs[key] = env
         while len(self._envs) > self._cache_size:
             _, old = self._envs.popitem(last=False)
@@ -136,8 +155,20 @@ class PlanEnv(EnvBase):
             except Exception:  # a broken env may fail to close; it is dropped either way
                 pass
 
+    def _reference(self) -> torch.Tensor | None:
+        """The expert's prefix from the current state (cloned and restored), if this decision gets one."""
+        cur = self._cur
+        seed = decision_noise_seed(cur.item.noise_seed, cur.decision)
+        if not reference_selected(seed, cur.decision, self._reference_fraction):
+            return None
+        task = cur.item.task
+        if task not in self._experts:
+            self._experts[task] = self._suite.make_expert(task)
+        with cloned(cur.env):
+            return expert_lookahead(cur.env, self._experts[task], cur.last, self._n_exec)
+
     # -- outputs ---------------------------------------------------------------
-    def _annotate(self, td: TensorDictBase, error: str = "") -> TensorDictBase:
+    def _annotate(self, td: TensorDictBase, error: str = "", reference: torch.Tensor | None = None) -> TensorDictBase:
         cur = self._cur
         item = cur.item
         ids = torch.tensor(
@@ -152,6 +183,10 @@ class PlanEnv(EnvBase):
         td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
         if td.get(keys.TRUE_STATE_KEY, None) is None:  # nothing perturbed the state
             td.set(keys.TRUE_STATE_KEY, td.get(keys.STATE_KEY))
+        if self._reference_fraction > 0:
+            if reference is None:
+                reference = torch.full(self.full_action_spec[keys.ACTION_KEY].shape, float("nan"))
+            td.set(keys.REFERENCE_KEY, reference)
         return td
 
     def _placeholder(self, done: bool) -> TensorDictBase:
@@ -186,9 +221,11 @@ class PlanEnv(EnvBase):
         cur = self._cur
         if cur.item is None:
             return self._annotate(self._placeholder(done=True))
-        error = cur.error
+        error, reference = cur.error, None
         if not error:
             try:
+                if self._reference_fraction > 0:
+                    reference = self._reference()
                 out = cur.env._step(tensordict)
             except Exception as err:
                 error = _describe(err)
@@ -198,7 +235,7 @@ class PlanEnv(EnvBase):
             return self._annotate(self._placeholder(done=True), error)
         cur.last = out
         cur.decision += 1
-        return self._annotate(out)
+        return self._annotate(out, reference=reference)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         for env in self._envs.values():
@@ -229,10 +266,13 @@ class PlanEnvFactory:
     env_kwargs: dict = field(default_factory=dict)
     render_threads: int | None = None
     creator_pid: int = field(default_factory=os.getpid)
+    reference_fraction: float = 0.0
+    variable_length: bool = False
 
     def __call__(self) -> PlanEnv:
         import fabrivla_rl  # noqa: F401  (GL backend before mujoco, in fresh workers)
 
         if self.render_threads and os.getpid() != self.creator_pid:
             set_render_threads(self.render_threads)
-        return PlanEnv(self.items, self.board, n_exec=self.n_exec, env_kwargs=self.env_kwargs)
+        return PlanEnv(self.items, self.board, n_exec=self.n_exec, env_kwargs=self.env_kwargs,
+                       reference_fraction=self.reference_fraction, variable_length=self.variable_length)

@@ -13,6 +13,7 @@ from fabrivla_rl.collectors.idle import all_idle
 from fabrivla_rl.data.decision_table import decision_rows
 from fabrivla_rl.data.plan import PlanItem
 from fabrivla_rl.data.run_buffer import EpisodeRow
+from fabrivla_rl.policies.jcac.conformal import executed_scores
 
 LATENCY_KEY = keys.LATENCY_KEY
 #: The entries of a collector row that the decision table, the episode row and videos read;
@@ -22,7 +23,7 @@ FILED_KEYS = (
     keys.ACTION_KEY, keys.PLAN_KEY, keys.EPISODE_SEED_KEY, keys.STEP_COUNT_KEY, keys.STATE_KEY, keys.TRUE_STATE_KEY,
     keys.IMAGE_KEY,
     keys.POLICY_QUERY_KEY, keys.JCAC_KEY, ("next", keys.EXECUTOR_KEY), ("next", keys.PLAN_ERROR_KEY), ("next", "done"),
-    ("next", *keys.IMAGE_KEY),
+    ("next", *keys.IMAGE_KEY), ("next", *keys.REFERENCE_KEY),
 )  # fmt: skip
 
 
@@ -62,6 +63,11 @@ def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: i
     """
     nxt = rows.get("next")
     jcac = rows.get(keys.JCAC_KEY, None)
+    sigma = None if jcac is None else jcac.get("sigma", None)
+    reference = nxt.get(keys.REFERENCE_KEY, None)  # expert references by cloning, if collected
+    score = None
+    if reference is not None and sigma is not None:
+        score = executed_scores(reference, rows.get(keys.ACTION_KEY).float(), sigma, nxt.get(keys.EXECUTED_STEPS_KEY))
     return decision_rows(
         prefix=rows.get(keys.ACTION_KEY),
         item=rows.get(keys.PLAN_ITEM_KEY),
@@ -77,8 +83,10 @@ def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: i
         true_state=rows.get(keys.TRUE_STATE_KEY, None),
         state=rows.get(keys.POLICY_STATE_KEY, None),
         context=rows.get(keys.POLICY_CONTEXT_KEY, None),
-        sigma=None if jcac is None else jcac.get("sigma", None),
+        sigma=sigma,
         radius=None if jcac is None else jcac.get("radius", None),
+        reference=reference,
+        score=score,
         latency_s=rows.get(LATENCY_KEY, None),
         images=rows.get(keys.IMAGE_KEY, None),
         thumbnail_size=thumbnail_size,

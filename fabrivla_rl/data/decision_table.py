@@ -18,7 +18,8 @@ sigma, radius      (H_e, d)    JCAC's σ and q̂σ (NaN without JCAC)
 max_radius,        float32     max and mean of ``radius``
 mean_radius
 reference, score   (H_e, d),   reference prefix A* and its score max|A*−Â|/σ (expert-
-                   float32     state decisions; NaN in closed-loop runs)
+                   float32     state decisions; closed-loop runs with expert references
+                               by cloning, scored on the executed steps; else NaN)
 latency_s          float64     wall time of the policy (+JCAC) call for this row's batch
 thumbnail/<cam>    uint8       (3, s, s) downscaled frame the policy saw
 =================  ==========  =====================================================

@@ -30,6 +30,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.cloning import Stateless
 from fabrivla_rl.errors import ConfigurationError
 
 ConditionFactory = Callable[[str | None], tuple[list[Transform], list[Transform]]]
@@ -78,7 +79,7 @@ class InjectedFault(RuntimeError):
     """Raised by :class:`FaultInjection`; stands in for a simulator crash."""
 
 
-class FaultInjection(Transform):
+class FaultInjection(Stateless, Transform):
     """A control-step transform that raises once the episode reaches control step ``at_step``."""
 
     def __init__(self, at_step: int):

@@ -122,6 +122,13 @@ class RecordExecutedAction(Transform):
         tensordict_reset.set(keys.EXECUTED_ACTION_KEY, torch.zeros(shape))
         return tensordict_reset
 
+    # simulator cloning (fabrivla_rl.envs.cloning)
+    def snapshot_state(self):
+        return self.__dict__.get("_applied")
+
+    def restore_state(self, state) -> None:
+        self.__dict__["_applied"] = state
+
 
 class ChunkExecutor(Transform):
     """Runs an ``(H_e, d)`` action prefix as ``H_e`` control steps of an unbatched env.
@@ -131,6 +138,10 @@ class ChunkExecutor(Transform):
     ``("executor", "success")`` (success flag raised at any of them) and
     ``("executor", "executed_actions")`` (the clipped actions the simulator applied,
     zero after the episode ended).
+
+    With ``variable_length=True`` the action spec gains ``prefix_length`` (1..H_e): the
+    policy side says how many of the prefix's actions to run this decision (radius-triggered
+    replanning); the rest are not executed (zeros in ``executed_actions``).
 
     It replaces :class:`torchrl.envs.MultiAction` here: it steps the parent env through
     its private ``_step`` (no per-step spec processing, no ``step_mdp`` copies), or,
@@ -147,11 +158,12 @@ class ChunkExecutor(Transform):
         tensor(5)
     """
 
-    def __init__(self, n_exec: int = 5):
+    def __init__(self, n_exec: int = 5, *, variable_length: bool = False):
         if int(n_exec) < 1:
             raise ConfigurationError(f"the executed horizon H_e must be >= 1, got {n_exec}")
         super().__init__(in_keys=[], out_keys=[])
         self.n_exec = int(n_exec)
+        self.variable_length = bool(variable_length)
         # plain holders: nn.Module.__setattr__ is too slow for per-decision state
         self._decision: dict = {}
         self._lean_cache: dict = {}
@@ -163,6 +175,8 @@ class ChunkExecutor(Transform):
         action_spec = input_spec["full_action_spec"]
         leaf = action_spec[keys.ACTION_KEY]
         action_spec[keys.ACTION_KEY] = leaf.unsqueeze(0).expand(self.n_exec, *leaf.shape)
+        if self.variable_length:
+            action_spec[keys.PREFIX_LENGTH_KEY] = Bounded(1, self.n_exec, shape=(), dtype=torch.int64)
         return input_spec
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -204,19 +218,21 @@ class ChunkExecutor(Transform):
             raise EnvError(
                 f"the executor runs prefixes of shape ({self.n_exec}, d); got {tuple(prefix.shape)}"
             )
-        decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False}
-        lean = self._lean_base() if self.n_exec > 1 else None
+        length = self._length(tensordict)
+        decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False,
+                                     "length": length}  # fmt: skip
+        lean = self._lean_base() if length > 1 else None
         decision["lean"] = lean is not None
         if lean is None:
             # control-step transforms sit beneath us: the env's own step runs action 0,
             # _step runs the rest through the parent so that those transforms see each one
             tensordict.set(keys.ACTION_KEY, prefix[0])
-            tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if self.n_exec == 1 else _NO_RENDER)
+            tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if length == 1 else _NO_RENDER)
             return tensordict
         # lean path: run all but the last action here; the env's own step runs the last
         # one and builds (and renders) the only TensorDict of this decision
         rows = prefix.detach().cpu().numpy()
-        for h in range(self.n_exec - 1):
+        for h in range(length - 1):
             done, success = lean.control_step(rows[h])
             decision["executed"].append(torch.from_numpy(lean.last_executed_action))
             decision["success"] |= success
@@ -224,9 +240,19 @@ class ChunkExecutor(Transform):
                 decision["done"] = True
                 tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
                 return tensordict
-        tensordict.set(keys.ACTION_KEY, prefix[-1])
+        tensordict.set(keys.ACTION_KEY, prefix[length - 1])
         tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER)
         return tensordict
+
+    def _length(self, tensordict: TensorDictBase) -> int:
+        """How many actions of the prefix run this decision: H_e, or the input's ``prefix_length``."""
+        if not self.variable_length:
+            return self.n_exec
+        length = tensordict.get(keys.PREFIX_LENGTH_KEY, None)
+        if length is None:
+            raise EnvError(f"this executor runs variable-length prefixes: the input needs '{keys.PREFIX_LENGTH_KEY}' "
+                           f"(1..{self.n_exec})")  # fmt: skip
+        return min(max(int(length), 1), self.n_exec)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         decision, self._decision = self._decision, {}
@@ -237,12 +263,12 @@ class ChunkExecutor(Transform):
             success |= next_tensordict.get(keys.SUCCESS_KEY).item()
         done = next_tensordict.get("done").item()
         if not decision["lean"]:
-            step = self._control_step
-            while len(executed) < self.n_exec and not done:
+            step, length = self._control_step, decision["length"]
+            while len(executed) < length and not done:
                 n = len(executed)
                 # the intermediate transition is ours alone: feed it back as the next input
                 next_tensordict.set(keys.ACTION_KEY, prefix[n])
-                next_tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if n == self.n_exec - 1 else _NO_RENDER)
+                next_tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER if n == length - 1 else _NO_RENDER)
                 next_tensordict = step(next_tensordict)
                 executed.append(_executed(next_tensordict))
                 success |= next_tensordict.get(keys.SUCCESS_KEY).item()
@@ -291,6 +317,13 @@ class ChunkExecutor(Transform):
         }
         td.set(keys.EXECUTOR_KEY, TensorDict._new_unsafe(report, batch_size=_SCALAR))
         return td
+
+    # simulator cloning (fabrivla_rl.envs.cloning): between decisions nothing is in flight
+    def snapshot_state(self):
+        return dict(self._decision)
+
+    def restore_state(self, state) -> None:
+        self._decision = dict(state)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self._decision = {}

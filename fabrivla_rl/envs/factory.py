@@ -36,12 +36,13 @@ def make_decision_env(
     n_exec: int | None = None,
     control_transforms: Sequence[Transform] = (),
     decision_transforms: Sequence[Transform] = (),
+    variable_length: bool = False,
     **env_kwargs,
 ) -> TransformedEnv:
     """Suite env -> control-step transforms -> ``ChunkExecutor`` -> decision transforms.
 
     One ``step`` of the result is one policy decision (``n_exec`` control steps; default:
-    the suite's H_e).
+    the suite's H_e; with ``variable_length`` the input's ``prefix_length`` of them).
 
     Examples:
         >>> env = make_decision_env("mt50", "reach-v3", n_exec=5, image_size=(64, 64))
@@ -53,7 +54,8 @@ def make_decision_env(
     base = suite.make_env(task, **env_kwargs)
     n_exec = suite.embodiment.n_exec if n_exec is None else n_exec
     transforms = [*_adapters(base), *control_transforms]
-    return TransformedEnv(base, Compose(*transforms, ChunkExecutor(n_exec), *decision_transforms))
+    executor = ChunkExecutor(n_exec, variable_length=variable_length)
+    return TransformedEnv(base, Compose(*transforms, executor, *decision_transforms))
 
 
 class LeanParallelEnv(ParallelEnv):

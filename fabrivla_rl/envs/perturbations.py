@@ -26,6 +26,7 @@ from torchrl.data import Composite
 from torchrl.envs import Transform
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.cloning import Stateless
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 TRUE_STATE_KEY = keys.TRUE_STATE_KEY
@@ -39,7 +40,7 @@ def episode_generator(name: str, tensordict: TensorDictBase) -> torch.Generator:
     return torch.Generator().manual_seed(zlib.crc32(f"{name}/{int(seed)}".encode()))
 
 
-class Brightness(Transform):
+class Brightness(Stateless, Transform):
     """Multiplies every rendered camera image by ``factor``, rounding and clipping to uint8.
 
     A decision-level transform: the policy (and the stored thumbnails) see the perturbed
@@ -100,6 +101,13 @@ class StateNoise(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._noisy(next_tensordict)
 
+    def snapshot_state(self):
+        return None if self._generator is None else self._generator.get_state()
+
+    def restore_state(self, state) -> None:
+        if state is not None:
+            self._generator.set_state(state)
+
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self._generator = episode_generator("state-noise", tensordict_reset)
         return self._noisy(tensordict_reset)
@@ -130,8 +138,14 @@ class ActionDelay(Transform):
         self._queue = []
         return tensordict_reset
 
+    def snapshot_state(self):
+        return list(self._queue)  # the queued tensors are never changed in place
 
-class ActionScale(Transform):
+    def restore_state(self, state) -> None:
+        self._queue = list(state)
+
+
+class ActionScale(Stateless, Transform):
     """Scales the translation components (the first ``dims``, xyz) of every applied action; the gripper is untouched."""
 
     def __init__(self, factor: float = 0.8, dims: int = 3):
@@ -181,3 +195,9 @@ class ObjectDisplacement(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self._t, self.displaced_at = 0, None
         return tensordict_reset
+
+    def snapshot_state(self):
+        return self._t, self.displaced_at  # the simulator side is the base env's snapshot
+
+    def restore_state(self, state) -> None:
+        self._t, self.displaced_at = state

@@ -73,6 +73,22 @@ def joint_scores(reference: torch.Tensor, prefix: torch.Tensor, sigma: torch.Ten
     return ((reference - prefix).abs() / sigma).flatten(1).max(dim=1).values
 
 
+def executed_scores(reference: torch.Tensor, prefix: torch.Tensor, sigma: torch.Tensor,
+                    steps: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    """Joint scores of closed-loop decisions over the steps that ran: max over h < steps and d.
+
+    Rows of ``reference`` that are NaN (no reference, or the expert's look-ahead ended the
+    episode) do not count; a decision with no step left to score, or without σ, gets NaN.
+    A prefix cut short (replanning, the episode's end) is scored on its executed steps only.
+    """
+    n, h_e, _ = prefix.shape
+    valid = (torch.arange(h_e)[None, :] < steps.reshape(n, 1)) & torch.isfinite(reference).all(-1)
+    ratio = ((reference - prefix).abs() / sigma).amax(-1)
+    ratio = torch.where(valid, ratio, torch.full_like(ratio, -torch.inf)).amax(-1)
+    ok = valid.any(-1) & torch.isfinite(ratio)
+    return torch.where(ok, ratio, torch.full_like(ratio, float("nan")))
+
+
 def conformal_quantile(scores: torch.Tensor | np.ndarray, alpha) -> float:
     """q̂: the ⌈(n+1)(1−α)⌉-th smallest of the calibration scores."""
     s = torch.as_tensor(scores, dtype=torch.float64).flatten()

@@ -19,9 +19,10 @@ executor uses this to render once per decision, and the expert-state builder
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import pickle
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -117,6 +118,22 @@ def displacement_mode(sim, task: str) -> tuple[str, int | str] | None:
         root = m.body_parentid[root]
     owned = [j for j in free if m.jnt_bodyid[j] == root]
     return ("free", owned[0]) if owned and np.linalg.norm(d.xpos[nearest] - obj) < 0.05 else None
+
+
+#: Types of Meta-World's Python-side attributes that a simulator snapshot copies.
+_PLAIN = (bool, int, float, np.ndarray, np.generic, tuple, list, type(None))
+_DATA_ARRAYS: list[str] = []
+
+
+def _is_view(value) -> bool:
+    return isinstance(value, np.ndarray) and value.base is not None
+
+
+def _data_arrays(data) -> list[str]:
+    """The names of MjData's array fields (state and derived quantities), found once."""
+    if not _DATA_ARRAYS:
+        _DATA_ARRAYS.extend(n for n in dir(data) if not n.startswith("_") and isinstance(getattr(data, n), np.ndarray))
+    return _DATA_ARRAYS
 
 
 @dataclass(slots=True)
@@ -345,6 +362,42 @@ class MetaWorldEnv(EnvBase):
                     setattr(sim, name, cached + np.array([dx, dy, 0.0]))
         mujoco.mj_forward(m, d)
         return sim._get_pos_objects()[:3].copy()
+
+    # -- simulator cloning (fabrivla_rl.envs.cloning) ------------------------------
+    def snapshot_state(self) -> dict:
+        """Everything a step reads, to return here exactly after a look-ahead (:meth:`restore_state`).
+
+        MuJoCo's data is copied whole, derived quantities included (so the frame and the
+        observation read after a restore are the ones before it); the model's body positions
+        (a fixture displacement moves them); Meta-World's plain Python attributes
+        (``curr_path_length``, ``_prev_obs``, ``_last_stable_obs``, the cached success
+        target, ...) and its generator; and this env's episode counters.
+        """
+        sim = self._sim
+        # arrays that view MjData memory (Meta-World keeps some, e.g. init_left_pad) stay views:
+        # the data restore brings their values back, and a copy would freeze them
+        plain = {k: v if _is_view(v) else copy.deepcopy(v) for k, v in sim.__dict__.items() if isinstance(v, _PLAIN)}
+        rng = sim.np_random.bit_generator.state if sim.np_random is not None else None
+        return {"data": copy.copy(sim.data), "body_pos": sim.model.body_pos.copy(), "plain": plain, "rng": rng,
+                "names": set(sim.__dict__), "episode": replace(self._ep)}  # fmt: skip
+
+    def restore_state(self, state: dict) -> None:
+        """Return the simulator and this env to a :meth:`snapshot_state` (bit for bit)."""
+        sim, saved = self._sim, state["data"]
+        data = sim.data
+        for name in _data_arrays(data):
+            target, value = getattr(data, name), getattr(saved, name)
+            if target.shape == value.shape:  # the constraint arrays resize with the contacts;
+                target[...] = value  # they are outputs of the next step, which recomputes them
+        data.time = saved.time
+        sim.model.body_pos[...] = state["body_pos"]
+        for k in set(sim.__dict__) - state["names"]:
+            delattr(sim, k)  # set during the look-ahead only
+        for k, v in state["plain"].items():
+            setattr(sim, k, v if _is_view(v) else copy.deepcopy(v))
+        if state["rng"] is not None:
+            sim.np_random.bit_generator.state = state["rng"]
+        self._ep = replace(state["episode"])
 
     @property
     def last_executed_action(self) -> np.ndarray:
