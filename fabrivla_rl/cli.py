@@ -108,20 +108,31 @@ def _jcac_study(args: argparse.Namespace) -> int:
 def _study(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.pipelines.stress import StressPlan, declare, run_stress
+    from dataclasses import replace
+
+    from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan, run_closed_loop
+    from fabrivla_rl.pipelines.stress import StressPlan, declare, load_study_plan, run_stress
 
     if (args.plan or args.plan_arg) is None:
         from fabrivla_rl.errors import ConfigurationError
 
-        raise ConfigurationError("give the study plan: fabrivla-rl study declare PLAN, or study stress --plan PLAN")
-    plan = StressPlan.load(args.plan or args.plan_arg)
+        raise ConfigurationError(f"give the study plan: fabrivla-rl study declare PLAN, or study {args.study} --plan PLAN")
+    path = args.plan or args.plan_arg
+    if args.study == "declare":
+        plan = load_study_plan(path)
+    else:
+        plan = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan}[args.study].load(path)
     if args.workers is not None:
-        plan = StressPlan(**{**plan.to_dict(), "conditions": plan.conditions, "workers": args.workers})
+        plan = replace(plan, workers=args.workers)
     if args.study == "declare":
         declare(plan)
         return 0
-    run_stress(plan, progress=not args.no_progress)
-    print((Path(plan.out) / "stress_report.md").read_text())
+    if args.study == "stress":
+        run_stress(plan, progress=not args.no_progress)
+        print((Path(plan.out) / "stress_report.md").read_text())
+        return 0
+    run_closed_loop(plan, progress=not args.no_progress)
+    print((Path(plan.out) / "closed_loop_report.md").read_text())
     return 0
 
 
@@ -144,7 +155,8 @@ def _collection_config(args: argparse.Namespace):
 
     return CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
                          layout=args.layout, backend=args.backend, ray_address=args.ray_address,
-                         video=args.video, render_preset=args.render_preset)  # fmt: skip
+                         video=args.video, render_preset=args.render_preset, reference_fraction=args.references,
+                         replan_threshold=args.replan_threshold, replan_steps=args.replan_steps)  # fmt: skip
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -204,6 +216,12 @@ def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
     _add_render_preset(p, policy_default=True)
     p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
+    p.add_argument("--references", type=float, default=0.0, metavar="FRACTION",
+                   help="share of decisions that get the scripted expert's prefix by simulator cloning (default 0)")
+    p.add_argument("--replan-threshold", type=float, default=None, metavar="RADIUS",
+                   help="radius-triggered replanning: run only --replan-steps actions of a prefix whose largest JCAC "
+                        "radius exceeds RADIUS (needs --jcac; 'inf' is fixed H_e; default: off)")
+    p.add_argument("--replan-steps", type=int, default=1, help="actions run when the radius exceeds it (default 1)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -309,8 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_study_dirs(p)
     p.set_defaults(run=_jcac_study)
 
-    p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks it, 'stress --plan PLAN' runs it")
-    p.add_argument("study", choices=["declare", "stress"])
+    p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN' or "
+                                     "'closed-loop-coverage --plan PLAN' runs it")  # fmt: skip
+    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage"])
     p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
     p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
     p.add_argument("--workers", type=int, default=None, help="override the plan's worker count (not part of it)")

@@ -17,6 +17,7 @@ from torchrl.envs import EnvBase, Transform
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs import Embodiment, Layouts, Suite
+from fabrivla_rl.envs.cloning import Stateless
 from fabrivla_rl.envs.seeds import SeedRange
 
 REFERENCE = "tests.toy_suite:SUITE"
@@ -106,6 +107,14 @@ class PointMassEnv(EnvBase):
         del out["reward"]
         return out
 
+    # simulator cloning (fabrivla_rl.envs.cloning): the whole state is four numbers and two counters
+    def snapshot_state(self):
+        return self._pos.copy(), self._goal.copy(), self._seed, self._t
+
+    def restore_state(self, state) -> None:
+        pos, goal, self._seed, self._t = state
+        self._pos, self._goal = pos.copy(), goal.copy()
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = np.clip(tensordict.get(keys.ACTION_KEY).numpy(), -1, 1)
         self._pos = (self._pos + STEP * action).astype(np.float32)
@@ -127,7 +136,7 @@ class GoToGoal:
         return np.clip((goal - pos) / STEP, -1, 1).astype(np.float32)
 
 
-class ScaleAction(Transform):
+class ScaleAction(Stateless, Transform):
     """A control-step transform: the env receives ``factor`` times the commanded action."""
 
     def __init__(self, factor: float):

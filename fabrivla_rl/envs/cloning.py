@@ -96,7 +96,8 @@ def _executor(env: EnvBase):
 def expert_lookahead(env: EnvBase, expert, observation: TensorDictBase, steps: int) -> torch.Tensor:
     """The expert's commanded prefix over the next ``steps`` control steps from where ``env`` is.
 
-    ``observation``: the decision's observation (the expert reads its privileged entry).
+    ``observation``: the decision's observation; ``expert``: the suite's scripted expert
+    (``act(privileged_observation) -> action``, as :meth:`Suite.make_expert` returns it).
     The steps run through ``env``'s control-step transforms, without rendering; the caller
     restores the state (:func:`cloned`). Rows after a step that ends the episode are NaN.
     Returns ``(steps, d)`` float32: the expert's raw actions clipped to the action box, in
@@ -108,8 +109,7 @@ def expert_lookahead(env: EnvBase, expert, observation: TensorDictBase, steps: i
     reference = torch.full((steps, spec.shape[-1]), float("nan"))
     td = observation
     for h in range(steps):
-        query = TensorDict({keys.PRIVILEGED_OBS_KEY: td.get(keys.PRIVILEGED_OBS_KEY)}, batch_size=())
-        action = expert(query).get(keys.ACTION_KEY).to(torch.float32)
+        action = torch.as_tensor(np.asarray(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy())), dtype=torch.float32)
         reference[h] = torch.minimum(torch.maximum(action, low.to(action)), high.to(action))
         td = executor._control_step(TensorDict({keys.ACTION_KEY: action, keys.RENDER_REQUEST_KEY: _NO_RENDER}))
         if td.get("done").item():

@@ -17,6 +17,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 from fabrivla_rl.errors import ConfigurationError, DataError
 
@@ -70,26 +71,54 @@ class StressPlan:
         what = {k: v for k, v in self.to_dict().items() if k not in ("workers", "description", "extra")}
         return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
+    #: The study a plan file declares with its ``"study"`` entry (absent: a stress study).
+    STUDY: ClassVar[str] = "stress"
+
     @classmethod
     def load(cls, path: str | Path) -> "StressPlan":
-        path = Path(path)
-        try:
-            text = path.read_text()
-            if path.suffix in (".yaml", ".yml"):
-                import yaml  # optional: JSON needs nothing
-
-                data = yaml.safe_load(text)
-            else:
-                data = json.loads(text)
-        except ImportError:
-            raise ConfigurationError(f"{path}: YAML plans need PyYAML (pip install pyyaml); or write it as JSON") \
-                from None
-        except (OSError, ValueError) as err:
-            raise ConfigurationError(f"cannot read the study plan {path}: {err}") from err
+        data = read_plan_file(path)
+        study = data.pop("study", "stress")
+        if study != cls.STUDY:
+            raise ConfigurationError(f"{path} declares a '{study}' study, not a '{cls.STUDY}' one")
         try:
             return cls(**{**data, "conditions": tuple(data.get("conditions", ("nominal",)))})
         except TypeError as err:
             raise ConfigurationError(f"{path}: {err}") from err
+
+    def to_file_dict(self) -> dict:
+        """What :meth:`load` reads back (the study kind included when it is not a stress study)."""
+        return self.to_dict() if self.STUDY == "stress" else {"study": self.STUDY, **self.to_dict()}
+
+
+def read_plan_file(path: str | Path) -> dict:
+    """A study plan file's contents (JSON, or YAML when PyYAML is installed)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+        if path.suffix in (".yaml", ".yml"):
+            import yaml  # optional: JSON needs nothing
+
+            data = yaml.safe_load(text)
+        else:
+            data = json.loads(text)
+    except ImportError:
+        raise ConfigurationError(f"{path}: YAML plans need PyYAML (pip install pyyaml); or write it as JSON") from None
+    except (OSError, ValueError) as err:
+        raise ConfigurationError(f"cannot read the study plan {path}: {err}") from err
+    if not isinstance(data, dict):
+        raise ConfigurationError(f"{path}: a study plan is a mapping of settings")
+    return data
+
+
+def load_study_plan(path: str | Path) -> "StressPlan":
+    """The plan of any study, by the file's ``"study"`` entry (``stress`` or ``closed-loop-coverage``)."""
+    from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
+
+    kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan)}
+    study = read_plan_file(path).get("study", "stress")
+    if study not in kinds:
+        raise ConfigurationError(f"{path}: unknown study '{study}'; choose {' or '.join(kinds)}")
+    return kinds[study].load(path)
 
 
 def calibration_fingerprint(artifact: str, head_dir: Path) -> str:
