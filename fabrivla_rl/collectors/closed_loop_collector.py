@@ -131,7 +131,12 @@ def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) 
     # ~8 ms per decision of collector and inter-process overhead (measured: the reactive
     # expert, state only, ran 97 decisions/s on 2 workers)
     per_decision = 0.008 + config.n_exec * 0.0005 + len(config.cameras) * frame_s + per_query_s
-    decisions = -(-config.max_episode_steps // config.n_exec)
+    # an expert look-ahead by cloning: ~3.5 ms for H_e = 5 control steps (measured, state only)
+    per_decision += config.reference_fraction * config.n_exec * 0.0007
+    steps = config.n_exec
+    if config.replan_threshold is not None and config.replan_threshold != float("inf"):
+        steps = config.replan_steps  # at worst every prefix is cut short
+    decisions = -(-config.max_episode_steps // steps)
     speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
     startup = 1.0 if config.workers == 1 else 5.0  # spawning workers, building simulators
     return startup + plan_size * decisions * per_decision / max(speedup, 1.0)

@@ -75,6 +75,11 @@ def condition_transforms(condition: str) -> tuple[list[Transform], list[Transfor
     return control, decision
 
 
+def perturbs_dynamics(condition: str) -> bool:
+    """Whether ``condition`` acts at control steps (the dynamics), not only on what the policy sees."""
+    return bool(condition_transforms(condition)[0])
+
+
 class InjectedFault(RuntimeError):
     """Raised by :class:`FaultInjection`; stands in for a simulator crash."""
 
@@ -184,4 +189,4 @@ CONDITIONS: dict[str, ConditionFactory] = {
 }
 
 __all__ = ["CONDITIONS", "FaultInjection", "InjectedFault", "ProcessCrash", "check_condition", "condition_factory",
-           "condition_transforms"]
+           "condition_transforms", "perturbs_dynamics"]

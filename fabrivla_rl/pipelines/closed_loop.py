@@ -62,6 +62,7 @@ class ClosedLoopPlan(StressPlan):
     context_monitor: str | None = "docs/jcac_mt10/context_shift"
     reference_fraction: float = 1.0
     aci_gamma: float = 0.02
+    tracking_lr: float = 0.5  # quantile tracking of the multiplier (score units per step)
     dev_episodes: int = 2  # clean episodes per task of the development run (threshold freezing)
     dev_first_episode: int = 200
     replan_quantile: float = 0.75  # the frozen threshold: this quantile of the dev run's decision max radius
@@ -84,13 +85,23 @@ class ClosedLoopPlan(StressPlan):
         if self.dev_episodes < 1 or set(main) & set(dev):
             raise ConfigurationError(f"the development run needs >= 1 episode per task, disjoint from the study's "
                                      f"(episodes {main.start}..{main.stop - 1}; dev {dev.start}..{dev.stop - 1})")  # fmt: skip
-        if not 0 < self.reference_fraction <= 1 or not self.aci_gamma > 0:
-            raise ConfigurationError("reference_fraction must be in (0, 1] and aci_gamma > 0")
+        if not 0 < self.reference_fraction <= 1 or not self.aci_gamma > 0 or not self.tracking_lr > 0:
+            raise ConfigurationError("reference_fraction must be in (0, 1], aci_gamma and tracking_lr > 0")
 
     def to_dict(self) -> dict:
         d = super().to_dict()
         d.update(curve_quantiles=list(self.curve_quantiles), curve_conditions=list(self.curve_conditions))
         return d
+
+    #: Analysis settings added after this study kind's first declaration (docs/closed_loop_mt10): outside the
+    #: lock's plan fingerprint, so that lock still holds; the report names them as post hoc.
+    POST_HOC: ClassVar[tuple[str, ...]] = ("tracking_lr",)
+
+    def fingerprint(self) -> str:
+        import hashlib
+
+        what = {k: v for k, v in self.to_dict().items() if k not in ("workers", "description", "extra", *self.POST_HOC)}
+        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
     def rules(self) -> list[tuple[str, float | None, tuple[str, ...]]]:
         """``(name, quantile, conditions)`` of every run: fixed H_e, the frozen threshold, the curve."""

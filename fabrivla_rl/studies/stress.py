@@ -32,13 +32,6 @@ PAPER = {
 }
 
 
-def _static(condition: str) -> bool:
-    from fabrivla_rl.envs.conditions import condition_transforms
-
-    control, _ = condition_transforms(condition)
-    return not control
-
-
 def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print) -> dict:
     """JCAC joint coverage on ``plan.coverage_episodes`` test-split expert states per task, per static condition.
 
@@ -48,6 +41,7 @@ def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print)
     import torch
 
     from fabrivla_rl.collectors.expert_states import ExpertStateBuild, build_expert_state_decisions
+    from fabrivla_rl.envs.conditions import perturbs_dynamics
     from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.loading import load_jcac
 
@@ -57,7 +51,7 @@ def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print)
     tasks = tuple(get_suite(frozen.suite).resolve_tasks(plan.tasks))
     out = {}
     for condition in plan.conditions:
-        if not _static(condition):
+        if perturbs_dynamics(condition):
             out[condition] = {"applies": False, "why": "perturbs the dynamics; an expert state and its reference "
                               "prefix are unchanged, so the clean coverage applies"}  # fmt: skip
             continue

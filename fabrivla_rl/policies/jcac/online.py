@@ -68,3 +68,46 @@ class AdaptiveConformal:
     def bound(self, steps: int) -> float:
         """The deterministic bound on |long-run error rate − α| after ``steps`` updates (α_1 = α)."""
         return (max(self.alpha, 1 - self.alpha) + self.gamma) / (self.gamma * steps)
+
+
+class QuantileTracker:
+    """The radius multiplier tracked directly: q_{t+1} = q_t + η (err_t − α) (quantile tracking,
+    Angelopoulos, Candès & Tibshirani 2023, "Conformal PID control").
+
+    A documented variant of ACI for shifts that carry the scores beyond every calibration
+    score: ACI's quantile of the calibration scores is then infinite, while q_t here keeps
+    growing by η(1−α) per miss, so the set stays finite. For scores in [0, B] and q_1 in
+    [0, B] the long-run miscoverage satisfies |(1/T) Σ err_t − α| ≤ (B + η) / (η T); like
+    ACI's, a guarantee on the average over the run, not a conditional one.
+
+    Examples:
+        >>> g = np.random.default_rng(0)
+        >>> tracker = QuantileTracker(q0=1.6, alpha=0.1, lr=0.5)
+        >>> out = tracker.run(10 * np.abs(g.normal(size=3000)))  # scores ten times those q0 was set for
+        >>> abs(out["coverage"] - 0.9) < 0.02, out["q"][-1] > 10
+        (True, True)
+    """
+
+    def __init__(self, q0: float, alpha: float = 0.1, lr: float = 0.5):
+        if not 0 < alpha < 1 or not lr > 0 or not math.isfinite(q0):
+            raise CalibrationError(f"quantile tracking needs 0 < alpha < 1, lr > 0 and a finite q0, got "
+                                   f"alpha={alpha}, lr={lr}, q0={q0}")  # fmt: skip
+        self.q, self.alpha, self.lr = float(q0), float(alpha), float(lr)
+
+    def update(self, score: float) -> bool:
+        covered = bool(score <= self.q)
+        self.q += self.lr * ((0.0 if covered else 1.0) - self.alpha)
+        return covered
+
+    def run(self, scores) -> dict:
+        q, covered = [], []
+        for s in np.asarray(scores, dtype=np.float64).reshape(-1):
+            q.append(self.q)
+            covered.append(self.update(float(s)))
+        covered = np.asarray(covered)
+        return {"q": np.asarray(q), "covered": covered, "coverage": float(covered.mean()) if len(covered) else math.nan,
+                "running_coverage": np.cumsum(covered) / np.arange(1, len(covered) + 1)}  # fmt: skip
+
+    def bound(self, steps: int, score_bound: float) -> float:
+        """The bound on |long-run error rate − α| after ``steps`` updates, for scores (and q_1) in [0, B]."""
+        return (score_bound + self.lr) / (self.lr * steps)

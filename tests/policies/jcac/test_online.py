@@ -47,3 +47,21 @@ def test_extreme_levels_and_bad_inputs():
         AdaptiveConformal([], 0.1)
     with pytest.raises(CalibrationError):
         AdaptiveConformal([1.0], 0.1, gamma=0)
+
+
+@pytest.mark.parametrize("scale", [0.3, 10.0])  # scores far below and far beyond what q0 was set for
+def test_quantile_tracking_holds_its_long_run_bound_where_aci_goes_unbounded(scale):
+    from fabrivla_rl.policies.jcac.online import QuantileTracker
+
+    g = np.random.default_rng(3)
+    calibration = np.abs(g.normal(size=200))
+    stream = scale * np.abs(g.normal(size=4000))
+    tracker = QuantileTracker(conformal_quantile(calibration, ALPHA), ALPHA, lr=0.2)
+    out = tracker.run(stream)
+    assert abs((1 - out["coverage"]) - ALPHA) <= tracker.bound(len(stream), max(stream.max(), out["q"][0]))
+    assert np.isfinite(out["q"]).all()
+    expected = scale * stats.norm.ppf(1 - ALPHA / 2)  # the 90% quantile of scale |Z|
+    assert np.median(out["q"][2000:]) == pytest.approx(expected, rel=0.15)  # it tracks the stream's quantile
+    if scale > 1:  # ACI asks beyond the largest calibration score: an unbounded set, often
+        aci = AdaptiveConformal(calibration, ALPHA, gamma=0.01).run(stream)
+        assert np.isinf(aci["q"]).mean() > 0.5
