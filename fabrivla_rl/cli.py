@@ -153,6 +153,11 @@ def _calibrate(args: argparse.Namespace) -> int:
 def _collection_config(args: argparse.Namespace):
     from fabrivla_rl.collectors import CollectConfig
 
+    if args.replan_threshold is not None and not getattr(args, "jcac", None):
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError("--replan-threshold needs JCAC's radius: give the calibration with --jcac")
+
     return CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
                          layout=args.layout, backend=args.backend, ray_address=args.ray_address,
                          video=args.video, render_preset=args.render_preset, reference_fraction=args.references,

@@ -49,6 +49,8 @@ def test_tasks_lists_all_tiers(capsys):
         (["--tasks", "reach-v3", "--policy", "no/such/checkpoint"], "must be 'expert' or a checkpoint directory"),
         (["--tasks", "reach-v3", "--jcac", "no/such/calibration.json"], "cannot read calibration artifact"),
         (["--plan", "no/such/plan.json"], "cannot read run plan"),
+        (["--tasks", "reach-v3", "--replan-threshold", "0.5"], "--replan-threshold needs JCAC's radius"),
+        (["--tasks", "reach-v3", "--references", "1.5"], "reference_fraction must be in [0, 1]"),
     ],
 )
 def test_collect_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
