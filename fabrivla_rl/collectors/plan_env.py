@@ -125,8 +125,9 @@ class PlanEnv(EnvBase):
         for key, spec in template.full_state_spec.items(True, True):
             obs[key] = spec.clone()
         if self._reference_fraction > 0:
-            obs[keys.REFERENCE_KEY] = Unbounded(shape=template.full_action_spec[keys.ACTION_KEY].shape,
-                                                dtype=torch.float32)  # fmt: skip
+            shape = template.full_action_spec[keys.ACTION_KEY].shape
+            obs[keys.REFERENCE_KEY] = Unbounded(shape=shape, dtype=torch.float32)
+            self.__dict__["_no_reference"] = torch.full(shape, float("nan"))  # for decisions without one
         self.full_observation_spec = obs
         self.full_action_spec = template.full_action_spec.clone()
         self.full_reward_spec = template.full_reward_spec.clone()
@@ -184,9 +185,7 @@ class PlanEnv(EnvBase):
         if td.get(keys.TRUE_STATE_KEY, None) is None:  # nothing perturbed the state
             td.set(keys.TRUE_STATE_KEY, td.get(keys.STATE_KEY))
         if self._reference_fraction > 0:
-            if reference is None:
-                reference = torch.full(self.full_action_spec[keys.ACTION_KEY].shape, float("nan"))
-            td.set(keys.REFERENCE_KEY, reference)
+            td.set(keys.REFERENCE_KEY, self.__dict__["_no_reference"].clone() if reference is None else reference)
         return td
 
     def _placeholder(self, done: bool) -> TensorDictBase:

@@ -54,15 +54,17 @@ def _parts(env: EnvBase) -> tuple[EnvBase, list]:
     return env, transforms
 
 
-def _check_cloneable(env: EnvBase) -> tuple[EnvBase, list]:
+def _cloneable_parts(env: EnvBase) -> list:
+    """The base env and its transforms, each checked to implement the snapshot protocol."""
     base, transforms = _parts(env)
-    for part in [base, *transforms]:
+    parts = [base, *transforms]
+    for part in parts:
         if not (callable(getattr(part, "snapshot_state", None)) and callable(getattr(part, "restore_state", None))):
             raise ConfigurationError(
                 f"{type(part).__name__} cannot be cloned: it implements no snapshot_state/restore_state, so a "
                 "look-ahead could leave it changed (see fabrivla_rl.envs.cloning)"
             )
-    return base, transforms
+    return parts
 
 
 @contextmanager
@@ -74,8 +76,7 @@ def cloned(env: EnvBase):
         ...     decision_env.step(td)      # anything: a look-ahead
         >>> # decision_env is back where it was, bit for bit
     """
-    parts = _check_cloneable(env)
-    parts = [parts[0], *parts[1]]
+    parts = _cloneable_parts(env)
     states = [p.snapshot_state() for p in parts]
     try:
         yield env
@@ -110,7 +111,7 @@ def expert_lookahead(env: EnvBase, expert, observation: TensorDictBase, steps: i
     td = observation
     for h in range(steps):
         action = torch.as_tensor(np.asarray(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy())), dtype=torch.float32)
-        reference[h] = torch.minimum(torch.maximum(action, low.to(action)), high.to(action))
+        reference[h] = torch.clamp(action, low.to(action), high.to(action))
         td = executor._control_step(TensorDict({keys.ACTION_KEY: action, keys.RENDER_REQUEST_KEY: _NO_RENDER}))
         if td.get("done").item():
             break

@@ -93,15 +93,8 @@ class ClosedLoopPlan(StressPlan):
         d.update(curve_quantiles=list(self.curve_quantiles), curve_conditions=list(self.curve_conditions))
         return d
 
-    #: Analysis settings added after this study kind's first declaration (docs/closed_loop_mt10): outside the
-    #: lock's plan fingerprint, so that lock still holds; the report names them as post hoc.
+    #: Added after the first declaration (docs/closed_loop_mt10), so outside its plan fingerprint.
     POST_HOC: ClassVar[tuple[str, ...]] = ("tracking_lr",)
-
-    def fingerprint(self) -> str:
-        import hashlib
-
-        what = {k: v for k, v in self.to_dict().items() if k not in ("workers", "description", "extra", *self.POST_HOC)}
-        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
     def rules(self) -> list[tuple[str, float | None, tuple[str, ...]]]:
         """``(name, quantile, conditions)`` of every run: fixed H_e, the frozen threshold, the curve."""

@@ -67,16 +67,21 @@ class StressPlan:
         d["conditions"] = list(self.conditions)
         return d
 
-    def fingerprint(self) -> str:
-        what = {k: v for k, v in self.to_dict().items() if k not in ("workers", "description", "extra")}
-        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
-
     #: The study a plan file declares with its ``"study"`` entry (absent: a stress study).
     STUDY: ClassVar[str] = "stress"
+    #: Settings outside the plan fingerprint besides how to run (workers) and notes: analysis
+    #: settings a study kind added after its first declaration (the report names them post hoc).
+    POST_HOC: ClassVar[tuple[str, ...]] = ()
+
+    def fingerprint(self) -> str:
+        skip = ("workers", "description", "extra", *self.POST_HOC)
+        what = {k: v for k, v in self.to_dict().items() if k not in skip}
+        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
     @classmethod
-    def load(cls, path: str | Path) -> "StressPlan":
-        data = read_plan_file(path)
+    def load(cls, path: str | Path, data: dict | None = None) -> "StressPlan":
+        """The plan in ``path`` (``data``: its contents, when already read)."""
+        data = dict(read_plan_file(path) if data is None else data)
         study = data.pop("study", "stress")
         if study != cls.STUDY:
             raise ConfigurationError(f"{path} declares a '{study}' study, not a '{cls.STUDY}' one")
@@ -84,10 +89,6 @@ class StressPlan:
             return cls(**{**data, "conditions": tuple(data.get("conditions", ("nominal",)))})
         except TypeError as err:
             raise ConfigurationError(f"{path}: {err}") from err
-
-    def to_file_dict(self) -> dict:
-        """What :meth:`load` reads back (the study kind included when it is not a stress study)."""
-        return self.to_dict() if self.STUDY == "stress" else {"study": self.STUDY, **self.to_dict()}
 
 
 def read_plan_file(path: str | Path) -> dict:
@@ -115,10 +116,11 @@ def load_study_plan(path: str | Path) -> "StressPlan":
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
 
     kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan)}
-    study = read_plan_file(path).get("study", "stress")
+    data = read_plan_file(path)
+    study = data.get("study", "stress")
     if study not in kinds:
         raise ConfigurationError(f"{path}: unknown study '{study}'; choose {' or '.join(kinds)}")
-    return kinds[study].load(path)
+    return kinds[study].load(path, data)
 
 
 def calibration_fingerprint(artifact: str, head_dir: Path) -> str:
