@@ -47,6 +47,7 @@ __all__ = [
     "LATENCY_KEY",
     "REFERENCE_KEY",
     "PREFIX_LENGTH_KEY",
+    "CONSTRAINT_ONSETS_KEY",
 ]
 
 #: The simulator's proprioceptive state beside ``STATE_KEY`` (they differ under state noise).
@@ -104,6 +105,11 @@ REFERENCE_KEY = ("reference", "prefix")
 #: Input of a variable-length chunk executor: how many of the prefix's H_e actions to run
 #: this decision (radius-triggered replanning, :mod:`fabrivla_rl.policies.replanning`).
 PREFIX_LENGTH_KEY = "prefix_length"
+
+#: Suites with a constraint monitor (LIBERO-Safety-style tasks): the control step at which
+#: each (hazard, kind) event first happened this episode, ``-1`` where none did
+#: (``int64``, ``(2 * max_hazards,)``: contact, displaced for hazard 0, then hazard 1, ...).
+CONSTRAINT_ONSETS_KEY = ("constraint", "onsets")
 
 #: Root of JCAC's outputs: ``sigma``, ``radius`` (= q̂σ), ``max_radius``, ``mean_radius``.
 JCAC_KEY = "jcac"

@@ -43,6 +43,8 @@ from fabrivla_rl.errors import ConfigurationError
 #: Registered suites: name -> reference of the module attribute holding its :class:`Suite`.
 SUITES: dict[str, str] = {
     "mt50": "fabrivla_rl.envs.suites.mt50:SUITE",
+    "libero": "fabrivla_rl.envs.suites.libero:LIBERO",
+    "libero-safety": "fabrivla_rl.envs.suites.libero:LIBERO_SAFETY",
 }
 #: The suite that commands and configs use when none is named.
 DEFAULT_SUITE = "mt50"

@@ -26,7 +26,7 @@ class HeadConfig:
     ffn_mult: int = 4  # FFN hidden width = ffn_mult * e
     horizon: int = 50  # H
     action_dim: int = 24  # D (padded)
-    embodiments: int = 2  # 0: Meta-World (d=4), 1: Unitree D1-T (d=7)
+    embodiments: int = 3  # 0: Meta-World (d=4), 1: Unitree D1-T (d=7), 2: Franka Panda / LIBERO (d=7)
     time_scale: float = 1000.0  # t in [0, 1] is scaled before the sinusoidal encoding
 
 
@@ -62,6 +62,9 @@ class FabriVLAConfig:
             raise ConfigurationError(f"H_e={self.n_exec} must be in 1..H={self.head.horizon}")
         if max(self.valid_action_dims, self.state_dim) > self.head.action_dim:
             raise ConfigurationError("valid action/state dims exceed the padded width D")
+        if not 0 <= self.embodiment < self.head.embodiments:
+            raise ConfigurationError(f"embodiment index {self.embodiment} needs a head with more than "
+                                     f"{self.head.embodiments} embodiments (this checkpoint predates it)")
 
     @property
     def width(self) -> int:
