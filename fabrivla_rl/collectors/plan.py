@@ -30,9 +30,12 @@ def decision_noise_seed(episode_noise_seed: int, decision: int) -> int:
 
 def build_plan(
     suite: str, tasks: Sequence[str] | str, episodes: int, *, splits: Sequence[str] = ("eval",),
-    conditions: Sequence[str] = ("nominal",), first_episode: int = 0,
+    conditions: Sequence[str] = ("nominal",), first_episode: int = 0, rollouts: int = 1,
 ) -> RunPlan:  # fmt: skip
-    """tasks x splits x episodes x conditions of ``suite``, task-major.
+    """tasks x splits x episodes x conditions x rollouts of ``suite``, task-major.
+
+    ``rollouts`` > 1 repeats each (task, layout, condition) with different policy noise
+    seeds, so that outcomes can be compared within one configuration.
 
     Examples:
         >>> plan = build_plan("mt50", ["reach-v3"], 2, conditions=["nominal", "fault@3"])
@@ -42,6 +45,8 @@ def build_plan(
     table = get_suite(suite)
     if episodes < 1:
         raise ConfigurationError(f"episodes per task must be >= 1, got {episodes}")
+    if rollouts < 1:
+        raise ConfigurationError(f"rollouts per configuration must be >= 1, got {rollouts}")
     if not tasks:
         raise ConfigurationError("the plan needs at least one task")
     tasks = table.resolve_tasks(tasks)
@@ -53,7 +58,8 @@ def build_plan(
             for episode in range(first_episode, first_episode + episodes):
                 for condition in conditions:
                     seed = layouts.seed(episode)
-                    items.append(PlanItem(len(items), suite, task, layouts.split, episode, seed, condition))
+                    for rollout in range(rollouts):
+                        items.append(PlanItem(len(items), suite, task, layouts.split, episode, seed, condition, rollout))
     return RunPlan(items)
 
 

@@ -23,7 +23,7 @@ FILED_KEYS = (
     keys.ACTION_KEY, keys.PLAN_KEY, keys.EPISODE_SEED_KEY, keys.STEP_COUNT_KEY, keys.STATE_KEY, keys.TRUE_STATE_KEY,
     keys.IMAGE_KEY,
     keys.POLICY_QUERY_KEY, keys.JCAC_KEY, ("next", keys.EXECUTOR_KEY), ("next", keys.PLAN_ERROR_KEY), ("next", "done"),
-    ("next", *keys.IMAGE_KEY), ("next", *keys.REFERENCE_KEY),
+    ("next", *keys.IMAGE_KEY), ("next", *keys.REFERENCE_KEY), ("next", *keys.CONSTRAINT_ONSETS_KEY),
 )  # fmt: skip
 
 
@@ -88,6 +88,7 @@ def decision_table(rows: TensorDictBase, thumbnail_size: int, condition_index: i
         reference=reference,
         score=score,
         latency_s=rows.get(LATENCY_KEY, None),
+        constraint_onsets=nxt.get(keys.CONSTRAINT_ONSETS_KEY, None),
         images=rows.get(keys.IMAGE_KEY, None),
         thumbnail_size=thumbnail_size,
     )
@@ -102,10 +103,16 @@ def episode_error(rows: TensorDictBase) -> str | None:
     return last or None
 
 
-def episode_row(item: PlanItem, table: TensorDict | None, error: str | None, first_k: int,
-                constraint_events: int | None = None) -> EpisodeRow:  # fmt: skip
-    """The episode-table row that summarises ``table`` (one episode's decision rows; None: none ran)."""
+def episode_row(item: PlanItem, table: TensorDict | None, error: str | None, first_k: int) -> EpisodeRow:
+    """The episode-table row that summarises ``table`` (one episode's decision rows; None: none ran).
+
+    Constraint events (suites with a monitor) come from the last decision's onsets: their
+    number and, per (hazard, kind) slot, the control step it happened at (-1: never).
+    """
     first_success, length, decisions, max_radius, max_first_k = None, 0, 0, None, None
+    onsets = None
+    if table is not None and len(table) and table["constraint_onsets"].shape[-1]:
+        onsets = [int(s) for s in table["constraint_onsets"][-1]]
     if table is not None and len(table):
         steps = table["executed_steps"]
         success_at = table["prefix_success"].nonzero().flatten()
@@ -131,7 +138,8 @@ def episode_row(item: PlanItem, table: TensorDict | None, error: str | None, fir
         max_radius=max_radius,
         max_radius_first_k=max_first_k,
         first_k=first_k,
-        constraint_events=constraint_events,
+        constraint_events=None if onsets is None else sum(s >= 0 for s in onsets),
+        constraint_onsets=onsets,
         failed=error is not None,
         error=error,
     )

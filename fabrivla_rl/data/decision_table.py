@@ -21,6 +21,10 @@ reference, score   (H_e, d),   reference prefix A* and its score max|A*−Â|/σ
                    float32     state decisions; closed-loop runs with expert references
                                by cloning, scored on the executed steps; else NaN)
 latency_s          float64     wall time of the policy (+JCAC) call for this row's batch
+constraint_onsets  (K,) int64  suites with a constraint monitor: the control step each
+                               (hazard, kind) event first happened, as of this
+                               decision's end; -1: not yet ((N, 0) without a monitor)
+constraint_flags   (H_e,) bool an event began at this executed step of the prefix
 thumbnail/<cam>    uint8       (3, s, s) downscaled frame the policy saw
 =================  ==========  =====================================================
 
@@ -40,11 +44,12 @@ PREFIX, EXECUTED, EXECUTED_STEPS, PREFIX_SUCCESS = "prefix", "executed", "execut
 OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT = "observed_state", "true_state", "state", "context"
 SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS = "sigma", "radius", "max_radius", "mean_radius"
 REFERENCE, SCORE, LATENCY, THUMBNAIL = "reference", "score", "latency_s", "thumbnail"
+CONSTRAINT_ONSETS, CONSTRAINT_FLAGS = "constraint_onsets", "constraint_flags"
 
 #: Every column, in table order (``thumbnail`` is a sub-table keyed by camera).
 COLUMNS = (ITEM, TASK_INDEX, CONDITION_INDEX, SEED, DECISION, STEP, PREFIX, EXECUTED, EXECUTED_STEPS,
            PREFIX_SUCCESS, OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT, SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS,
-           REFERENCE, SCORE, LATENCY, THUMBNAIL)  # fmt: skip
+           REFERENCE, SCORE, LATENCY, CONSTRAINT_ONSETS, CONSTRAINT_FLAGS, THUMBNAIL)  # fmt: skip
 #: Columns that measure time and so differ between otherwise identical runs.
 TIMING_COLUMNS = (LATENCY,)
 
@@ -71,12 +76,23 @@ def _floats(value, shape: tuple, dtype=torch.float32) -> torch.Tensor:
     return torch.as_tensor(value).to(dtype).reshape(shape)
 
 
+def _constraint_columns(onsets, step: torch.Tensor, executed_steps: torch.Tensor, n: int, h_e: int):
+    """The onsets as given (``(N, 0)`` when absent) and, per executed step, whether an event began there."""
+    if onsets is None:
+        return torch.zeros(n, 0, dtype=torch.int64), torch.zeros(n, h_e, dtype=torch.bool)
+    onsets = torch.as_tensor(onsets).to(torch.int64).reshape(n, -1)
+    # control step step + h + 1 is the prefix's h-th executed step (steps count from 1 after reset)
+    at = step[:, None, None] + 1 + torch.arange(h_e)[None, :, None]
+    flags = (onsets[:, None, :] == at).any(-1) & (torch.arange(h_e)[None] < executed_steps[:, None])
+    return onsets, flags
+
+
 def decision_rows(
     *, prefix: torch.Tensor, item=None, task_index=None, condition_index=None, seed=None, decision=None, step=None,
     executed=None, executed_steps=None, prefix_success=None, observed_state=None, true_state=None, state=None,
     context=None,
-    sigma=None, radius=None, reference=None, score=None, latency_s=None, images: TensorDictBase | None = None,
-    thumbnail_size: int = 0,
+    sigma=None, radius=None, reference=None, score=None, latency_s=None, constraint_onsets=None,
+    images: TensorDictBase | None = None, thumbnail_size: int = 0,
 ) -> TensorDict:  # fmt: skip
     """The decision-table rows of ``N`` queries (``prefix``: ``(N, H_e, d)``); see the module docstring.
 
@@ -116,6 +132,8 @@ def decision_rows(
         SCORE: _floats(score, (n,)),
         LATENCY: _floats(latency_s, (n,), torch.float64),
     }
+    columns[CONSTRAINT_ONSETS], columns[CONSTRAINT_FLAGS] = _constraint_columns(
+        constraint_onsets, columns[STEP], columns[EXECUTED_STEPS], n, h_e)
     if images is not None and thumbnail_size > 0:
         columns[THUMBNAIL] = thumbnails(images, thumbnail_size)
     return TensorDict(columns, batch_size=[n])

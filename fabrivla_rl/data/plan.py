@@ -34,10 +34,18 @@ class PlanItem:
     episode: int  # index within the split
     seed: int  # layout id (a pure function of split and episode)
     condition: str = "nominal"
+    rollout: int = 0  # repeated rollouts of one (task, layout, condition) differ only in policy noise
 
     @property
     def noise_seed(self) -> int:
-        return zlib.crc32(f"{self.task}/{self.seed}".encode())
+        tail = f"/{self.rollout}" if self.rollout else ""  # rollout 0 keeps the seeds of plans before rollouts
+        return zlib.crc32(f"{self.task}/{self.seed}{tail}".encode())
+
+    def to_json(self) -> dict:
+        raw = asdict(self)
+        if not self.rollout:
+            del raw["rollout"]  # plans without repeats read and hash as before
+        return raw
 
 
 class RunPlan(Sequence[PlanItem]):
@@ -51,9 +59,9 @@ class RunPlan(Sequence[PlanItem]):
         for i, it in enumerate(self.items):
             if it.item != i:
                 raise ConfigurationError(f"plan item {i} carries id {it.item}; ids must be 0..n-1 in order")
-        keys = [(it.task, it.seed, it.condition) for it in self.items]
+        keys = [(it.task, it.seed, it.condition, it.rollout) for it in self.items]
         if len(set(keys)) != len(keys):
-            raise ConfigurationError("the plan lists the same (task, seed, condition) twice")
+            raise ConfigurationError("the plan lists the same (task, seed, condition, rollout) twice")
         suites = list(dict.fromkeys(it.suite for it in self.items))
         if len(suites) > 1:
             raise ConfigurationError(f"a run holds one suite (one action width); this plan mixes {', '.join(suites)}")
@@ -74,7 +82,7 @@ class RunPlan(Sequence[PlanItem]):
         return list(dict.fromkeys(it.condition for it in self.items))
 
     def to_json(self) -> dict:
-        return {"version": PLAN_VERSION, "items": [asdict(it) for it in self.items]}
+        return {"version": PLAN_VERSION, "items": [it.to_json() for it in self.items]}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json(), indent=1))

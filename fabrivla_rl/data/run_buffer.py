@@ -76,6 +76,7 @@ class EpisodeRow:
     constraint_events: int | None  # None: the suite has no constraint events
     failed: bool  # the episode could not run to its end
     error: str | None
+    constraint_onsets: list[int] | None = None  # per (hazard, kind) slot: first control step, -1 never
 
     @classmethod
     def from_json(cls, path: Path) -> "EpisodeRow":
