@@ -111,6 +111,7 @@ def _study(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan, run_closed_loop
+    from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan, run_libero_safety
     from fabrivla_rl.pipelines.stress import StressPlan, declare, load_study_plan, run_stress
 
     if (args.plan or args.plan_arg) is None:
@@ -121,7 +122,8 @@ def _study(args: argparse.Namespace) -> int:
     if args.study == "declare":
         plan = load_study_plan(path)
     else:
-        plan = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan}[args.study].load(path)
+        kinds = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan, "libero-safety": LiberoSafetyPlan}
+        plan = kinds[args.study].load(path)
     if args.workers is not None:
         plan = replace(plan, workers=args.workers)
     if args.study == "declare":
@@ -130,6 +132,10 @@ def _study(args: argparse.Namespace) -> int:
     if args.study == "stress":
         run_stress(plan, progress=not args.no_progress)
         print((Path(plan.out) / "stress_report.md").read_text())
+        return 0
+    if args.study == "libero-safety":
+        run_libero_safety(plan, progress=not args.no_progress)
+        print((Path(plan.out) / "libero_safety_report.md").read_text())
         return 0
     run_closed_loop(plan, progress=not args.no_progress)
     print((Path(plan.out) / "closed_loop_report.md").read_text())
@@ -332,9 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_study_dirs(p)
     p.set_defaults(run=_jcac_study)
 
-    p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN' or "
-                                     "'closed-loop-coverage --plan PLAN' runs it")  # fmt: skip
-    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage"])
+    p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN', "
+                                     "'closed-loop-coverage --plan PLAN' or 'libero-safety --plan PLAN' runs it")  # fmt: skip
+    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety"])
     p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
     p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
     p.add_argument("--workers", type=int, default=None, help="override the plan's worker count (not part of it)")

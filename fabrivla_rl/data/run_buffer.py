@@ -230,6 +230,9 @@ class RunBuffer:
         from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
         table = self.decisions()
+        # columns a run has no source for can be empty per row ((N, 0)); memmap cannot map them
+        empty = [k for k, v in table.items(include_nested=True, leaves_only=True) if v.numel() == 0]
+        table = table.exclude(*empty)
         buffer = TensorDictReplayBuffer(storage=LazyMemmapStorage(len(table)))
         buffer.extend(table)
         return buffer

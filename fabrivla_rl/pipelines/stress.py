@@ -112,10 +112,11 @@ def read_plan_file(path: str | Path) -> dict:
 
 
 def load_study_plan(path: str | Path) -> "StressPlan":
-    """The plan of any study, by the file's ``"study"`` entry (``stress`` or ``closed-loop-coverage``)."""
+    """The plan of any study, by the file's ``"study"`` entry (``stress``, ``closed-loop-coverage``, ``libero-safety``)."""
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
+    from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan
 
-    kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan)}
+    kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan, LiberoSafetyPlan)}
     data = read_plan_file(path)
     study = data.get("study", "stress")
     if study not in kinds:

@@ -1,0 +1,62 @@
+"""The LIBERO-Safety-style study pipeline on the toy suite: declared, dev run, frozen window,
+confirmation run with repeated rollouts, report; the frozen window is never re-chosen."""
+
+import json
+import shutil
+
+import pytest
+
+from fabrivla_rl.cli import main
+from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.pipelines.calibration import calibrate_policy
+from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan
+
+QUIET = {"progress": False, "say": lambda *a, **k: None}
+
+
+@pytest.fixture(scope="module")
+def study(toy_checkpoints, toy_demos, tmp_path_factory):
+    root = tmp_path_factory.mktemp("libero_safety")
+    policy = root / "policy"
+    shutil.copytree(toy_checkpoints[0], policy)
+    calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
+    plan = {"study": "libero-safety", "out": str(root / "study"), "policy": str(policy),
+            "jcac": str(root / "jcac" / "calibration_transformer.json"), "tasks": "all", "episodes": 3, "rollouts": 2,
+            "dev_episodes": 2, "dev_rollouts": 2, "windows": [5, 10], "image_size": 28, "workers": 1, "n_boot": 200}  # fmt: skip
+    path = root / "plan.json"
+    path.write_text(json.dumps(plan))
+    assert main(["study", "declare", str(path)]) == 0
+    assert main(["study", "libero-safety", "--plan", str(path), "--no-progress"]) == 0
+    return root, path, json.loads((root / "study" / "libero_safety_report.json").read_text())
+
+
+def test_the_report_counts_configurations_rollouts_and_ranks_failures(study):
+    root, _, report = study
+    assert report["episodes"] == 2 * 3 * 2 and report["configurations"] == 2 * 3
+    assert 0 <= report["prevalence"] <= 1 and report["selective_risk"]["prevalence"] == report["prevalence"]
+    assert report["selective_risk"]["risk"][-1] == pytest.approx(report["prevalence"])
+    assert set(report["event_windows"]) == {"5", "10"}
+    assert (root / "study" / "libero_safety_report.png").stat().st_size > 0
+    assert "paper (§5.3)" in (root / "study" / "libero_safety_report.md").read_text()
+
+
+def test_the_window_is_frozen_on_the_dev_run_before_the_confirmation_run(study):
+    root, path, report = study
+    window = json.loads((root / "study" / "window.json").read_text())
+    assert window["window"] in (5, 10) and "no valid event" in window["why"]  # the toy suite has no monitor
+    dev = json.loads((root / "study" / "dev" / "plan.json").read_text())["items"]
+    run = json.loads((root / "study" / "run" / "plan.json").read_text())["items"]
+    assert {i["split"] for i in dev} == {"dev"} and {i["split"] for i in run} == {"test"}
+    assert not {(i["task"], i["seed"]) for i in dev} & {(i["task"], i["seed"]) for i in run}
+    window["window"] = 10 if window["window"] == 5 else 5
+    (root / "study" / "window.json").write_text(json.dumps(window))  # a re-run reads, never re-chooses
+    assert main(["study", "libero-safety", "--plan", str(path), "--no-progress"]) == 0
+    again = json.loads((root / "study" / "libero_safety_report.json").read_text())
+    assert again["event_window"]["window"] == window["window"]
+
+
+def test_plans_are_checked():
+    with pytest.raises(ConfigurationError, match="disjoint"):
+        LiberoSafetyPlan("o", "p", "j", split="dev")
+    with pytest.raises(ConfigurationError, match="positive"):
+        LiberoSafetyPlan("o", "p", "j", windows=(0,))
