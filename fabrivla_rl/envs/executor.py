@@ -72,6 +72,23 @@ class ControlStepEnv(Protocol):
     def control_output(self, render: bool) -> TensorDictBase: ...
 
 
+class LeanStepping:
+    """``_step`` for a base env that implements :class:`ControlStepEnv`: one control step, then its output.
+
+    Put it before ``EnvBase`` (or a TorchRL wrapper) in the bases; the env needs a ``task``
+    attribute (named in errors). ``replay_last_step`` returns the last step's output rendered.
+    """
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.get(keys.REPLAY_LAST_STEP_KEY, None) is not None:
+            return self.control_output(render=True)
+        action = tensordict.get(keys.ACTION_KEY, None)
+        if action is None:
+            raise EnvError(f"{self.task}: the step input has no '{keys.ACTION_KEY}' entry")
+        self.control_step(action)
+        return self.control_output(render=bool(tensordict.get(keys.RENDER_REQUEST_KEY, True)))
+
+
 def implements_control_step(env) -> bool:
     """Whether ``env``'s class implements :class:`ControlStepEnv` (checked on the class, so no
     property is evaluated)."""

@@ -39,6 +39,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs.libs.libero import LiberoWrapper
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.executor import LeanStepping
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, render_preset as check_preset
 from fabrivla_rl.envs.suites.libero.monitor import ConstraintMonitor
 from fabrivla_rl.envs.suites.libero.tasks import ALL_TASKS, MAX_HAZARDS, SETTLE_STEPS, TaskFile
@@ -88,7 +89,7 @@ def quat_to_axis_angle(quat: np.ndarray) -> np.ndarray:
     return quat[:3] / s * 2.0 * np.arccos(w)
 
 
-class LiberoSuiteEnv(LiberoWrapper):
+class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
     """One LIBERO task (official or safety) as a TorchRL env under this package's env contract.
 
     Args:
@@ -275,15 +276,6 @@ class LiberoSuiteEnv(LiberoWrapper):
         out = self._output(obs, np.zeros(ACTION_DIM), False, False, render)
         del out["reward"]
         return out
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.get(keys.REPLAY_LAST_STEP_KEY, None) is not None:
-            return self.control_output(render=True)
-        action = tensordict.get(keys.ACTION_KEY, None)
-        if action is None:
-            raise EnvError(f"{self.task}: the step input has no '{keys.ACTION_KEY}' entry")
-        self.control_step(action)
-        return self.control_output(render=bool(tensordict.get(keys.RENDER_REQUEST_KEY, True)))
 
     # -- the lean control-step protocol (fabrivla_rl.envs.executor.ControlStepEnv) --------
     def control_step(self, action) -> tuple[bool, bool]:

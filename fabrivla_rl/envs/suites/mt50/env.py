@@ -31,6 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.executor import LeanStepping
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer, render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
 from fabrivla_rl.envs.suites.mt50 import SUITE
@@ -146,7 +147,7 @@ class _Episode:
     last: tuple | None = None
 
 
-class MetaWorldEnv(EnvBase):
+class MetaWorldEnv(LeanStepping, EnvBase):
     """One Meta-World MT50 task (``*-v3``) as a TorchRL env.
 
     Args:
@@ -298,15 +299,6 @@ class MetaWorldEnv(EnvBase):
         out = self._output(obs, np.zeros(ACTION_DIM), 0.0, False, False, render=render)
         del out["reward"]
         return out
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.get(keys.REPLAY_LAST_STEP_KEY, None) is not None:
-            return self.control_output(render=True)
-        action = tensordict.get(keys.ACTION_KEY, None)
-        if action is None:
-            raise EnvError(f"{self.task}: the step input has no '{keys.ACTION_KEY}' entry")
-        self.control_step(action)
-        return self.control_output(render=bool(tensordict.get(keys.RENDER_REQUEST_KEY, True)))
 
     # -- the lean control-step protocol (fabrivla_rl.envs.executor.ControlStepEnv) --
     def control_step(self, action: torch.Tensor | np.ndarray) -> tuple[bool, bool]:
