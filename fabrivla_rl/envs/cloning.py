@@ -21,6 +21,7 @@ it happens again, on schedule, in the policy's own episode).
 
 from __future__ import annotations
 
+import copy
 from contextlib import contextmanager
 
 import numpy as np
@@ -30,6 +31,33 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError
+
+_DATA_ARRAYS: list[str] = []
+
+
+def _data_arrays(data) -> list[str]:
+    """The names of MjData's array fields (state and derived quantities), found once."""
+    if not _DATA_ARRAYS:
+        _DATA_ARRAYS.extend(n for n in dir(data) if not n.startswith("_") and isinstance(getattr(data, n), np.ndarray))
+    return _DATA_ARRAYS
+
+
+def snapshot_mjdata(data):
+    """A copy of a ``mujoco.MjData``: state, derived quantities and the solver's warm start."""
+    return copy.copy(data)
+
+
+def restore_mjdata(data, saved) -> None:
+    """Copy ``saved`` (:func:`snapshot_mjdata`) back into ``data`` in place (bit for bit).
+
+    The constraint arrays resize with the contacts; they are outputs of the next step, which
+    recomputes them, so arrays whose shape changed are left as they are.
+    """
+    for name in _data_arrays(data):
+        target, value = getattr(data, name), getattr(saved, name)
+        if target.shape == value.shape:
+            target[...] = value
+    data.time = saved.time
 
 _NO_RENDER = torch.tensor(False)
 

@@ -133,7 +133,7 @@ def test_snapshot_and_restore_return_to_the_same_trajectory(tomato_env):
     env.restore_state(state)
     for a in actions[2:]:
         env.control_step(a)
-    assert torch.allclose(env.control_output(False)[keys.PRIVILEGED_OBS_KEY], first, atol=1e-9, equal_nan=True)
+    assert torch.allclose(env.control_output(False)[keys.PRIVILEGED_OBS_KEY], first, atol=0, rtol=0, equal_nan=True)
 
 
 def test_collect_runs_the_safety_suite_through_plan_workers_and_buffers(tmp_path):
@@ -151,3 +151,20 @@ def test_collect_runs_the_safety_suite_through_plan_workers_and_buffers(tmp_path
     decisions = run.decisions_frame()
     assert len(decisions) == 16 and decisions["prefix"].iloc[0].shape == (5, 7)
     assert decisions["constraint_onsets"].iloc[-1].tolist() == [-1, -1, -1, -1]
+
+
+def test_an_episode_is_a_function_of_its_initial_state_and_actions(tomato_env):
+    actions = [np.array([0.3, -0.2, -0.5, 0, 0, 0, -1.0])] * 8
+
+    def states(env):
+        env.reset(TensorDict({keys.EPISODE_SEED_KEY: 7}))
+        for a in actions:
+            env.control_step(a)
+        return env.control_output(False)[keys.PRIVILEGED_OBS_KEY]
+
+    fresh = SAFETY.make_env(TOMATO, cameras=())  # its first episode
+    try:
+        # the fixture has run other episodes (bit for bit; NaN pads the missing second hazard)
+        assert torch.allclose(states(fresh), states(tomato_env), atol=0, rtol=0, equal_nan=True)
+    finally:
+        fresh.close()

@@ -39,6 +39,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs.libs.libero import LiberoWrapper
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
 from fabrivla_rl.envs.executor import LeanStepping
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, render_preset as check_preset
 from fabrivla_rl.envs.suites.libero.monitor import ConstraintMonitor
@@ -146,6 +147,26 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
         self._seed, self._t, self._done, self._last = -1, 0, True, None
         self._renders = 0
         self._next_seed = 0
+
+    def _settle(self, index: int) -> dict:
+        """Reset to initial state ``index`` and run the settle steps; return robosuite's observation.
+
+        An episode must be a pure function of (initial state, actions), whatever ran before:
+        robosuite keeps the gripper's last command across resets (an episode that ended with
+        the gripper closed would start the next one half-closed, ~1e-4 m apart after the
+        settle steps), and MuJoCo's data keeps the solver's warm start; both are reset here.
+        """
+        import mujoco
+
+        self.init_state_id = index  # LiberoWrapper's "fixed" init-state mode
+        self._env.reset()
+        mujoco.mj_resetData(self._sim.model._model, self._sim.data._data)
+        for robot in self._env.env.robots:  # robosuite keeps the gripper's command across resets
+            robot.gripper.current_action = np.zeros(robot.gripper.dof)
+        obs = self._env.set_init_state(self._select_init_state())
+        for _ in range(self.settle_steps):
+            obs, _, _, _ = self._env.step(self._dummy_action)
+        return obs
 
     def _apply_render_preset(self) -> None:
         if not self.cameras or self.render_preset == LEGACY_PRESET:
@@ -263,11 +284,7 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
         seed = int(seed)
         if not 0 <= seed < len(self.init_states):
             raise EnvError(f"{self.task}: initial state {seed} out of range 0..{len(self.init_states) - 1}")
-        self.init_state_id = seed  # LiberoWrapper's "fixed" init-state mode
-        self._env.reset()
-        obs = self._env.set_init_state(self._select_init_state())
-        for _ in range(self.settle_steps):
-            obs, _, _, _ = self._env.step(self._dummy_action)
+        obs = self._settle(seed)
         self._seed, self._t, self._done = seed, 0, False
         if self._monitor is not None:
             self._monitor.reset(self._sim.data)
@@ -311,21 +328,24 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
 
     # -- simulator cloning (fabrivla_rl.envs.cloning) --------------------------------------
     def snapshot_state(self) -> dict:
-        """The MuJoCo state, robosuite's step counters and controller goal, and this env's counters."""
+        """MuJoCo's data (whole), robosuite's step counters, controller goal and gripper
+        command, and this env's counters and constraint onsets."""
         robosuite = self._env.env
         controller = robosuite.robots[0].controller
-        return {"sim": self._sim.get_state().flatten().copy(), "timestep": robosuite.timestep,
+        return {"data": snapshot_mjdata(self._sim.data._data), "timestep": robosuite.timestep,
                 "cur_time": robosuite.cur_time, "goal": (controller.goal_pos.copy(), controller.goal_ori.copy()),
+                "gripper": [r.gripper.current_action.copy() for r in robosuite.robots],
                 "episode": (self._seed, self._t, self._done, self._last),
                 "monitor": None if self._monitor is None else self._monitor.onsets.copy()}  # fmt: skip
 
     def restore_state(self, state: dict) -> None:
         robosuite = self._env.env
-        self._sim.set_state_from_flattened(state["sim"])
-        self._sim.forward()
+        restore_mjdata(self._sim.data._data, state["data"])
         robosuite.timestep, robosuite.cur_time = state["timestep"], state["cur_time"]
         controller = robosuite.robots[0].controller
         controller.goal_pos, controller.goal_ori = (v.copy() for v in state["goal"])
+        for robot, command in zip(robosuite.robots, state["gripper"]):
+            robot.gripper.current_action = command.copy()
         self._seed, self._t, self._done, self._last = state["episode"]
         if self._monitor is not None:
             self._monitor.onsets[:] = state["monitor"]

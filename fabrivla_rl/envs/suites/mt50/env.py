@@ -31,6 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
 from fabrivla_rl.envs.executor import LeanStepping
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer, render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
@@ -123,18 +124,10 @@ def displacement_mode(sim, task: str) -> tuple[str, int | str] | None:
 
 #: Types of Meta-World's Python-side attributes that a simulator snapshot copies.
 _PLAIN = (bool, int, float, np.ndarray, np.generic, tuple, list, type(None))
-_DATA_ARRAYS: list[str] = []
 
 
 def _is_view(value) -> bool:
     return isinstance(value, np.ndarray) and value.base is not None
-
-
-def _data_arrays(data) -> list[str]:
-    """The names of MjData's array fields (state and derived quantities), found once."""
-    if not _DATA_ARRAYS:
-        _DATA_ARRAYS.extend(n for n in dir(data) if not n.startswith("_") and isinstance(getattr(data, n), np.ndarray))
-    return _DATA_ARRAYS
 
 
 @dataclass(slots=True)
@@ -370,18 +363,13 @@ class MetaWorldEnv(LeanStepping, EnvBase):
         # the data restore brings their values back, and a copy would freeze them
         plain = {k: v if _is_view(v) else copy.deepcopy(v) for k, v in sim.__dict__.items() if isinstance(v, _PLAIN)}
         rng = sim.np_random.bit_generator.state if sim.np_random is not None else None
-        return {"data": copy.copy(sim.data), "body_pos": sim.model.body_pos.copy(), "plain": plain, "rng": rng,
+        return {"data": snapshot_mjdata(sim.data), "body_pos": sim.model.body_pos.copy(), "plain": plain, "rng": rng,
                 "names": set(sim.__dict__), "episode": replace(self._ep)}  # fmt: skip
 
     def restore_state(self, state: dict) -> None:
         """Return the simulator and this env to a :meth:`snapshot_state` (bit for bit)."""
-        sim, saved = self._sim, state["data"]
-        data = sim.data
-        for name in _data_arrays(data):
-            target, value = getattr(data, name), getattr(saved, name)
-            if target.shape == value.shape:  # the constraint arrays resize with the contacts;
-                target[...] = value  # they are outputs of the next step, which recomputes them
-        data.time = saved.time
+        sim = self._sim
+        restore_mjdata(sim.data, state["data"])
         sim.model.body_pos[...] = state["body_pos"]
         for k in set(sim.__dict__) - state["names"]:
             delattr(sim, k)  # set during the look-ahead only
