@@ -187,7 +187,7 @@ def plot(r: dict, rollouts: list[Rollout], path: Path) -> None:
     ax.step(sr["curve_fraction"], sr["curve_risk"], where="post", label="observed")
     ax.fill_between(sr["fractions"], sr["low"], sr["high"], alpha=0.25, step="post", label="95% episode bootstrap")
     ax.axhline(sr["prevalence"], ls="--", color="k", label=f"no deferral ({sr['prevalence']:.2f})")
-    ax.set(xlabel="retained fraction (lowest scores first)", ylabel="failure risk", title="Selective risk", ylim=(0, 1))
+    ax.set(xlabel="retained fraction (lowest scores first)", ylabel="failure risk", title="Selective risk", ylim=(0, 1.05))
     ax.legend(fontsize=8)
     ax = axes[1]
     windows = list(r["event_windows"])
@@ -207,7 +207,7 @@ def plot(r: dict, rollouts: list[Rollout], path: Path) -> None:
             keep = (s >= -60) & (s <= 10)
             ax.plot(s[keep], np.asarray(rollout.max_radius)[keep], color="C3", alpha=0.35, lw=1)
     ax.set(xlabel="control steps relative to the first event", ylabel="max radius of the decision",
-           title="Radius before constraint events")  # fmt: skip
+           title="Radius before constraint events", yscale="log")  # fmt: skip
     fig.suptitle(f"LIBERO-Safety-style study: {r['episodes']} episodes, AUROC {_auc(r['auroc'])}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
