@@ -71,8 +71,11 @@ class LiberoSafetyPlan(StressPlan):
 
     @classmethod
     def load(cls, path, data: dict | None = None) -> "LiberoSafetyPlan":
-        plan = super().load(path, data)
-        return cls(**{**plan.to_dict(), "conditions": tuple(plan.conditions), "windows": tuple(plan.windows)})
+        from fabrivla_rl.pipelines.stress import read_plan_file
+
+        data = dict(read_plan_file(path) if data is None else data)
+        data["windows"] = tuple(data.get("windows", cls.windows))
+        return super().load(path, data)
 
 
 def _run(plan: LiberoSafetyPlan, loaded, split: str, episodes: int, rollouts: int, out: Path, progress, say):

@@ -22,12 +22,15 @@ PAPER = {"episodes": 600, "prevalence": 0.275, "auroc": 0.674, "auroc_ci95": [0.
          "half_retained_risk": 0.190, "concordance": 0.616, "h10_auroc": 0.782}  # fmt: skip
 
 
-def load_rollouts(run_dir: Path) -> list[Rollout]:
-    """One :class:`Rollout` per episode of a run buffer (decisions in order, events from the monitor)."""
+def load_rollouts(run_dir: Path, episodes=None) -> list[Rollout]:
+    """One :class:`Rollout` per episode of a run buffer (decisions in order, events from the monitor).
+
+    ``episodes``: the run's episode table, when the caller has read it already.
+    """
     from fabrivla_rl.data import RunBuffer
 
     run = RunBuffer(run_dir)
-    episodes = run.episodes_frame()
+    episodes = run.episodes_frame() if episodes is None else episodes
     decisions = run.decisions_frame().sort_values(["item", "decision"])
     by_item = {item: d for item, d in decisions.groupby("item")}
     out = []
@@ -60,8 +63,8 @@ def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = 
 
     out = Path(plan.out)
     run = RunBuffer(out / "run")
-    ep = run.episodes_frame()
-    ep = ep[~ep["failed"]]
+    all_episodes = run.episodes_frame()
+    ep = all_episodes[~all_episodes["failed"]]
     failed = ~ep["success"].to_numpy(dtype=bool)
     score = ep["max_radius_first_k"].to_numpy(dtype=float)
     configs = (ep["task"] + "/" + ep["seed"].astype(str)).to_numpy()
@@ -80,9 +83,8 @@ def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = 
         for slot, step in enumerate(onsets or []):
             if step >= 0:
                 kinds["contact" if slot % 2 == 0 else "displaced"] += 1
-    rollouts = load_rollouts(out / "run")
+    rollouts = load_rollouts(out / "run", all_episodes)
     events_by_window = {str(w): event_study(rollouts, w, n_boot=plan.n_boot, seed=plan.seed) for w in plan.windows}
-    pairs_configs = sum(1 for c in set(configs) if len(set(failed[configs == c])) == 2)
     report = {
         "study": plan.STUDY, "plan": plan.to_dict(), "lock": lock["fingerprints"], "seconds": seconds,
         "episodes": n, "configurations": int(len(set(configs))), "rollouts_per_configuration": plan.rollouts,
@@ -96,15 +98,21 @@ def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = 
         "auroc_whole_episode": failure_auroc(ep["max_radius"].to_numpy(dtype=float), failed, n_boot=plan.n_boot,
                                              seed=plan.seed),  # fmt: skip
         "selective_risk": selective_risk_curve(score, failed, n_boot=plan.n_boot, seed=plan.seed),
-        "concordance_within_configurations": {**within_task_concordance(score, failed, configs),
-                                              "configurations_with_both_outcomes": pairs_configs},
+        "concordance_within_configurations": _concordance(score, failed, configs),
         "event_window": window, "event_windows": events_by_window, "per_task": per_task, "paper": PAPER,
     }
-    report["concordance_within_configurations"].pop("per_task", None)
     (out / "libero_safety_report.json").write_text(json.dumps(report, indent=2, default=_plain))
     (out / "libero_safety_report.md").write_text(to_markdown(report))
     plot(report, rollouts, out / "libero_safety_report.png")
     return report
+
+
+def _concordance(score, failed, configs) -> dict:
+    """Pooled pair-weighted concordance within configurations, and how many hold both outcomes."""
+    result = within_task_concordance(score, failed, configs)
+    per_configuration = result.pop("per_task")
+    result["configurations_with_both_outcomes"] = sum(v is not None for v in per_configuration.values())
+    return result
 
 
 def _plain(value):
