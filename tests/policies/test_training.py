@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from fabrivla_rl.cli import main
@@ -43,3 +44,21 @@ def test_train_cli_errors_are_one_line(tmp_path):
                              str(tmp_path / "none"), "--out", str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "not a demonstration dataset" in result.stderr
+
+
+def test_near_constant_dims_are_normalised_as_constants_not_stretched_into_noise():
+    from fabrivla_rl.policies.fabrivla.processor import MIN_RANGE, Normalizer
+
+    g = torch.Generator().manual_seed(0)
+    values = torch.stack([torch.rand(500, generator=g) * 1.2 - 0.5,  # a real range
+                          (torch.rand(500, generator=g) - 0.5) * 2e-4,  # round-off around 0 (an unused joint)
+                          torch.full((500,), 0.3)], dim=-1)  # exactly constant  # fmt: skip
+    norm = Normalizer(padded_dim=6, valid_dim=3).fit(values)
+    x = norm.normalize(values)
+    assert x[:, 0].min() == pytest.approx(-1, abs=1e-5) and x[:, 0].max() == pytest.approx(1, abs=1e-5)
+    assert x[:, 1].abs().max() < 0.25 and x[:, 2].abs().max() < 1e-6  # near 0, not spread over [-1, 1]
+    # an error of 1 in normalised units moves such a dim by MIN_RANGE / 2 in env units, not by 1
+    assert (norm.denormalize(x + 1)[:, 1:3] - values[:, 1:3]).abs().max() <= MIN_RANGE / 2 + 1e-6
+    assert torch.equal(x[:, 3:], torch.zeros(500, 3))
+    assert torch.allclose(norm.denormalize(x)[:, :3], values, atol=1e-6)
+    assert (values[:, 1].max() - values[:, 1].min()) < MIN_RANGE

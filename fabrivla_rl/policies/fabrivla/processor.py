@@ -93,6 +93,10 @@ def preprocess_images(frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=I
     return (x - mean_t) / std_t
 
 
+#: Dims whose values span less than this (env units) are normalised as constants (see :meth:`Normalizer.fit`).
+MIN_RANGE = 1e-3
+
+
 class Normalizer(torch.nn.Module):
     """Per-dimension min-max map of the ``d`` valid dims to [-1, 1]; padded dims stay 0.
 
@@ -106,13 +110,22 @@ class Normalizer(torch.nn.Module):
         self.register_buffer("high", torch.ones(padded_dim))
 
     def fit(self, values: torch.Tensor) -> "Normalizer":
-        """Set the statistics from ``(..., d)`` values (constant dims get a unit range)."""
+        """Set the statistics from ``(..., d)`` values.
+
+        A dim whose values span less than :data:`MIN_RANGE` gets that range around its
+        midpoint instead of being stretched to [-1, 1]: min-max scaling would turn its
+        round-off (e.g. a joint the expert's inverse kinematics leaves at 0 ± 1e-4) into an
+        unpredictable full-range target, and the sampler's integration on that dim then
+        corrupts the others through the action encoder. With ``MIN_RANGE`` its targets stay
+        near 0 and a prediction error of ε moves it by only ε · MIN_RANGE / 2 in env units.
+        """
         flat = values.reshape(-1, values.shape[-1]).double()
         if flat.shape[-1] != self.valid_dim or not torch.isfinite(flat).all():
             raise DataError(f"normaliser needs finite values with {self.valid_dim} dims, got {tuple(values.shape)}")
         low, high = flat.min(0).values, flat.max(0).values
-        flat_dims = (high - low) < 1e-8
-        low[flat_dims], high[flat_dims] = low[flat_dims] - 1, high[flat_dims] + 1
+        flat_dims = (high - low) < MIN_RANGE
+        middle = (low + high) / 2
+        low[flat_dims], high[flat_dims] = middle[flat_dims] - MIN_RANGE / 2, middle[flat_dims] + MIN_RANGE / 2
         self.low[: self.valid_dim] = low.float()
         self.high[: self.valid_dim] = high.float()
         return self
