@@ -10,9 +10,12 @@
     ``EulerSampler`` (alternating rounds, medians), small dims at batch 1 and 8, paper dims
     (head only) at batch 1;
 (d) the JCAC Transformer head at the paper's dims (565,636 parameters) at batch 1 and 64
-    (median, P90), and split-conformal calibration at n = 1,000.
+    (median, P90), and split-conformal calibration at n = 1,000;
+(e) the complete dual-view query on the D1-T scene (§5.5): a trained ``small`` checkpoint +
+    its JCAC artifact on frames the env renders (both views), at batch 1: the whole query and
+    the JCAC module alone (median, P90), beside the paper's 220.5 ms / 0.481 ms on an RTX 5090.
 
-Usage: python benchmarks/bench_policy.py [--threads 2] [--parts abcd] [--out benchmarks/results/bench_policy.json]
+Usage: python benchmarks/bench_policy.py [--threads 2] [--parts abcde] [--out benchmarks/results/bench_policy.json]
 """
 
 from __future__ import annotations
@@ -167,13 +170,48 @@ def calibration_time(n: int, repeats: int = 5) -> float:
     return best
 
 
+def d1t_query_latency(policy: str, jcac: str, repeats: int) -> dict:
+    """The policy + JCAC query on one rendered D1-T observation, batch 1 (median and P90 of ``repeats``)."""
+    import numpy as np
+    from tensordict import TensorDict
+
+    from fabrivla_rl.envs.suites.d1t.env import D1TEnv
+    from fabrivla_rl.policies.loading import load_collection_policy
+
+    loaded = load_collection_policy(policy, jcac=jcac)
+    vla, jcac_module = loaded.module[0], loaded.module[1]
+    env = D1TEnv(image_size=(112, 112), render_preset=loaded.render_preset or "fast")
+    obs = env.reset(TensorDict({"episode_seed": 0}))
+    obs["policy_query", "noise_seed"] = torch.tensor(0)
+    whole, head = [], []
+    for i in range(repeats + 3):  # 3 warm-up calls
+        td = obs.clone()
+        t0 = time.perf_counter()
+        td = vla(td)
+        t1 = time.perf_counter()
+        jcac_module(td)
+        t2 = time.perf_counter()
+        if i >= 3:
+            whole.append(t2 - t0)
+            head.append(t2 - t1)
+    env.close()
+    ms = lambda v, q: float(np.percentile(v, q)) * 1e3  # noqa: E731
+    return {"policy": policy, "jcac": jcac, "views": list(loaded.cameras), "euler_steps": loaded.integration_steps,
+            "median_ms": ms(whole, 50), "p90_ms": ms(whole, 90), "jcac_median_ms": ms(head, 50),
+            "jcac_p90_ms": ms(head, 90), "calls": repeats,
+            "paper": {"median_ms": 220.5, "p90_ms": 225.7, "jcac_ms": 0.481, "card": "NVIDIA GeForce RTX 5090"}}  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the sampler comparison (c)")
-    parser.add_argument("--parts", default="abcd", help="which measurements to run (subset of 'abcd')")
+    parser.add_argument("--parts", default="abcde", help="which measurements to run (subset of 'abcde')")
+    parser.add_argument("--d1t-policy", default="docs/d1t_policy/checkpoint", help="(e): a D1-T checkpoint")
+    parser.add_argument("--d1t-jcac", default="docs/d1t_policy/jcac/calibration_transformer.json",
+                        help="(e): its JCAC artifact")  # fmt: skip
     parser.add_argument("--out", default="benchmarks/results/bench_policy.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -203,6 +241,14 @@ def main() -> None:
         seconds = calibration_time(1000)
         result["jcac_calibration_s_n1000"] = seconds
         print(f"(d) split-conformal calibration at n = 1,000 (scores + exact rank): {seconds * 1e3:.2f} ms")
+    if "e" in args.parts and not Path(args.d1t_policy).is_dir():
+        print(f"(e) skipped: no D1-T checkpoint at {args.d1t_policy} (see the README's D1-T section)")
+    elif "e" in args.parts:
+        r = d1t_query_latency(args.d1t_policy, args.d1t_jcac, 20 * args.repeats)
+        result["d1t_query_batch1"] = r
+        print(f"(e) D1-T, small policy + JCAC, two 112² views, batch 1: median {r['median_ms']:.1f} ms, P90 "
+              f"{r['p90_ms']:.1f} ms; JCAC module {r['jcac_median_ms']:.3f} ms (paper, RTX 5090: 220.5 / 225.7 ms, "
+              f"JCAC head 0.481 ms)")  # fmt: skip
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

@@ -111,6 +111,7 @@ def _study(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan, run_closed_loop
+    from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan, run_d1t_deployment
     from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan, run_libero_safety
     from fabrivla_rl.pipelines.stress import StressPlan, declare, load_study_plan, run_stress
 
@@ -122,7 +123,8 @@ def _study(args: argparse.Namespace) -> int:
     if args.study == "declare":
         plan = load_study_plan(path)
     else:
-        kinds = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan, "libero-safety": LiberoSafetyPlan}
+        kinds = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan, "libero-safety": LiberoSafetyPlan,
+                 "d1t": D1TDeploymentPlan}  # fmt: skip
         plan = kinds[args.study].load(path)
     if args.workers is not None:
         plan = replace(plan, workers=args.workers)
@@ -136,6 +138,10 @@ def _study(args: argparse.Namespace) -> int:
     if args.study == "libero-safety":
         run_libero_safety(plan, progress=not args.no_progress)
         print((Path(plan.out) / "libero_safety_report.md").read_text())
+        return 0
+    if args.study == "d1t":
+        run_d1t_deployment(plan, progress=not args.no_progress)
+        print((Path(plan.out) / "d1t_report.md").read_text())
         return 0
     run_closed_loop(plan, progress=not args.no_progress)
     print((Path(plan.out) / "closed_loop_report.md").read_text())
@@ -167,7 +173,8 @@ def _collection_config(args: argparse.Namespace):
     return CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
                          layout=args.layout, backend=args.backend, ray_address=args.ray_address,
                          video=args.video, render_preset=args.render_preset, reference_fraction=args.references,
-                         replan_threshold=args.replan_threshold, replan_steps=args.replan_steps)  # fmt: skip
+                         replan_threshold=args.replan_threshold, replan_steps=args.replan_steps,
+                         latency_steps=args.latency_steps, concurrent=not args.serial)  # fmt: skip
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -233,6 +240,13 @@ def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
                    help="radius-triggered replanning: run only --replan-steps actions of a prefix whose largest JCAC "
                         "radius exceeds RADIUS (needs --jcac; 'inf' is fixed H_e; default: off)")
     p.add_argument("--replan-steps", type=int, default=1, help="actions run when the radius exceeds it (default 1)")
+    p.add_argument("--latency-steps", type=int, default=0, metavar="D",
+                   help="asynchronous execution: the next decision is computed from the observation D steps before a "
+                        "prefix ends, while those steps run, and its chunk is executed from index D (needs a "
+                        "checkpoint; 0..H_e-1; default 0: synchronous)")
+    p.add_argument("--serial", action="store_true",
+                   help="with --latency-steps: run the D steps after the query instead of during it (same episodes, "
+                        "for timing comparisons)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -252,7 +266,11 @@ def _add_study_dirs(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
-def _add_suite(p: argparse.ArgumentParser) -> None:
+def _add_suite(p: argparse.ArgumentParser, from_checkpoint: bool = False) -> None:
+    if from_checkpoint:  # a checkpoint knows its suite
+        p.add_argument("--suite", default=None, help="suite name or 'package.module:SUITE' (default: the checkpoint's; "
+                                                     f"{DEFAULT_SUITE} for the expert)")  # fmt: skip
+        return
     p.add_argument("--suite", default=DEFAULT_SUITE, help=f"suite name or 'package.module:SUITE' (default {DEFAULT_SUITE})")
 
 
@@ -339,8 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_jcac_study)
 
     p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN', "
-                                     "'closed-loop-coverage --plan PLAN' or 'libero-safety --plan PLAN' runs it")  # fmt: skip
-    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety"])
+                                     "'closed-loop-coverage', 'libero-safety' or 'd1t' --plan PLAN runs it")  # fmt: skip
+    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety", "d1t"])
     p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
     p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
     p.add_argument("--workers", type=int, default=None, help="override the plan's worker count (not part of it)")
@@ -348,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_study)
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
-    _add_suite(p)
+    _add_suite(p, from_checkpoint=True)
     p.add_argument("--policy", default="expert", help="'expert' (scripted expert + seeded noise) or a checkpoint")
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact (JSON) to attach after the policy")
     p.add_argument("--tasks", default="easy", help="comma list of tasks and/or tiers (default easy)")
@@ -365,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_collect)
 
     p = sub.add_parser("eval", help="closed-loop evaluation (per task, per group, group average)")
-    _add_suite(p)
+    _add_suite(p, from_checkpoint=True)
     p.add_argument("--policy", default="expert", help="'expert' (scripted reference) or a checkpoint directory")
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact to attach (radii in the buffers)")
     p.add_argument("--tasks", default="all")

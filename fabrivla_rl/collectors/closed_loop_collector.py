@@ -28,7 +28,7 @@ from fabrivla_rl.collectors.backends import PolicySource, choose_backend, make_c
 from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
 from fabrivla_rl.collectors.idle import STALL_BATCHES, real_count
 from fabrivla_rl.collectors.plan import check_plan
-from fabrivla_rl.collectors.plan_env import PlanEnvFactory
+from fabrivla_rl.collectors.plan_env import REFERENCE_AND_LATENCY, PlanEnvFactory
 from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.data.run_buffer import RunBuffer
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET, render_preset
@@ -46,6 +46,13 @@ class CollectConfig:
     ``n_exec``, ``cameras`` and ``max_episode_steps`` default to the plan's suite
     (:meth:`for_suite`); ``render_preset`` to :data:`DEFAULT_PRESET` (the ``collect`` and
     ``eval`` commands first try the checkpoint's own preset).
+
+    ``latency_steps=d > 0``: asynchronous execution with a latency budget of ``d`` control
+    steps: decision k+1 is computed from the observation rendered ``d`` steps before prefix
+    k ends, while those steps run, and its chunk is executed from index ``d``
+    (:mod:`fabrivla_rl.envs.deferred`, :mod:`fabrivla_rl.policies.latency`). ``concurrent``
+    (default) runs those steps in a thread; ``False`` runs them serially, with the same
+    episode: it changes wall time only, so it is not part of the run's identity.
     """
 
     n_exec: int | None = None
@@ -65,6 +72,8 @@ class CollectConfig:
     reference_fraction: float = 0.0  # decisions that get an expert reference by simulator cloning
     replan_threshold: float | None = None  # radius-triggered replanning (None: fixed H_e)
     replan_steps: int = 1  # actions run when the radius exceeds the threshold
+    latency_steps: int = 0  # asynchronous execution: control steps that elapse during a query (0: synchronous)
+    concurrent: bool = True  # latency_steps > 0: run them in a thread while the policy is queried
 
     def __post_init__(self):
         if self.workers < 1:
@@ -85,6 +94,14 @@ class CollectConfig:
         if self.n_exec is not None and self.replan_threshold is not None and not 1 <= self.replan_steps < self.n_exec:
             raise ConfigurationError(f"replan_steps must be in 1..{self.n_exec - 1} (H_e = {self.n_exec}), "
                                      f"got {self.replan_steps}")  # fmt: skip
+        if self.latency_steps:
+            from fabrivla_rl.envs.executor import check_latency
+
+            # the bound d < H_e is checked once H_e is known (for_suite builds the config again)
+            check_latency(self.latency_steps, self.latency_steps + 1 if self.n_exec is None else self.n_exec,
+                          variable_length=self.replan_threshold is not None)  # fmt: skip
+            if self.reference_fraction > 0:
+                raise ConfigurationError(REFERENCE_AND_LATENCY)
 
     def for_suite(self, suite) -> "CollectConfig":
         """This config with the suite's defaults filled in."""
@@ -105,10 +122,19 @@ class CollectConfig:
             out["reference_fraction"] = self.reference_fraction
         if self.replan_threshold is not None:
             out["replan"] = {"threshold": self.replan_threshold, "steps": self.replan_steps}
+        if self.latency_steps:  # concurrent is not identity: it changes wall time only
+            out["latency_steps"] = self.latency_steps
         return out
 
     def policy_source(self, policy, factory) -> tuple:
-        """``(policy, factory)`` with the replanning rule appended when this run replans."""
+        """``(policy, factory)`` with the replanning rule appended when this run replans, and the
+        latency offset put where the prefix is made (before JCAC) when it has a latency budget."""
+        if self.latency_steps:
+            from fabrivla_rl.policies.latency import LatencyFactory, with_latency
+
+            args = (self.latency_steps, self.n_exec)
+            return (None if policy is None else with_latency(policy, *args),
+                    None if factory is None else LatencyFactory(factory, *args))  # fmt: skip
         if self.replan_threshold is None:
             return policy, factory
         from fabrivla_rl.policies.replanning import ReplanningFactory, with_replanning
@@ -140,6 +166,17 @@ def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) 
     speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
     startup = 1.0 if config.workers == 1 else 5.0  # spawning workers, building simulators
     return startup + plan_size * decisions * per_decision / max(speedup, 1.0)
+
+
+def _check_latency_conditions(plan: RunPlan) -> None:
+    """A latency budget runs on the lean path: no condition may act at control steps."""
+    from fabrivla_rl.envs.conditions import perturbs_dynamics
+
+    dynamic = sorted({it.condition for it in plan if perturbs_dynamics(it.condition)})
+    if dynamic:
+        raise ConfigurationError(f"a latency budget (latency_steps > 0) runs deferred tails on the simulator's own "
+                                 f"control step; conditions that act at control steps ({', '.join(dynamic)}) "
+                                 "cannot be combined with it")  # fmt: skip
 
 
 def _claim_board(config: CollectConfig, out: Path, pending: list[int]):
@@ -201,7 +238,8 @@ def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Pa
     board = _claim_board(config, out, items)
     factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs(),
                              reference_fraction=config.reference_fraction,
-                             variable_length=config.replan_threshold is not None)  # fmt: skip
+                             variable_length=config.replan_threshold is not None,
+                             latency_steps=config.latency_steps, concurrent=config.concurrent)  # fmt: skip
     collector = make_collector(config, factory, policy, backend)
     target = assembler.done + len(items)
     try:
@@ -259,6 +297,8 @@ def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig |
     check_plan(plan)
     suite = get_suite(plan.suite)
     config = (config or CollectConfig()).for_suite(suite)
+    if config.latency_steps:
+        _check_latency_conditions(plan)
     source = PolicySource(*config.policy_source(policy, policy_factory))
     out = Path(out)
     buffer = RunBuffer(out)

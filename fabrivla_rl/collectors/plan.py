@@ -50,7 +50,7 @@ def build_plan(
     if not tasks:
         raise ConfigurationError("the plan needs at least one task")
     tasks = table.resolve_tasks(tasks)
-    conditions = [check_condition(c) for c in conditions]
+    conditions = [check_condition(c, table) for c in conditions]
     items = []
     for task in tasks:
         for split in splits:
@@ -71,7 +71,7 @@ def check_plan(plan: RunPlan) -> RunPlan:
     for it in plan:
         try:
             suite.check_task(it.task)
-            check_condition(it.condition)
+            check_condition(it.condition, suite)
         except ConfigurationError as err:
             raise DataError(f"plan item {it.item}: {err}") from None
         if it.seed != suite.layouts.seed(it.split, it.episode):

@@ -23,6 +23,11 @@ Each output carries, besides the decision env's keys (see
 A step that raises (a simulator instability, a failing transform) ends the episode with
 ``done`` and ``truncated`` set and the error text; the env that raised is discarded and
 rebuilt for the next episode, so the run goes on.
+
+With ``latency_steps > 0`` the decision envs defer the last actions of each prefix
+(:mod:`fabrivla_rl.envs.deferred`); every env is joined before it is reset, switched away
+from or closed. Expert references need the simulator at the rendered state between steps,
+which a deferred tail moves on from, so the two are not combined.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
 from fabrivla_rl.envs.cloning import cloned, expert_lookahead, reference_selected
 from fabrivla_rl.envs.conditions import condition_transforms
+from fabrivla_rl.envs.deferred import join_deferred
 from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.rendering import set_render_threads
 from fabrivla_rl.envs.suite import get_suite
@@ -74,6 +80,8 @@ class PlanEnv(EnvBase):
         reference_fraction: share of decisions that get an expert reference by cloning (0: none).
         variable_length: the executor runs the input's ``prefix_length`` actions of each
             prefix (radius-triggered replanning) instead of all H_e.
+        latency_steps, concurrent: the executor's latency budget ``d`` (the last ``d`` actions
+            of a prefix run while the next decision is computed; in a thread if ``concurrent``).
 
     Examples:
         >>> from fabrivla_rl.collectors.claims import FileClaimBoard
@@ -87,12 +95,16 @@ class PlanEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, items, board, *, n_exec: int, env_kwargs: dict | None = None, cache_size: int = 2,
-                 reference_fraction: float = 0.0, variable_length: bool = False):  # fmt: skip
+                 reference_fraction: float = 0.0, variable_length: bool = False, latency_steps: int = 0,
+                 concurrent: bool = True):  # fmt: skip
         super().__init__(device="cpu", batch_size=())
         if not 0 <= reference_fraction <= 1:
             raise ConfigurationError(f"reference_fraction must be in [0, 1], got {reference_fraction}")
+        if latency_steps and reference_fraction > 0:
+            raise ConfigurationError(REFERENCE_AND_LATENCY)
         self._reference_fraction = float(reference_fraction)
         self._variable_length = bool(variable_length)
+        self._latency = {"latency_steps": int(latency_steps), "concurrent": bool(concurrent)}
         self._experts: dict = {}
         self._items = list(items)
         self._suite = get_suite(self._items[0].suite)
@@ -141,18 +153,18 @@ class PlanEnv(EnvBase):
             control, decision = condition_transforms(condition)
             env = make_decision_env(self._suite, task, n_exec=self._n_exec, control_transforms=control,
                                     decision_transforms=decision, variable_length=self._variable_length,
-                                    **self._env_kwargs)  # fmt: skip
+                                    **self._latency, **self._env_kwargs)  # fmt: skip
         self._envs[key] = env
         while len(self._envs) > self._cache_size:
             _, old = self._envs.popitem(last=False)
-            old.close()
+            _close(old)
         return env
 
     def _discard(self, item: PlanItem) -> None:
         env = self._envs.pop((item.task, item.condition), None)
         if env is not None:
             try:
-                env.close()
+                _close(env)
             except Exception:  # a broken env may fail to close; it is dropped either way
                 pass
 
@@ -196,6 +208,8 @@ class PlanEnv(EnvBase):
         """Seeds come from the plan; the collector's seed has nothing to set."""
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if self._cur.env is not None:
+            join_deferred(self._cur.env)  # before any transform of its reset can reach the simulator
         claimed = self._board.claim()
         if claimed is None:
             self._cur = _Current(last=self._cur.last)
@@ -238,9 +252,19 @@ class PlanEnv(EnvBase):
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         for env in self._envs.values():
-            env.close()
+            _close(env)
         self._envs.clear()
         super().close(raise_if_closed=raise_if_closed)
+
+
+REFERENCE_AND_LATENCY = ("expert references (reference_fraction > 0) clone the simulator at the decision's "
+                          "rendered state, which a deferred tail (latency_steps > 0) has moved on from; use one "
+                          "or the other")  # fmt: skip
+
+
+def _close(env: EnvBase) -> None:
+    join_deferred(env)  # TransformedEnv.close closes the base env before the executor
+    env.close()
 
 
 def _describe(err: BaseException) -> str:
@@ -267,6 +291,8 @@ class PlanEnvFactory:
     creator_pid: int = field(default_factory=os.getpid)
     reference_fraction: float = 0.0
     variable_length: bool = False
+    latency_steps: int = 0
+    concurrent: bool = True
 
     def __call__(self) -> PlanEnv:
         import fabrivla_rl  # noqa: F401  (GL backend before mujoco, in fresh workers)
@@ -274,4 +300,5 @@ class PlanEnvFactory:
         if self.render_threads and os.getpid() != self.creator_pid:
             set_render_threads(self.render_threads)
         return PlanEnv(self.items, self.board, n_exec=self.n_exec, env_kwargs=self.env_kwargs,
-                       reference_fraction=self.reference_fraction, variable_length=self.variable_length)
+                       reference_fraction=self.reference_fraction, variable_length=self.variable_length,
+                       latency_steps=self.latency_steps, concurrent=self.concurrent)  # fmt: skip

@@ -29,6 +29,12 @@ thumbnail/<cam>    uint8       (3, s, s) downscaled frame the policy saw
 =================  ==========  =====================================================
 
 Columns a writer has no source for hold NaN (floats), -1 (ids) or ``False``.
+
+Runs with a latency budget ``d`` (``CollectConfig(latency_steps=d)``): ``prefix`` is the
+chunk from index ``d`` (from 0 at decision 0), and ``executed`` is what the decision's
+step applied: the previous prefix's last ``d`` actions, then this prefix's first
+``H_e - d`` (so ``step`` is where the policy's frame was, and the rows of an episode
+concatenate to its action sequence).
 """
 
 from __future__ import annotations

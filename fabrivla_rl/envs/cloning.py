@@ -105,12 +105,21 @@ def cloned(env: EnvBase):
         >>> # decision_env is back where it was, bit for bit
     """
     parts = _cloneable_parts(env)
+    _join_in_flight(parts)  # work in flight on the simulator (a deferred tail) finishes before any snapshot
     states = [p.snapshot_state() for p in parts]
     try:
         yield env
     finally:
+        _join_in_flight(parts)  # and a tail the look-ahead started, before the restore
         for part, state in zip(parts, states):
             part.restore_state(state)
+
+
+def _join_in_flight(parts) -> None:
+    for part in parts:
+        join = getattr(part, "join_deferred", None)
+        if callable(join):
+            join()
 
 
 def _executor(env: EnvBase):

@@ -10,7 +10,9 @@ contract (see :mod:`fabrivla_rl.envs.executor`).
 
 Built in besides ``nominal``: the perturbations of the stress study
 (:mod:`fabrivla_rl.envs.perturbations`: ``brightness@<factor>``, ``state-noise@<std>``,
-``delay@<steps>``, ``xyz-scale@<factor>``, ``displace@<step>:<dx>:<dy>``) and, for testing
+``delay@<steps>``, ``xyz-scale@<factor>``, ``displace@<step>:<dx>:<dy>``), the scene
+settings of suites that declare them (``lighting@<preset>``, ``layout@<variant>``: the
+episode is run in that scene, see :class:`SceneSetting`) and, for testing
 how pipelines survive failures, ``fault@<k>`` (raises inside the simulator step at control
 step ``k`` of every episode) and ``crash@<k>`` (kills the process there, as a segfaulting
 simulator would). Arguments are separated by ``:`` only: run commands split condition
@@ -41,9 +43,18 @@ def _split(condition: str) -> tuple[str, str | None]:
     return name, (argument or None)
 
 
-def check_condition(condition: str) -> str:
-    """Return ``condition`` if it names a registered condition (and its argument parses)."""
-    condition_transforms(condition)
+def check_condition(condition: str, suite=None) -> str:
+    """Return ``condition`` if it names a registered condition (and its argument parses).
+
+    With a ``suite``, scene settings are checked against the ones it declares.
+    """
+    _, decision = condition_transforms(condition)
+    if suite is not None:
+        from fabrivla_rl.envs.suite import get_suite
+
+        for t in decision:
+            if isinstance(t, SceneSetting):
+                get_suite(suite).check_scene_setting(t.setting, t.value)
     return condition
 
 
@@ -108,6 +119,46 @@ class ProcessCrash(FaultInjection):
         if int(next_tensordict.get(keys.STEP_COUNT_KEY)) >= self.at_step:
             os._exit(70)
         return next_tensordict
+
+
+class SceneSetting(Stateless, Transform):
+    """Runs every episode of its env in one scene setting (a lighting preset, a layout variant).
+
+    Before each reset it asks the base env to use ``setting=value`` for that episode
+    (``request_scene``, which suites with scene settings implement; see
+    :attr:`~fabrivla_rl.envs.suite.Suite.scene_settings`). Nothing happens at steps.
+
+    Examples:
+        >>> env = make_decision_env("d1t", "cube_to_tray", decision_transforms=[SceneSetting("lighting", "night")])
+        >>> env.reset(); env.base_env.scene["lighting"]
+        'night'
+    """
+
+    def __init__(self, setting: str, value: str):
+        super().__init__(in_keys=[], out_keys=[])
+        self.setting, self.value = setting, value
+
+    def _reset_env_preprocess(self, tensordict):
+        base = self.container.base_env
+        request = getattr(base, "request_scene", None)
+        if request is None:
+            raise ConfigurationError(f"{type(base).__name__} has no scene settings: '{self.setting}@{self.value}' "
+                                     "does not apply to its suite")  # fmt: skip
+        request(**{self.setting: self.value})
+        return tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset
+
+
+def _scene(setting: str):
+    def factory(argument: str | None):
+        if not argument:
+            raise ConfigurationError(f"{setting}@<value> needs a value, e.g. {setting}@"
+                                     f"{'night' if setting == 'lighting' else 'obstacle'}")  # fmt: skip
+        return [], [SceneSetting(setting, argument)]
+
+    return factory
 
 
 def _nominal(argument: str | None):
@@ -184,9 +235,11 @@ CONDITIONS: dict[str, ConditionFactory] = {
     "delay": _delay,
     "xyz-scale": _xyz_scale,
     "displace": _displace,
+    "lighting": _scene("lighting"),
+    "layout": _scene("layout"),
     "fault": _fault,
     "crash": _crash,
 }
 
-__all__ = ["CONDITIONS", "FaultInjection", "InjectedFault", "ProcessCrash", "check_condition", "condition_factory",
+__all__ = ["CONDITIONS", "FaultInjection", "InjectedFault", "ProcessCrash", "SceneSetting", "check_condition", "condition_factory",
            "condition_transforms", "perturbs_dynamics"]

@@ -22,6 +22,10 @@ Both read the clipped action the simulator applied from ``executed_action``; an 
 does not write it gets :class:`RecordExecutedAction` beneath the executor
 (:func:`fabrivla_rl.envs.make_decision_env` adds it), and the executor refuses, at
 construction, an env that has neither.
+
+With a latency budget (``latency_steps=d > 0``, lean path only) the last ``d`` actions of
+each prefix are deferred to the next step, or run in a thread while the policy is queried
+(:mod:`fabrivla_rl.envs.deferred`).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from torchrl.data import Bounded, Categorical, Composite, TensorSpec
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 
 from fabrivla_rl import keys
+from fabrivla_rl.envs.deferred import DeferredTail
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 _RENDER, _NO_RENDER = torch.tensor(True), torch.tensor(False)
@@ -50,6 +55,24 @@ def _executed(td: TensorDictBase) -> torch.Tensor:
         raise ConfigurationError(_MISSING_EXECUTED)
     return executed
 _SCALAR = torch.Size([])
+_NOT_LEAN = ("a latency budget (latency_steps > 0) runs the deferred tail on the base env's control_step: it needs "
+             "the lean path (a ControlStepEnv base env that writes executed_action, with no control-step transforms "
+             "beneath the executor)")  # fmt: skip
+
+
+def check_latency(latency_steps: int, n_exec: int, *, variable_length: bool = False) -> int:
+    """``latency_steps`` if it is a budget the executor can keep: ``0 <= d < H_e``, fixed-length prefixes."""
+    try:
+        d = int(latency_steps)
+    except (TypeError, ValueError):
+        d = -1
+    if d != latency_steps or d < 0 or (d and d >= int(n_exec)):
+        raise ConfigurationError(f"the latency budget must be an integer in 0..H_e-1 = 0..{int(n_exec) - 1} control "
+                                 f"steps (the head of a prefix keeps at least one), got {latency_steps}")  # fmt: skip
+    if d and variable_length:
+        raise ConfigurationError("a latency budget (latency_steps > 0) runs fixed-length prefixes; it cannot be "
+                                 "combined with variable-length prefixes (radius-triggered replanning)")  # fmt: skip
+    return d
 
 
 class ControlStepEnv(Protocol):
@@ -165,6 +188,17 @@ class ChunkExecutor(Transform):
     with no control-step transforms, through the base env's :class:`ControlStepEnv`;
     ``benchmarks/bench_env.py`` measures both against the raw simulator and MultiAction.
 
+    With ``latency_steps=d`` (``0 <= d < H_e``; lean path only, not with ``variable_length``)
+    a step first runs the pending tail of the previous prefix (its last ``d`` actions;
+    an episode that ends there ends the step, and the new prefix does not run), then the
+    first ``H_e - d`` actions of the new one, renders, and keeps the last ``d`` pending.
+    The report (``executed_actions``, ``executed_steps``, ``success``) is what the step
+    applied: tail, then head. ``concurrent=True`` runs the pending tail in a thread from
+    the moment the step returns; ``False`` runs it at the start of the next step; both
+    give the same episode (:mod:`fabrivla_rl.envs.deferred`). ``d = 0`` is the synchronous
+    executor, unchanged. Decision transforms after the executor must read only the step's
+    output, not the simulator (the thread may be stepping it).
+
     Examples:
         >>> from fabrivla_rl.envs import get_suite
         >>> base = get_suite("mt50").make_env("reach-v3", image_size=(64, 64))
@@ -173,17 +207,26 @@ class ChunkExecutor(Transform):
         >>> td["action"] = torch.zeros(5, 4)
         >>> env.step(td)["next", "executor", "executed_steps"]
         tensor(5)
+        >>> late = TransformedEnv(get_suite("mt50").make_env("reach-v3"), ChunkExecutor(5, latency_steps=2))
+        >>> td = late.reset(); td["action"] = torch.zeros(5, 4)
+        >>> late.step(td)["next", "executor", "executed_steps"]  # the head; 2 actions run during the next query
+        tensor(3)
     """
 
-    def __init__(self, n_exec: int = 5, *, variable_length: bool = False):
+    def __init__(self, n_exec: int = 5, *, variable_length: bool = False, latency_steps: int = 0,
+                 concurrent: bool = True):  # fmt: skip
         if int(n_exec) < 1:
             raise ConfigurationError(f"the executed horizon H_e must be >= 1, got {n_exec}")
+        check_latency(latency_steps, n_exec, variable_length=variable_length)
         super().__init__(in_keys=[], out_keys=[])
         self.n_exec = int(n_exec)
         self.variable_length = bool(variable_length)
+        self.latency_steps = int(latency_steps)
+        self.concurrent = bool(concurrent)
         # plain holders: nn.Module.__setattr__ is too slow for per-decision state
         self._decision: dict = {}
         self._lean_cache: dict = {}
+        self._pending: list = [None]  # the deferred tail (latency_steps > 0), in a holder for the same reason
 
     # -- specs -----------------------------------------------------------------
     def transform_input_spec(self, input_spec: TensorSpec) -> TensorSpec:
@@ -235,6 +278,8 @@ class ChunkExecutor(Transform):
             raise EnvError(
                 f"the executor runs prefixes of shape ({self.n_exec}, d); got {tuple(prefix.shape)}"
             )
+        if self.latency_steps:
+            return self._inv_call_deferred(tensordict, prefix)
         length = self._length(tensordict)
         decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False,
                                      "length": length}  # fmt: skip
@@ -258,6 +303,37 @@ class ChunkExecutor(Transform):
                 tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
                 return tensordict
         tensordict.set(keys.ACTION_KEY, prefix[length - 1])
+        tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER)
+        return tensordict
+
+    def _inv_call_deferred(self, tensordict: TensorDictBase, prefix: torch.Tensor) -> TensorDictBase:
+        """Latency ``d``: the previous prefix's pending tail, then the head of this one (lean path)."""
+        lean = self._lean_base()
+        if lean is None:
+            raise ConfigurationError(_NOT_LEAN)
+        decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False,
+                                     "length": self.n_exec, "lean": True, "base": lean}  # fmt: skip
+        tail, self._pending[0] = self._pending[0], None
+        if tail is not None:
+            executed, done, success = tail.result()
+            decision["executed"] += executed
+            decision["success"] = success
+            if done:  # the episode ended inside the tail: this prefix does not run
+                decision["done"] = True
+                tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
+                return tensordict
+        rows = prefix.detach().cpu().numpy()
+        head = self.n_exec - self.latency_steps
+        for h in range(head - 1):
+            done, success = lean.control_step(rows[h])
+            decision["executed"].append(torch.from_numpy(lean.last_executed_action))
+            decision["success"] |= success
+            if done:
+                decision["done"] = True
+                tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
+                return tensordict
+        decision["tail"] = rows[head:].copy()  # its own copy: the prefix buffer may be reused by the next query
+        tensordict.set(keys.ACTION_KEY, prefix[head - 1])
         tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER)
         return tensordict
 
@@ -294,6 +370,8 @@ class ChunkExecutor(Transform):
         executed = torch.stack(executed).to(torch.float32)
         if n < self.n_exec:
             executed = torch.cat([executed, executed.new_zeros(self.n_exec - n, executed.shape[-1])])
+        if not done and "tail" in decision:  # latency: the tail runs from now (concurrent) or next step
+            self._pending[0] = DeferredTail(decision["base"], decision["tail"], self.concurrent)
         return self._write_report(next_tensordict, n, success, executed)
 
     def _beneath(self) -> tuple[EnvBase, list[Transform]]:
@@ -335,14 +413,39 @@ class ChunkExecutor(Transform):
         td.set(keys.EXECUTOR_KEY, TensorDict._new_unsafe(report, batch_size=_SCALAR))
         return td
 
+    # -- the deferred tail (latency_steps > 0) ----------------------------------
+    def join_deferred(self) -> None:
+        """Wait for a tail running in its thread: afterwards nothing touches the simulator."""
+        tail = self._pending[0]
+        if tail is not None:
+            tail.join()
+
+    def _discard_pending(self) -> None:
+        tail, self._pending[0] = self._pending[0], None
+        if tail is not None:
+            tail.join()  # its outcome and error go with it: the base env is reset or closed next
+
+    def _reset_env_preprocess(self, tensordict):
+        self._discard_pending()  # before the base env resets (our _reset runs after it)
+        return super()._reset_env_preprocess(tensordict)
+
+    def close(self) -> None:
+        self._discard_pending()
+        super().close()
+
     # simulator cloning (fabrivla_rl.envs.cloning): between decisions nothing is in flight
+    # but a deferred tail, joined (cloned() joins it before any snapshot) and kept
     def snapshot_state(self):
-        return dict(self._decision)
+        tail = self._pending[0]
+        return dict(self._decision), None if tail is None else tail.snapshot()
 
     def restore_state(self, state) -> None:
-        self._decision = dict(state)
+        decision, tail = state
+        self._decision = dict(decision)
+        self._pending[0] = None if tail is None else tail.snapshot()
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self._decision = {}
+        self._pending[0] = None
         d = _executed(tensordict_reset).shape[-1]
         return self._write_report(tensordict_reset, 0, False, torch.zeros(self.n_exec, d))

@@ -11,7 +11,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, ParallelEnv, Transform, TransformedEnv
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs.executor import ChunkExecutor, RecordExecutedAction
+from fabrivla_rl.envs.executor import ChunkExecutor, RecordExecutedAction, check_latency, implements_control_step
 from fabrivla_rl.envs.rendering import render_threads_per_worker
 from fabrivla_rl.envs.suite import Suite, get_suite
 from fabrivla_rl.errors import ConfigurationError
@@ -37,12 +37,17 @@ def make_decision_env(
     control_transforms: Sequence[Transform] = (),
     decision_transforms: Sequence[Transform] = (),
     variable_length: bool = False,
+    latency_steps: int = 0,
+    concurrent: bool = True,
     **env_kwargs,
 ) -> TransformedEnv:
     """Suite env -> control-step transforms -> ``ChunkExecutor`` -> decision transforms.
 
     One ``step`` of the result is one policy decision (``n_exec`` control steps; default:
     the suite's H_e; with ``variable_length`` the input's ``prefix_length`` of them).
+    ``latency_steps``, ``concurrent``: the executor's latency budget (see
+    :class:`~fabrivla_rl.envs.executor.ChunkExecutor`); ``d > 0`` needs a lean base env and
+    no control-step transforms, and is refused otherwise.
 
     Examples:
         >>> env = make_decision_env("mt50", "reach-v3", n_exec=5, image_size=(64, 64))
@@ -51,10 +56,20 @@ def make_decision_env(
         tensor(5)
     """
     suite = get_suite(suite)
-    base = suite.make_env(task, **env_kwargs)
     n_exec = suite.embodiment.n_exec if n_exec is None else n_exec
+    late = check_latency(latency_steps, n_exec, variable_length=variable_length)
+    base = suite.make_env(task, **env_kwargs)
     transforms = [*_adapters(base), *control_transforms]
-    executor = ChunkExecutor(n_exec, variable_length=variable_length)
+    if late and (transforms or not implements_control_step(base)):
+        base.close()
+        beneath = ", ".join(type(t).__name__ for t in transforms)
+        what = (f"{type(base).__name__} does not implement the lean control-step protocol"
+                if not implements_control_step(base) else
+                f"control-step transforms sit beneath the executor ({beneath})")  # fmt: skip
+        raise ConfigurationError(f"{suite.name}/{task}: latency_steps={latency_steps} runs deferred tails on the "
+                                 f"base env's control_step, and {what}; use latency_steps=0 here")  # fmt: skip
+    executor = ChunkExecutor(n_exec, variable_length=variable_length, latency_steps=latency_steps,
+                             concurrent=concurrent)  # fmt: skip
     return TransformedEnv(base, Compose(*transforms, executor, *decision_transforms))
 
 

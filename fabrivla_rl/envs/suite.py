@@ -45,6 +45,7 @@ SUITES: dict[str, str] = {
     "mt50": "fabrivla_rl.envs.suites.mt50:SUITE",
     "libero": "fabrivla_rl.envs.suites.libero:LIBERO",
     "libero-safety": "fabrivla_rl.envs.suites.libero:LIBERO_SAFETY",
+    "d1t": "fabrivla_rl.envs.suites.d1t:SUITE",
 }
 #: The suite that commands and configs use when none is named.
 DEFAULT_SUITE = "mt50"
@@ -132,6 +133,10 @@ class Suite:
     reference_results: Mapping[str, tuple[float, ...]] = field(default_factory=dict)  # published, per group (%)
     description: str = ""
     task_sets: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # named selections (e.g. MT10), not scored
+    #: Scene settings its env accepts per episode (``env.request_scene(setting=value)``): the
+    #: values of each, e.g. ``{"lighting": ("day", "night")}``. The ``<setting>@<value>`` run
+    #: conditions (:mod:`fabrivla_rl.envs.conditions`) are checked against this table.
+    scene_settings: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self):
         missing = [t for t in self.tasks if t not in self.instructions]
@@ -172,6 +177,15 @@ class Suite:
 
     def task_index(self, task: str) -> int:
         return self.tasks.index(self.check_task(task))
+
+    def check_scene_setting(self, setting: str, value: str) -> None:
+        """A clear error unless this suite's env accepts ``setting=value`` per episode."""
+        if setting not in self.scene_settings:
+            has = f"it has {', '.join(self.scene_settings)}" if self.scene_settings else "it has none"
+            raise ConfigurationError(f"suite {self.name} has no scene setting '{setting}' ({has})")
+        if value not in self.scene_settings[setting]:
+            raise ConfigurationError(f"unknown {setting} '{value}' for suite {self.name}; choose one of "
+                                     f"{', '.join(self.scene_settings[setting])}")  # fmt: skip
 
     def group_of(self, task: str) -> str:
         return next(g for g, tasks in self.groups.items() if task in tasks)

@@ -8,6 +8,7 @@ from fabrivla_rl.collectors import CollectConfig, build_plan, check_plan, collec
 from fabrivla_rl.collectors.closed_loop_collector import estimate_seconds
 from fabrivla_rl.data import RunPlan
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
+from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.policies.loading import LoadedPolicy, load_collection_policy
 
 
@@ -15,7 +16,7 @@ from fabrivla_rl.policies.loading import LoadedPolicy, load_collection_policy
 class PlanRequest:
     """A plan to build (``tasks`` x ``splits`` x ``episodes`` x ``conditions``) or to load (``plan``)."""
 
-    suite: str = DEFAULT_SUITE
+    suite: str | None = DEFAULT_SUITE  # None: the policy's (run_collection)
     tasks: str = "easy"
     episodes: int = 1
     splits: tuple[str, ...] = ("eval",)
@@ -62,8 +63,17 @@ def run_plan(plan: RunPlan, out, loaded: LoadedPolicy, config: CollectConfig, pr
 
 def run_collection(request: PlanRequest, out, policy: str, config: CollectConfig, *, n_exec=None, noise_std=None,
                    cameras=None, jcac=None, progress: bool = True, say=print) -> dict:  # fmt: skip
-    """Load the policy, build the plan, collect it; return the collector's summary."""
-    plan = request.build()
-    loaded = load_collection_policy(policy, suite=plan.suite if policy == "expert" else None, n_exec=n_exec,
-                                    noise_std=noise_std, cameras=cameras, jcac=jcac)  # fmt: skip
+    """Load the policy, build the plan, collect it; return the collector's summary.
+
+    ``request.suite=None``: a checkpoint's own suite (the scripted expert's default: MT50).
+    """
+    if policy == "expert":
+        plan = replace(request, suite=request.suite or DEFAULT_SUITE).build()
+        loaded = load_collection_policy(policy, suite=plan.suite, n_exec=n_exec, noise_std=noise_std,
+                                        cameras=cameras, jcac=jcac)  # fmt: skip
+        return run_plan(plan, out, loaded, config, progress=progress, say=say)
+    loaded = load_collection_policy(policy, n_exec=n_exec, noise_std=noise_std, cameras=cameras, jcac=jcac)
+    plan = replace(request, suite=request.suite or loaded.suite).build()
+    if plan.suite != loaded.suite:
+        raise ConfigurationError(f"{policy} is a policy for suite '{loaded.suite}'; this plan is for '{plan.suite}'")
     return run_plan(plan, out, loaded, config, progress=progress, say=say)

@@ -15,7 +15,7 @@ from fabrivla_rl.studies.evaluation import report_from_run
 PROFILES = {"quick": 1, "full": 10}
 
 
-def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str = DEFAULT_SUITE, tasks: str = "all",
+def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str | None = None, tasks: str = "all",
                     profile: str = "full", episodes: int | None = None, split: str = "eval",
                     jcac: str | None = None, progress: bool = True, say=print) -> dict:  # fmt: skip
     """Run the evaluation protocol; write ``eval.json``, ``eval.md`` and ``eval.png`` into ``out``.
@@ -27,10 +27,13 @@ def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str = DEF
         raise ConfigurationError(f"unknown profile '{profile}'; choose quick or full")
     episodes = episodes or PROFILES[profile]
     if policy == "expert":
+        suite = suite or DEFAULT_SUITE
         loaded = load_collection_policy("expert", suite=suite, n_exec=1, noise_std=0.0, cameras=())
         loaded.label = "scripted expert (reactive, H_e=1)"
     else:
         loaded = load_collection_policy(policy, jcac=jcac)
+        if suite is not None and suite != loaded.suite:
+            raise ConfigurationError(f"{policy} is a policy for suite '{loaded.suite}', not '{suite}'")
         suite = loaded.suite
     plan = build_plan(suite, tasks, episodes, splits=[split])
     out = Path(out)

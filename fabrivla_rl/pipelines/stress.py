@@ -73,6 +73,10 @@ class StressPlan:
     #: settings a study kind added after its first declaration (the report names them post hoc).
     POST_HOC: ClassVar[tuple[str, ...]] = ()
 
+    def artifact_fingerprints(self) -> dict[str, str]:
+        """Digests of further frozen artifacts the study reads (locked beside policy and calibration)."""
+        return {}
+
     def fingerprint(self) -> str:
         skip = ("workers", "description", "extra", *self.POST_HOC)
         what = {k: v for k, v in self.to_dict().items() if k not in skip}
@@ -112,11 +116,12 @@ def read_plan_file(path: str | Path) -> dict:
 
 
 def load_study_plan(path: str | Path) -> "StressPlan":
-    """The plan of any study, by the file's ``"study"`` entry (``stress``, ``closed-loop-coverage``, ``libero-safety``)."""
+    """The plan of any study, by the file's ``"study"`` entry (``stress``, ``closed-loop-coverage``, ``libero-safety``, ``d1t``)."""
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
+    from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan
     from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan
 
-    kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan, LiberoSafetyPlan)}
+    kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan, LiberoSafetyPlan, D1TDeploymentPlan)}
     data = read_plan_file(path)
     study = data.get("study", "stress")
     if study not in kinds:
@@ -143,8 +148,8 @@ def fingerprints(plan: StressPlan, frozen=None) -> dict:
 
     head_dir = jcac_head_dir(plan.jcac, Calibration.load(plan.jcac))
     frozen = frozen or load_collection_policy(plan.policy)
-    return {"policy": frozen.fingerprint,
-            "calibration": calibration_fingerprint(plan.jcac, head_dir), "plan": plan.fingerprint()}  # fmt: skip
+    return {"policy": frozen.fingerprint, "calibration": calibration_fingerprint(plan.jcac, head_dir),
+            "plan": plan.fingerprint(), **plan.artifact_fingerprints()}  # fmt: skip
 
 
 def declare(plan: StressPlan, say=print) -> dict:
@@ -158,7 +163,7 @@ def _check_lock(plan: StressPlan, lock: dict, say) -> dict:
     if path.exists():
         old = json.loads(path.read_text())
         before = old["fingerprints"]
-        changed = [k for k in ("policy", "calibration", "plan") if before.get(k) != lock[k]]
+        changed = [k for k in lock if before.get(k) != lock[k]]
         if changed:
             details = ", ".join(f"{k}: {before.get(k)} -> {lock[k]}" for k in changed)
             raise DataError(f"the {' and the '.join(changed)} changed since this study was declared in {path} "
