@@ -170,8 +170,11 @@ def calibration_time(n: int, repeats: int = 5) -> float:
     return best
 
 
-def d1t_query_latency(policy: str, jcac: str, repeats: int) -> dict:
-    """The policy + JCAC query on one rendered D1-T observation, batch 1 (median and P90 of ``repeats``)."""
+def d1t_query_latency(policy: str, jcac: str, repeats: int, euler_steps: int | None = None) -> dict:
+    """The policy + JCAC query on one rendered D1-T observation, batch 1 (median and P90 of ``repeats``).
+
+    ``euler_steps``: sample with this N instead of the checkpoint's (the paper's 50, for comparison).
+    """
     import numpy as np
     from tensordict import TensorDict
 
@@ -180,6 +183,8 @@ def d1t_query_latency(policy: str, jcac: str, repeats: int) -> dict:
 
     loaded = load_collection_policy(policy, jcac=jcac)
     vla, jcac_module = loaded.module[0], loaded.module[1]
+    if euler_steps is not None:
+        vla.model.config.euler_steps = loaded.integration_steps = int(euler_steps)
     env = D1TEnv(image_size=(112, 112), render_preset=loaded.render_preset or "fast")
     obs = env.reset(TensorDict({"episode_seed": 0}))
     obs["policy_query", "noise_seed"] = torch.tensor(0)
@@ -244,11 +249,12 @@ def main() -> None:
     if "e" in args.parts and not Path(args.d1t_policy).is_dir():
         print(f"(e) skipped: no D1-T checkpoint at {args.d1t_policy} (see the README's D1-T section)")
     elif "e" in args.parts:
-        r = d1t_query_latency(args.d1t_policy, args.d1t_jcac, 20 * args.repeats)
-        result["d1t_query_batch1"] = r
-        print(f"(e) D1-T, small policy + JCAC, two 112² views, batch 1: median {r['median_ms']:.1f} ms, P90 "
-              f"{r['p90_ms']:.1f} ms; JCAC module {r['jcac_median_ms']:.3f} ms (paper, RTX 5090: 220.5 / 225.7 ms, "
-              f"JCAC head 0.481 ms)")  # fmt: skip
+        for key, steps in (("d1t_query_batch1", None), ("d1t_query_batch1_n50", 50)):
+            r = d1t_query_latency(args.d1t_policy, args.d1t_jcac, 20 * args.repeats, euler_steps=steps)
+            result[key] = r
+            print(f"(e) D1-T, small policy (N={r['euler_steps']}) + JCAC, two 112² views, batch 1: median "
+                  f"{r['median_ms']:.1f} ms, P90 {r['p90_ms']:.1f} ms; JCAC module {r['jcac_median_ms']:.3f} ms "
+                  "(paper, RTX 5090: 220.5 / 225.7 ms, JCAC head 0.481 ms)")  # fmt: skip
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
