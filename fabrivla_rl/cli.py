@@ -66,14 +66,16 @@ def _params(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.training import TrainRequest, train_policy
-    from fabrivla_rl.policies.fabrivla.train import TrainConfig
+    from fabrivla_rl.policies.fabrivla.train import Launch, recipe
 
-    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16,
-                      checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
-                      freeze_text=args.freeze_text, freeze_head=args.freeze_head)  # fmt: skip
+    cfg = recipe(args.config, steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16 or None,
+                 checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
+                 freeze_text=args.freeze_text, freeze_head=args.freeze_head)  # fmt: skip
     request = TrainRequest(data=args.data, out=args.out, config=args.config, tasks=args.tasks, backbone=args.backbone,
                            action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
-                           train=cfg, resume=args.resume)  # fmt: skip
+                           train=cfg, resume=args.resume,
+                           launch=Launch(device=args.device, accumulate=args.accumulate,
+                                         data_workers=args.data_workers), euler_steps=args.euler_steps)  # fmt: skip
     train_policy(request, progress=not args.no_progress)
     return 0
 
@@ -110,6 +112,7 @@ def _study(args: argparse.Namespace) -> int:
 
     from dataclasses import replace
 
+    from fabrivla_rl.pipelines.ablation import AblationPlan, run_ablation
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan, run_closed_loop
     from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan, run_d1t_deployment
     from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan, run_libero_safety
@@ -124,8 +127,12 @@ def _study(args: argparse.Namespace) -> int:
         plan = load_study_plan(path)
     else:
         kinds = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan, "libero-safety": LiberoSafetyPlan,
-                 "d1t": D1TDeploymentPlan}  # fmt: skip
+                 "d1t": D1TDeploymentPlan, "ablation": AblationPlan}  # fmt: skip
         plan = kinds[args.study].load(path)
+    if args.study == "ablation":
+        run_ablation(plan, progress=not args.no_progress)
+        print((Path(plan.out) / "ablation_report.md").read_text())
+        return 0
     if args.workers is not None:
         plan = replace(plan, workers=args.workers)
     if args.study == "declare":
@@ -309,11 +316,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run directory: checkpoint/, loss.png, train.json")
     p.add_argument("--tasks", default=None, help="restrict to these tasks (default: all in the dataset)")
     p.add_argument("--backbone", default=None, help="local InternVL checkpoint directory (paper config)")
-    p.add_argument("--steps", type=int, default=1500)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast")
-    p.add_argument("--checkpoint-every", type=int, default=500)
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the config's recipe; small 1500)")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="global batch, whatever the number of processes (default: the recipe's; small 32)")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the recipe's; small 3e-4)")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast (the paper recipe's default)")
+    p.add_argument("--checkpoint-every", type=int, default=None)
+    _add_device(p, "; under torchrun each process takes the GPU of its local rank")
+    p.add_argument("--accumulate", type=int, default=1, help="micro-batches per optimiser step and process")
+    p.add_argument("--euler-steps", type=int, default=None,
+                   help="N Euler steps the trained policy samples with (default: the config's, 50 / 10 for tiny)")
+    p.add_argument("--data-workers", type=int, default=0, help="DataLoader worker processes preparing batches")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--action-source", default="executed", choices=["executed", "raw"])
     p.add_argument("--freeze-vision", action="store_true")
@@ -337,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sigma-min", type=float, default=1e-3)
     p.add_argument("--epochs", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
+    _add_device(p)
     p.set_defaults(run=_calibrate)
 
     p = sub.add_parser("jcac-design", help="JCAC at scale, stage 1: scale-fit and dev decisions, frozen head design")
@@ -347,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (default 0.1)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
     _add_study_dirs(p)
+    _add_device(p)
     p.set_defaults(run=_jcac_design)
 
     p = sub.add_parser("jcac-study", help="JCAC at scale, stage 2: calibration and test under the frozen design")
@@ -354,15 +369,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", type=int, default=100, help="calibration episodes per task (default 100)")
     p.add_argument("--test", type=int, default=75, help="test episodes per task (default 75)")
     _add_study_dirs(p)
+    _add_device(p)
     p.set_defaults(run=_jcac_study)
 
     p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN', "
-                                     "'closed-loop-coverage', 'libero-safety' or 'd1t' --plan PLAN runs it")  # fmt: skip
-    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety", "d1t"])
+                                     "'closed-loop-coverage', 'libero-safety', 'd1t' or 'ablation' --plan PLAN runs it")  # fmt: skip
+    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety", "d1t", "ablation"])
     p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
     p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
     p.add_argument("--workers", type=int, default=None, help="override the plan's worker count (not part of it)")
     p.add_argument("--no-progress", action="store_true")
+    _add_device(p)
     p.set_defaults(run=_study)
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
@@ -380,6 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-std", type=float, default=None, help="noise of the expert policy, per action entry (0.1)")
     p.add_argument("--out", required=True, help="run directory (created, or resumed)")
     _add_collection_options(p, workers=2)
+    _add_device(p)
     p.set_defaults(run=_collect)
 
     p = sub.add_parser("eval", help="closed-loop evaluation (per task, per group, group average)")
@@ -392,6 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="eval")
     p.add_argument("--out", required=True, help="report directory; the run buffers go to OUT/run")
     _add_collection_options(p, workers=2)
+    _add_device(p)
     p.set_defaults(run=_eval)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
@@ -400,9 +419,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_device(p: argparse.ArgumentParser, more: str = "") -> None:
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N for the policy and scale head (default: "
+                   f"$FABRIVLA_DEVICE, else CUDA when available, else CPU{more})")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "device", None) is not None:
+            from fabrivla_rl.policies.device import use_device
+
+            use_device(args.device)  # this process and the workers it starts
         return args.run(args)
     except FabriVLAError as err:
         print(f"fabrivla-rl {args.command}: error: {err}", file=sys.stderr)

@@ -5,10 +5,24 @@ simulator, no collector, no policy), so policies, JCAC and studies load their in
 without pulling in the collection machinery. Storage schema 2 is suite-agnostic: plans
 and episode rows carry suite and task names, ``run.json`` and dataset manifests carry the
 task table. Schema-1 directories are converted by :func:`~fabrivla_rl.data.migrate.migrate`.
+Names load on first use (TensorDict-backed stores import tensordict only then).
 """
 
-from fabrivla_rl.data.demo_dataset import DemoDataset, EpisodeRecord
-from fabrivla_rl.data.plan import PlanItem, RunPlan
-from fabrivla_rl.data.run_buffer import EpisodeRow, RunBuffer
+_LAZY = {
+    "DemoDataset": "fabrivla_rl.data.demo_dataset",
+    "EpisodeRecord": "fabrivla_rl.data.demo_dataset",
+    "PlanItem": "fabrivla_rl.data.plan",
+    "RunPlan": "fabrivla_rl.data.plan",
+    "EpisodeRow": "fabrivla_rl.data.run_buffer",
+    "RunBuffer": "fabrivla_rl.data.run_buffer",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["DemoDataset", "EpisodeRecord", "EpisodeRow", "PlanItem", "RunBuffer", "RunPlan"]

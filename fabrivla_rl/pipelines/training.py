@@ -14,7 +14,7 @@ from pathlib import Path
 
 from fabrivla_rl.data import DemoDataset, RunBuffer
 from fabrivla_rl.data.atomic import SETTING_DEFAULTS
-from fabrivla_rl.policies.fabrivla.train import TrainConfig
+from fabrivla_rl.policies.fabrivla.train import Launch, TrainConfig
 
 
 @dataclass
@@ -29,10 +29,16 @@ class TrainRequest:
     eval_episodes: int = 0
     train: TrainConfig = field(default_factory=TrainConfig)
     resume: bool = False
+    launch: Launch = field(default_factory=Launch)  # device, accumulation, data workers (not the run's identity)
+    architecture: dict = field(default_factory=dict)  # ablation switches: {"fusion": False}, {"gated_self_attention": False}
+    euler_steps: int | None = None  # N the policy samples with (config.json); training never reads it
 
 
 def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> dict:
-    """Train, check and record; returns the report also written to ``out/train.json``."""
+    """Train, check and record; returns the report also written to ``out/train.json``.
+
+    Under ``torchrun`` every process trains; rank 0 alone runs the checks and writes the record.
+    """
     from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
     from fabrivla_rl.policies.fabrivla.config import for_suite
@@ -45,16 +51,28 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
     suite = get_suite(data.suite)
     config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
     config.render_preset = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
+    apply_architecture(config, request.architecture)
+    if request.euler_steps is not None:
+        if request.euler_steps < 1:
+            from fabrivla_rl.errors import ConfigurationError
+
+            raise ConfigurationError(f"--euler-steps must be >= 1, got {request.euler_steps}")
+        config.euler_steps = int(request.euler_steps)
     tokenizer = make_tokenizer(config)
     tasks = suite.resolve_tasks(request.tasks) if request.tasks else None
     samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, request.action_source, tasks)
-    report = train(config, samples, tokenizer, request.out, request.train, resume=request.resume, progress=progress)
+    report = train(config, samples, tokenizer, request.out, request.train, resume=request.resume, progress=progress,
+                   launch=request.launch)  # fmt: skip
+    if report.pop("rank"):
+        return report
     say(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
         f"loss {report['first_loss']:.4f} -> {report['final_loss_mean_last_50']:.4f}")  # fmt: skip
     checkpoint = Path(request.out) / "checkpoint"
     report |= {"suite": data.suite, "data": str(request.data), "config": request.config}
     if request.heldout or request.eval_episodes:
-        model = load_policy(checkpoint)
+        from fabrivla_rl.policies.device import resolve_device
+
+        model = load_policy(checkpoint).to(resolve_device(request.launch.device))
     if request.heldout:
         test = build_samples(DemoDataset(request.heldout), config.head.horizon, config.cameras, config.state_dim,
                              request.action_source, tasks)  # fmt: skip
@@ -78,6 +96,23 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         say("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
     (Path(request.out) / "train.json").write_text(json.dumps(report, indent=2))
     return report
+
+
+#: The §5.4 ablation switches a training request may set, and where they live in the config.
+ARCHITECTURE_SWITCHES = ("fusion", "gated_self_attention")
+
+
+def apply_architecture(config, switches: dict) -> None:
+    """Set the ablation switches on a FabriVLA config (unknown names are refused)."""
+    from fabrivla_rl.errors import ConfigurationError
+
+    unknown = set(switches) - set(ARCHITECTURE_SWITCHES)
+    if unknown:
+        raise ConfigurationError(f"unknown architecture switch(es) {sorted(unknown)}; use {', '.join(ARCHITECTURE_SWITCHES)}")
+    if "fusion" in switches:
+        config.fusion = bool(switches["fusion"])
+    if "gated_self_attention" in switches:
+        config.head.gated_self_attention = bool(switches["gated_self_attention"])
 
 
 def success_rates(buffer: RunBuffer) -> dict[str, float]:

@@ -87,7 +87,9 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
         raise ConfigurationError(f"--policy must be 'expert' or a checkpoint directory; {spec} is not a FabriVLA checkpoint")
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
-    model = load_policy(spec)
+    from fabrivla_rl.policies.device import default_device
+
+    model = load_policy(spec).to(default_device())
     cfg = model.config
     if cameras is not None and tuple(cameras) != tuple(cfg.cameras):
         raise ConfigurationError(f"{spec} was trained on cameras {list(cfg.cameras)}; it cannot run on "
@@ -119,8 +121,10 @@ def load_jcac(artifact: str, fingerprint: str):
     calibration = Calibration.load(artifact)
     calibration.check_policy(fingerprint, artifact)
     head_dir = jcac_head_dir(artifact, calibration)
+    from fabrivla_rl.policies.device import default_device
+
     head, _ = load_head(head_dir)
-    return head, calibration, head_dir
+    return head.to(default_device()), calibration, head_dir
 
 
 def _with_jcac(policy, artifact: str, fingerprint: str):

@@ -35,6 +35,36 @@ def test_gate_zero_block_is_the_block_without_self_attention():
     assert not torch.allclose(block(a, temb, kv, mask), block(a, temb, kv, mask, self_attention=False))
 
 
+def test_the_gated_sa_switch_removes_the_path_a_zero_gate_silences(tiny_model, prompts, tiny_samples):
+    """Off: the blocks have no self-attention parameters, and the model computes what the full
+    model computes with every gate at 0 (the other weights shared), for every input and t."""
+    from fabrivla_rl.policies.fabrivla import FabriVLA
+
+    config = preset("tiny")
+    config.head.gated_self_attention = False
+    ablated = FabriVLA(config)
+    head_keys = [k for k in ablated.state_dict() if k.startswith("head.")]
+    assert head_keys and not any("self_attn" in k or k.endswith(".gate") for k in head_keys)
+    missing, unexpected = ablated.load_state_dict(tiny_model.state_dict(), strict=False)
+    assert not missing and unexpected and all(k.startswith("head.blocks.") and
+                                              ("self_attn" in k or "norm_self" in k or k.endswith(".gate"))
+                                              for k in unexpected)  # fmt: skip
+    with torch.no_grad():
+        for blk in tiny_model.head.blocks:
+            blk.gate.fill_(0.0)
+    b = _batch(tiny_model, prompts, tiny_samples)
+    noise = torch.rand(4, 8, 24, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    args = (b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
+    assert torch.allclose(tiny_model.sample(tiny_model.query(*args), noise), ablated.sample(ablated.query(*args), noise),
+                          atol=1e-6)  # fmt: skip
+    assert torch.equal(ablated.sample(ablated.query(*args), noise, reference=True),
+                       ablated.sample(ablated.query(*args), noise, reference=True))  # the reference loop runs too
+    with torch.no_grad():
+        tiny_model.head.blocks[0].gate.fill_(0.5)  # an open gate: the full model differs again
+    assert not torch.allclose(tiny_model.sample(tiny_model.query(*args), noise),
+                              ablated.sample(ablated.query(*args), noise), atol=1e-4)  # fmt: skip
+
+
 def test_one_step_on_real_data_moves_gates_and_fusion(tiny_model, prompts, tiny_samples):
     gates0 = [blk.gate.detach().clone() for blk in tiny_model.head.blocks]
     w0 = tiny_model.fusion.proj.weight.detach().clone()

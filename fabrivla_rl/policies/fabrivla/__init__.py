@@ -1,18 +1,28 @@
-"""FabriVLA: truncated InternVL3.5 backbone, shallow-layer fusion, gated flow-matching head."""
+"""FabriVLA: truncated InternVL3.5 backbone, shallow-layer fusion, gated flow-matching head.
 
-from fabrivla_rl.policies.fabrivla.checkpoint import checkpoint_fingerprint, count_parameters, load_policy, save_policy
-from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig, HeadConfig, preset
-from fabrivla_rl.policies.fabrivla.model import FabriVLA
-from fabrivla_rl.policies.fabrivla.policy import FabriVLAPolicy
+Names load on first use: the model itself needs torch and transformers only; the TensorDict
+policy wrapper (``FabriVLAPolicy``) imports tensordict when it is asked for.
+"""
 
-__all__ = [
-    "FabriVLA",
-    "FabriVLAConfig",
-    "FabriVLAPolicy",
-    "checkpoint_fingerprint",
-    "HeadConfig",
-    "count_parameters",
-    "load_policy",
-    "preset",
-    "save_policy",
-]
+_LAZY = {
+    "checkpoint_fingerprint": "fabrivla_rl.policies.fabrivla.checkpoint",
+    "count_parameters": "fabrivla_rl.policies.fabrivla.checkpoint",
+    "load_policy": "fabrivla_rl.policies.fabrivla.checkpoint",
+    "save_policy": "fabrivla_rl.policies.fabrivla.checkpoint",
+    "FabriVLAConfig": "fabrivla_rl.policies.fabrivla.config",
+    "HeadConfig": "fabrivla_rl.policies.fabrivla.config",
+    "preset": "fabrivla_rl.policies.fabrivla.config",
+    "FabriVLA": "fabrivla_rl.policies.fabrivla.model",
+    "FabriVLAPolicy": "fabrivla_rl.policies.fabrivla.policy",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = list(_LAZY)

@@ -28,6 +28,7 @@ class HeadConfig:
     action_dim: int = 24  # D (padded)
     embodiments: int = 3  # 0: Meta-World (d=4), 1: Unitree D1-T (d=7), 2: Franka Panda / LIBERO (d=7)
     time_scale: float = 1000.0  # t in [0, 1] is scaled before the sinusoidal encoding
+    gated_self_attention: bool = True  # False: blocks without the λ-gated self-attention path (§5.4 ablation)
 
 
 @dataclass

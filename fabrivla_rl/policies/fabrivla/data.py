@@ -10,11 +10,14 @@ By default the target is the action the simulator executed (clipped); ``action_s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
-from fabrivla_rl.data.demo_dataset import DemoDataset
 from fabrivla_rl.errors import ConfigurationError, DataError
+
+if TYPE_CHECKING:  # the policy code does not need the storage package at import time
+    from fabrivla_rl.data.demo_dataset import DemoDataset
 
 
 @dataclass

@@ -14,26 +14,39 @@ def _prefix_mask(samples: ChunkSamples, n_exec: int) -> torch.Tensor:
     return (~samples.action_is_pad[:, :n_exec]).float()[..., None]
 
 
-@torch.no_grad()
 def policy_prefix_error(model: FabriVLA, tokenizer, samples: ChunkSamples, seed: int = 0, batch: int = 64) -> float:
     """Mean |executed prefix − demonstrated next H_e actions| over valid elements."""
+    errors, weights = policy_prefix_errors(model, tokenizer, samples, seed, batch)
+    return float((errors * weights).sum() / weights.sum())
+
+
+@torch.no_grad()
+def policy_prefix_errors(model: FabriVLA, tokenizer, samples: ChunkSamples, seed: int = 0,
+                         batch: int = 64) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Per sample: the mean |prefix error| over its valid elements, and how many there are.
+
+    The noise of sample ``i`` depends only on ``seed`` and ``i``, so two models evaluated with
+    one seed see the same noise on the same sample (the ablation study pairs them).
+    """
     cfg = model.config
     model.eval()
     prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
     g = torch.Generator().manual_seed(seed)
-    errors, weights = [], []
+    errors, weights = [], []  # per sample
     for start in range(0, len(samples), batch):
         index = torch.arange(start, min(start + batch, len(samples)))
         b = make_batch(model, prompts, samples, index)
         q = model.query(b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
-        noise = torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1
+        # drawn on the CPU: the held-out error uses the same noise on every device
+        noise = (torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1).to(b["state"].device)
         chunk = model.action_norm.denormalize(model.sample(q, noise))
         pred = chunk[:, : cfg.n_exec, : cfg.valid_action_dims]
         target = b["actions"][:, : cfg.n_exec]
         mask = (~b["action_is_pad"][:, : cfg.n_exec]).float()[..., None].expand_as(pred)
-        errors.append(((pred - target).abs() * mask).sum())
-        weights.append(mask.sum())
-    return float(torch.stack(errors).sum() / torch.stack(weights).sum())
+        count = mask.sum((1, 2))
+        errors.append((((pred - target).abs() * mask).sum((1, 2)) / count.clamp_min(1)).cpu())
+        weights.append(count.cpu())
+    return torch.cat(errors), torch.cat(weights)
 
 
 def mean_chunk_baseline_error(train: ChunkSamples, test: ChunkSamples, n_exec: int) -> float:

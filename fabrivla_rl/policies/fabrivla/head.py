@@ -56,18 +56,23 @@ class Attention(nn.Module):
 
 
 class HeadBlock(nn.Module):
-    def __init__(self, width: int, heads: int, ffn_mult: int):
+    """One head block; ``self_attention=False`` builds it without the gated self-attention path
+    (the §5.4 ablation: no LayerNorm, attention or gate λ, so nothing of it is trained or saved)."""
+
+    def __init__(self, width: int, heads: int, ffn_mult: int, self_attention: bool = True):
         super().__init__()
-        self.norm_self = nn.LayerNorm(width)
-        self.self_attn = Attention(width, heads)
-        self.gate = nn.Parameter(torch.zeros(()))  # λ
+        self.has_self_attention = self_attention
+        if self_attention:
+            self.norm_self = nn.LayerNorm(width)
+            self.self_attn = Attention(width, heads)
+            self.gate = nn.Parameter(torch.zeros(()))  # λ
         self.norm_cross = nn.LayerNorm(width)
         self.cross_attn = Attention(width, heads)
         self.norm_ffn = nn.LayerNorm(width)
         self.ffn = nn.Sequential(nn.Linear(width, ffn_mult * width), nn.GELU(), nn.Linear(ffn_mult * width, width))
 
     def forward(self, a, time_emb, context_kv, context_mask, self_attention: bool = True):
-        if self_attention:
+        if self_attention and self.has_self_attention:
             h = self.norm_self(a)
             a = a + self.gate * self.self_attn(h, self.self_attn.keys_values(h))
         a = a + self.cross_attn(self.norm_cross(a), context_kv, context_mask)
@@ -93,7 +98,8 @@ class FlowHead(nn.Module):
         self.action_in = nn.Sequential(nn.Linear(d, width), nn.SiLU(), nn.Linear(width, width))
         self.position = nn.Parameter(torch.randn(h, width) * 0.02)
         self.state_in = nn.Linear(d, width)
-        self.blocks = nn.ModuleList(HeadBlock(width, cfg.heads, cfg.ffn_mult) for _ in range(cfg.blocks))
+        self.blocks = nn.ModuleList(HeadBlock(width, cfg.heads, cfg.ffn_mult, cfg.gated_self_attention)
+                                    for _ in range(cfg.blocks))
         self.out_norm = nn.LayerNorm(width)
         self.pool = nn.Linear(h * width, width)
         self.out = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, h * d))

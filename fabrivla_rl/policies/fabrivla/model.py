@@ -53,18 +53,33 @@ class FabriVLA(nn.Module):
         return torch.full((batch,), self.config.embodiment, dtype=torch.long, device=device)
 
     # -- training ------------------------------------------------------------------
-    def loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
-        """‖v − (a − ε)‖² over the d valid dims of non-padded steps (ε ~ U[-1,1], t ~ Beta(2,2))."""
+    def forward(self, batch: dict, noise: tuple[torch.Tensor, torch.Tensor] | None = None,
+                generator: torch.Generator | None = None, reduction: str = "mean") -> torch.Tensor:  # fmt: skip
+        """The training loss (:meth:`loss`): ``forward`` so that ``DistributedDataParallel`` sees the call."""
+        return self.loss(batch, generator=generator, noise=noise, reduction=reduction)
+
+    def loss(self, batch: dict, generator: torch.Generator | None = None,
+             noise: tuple[torch.Tensor, torch.Tensor] | None = None, reduction: str = "mean") -> torch.Tensor:  # fmt: skip
+        """‖v − (a − ε)‖² over the d valid dims of non-padded steps (ε ~ U[-1,1], t ~ Beta(2,2)).
+
+        ``noise``: the ``(ε, t)`` to use (``(B, H, D)``, ``(B,)``); otherwise drawn from
+        ``generator``. ``reduction="sum"`` returns the sum over valid elements (the caller
+        divides by a count taken over a larger batch: the distributed trainer's global batch).
+        """
         q = self.query(batch["pixel_values"], batch["input_ids"], batch["attention_mask"], batch["state"])
         a = self.action_norm.normalize(batch["actions"].float())  # (B, H, D)
         b, h, d_pad = a.shape
-        eps = torch.rand(a.shape, generator=generator, device=a.device) * 2 - 1
-        t = sample_beta22(b, generator, a.device)
+        if noise is None:
+            eps = torch.rand(a.shape, generator=generator, device=a.device) * 2 - 1
+            t = sample_beta22(b, generator, a.device)
+        else:
+            eps, t = (x.to(a.device) for x in noise)
         x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * a
         v = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
-        err = (v - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
+        err = (v.float() - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
         valid = (~batch["action_is_pad"]).to(err.dtype)[..., None].expand_as(err)
-        return (err * valid).sum() / valid.sum().clamp_min(1)
+        total = (err * valid).sum()
+        return total if reduction == "sum" else total / valid.sum().clamp_min(1)
 
     # -- inference -------------------------------------------------------------------
     def sampler(self):

@@ -32,6 +32,12 @@ class FabriVLAPolicy(TensorDictModuleBase):
     per episode and decision); otherwise from ``generator`` or torch's global RNG.
     ``n_exec`` overrides the executed horizon H_e of the config (1..H).
 
+    Device: the query runs where the model is (``model.to("cuda")``): observations are
+    moved there, the per-row generators are created there, and the outputs come back to
+    the tensordict's device. A seed gives the same noise on every run on one device type;
+    CPU and CUDA generators are different algorithms, so the noise (and the chunk) differs
+    between device types.
+
     Examples:
         >>> model = load_policy("runs/policy_small/checkpoint")
         >>> policy = FabriVLAPolicy(model, load_tokenizer("runs/policy_small/checkpoint/tokenizer"))
@@ -54,15 +60,20 @@ class FabriVLAPolicy(TensorDictModuleBase):
         self.prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
         self.generator = generator
 
-    def _noise(self, td: TensorDictBase, batch: int) -> torch.Tensor:
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+    def _noise(self, td: TensorDictBase, batch: int, device: torch.device) -> torch.Tensor:
         shape = (self.config.head.horizon, self.config.head.action_dim)
         seeds = td.get(keys.NOISE_SEED_KEY, None)
         if seeds is None:
-            return torch.rand((batch, *shape), generator=self.generator) * 2 - 1
+            gen_device = self.generator.device if self.generator is not None else device
+            return (torch.rand((batch, *shape), generator=self.generator, device=gen_device) * 2 - 1).to(device)
         rows = []
         for seed in seeds.reshape(-1).tolist():
-            g = torch.Generator().manual_seed(int(seed))
-            rows.append(torch.rand(shape, generator=g) * 2 - 1)
+            g = torch.Generator(device=device).manual_seed(int(seed))
+            rows.append(torch.rand(shape, generator=g, device=device) * 2 - 1)
         return torch.stack(rows)
 
     @torch.no_grad()
@@ -72,16 +83,17 @@ class FabriVLAPolicy(TensorDictModuleBase):
         if td.batch_dims != 1:
             raise EnvError(f"FabriVLAPolicy expects an unbatched or 1-d batch, got {td.batch_size}")
         batch = td.batch_size[0]
+        device = self.device
         images = td.get(keys.IMAGE_KEY)
-        frames = torch.stack([images.get(cam) for cam in self.config.cameras], dim=1)  # (B, V, 3, h, w)
+        frames = torch.stack([images.get(cam).to(device) for cam in self.config.cameras], dim=1)  # (B, V, 3, h, w)
         views = frames.shape[1]
         pixels = preprocess_images(frames.flatten(0, 1), self.model.backbone.image_size)
         instructions = tensordict[keys.INSTRUCTION_KEY]  # a str, or a list of str when batched
         instructions = [instructions] if isinstance(instructions, str) else list(instructions)
-        ids, mask = self.prompts(instructions, views)
-        state = td.get(keys.STATE_KEY)[..., : self.config.state_dim]
+        ids, mask = self.prompts(instructions, views, device=device)
+        state = td.get(keys.STATE_KEY)[..., : self.config.state_dim].to(device)
         query = self.model.query(pixels, ids, mask, state)
-        chunk_n = self.model.sample(query, self._noise(td, batch))
+        chunk_n = self.model.sample(query, self._noise(td, batch, device))
         chunk = self.model.action_norm.denormalize(chunk_n)
         out = {
             keys.ACTION_CHUNK_KEY: chunk,
@@ -90,5 +102,5 @@ class FabriVLAPolicy(TensorDictModuleBase):
             keys.POLICY_STATE_KEY: query.state,
         }
         for key, value in out.items():
-            td.set(key, value)
+            td.set(key, value.to(td.device) if td.device is not None else value.cpu())
         return td.squeeze(0) if unbatched else td

@@ -69,16 +69,17 @@ class PromptBuilder:
             self._text_ids[text] = self.tokenizer(text, add_special_tokens=False)["input_ids"]
         return self._text_ids[text]
 
-    def __call__(self, instructions: Sequence[str], views: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(self, instructions: Sequence[str], views: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(input_ids, attention_mask)``, right-padded, on ``device`` (default: the CPU)."""
         image_part = ([self.img_start] + [self.img_context] * self.tokens_per_image + [self.img_end]) * views
         rows = [image_part + self._ids(text) for text in instructions]
         length = max(len(r) for r in rows)
-        ids = torch.full((len(rows), length), self.pad_id, dtype=torch.long)
-        mask = torch.zeros((len(rows), length), dtype=torch.long)
+        ids = torch.full((len(rows), length), self.pad_id, dtype=torch.long, device="cpu")
+        mask = torch.zeros((len(rows), length), dtype=torch.long, device="cpu")
         for i, row in enumerate(rows):  # right padding: the causal LM never attends to it
-            ids[i, : len(row)] = torch.tensor(row)
+            ids[i, : len(row)] = torch.tensor(row, device="cpu")
             mask[i, : len(row)] = 1
-        return ids, mask
+        return ids.to(device or "cpu"), mask.to(device or "cpu")
 
 
 def preprocess_images(frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> torch.Tensor:
@@ -88,8 +89,8 @@ def preprocess_images(frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=I
     x = frames.float().div_(255.0)
     if x.shape[-2:] != (size, size):
         x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-    mean_t = torch.tensor(mean).view(1, 3, 1, 1)
-    std_t = torch.tensor(std).view(1, 3, 1, 1)
+    mean_t = torch.tensor(mean, device=x.device).view(1, 3, 1, 1)
+    std_t = torch.tensor(std, device=x.device).view(1, 3, 1, 1)
     return (x - mean_t) / std_t
 
 

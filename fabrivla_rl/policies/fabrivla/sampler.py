@@ -23,13 +23,16 @@ class _Block:
     """One head block's parameters, as tensors (self-attention Q/K/V fused)."""
 
     def __init__(self, block):
-        sa, ca = block.self_attn, block.cross_attn
-        self.heads = sa.heads
-        self.ln_self = (block.norm_self.weight, block.norm_self.bias, block.norm_self.eps)
-        self.qkv_w = torch.cat([sa.q.weight, sa.k.weight, sa.v.weight])
-        self.qkv_b = torch.cat([sa.q.bias, sa.k.bias, sa.v.bias])
-        self.so = (sa.o.weight, sa.o.bias)
-        self.gate = block.gate
+        ca = block.cross_attn
+        self.heads = ca.heads
+        self.self_attention = block.has_self_attention
+        if self.self_attention:
+            sa = block.self_attn
+            self.ln_self = (block.norm_self.weight, block.norm_self.bias, block.norm_self.eps)
+            self.qkv_w = torch.cat([sa.q.weight, sa.k.weight, sa.v.weight])
+            self.qkv_b = torch.cat([sa.q.bias, sa.k.bias, sa.v.bias])
+            self.so = (sa.o.weight, sa.o.bias)
+            self.gate = block.gate
         self.ln_cross = (block.norm_cross.weight, block.norm_cross.bias, block.norm_cross.eps)
         self.cq, self.co = (ca.q.weight, ca.q.bias), (ca.o.weight, ca.o.bias)
         self.ln_ffn = (block.norm_ffn.weight, block.norm_ffn.bias, block.norm_ffn.eps)
@@ -59,8 +62,8 @@ class EulerSampler:
         self.blocks = [_Block(b) for b in head.blocks]
         self.width = head.position.shape[-1]
         # the fused Q/K/V weights are copies: remember the versions of what they were copied from
-        self._sources = [(p, p._version) for b in head.blocks for lin in (b.self_attn.q, b.self_attn.k, b.self_attn.v)
-                         for p in (lin.weight, lin.bias)]  # fmt: skip
+        self._sources = [(p, p._version) for b in head.blocks if b.has_self_attention
+                         for lin in (b.self_attn.q, b.self_attn.k, b.self_attn.v) for p in (lin.weight, lin.bias)]  # fmt: skip
 
     def stale(self) -> bool:
         """Whether any self-attention weight changed in place since the fused copies were made (training)."""
@@ -75,10 +78,11 @@ class EulerSampler:
         a = F.linear(h1, head.action_in[2].weight, head.action_in[2].bias) + base
         w = self.width
         for blk, kv in zip(self.blocks, cache.kv):
-            h = F.layer_norm(a, (w,), *blk.ln_self)
-            q, k, v = F.linear(h, blk.qkv_w, blk.qkv_b).split(w, dim=-1)
-            sa = F.scaled_dot_product_attention(_heads(q, blk.heads), _heads(k, blk.heads), _heads(v, blk.heads))
-            a = a + blk.gate * F.linear(_merge(sa), *blk.so)
+            if blk.self_attention:
+                h = F.layer_norm(a, (w,), *blk.ln_self)
+                q, k, v = F.linear(h, blk.qkv_w, blk.qkv_b).split(w, dim=-1)
+                sa = F.scaled_dot_product_attention(_heads(q, blk.heads), _heads(k, blk.heads), _heads(v, blk.heads))
+                a = a + blk.gate * F.linear(_merge(sa), *blk.so)
             q = _heads(F.linear(F.layer_norm(a, (w,), *blk.ln_cross), *blk.cq), blk.heads)
             ca = F.scaled_dot_product_attention(q, kv[0], kv[1], attn_mask=mask)
             a = a + F.linear(_merge(ca), *blk.co)

@@ -1,13 +1,17 @@
 """Single-stage, end-to-end training from demonstration datasets (backbone and head jointly).
 
-AdamW, gradient clipping, optional bf16 autocast, periodic checkpoints that can be
-resumed (weights and optimiser state in safetensors, everything else in JSON), a
-progress bar and a loss-curve PNG.
+AdamW, gradient clipping, optional bf16 autocast on the training device, data-parallel
+processes under ``torchrun`` (DDP) with gradient accumulation and a global batch that
+does not depend on either (:mod:`~fabrivla_rl.policies.fabrivla.batches`), periodic
+rank-0 checkpoints that resume on any number of processes (weights and optimiser state
+in safetensors, everything else in JSON), a progress bar and a loss-curve PNG.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import shutil
 import time
@@ -18,11 +22,14 @@ import torch
 from tqdm.auto import tqdm
 
 from fabrivla_rl.errors import ConfigurationError, DataError
+from fabrivla_rl.policies.device import autocast, move, resolve_device
+from fabrivla_rl.policies.fabrivla import batches
 from fabrivla_rl.policies.fabrivla.checkpoint import load_policy, save_policy
 from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig
 from fabrivla_rl.policies.fabrivla.data import ChunkSamples
+from fabrivla_rl.policies.fabrivla.distributed import Processes
 from fabrivla_rl.policies.fabrivla.model import FabriVLA
-from fabrivla_rl.policies.fabrivla.processor import PromptBuilder, preprocess_images
+from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
 
 
 @dataclass
@@ -40,16 +47,54 @@ class TrainConfig:
     freeze_head: bool = False
     warmup_steps: int = 100
     final_lr_fraction: float = 0.1  # cosine decay from lr to lr * this over the run
+    noise_scheme: str = "keyed"  # batches.SCHEMES; records without it trained "sequential"
 
     def __post_init__(self):
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigurationError("steps and batch size must be >= 1")
+        if self.noise_scheme not in batches.SCHEMES:
+            raise ConfigurationError(f"noise scheme {self.noise_scheme!r}: use one of {', '.join(batches.SCHEMES)}")
+
+
+@dataclass(frozen=True)
+class Launch:
+    """How a run is executed: not part of its identity (a run resumes under another launch)."""
+
+    device: str | None = None  # None: CUDA when available, else CPU
+    accumulate: int = 1  # micro-batches per optimiser step and process
+    data_workers: int = 0  # DataLoader worker processes preparing batches
+
+    def __post_init__(self):
+        if self.accumulate < 1 or self.data_workers < 0:
+            raise ConfigurationError("--accumulate must be >= 1 and --data-workers >= 0")
+
+
+#: Training recipes per model preset: what ``fabrivla-rl train --config NAME`` uses unless told otherwise.
+#: ``paper``: the paper states single-stage training of backbone and head from the public
+#: InternVL3.5-1B checkpoint, mixed precision (bf16) for the joint backbone updates, five GPUs,
+#: and 80k steps for the §5.4 ablations; its optimiser, learning rate and batch are in an
+#: appendix this repository does not have, so those values are ours (marked in RECIPE_SOURCES).
+RECIPES = {
+    "paper": dict(steps=80_000, bf16=True, batch_size=64, lr=1e-4, warmup_steps=1000, checkpoint_every=2000),
+    "small": dict(steps=1500, batch_size=32, lr=3e-4),
+    "tiny": dict(steps=1500, batch_size=32, lr=3e-4),
+}
+RECIPE_SOURCES = {
+    "paper": {"steps": "paper (§5.4 ablations: 80k steps)", "bf16": "paper (mixed precision for joint backbone updates)",
+              "batch_size": "ours (64 = 5 GPUs cannot split it evenly: use 4 or 8, or --accumulate)",
+              "lr": "ours (AdamW 1e-4, the common fine-tuning rate for a 1B VLM)", "warmup_steps": "ours",
+              "checkpoint_every": "ours", "optimiser": "ours (AdamW, weight decay 1e-4, clip 1.0, cosine to 10%)"},
+}  # fmt: skip
+
+
+def recipe(config: str, **overrides) -> TrainConfig:
+    """The preset's recipe with the given fields overridden (``None`` values are ignored)."""
+    values = RECIPES.get(config, {}) | {k: v for k, v in overrides.items() if v is not None}
+    return TrainConfig(**values)
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
     """Linear warm-up, then cosine decay to ``final_lr_fraction * lr`` (a pure function of the step)."""
-    import math
-
     if step < cfg.warmup_steps:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
@@ -58,17 +103,9 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 
 
 def make_batch(model: FabriVLA, prompts: PromptBuilder, samples: ChunkSamples, index: torch.Tensor) -> dict:
-    frames = samples.frames[index]  # (B, V, 3, h, w)
-    pixels = preprocess_images(frames.flatten(0, 1), model.backbone.image_size)
-    ids, mask = prompts(samples.instructions(index), views=frames.shape[1])
-    return {
-        "pixel_values": pixels,
-        "input_ids": ids,
-        "attention_mask": mask,
-        "state": samples.state[index],
-        "actions": samples.actions[index],
-        "action_is_pad": samples.action_is_pad[index],
-    }
+    """The inputs of samples ``index``, on the model's device."""
+    device = next(model.parameters()).device
+    return move(batches.make_batch(samples, prompts, model.backbone.image_size, index), device)
 
 
 def _freeze(model: FabriVLA, cfg: TrainConfig) -> None:
@@ -125,21 +162,25 @@ def plot_loss(losses: list[float], path: Path) -> None:
 
 def train(
     config: FabriVLAConfig, samples: ChunkSamples, tokenizer, out: str | Path, cfg: TrainConfig,
-    resume: bool = False, progress: bool = True,
+    resume: bool = False, progress: bool = True, launch: Launch = Launch(),
 ) -> dict:  # fmt: skip
     """Train and checkpoint into ``out`` (``checkpoint/``, ``loss.png``); returns the training summary.
 
-    The caller writes the run's record (:func:`fabrivla_rl.pipelines.training.train_policy`
-    writes ``train.json`` once, with the held-out and closed-loop checks).
+    Under ``torchrun`` every process calls this; rank 0 alone writes. The caller writes
+    the run's record (:func:`fabrivla_rl.pipelines.training.train_policy` writes
+    ``train.json`` once, with the held-out and closed-loop checks).
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    procs = Processes.start(resolve_device(launch.device))
+    device = procs.device
     ckpt = out / "checkpoint"
     torch.manual_seed(cfg.seed)
     if resume and ckpt.exists():
         model = load_policy(ckpt, config)
         summary = json.loads((ckpt / "train_state.json").read_text())
-        if summary["train_config"] != asdict(cfg) | {"steps": summary["train_config"]["steps"]}:
+        saved = {"noise_scheme": "sequential"} | summary["train_config"]  # records before the keyed scheme
+        cfg = TrainConfig(**(asdict(cfg) | {"noise_scheme": saved["noise_scheme"]}))
+        if saved != asdict(cfg) | {"steps": saved["steps"]}:
             raise DataError(f"{ckpt} was trained with other settings; start a new --out")
     else:
         if resume:
@@ -148,9 +189,16 @@ def train(
         model.action_norm.fit(samples.all_actions())
         model.state_norm.fit(samples.state)
         summary = {"losses": [], "step": 0, "seconds": 0.0}
+    if cfg.noise_scheme == "sequential" and (procs.world > 1 or launch.accumulate > 1):
+        raise ConfigurationError(f"{ckpt} was trained with the sequential noise scheme, which runs in one process "
+                                 "without accumulation; resume it that way or start a new --out")  # fmt: skip
     summary["train_config"] = asdict(cfg)
+    summary["launch"] = {"device": device.type, "processes": procs.world, "accumulate": launch.accumulate,
+                         "data_workers": launch.data_workers}  # fmt: skip
+    if procs.main:
+        out.mkdir(parents=True, exist_ok=True)
     _freeze(model, cfg)
-    model.train()
+    model.to(device).train()
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed)
@@ -160,36 +208,85 @@ def train(
 
         generator.set_state(load_file(str(ckpt / "rng.safetensors"))["state"])
     prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
-    bar = tqdm(total=cfg.steps, initial=summary["step"], desc="train", unit="step", disable=not progress)
+    net = model
+    if procs.world > 1:  # unused parameters (the text tower's final norm, a disabled fusion) get no gradient
+        net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+    steps = _step_batches(model, prompts, samples, cfg, procs, launch, summary["step"], generator)
+    bar = tqdm(total=cfg.steps, initial=summary["step"], desc="train", unit="step", disable=not (progress and procs.main))
     t0 = time.perf_counter() - summary["seconds"]
     while summary["step"] < cfg.steps:
-        index = torch.randint(len(samples), (cfg.batch_size,), generator=generator)
-        batch = make_batch(model, prompts, samples, index)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-            loss = model.loss(batch, generator=generator)
-        if not torch.isfinite(loss):
-            raise DataError(f"training diverged at step {summary['step']} (loss {loss.item()})")
-        for group in optimizer.param_groups:
-            group["lr"] = learning_rate(cfg, summary["step"])
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-        optimizer.step()
+        loss = _optimiser_step(net, optimizer, params, next(steps), cfg, procs, summary["step"])
         summary["step"] += 1
-        summary["losses"].append(loss.item())
+        summary["losses"].append(loss)
         bar.update()
-        bar.set_postfix(loss=f"{loss.item():.4f}")
+        bar.set_postfix(loss=f"{loss:.4f}")
         if summary["step"] % cfg.checkpoint_every == 0 or summary["step"] == cfg.steps:
             summary["seconds"] = time.perf_counter() - t0
-            _checkpoint(model, optimizer, generator, summary, ckpt, tokenizer)
+            if procs.main:
+                _checkpoint(model, optimizer, generator, summary, ckpt, tokenizer)
+            procs.barrier()
     bar.close()
-    plot_loss(summary["losses"], out / "loss.png")
+    if procs.main:
+        plot_loss(summary["losses"], out / "loss.png")
+    procs.stop()
     report = {k: v for k, v in summary.items() if k != "losses"} | {
+        "rank": procs.rank,
         "first_loss": summary["losses"][0],
         "final_loss_mean_last_50": sum(summary["losses"][-50:]) / len(summary["losses"][-50:]),
         "samples": len(samples),
     }
     return report
+
+
+def _step_batches(model, prompts, samples, cfg: TrainConfig, procs: Processes, launch: Launch, first: int, generator):
+    """An iterator over the steps from ``first``: each step's micro-batches ``[(inputs, noise)]`` on the CPU."""
+    if cfg.noise_scheme == "sequential":  # one generator draws indices, then ε and t inside the loss
+        def sequential():
+            while True:
+                index = torch.randint(len(samples), (cfg.batch_size,), generator=generator)
+                yield [(batches.make_batch(samples, prompts, model.backbone.image_size, index), generator)]
+
+        return sequential()
+    dataset = batches.StepBatches(samples, prompts, model.backbone.image_size, seed=cfg.seed, batch=cfg.batch_size,
+                                  horizon=model.config.head.horizon, width=model.config.head.action_dim,
+                                  rank=procs.rank, world=procs.world, accumulate=launch.accumulate)  # fmt: skip
+    loader = torch.utils.data.DataLoader(dataset, sampler=range(first, cfg.steps), batch_size=None,
+                                         num_workers=launch.data_workers,
+                                         pin_memory=procs.device.type == "cuda")  # fmt: skip
+    return iter(loader)
+
+
+def _optimiser_step(net, optimizer, params, micro_batches, cfg: TrainConfig, procs: Processes, step: int) -> float:
+    """One optimiser step over this process's micro-batches; returns the global batch's mean loss.
+
+    Every micro-batch's summed loss is divided by the valid-element count of the whole
+    global batch (and multiplied by the process count, which DDP's gradient averaging
+    divides out), so the gradient is the same for any split of the batch.
+    """
+    device = procs.device
+    valid_dims = net.module.config.valid_action_dims if procs.world > 1 else net.config.valid_action_dims
+    count = sum((~inputs["action_is_pad"]).sum() for inputs, _ in micro_batches).double() * valid_dims
+    count = procs.sum(count.to(device))
+    for group in optimizer.param_groups:
+        group["lr"] = learning_rate(cfg, step)
+    optimizer.zero_grad(set_to_none=True)
+    total = torch.zeros((), dtype=torch.float64, device=device)
+    for i, (inputs, noise) in enumerate(micro_batches):
+        inputs = move(inputs, device, non_blocking=True)
+        kwargs = {"generator": noise} if isinstance(noise, torch.Generator) else {"noise": noise}
+        last = i == len(micro_batches) - 1
+        sync = contextlib.nullcontext() if last or procs.world == 1 else net.no_sync()
+        with sync:
+            with autocast(device, cfg.bf16):
+                summed = net(inputs, reduction="sum", **kwargs)
+            (summed * (procs.world / count)).float().backward()
+        total += summed.detach().double()
+    loss = float(procs.sum(total) / count)
+    if not math.isfinite(loss):
+        raise DataError(f"training diverged at step {step} (loss {loss})")
+    torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    optimizer.step()
+    return loss
 
 
 def _checkpoint(model, optimizer, generator, summary, ckpt: Path, tokenizer) -> None:

@@ -4,17 +4,23 @@ The calibration core does not depend on FabriVLA: it needs, per decision, an exe
 prefix, a reference prefix and a positive scale σ of the same shape.
 """
 
-from fabrivla_rl.policies.jcac.conformal import (
-    Calibration,
-    calibrate,
-    conformal_rank,
-    conformal_quantile,
-    in_joint_box,
-    joint_scores,
-)
-from fabrivla_rl.policies.jcac.fit import Decisions, fit_scale_head, load_head, save_head
-from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig, make_head
-from fabrivla_rl.policies.jcac.module import JCACModule
+_LAZY = {
+    **{name: "fabrivla_rl.policies.jcac.conformal" for name in
+       ("Calibration", "calibrate", "conformal_rank", "conformal_quantile", "in_joint_box", "joint_scores")},
+    **{name: "fabrivla_rl.policies.jcac.fit" for name in ("Decisions", "fit_scale_head", "load_head", "save_head")},
+    "ScaleHeadConfig": "fabrivla_rl.policies.jcac.heads",
+    "make_head": "fabrivla_rl.policies.jcac.heads",
+    "JCACModule": "fabrivla_rl.policies.jcac.module",  # imports tensordict
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "Calibration",

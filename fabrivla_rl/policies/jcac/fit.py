@@ -41,7 +41,13 @@ def fit_scale_head(
     cfg: ScaleHeadConfig, fit: Decisions, dev: Decisions, *, epochs: int = 200, lr: float = 1e-3,
     batch_size: int = 128, patience: int = 20, seed: int = 0, weight_decay: float = 1e-4, progress: bool = True,
 ) -> tuple[torch.nn.Module, dict]:  # fmt: skip
-    """Minimise L_scale on ``fit``; keep the weights with the lowest ``dev`` NLL."""
+    """Minimise L_scale on ``fit``; keep the weights with the lowest ``dev`` NLL.
+
+    Runs on :func:`~fabrivla_rl.policies.device.default_device` (``--device``); the head is
+    returned on the CPU, where the calibration and the artifacts are made.
+    """
+    from fabrivla_rl.policies.device import default_device
+
     head = make_head(cfg)
     history = {"fit": [], "dev": []}
     if cfg.kind == "global":
@@ -55,6 +61,9 @@ def fit_scale_head(
     torch.manual_seed(seed)
     if hasattr(head, "set_statistics"):  # input standardisation, from the fit split only
         head.set_statistics(fit.prefix, fit.context, fit.state)
+    device = default_device()
+    head.to(device)
+    fit, dev = (Decisions(*(t.to(device) for t in (d.prefix, d.reference, d.context, d.state))) for d in (fit, dev))
     opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=weight_decay)
     best, best_state, stale = float("inf"), None, 0
     bar = tqdm(range(epochs), desc=f"fit {cfg.kind} scale head", unit="epoch", disable=not progress)
@@ -81,7 +90,7 @@ def fit_scale_head(
             if stale >= patience:
                 break
     head.load_state_dict(best_state)
-    return head.eval(), history
+    return head.cpu().eval(), history
 
 
 def save_head(head: torch.nn.Module, cfg: ScaleHeadConfig, path: str | Path) -> None:

@@ -39,16 +39,22 @@ class JCACModule(TensorDictModuleBase):
         self.head = head.eval()
         self.calibration = calibration
 
+    @property
+    def device(self) -> torch.device:
+        """Where the scale head runs (its parameters' device; the CPU for a parameter-free head)."""
+        return next(iter(self.head.parameters()), torch.empty(0, device="cpu")).device
+
     def sigma(self, td: TensorDictBase) -> torch.Tensor:
+        """σ for the tensordict's query, computed on the head's device and returned on the tensordict's."""
         prefix = td.get(keys.ACTION_KEY)
         batched = prefix.ndim == 3
-        args = [td.get(k) for k in self.in_keys]
+        args = [td.get(k).to(self.device) for k in self.in_keys]
         if not batched:
             args = [a.unsqueeze(0) for a in args]
         if not all(torch.isfinite(a).all() for a in args):
             raise CalibrationError("JCAC inputs contain NaN or infinite values")
         with torch.no_grad():
-            sigma = self.head(*[a.float() for a in args])
+            sigma = self.head(*[a.float() for a in args]).to(prefix.device)
         return sigma if batched else sigma.squeeze(0)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
