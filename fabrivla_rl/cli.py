@@ -80,6 +80,23 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demo(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fabrivla_rl.pipelines.demo import DemoRequest, clear, run_demo
+
+    if args.fresh:
+        clear(args.out)
+    request = DemoRequest(out=args.out, tasks=args.tasks, train=args.train, policy=args.policy, config=args.config,
+                          train_steps=args.train_steps, demo_episodes=args.demo_episodes,
+                          heldout_episodes=args.heldout_episodes, scale_fit=args.scale_fit, dev=args.dev,
+                          calibration=args.calibration, test=args.test, episodes=args.episodes,
+                          perturbation=args.perturbation, image_size=args.image_size, workers=args.workers)  # fmt: skip
+    run_demo(request, progress=not args.no_progress)
+    print((Path(args.out) / "report" / "report.md").read_text())
+    return 0
+
+
 def _per_task(args: argparse.Namespace, splits) -> dict:
     return {s: getattr(args, s) for s in splits}
 
@@ -412,6 +429,32 @@ def build_parser() -> argparse.ArgumentParser:
     _add_collection_options(p, workers=2)
     _add_device(p)
     p.set_defaults(run=_eval)
+
+    from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION, REFERENCE_POLICY
+
+    p = sub.add_parser("demo", help="the main job end to end at small scale: demonstrations, policy, JCAC, closed "
+                                    "loop clean and perturbed, report (resumable)")  # fmt: skip
+    p.add_argument("--out", default="runs/demo", help="demo directory (created, or resumed; default runs/demo)")
+    p.add_argument("--tasks", default="reach-v3,door-open-v3,drawer-open-v3,window-close-v3")
+    p.add_argument("--train", action="store_true", help="train a short policy on the demonstrations instead of "
+                   "using the committed reference policy")  # fmt: skip
+    p.add_argument("--policy", default=REFERENCE_POLICY, help="the checkpoint to use without --train")
+    p.add_argument("--config", default="small", help="with --train: paper, small or tiny")
+    p.add_argument("--train-steps", type=int, default=1500)
+    p.add_argument("--demo-episodes", type=int, default=10, help="train-split demonstrations per task (--train)")
+    p.add_argument("--heldout-episodes", type=int, default=2, help="dev-split demonstrations per task")
+    p.add_argument("--scale-fit", type=int, default=30, help="expert-state decisions per task for the scale head")
+    p.add_argument("--dev", type=int, default=10)
+    p.add_argument("--calibration", type=int, default=30)
+    p.add_argument("--test", type=int, default=15)
+    p.add_argument("--episodes", type=int, default=5, help="closed-loop episodes per task and condition")
+    p.add_argument("--perturbation", default=DEFAULT_PERTURBATION, help="the stacked perturbation of the closed loop")
+    p.add_argument("--image-size", type=int, default=112)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--fresh", action="store_true", help="delete OUT first instead of resuming")
+    p.add_argument("--no-progress", action="store_true")
+    _add_device(p)
+    p.set_defaults(run=_demo)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
     p.add_argument("path")

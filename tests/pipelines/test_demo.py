@@ -1,0 +1,65 @@
+"""`fabrivla-rl demo` end to end at tiny size: every stage, a report that agrees with the buffers, resume."""
+
+import json
+
+import pytest
+import torch
+
+from fabrivla_rl.cli import main
+from fabrivla_rl.data import RunBuffer
+
+pytestmark = pytest.mark.slow
+TINY = ["--tasks", "reach-v3", "--train", "--config", "tiny", "--train-steps", "5", "--demo-episodes", "2",
+        "--heldout-episodes", "1", "--scale-fit", "10", "--dev", "9", "--calibration", "10", "--test", "5",
+        "--episodes", "2", "--image-size", "28", "--no-progress"]  # fmt: skip
+
+
+def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(tmp_path, capsys):
+    from fabrivla_rl.policies.jcac import Calibration, load_head
+    from fabrivla_rl.policies.jcac.conformal import joint_scores
+    from fabrivla_rl.policies.jcac.decisions import load_decisions
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), *TINY]) == 0
+    printed = capsys.readouterr().out
+    for stage in ("[1/5] scripted-expert", "[2/5] policy training", "[3/5] JCAC", "[4/5] closed loop", "[5/5] report"):
+        assert stage in printed
+    report = json.loads((out / "report" / "report.json").read_text())
+    md = (out / "report" / "report.md").read_text()
+    # closed-loop success counts are the episode table's, per condition and per task
+    rows = RunBuffer(out / "closed_loop" / "run").episode_rows()
+    for condition, v in report["closed_loop"].items():
+        mine = [r for r in rows if r.condition == condition]
+        assert v["episodes"] == len(mine) == 2 and v["successes"] == sum(r.success for r in mine)
+        assert f"| `{condition}` | {v['successes']}/{v['episodes']} |" in md
+    assert set(report["closed_loop"]) == {"nominal", "brightness@0.6+state-noise@0.05"}
+    # JCAC's test coverage is the one recomputed from the stored test decisions, the frozen head and q̂
+    table, _ = load_decisions(out / "decisions" / "test")
+    head, _ = load_head(out / "jcac" / "heads" / "transformer")
+    cal = Calibration.load(out / "jcac" / "calibration_transformer.json")
+    with torch.no_grad():
+        sigma = head(table["prefix"], table["context"], table["state"])
+    scores = joint_scores(table["reference"], table["prefix"], sigma)  # expert-state decisions: the whole prefix
+    recomputed = (scores <= cal.q_hat).float().mean().item()
+    assert report["calibration"]["JCAC"]["coverage"] == pytest.approx(recomputed)
+    assert f"| JCAC | {recomputed:.3f} |" in md
+    assert report["heldout_prefix_mae"] == json.loads((out / "policy" / "train.json").read_text())["heldout_prefix_mae_policy"]
+    assert "not defined" in md or "AUROC" in md
+    for png in ("calibration_report.png", "stress_report.png", "loss.png"):
+        assert (out / "report" / png).stat().st_size > 1000
+    # a rerun resumes: every completed stage is skipped and the counts do not change
+    assert main(["demo", "--out", str(out), *TINY]) == 0
+    again = capsys.readouterr().out
+    assert again.count("done already, skipped") == 3
+    assert json.loads((out / "report" / "report.json").read_text())["closed_loop"] == report["closed_loop"]
+    # other settings on the same directory are refused in one line
+    assert main(["demo", "--out", str(out), *TINY[:-1], "--episodes", "3", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "other settings (episodes)" in err[0]
+
+
+def test_demo_settings_are_checked_before_anything_runs(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--dev", "3", "--no-progress"]) == 2
+    assert "at least 9 decisions" in capsys.readouterr().err
+    assert main(["demo", "--out", str(tmp_path / "d"), "--perturbation", "sunshine@2"]) == 2
+    assert not (tmp_path / "d").exists()
