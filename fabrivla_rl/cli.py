@@ -430,12 +430,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_device(p)
     p.set_defaults(run=_eval)
 
-    from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION, REFERENCE_POLICY
+    from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION, DEFAULT_TASKS, REFERENCE_POLICY
 
     p = sub.add_parser("demo", help="the main job end to end at small scale: demonstrations, policy, JCAC, closed "
                                     "loop clean and perturbed, report (resumable)")  # fmt: skip
     p.add_argument("--out", default="runs/demo", help="demo directory (created, or resumed; default runs/demo)")
-    p.add_argument("--tasks", default="reach-v3,door-open-v3,drawer-open-v3,window-close-v3")
+    p.add_argument("--tasks", default=DEFAULT_TASKS, help=f"MT50 tasks (default {DEFAULT_TASKS})")
     p.add_argument("--train", action="store_true", help="train a short policy on the demonstrations instead of "
                    "using the committed reference policy")  # fmt: skip
     p.add_argument("--policy", default=REFERENCE_POLICY, help="the checkpoint to use without --train")
@@ -443,11 +443,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-steps", type=int, default=1500)
     p.add_argument("--demo-episodes", type=int, default=10, help="train-split demonstrations per task (--train)")
     p.add_argument("--heldout-episodes", type=int, default=2, help="dev-split demonstrations per task")
-    p.add_argument("--scale-fit", type=int, default=30, help="expert-state decisions per task for the scale head")
-    p.add_argument("--dev", type=int, default=10)
-    p.add_argument("--calibration", type=int, default=30)
-    p.add_argument("--test", type=int, default=15)
-    p.add_argument("--episodes", type=int, default=5, help="closed-loop episodes per task and condition")
+    p.add_argument("--scale-fit", type=int, default=100, help="expert-state decisions per task for the scale head")
+    p.add_argument("--dev", type=int, default=25)
+    p.add_argument("--calibration", type=int, default=60)
+    p.add_argument("--test", type=int, default=25)
+    p.add_argument("--episodes", type=int, default=10, help="closed-loop episodes per task and condition")
     p.add_argument("--perturbation", default=DEFAULT_PERTURBATION, help="the stacked perturbation of the closed loop")
     p.add_argument("--image-size", type=int, default=112)
     p.add_argument("--workers", type=int, default=2)

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up fabrivla-rl on a fresh Debian machine: system libraries, a virtual environment
+# Set up fabrivla-rl on a fresh Debian machine: system libraries (OSMesa, Chromium), a virtual environment
 # in .venv, the CPU build of PyTorch and the package with its test tools and the LIBERO
 # extra. Idempotent.
 set -euo pipefail
@@ -12,6 +12,18 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libOSMesa\.so'; then
     apt-get install -y -q libosmesa6 >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q libosmesa6 >/dev/null; }
   else
     echo "setup: MuJoCo rendering needs Debian's libosmesa6; install it with: sudo apt-get install -y libosmesa6" >&2
+    exit 1
+  fi
+fi
+
+# The review-page test drives a real headless browser: Debian's Chromium and its driver
+# (never a browser download, which fails offline).
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing chromium and chromium-driver (the review-page browser test)"
+    apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q chromium chromium-driver >/dev/null; }
+  else
+    echo "setup: the browser test needs Debian's Chromium; install it with: sudo apt-get install -y chromium chromium-driver" >&2
     exit 1
   fi
 fi

@@ -27,8 +27,11 @@ from pathlib import Path
 from fabrivla_rl.errors import ConfigurationError
 
 REFERENCE_POLICY = "docs/reference_policy/checkpoint"
-#: The closed-loop perturbation of the default demo: two stacked conditions of the stress study.
-DEFAULT_PERTURBATION = "brightness@0.6+state-noise@0.05"
+#: The closed-loop perturbation of the default demo: two stacked conditions of the stress study, mild
+#: enough that some episodes still succeed (brightness@0.6 fails every episode of the reference policy).
+DEFAULT_PERTURBATION = "state-noise@0.05+displace@15:0.05:0.0"
+#: MT10 tasks on which the reference policy both succeeds and fails (its reach fails: a few-pixel goal).
+DEFAULT_TASKS = "push-v3,pick-place-v3,window-open-v3,door-open-v3"
 #: The head candidates of the demo's design stage (the study's full grid is 16 candidates).
 DEMO_GRID = {"transformer": {"standardize": [False], "sigma_min": [1e-2], "width": [128]},
              "mlp": {"standardize": [False], "sigma_min": [1e-2], "mlp_hidden": [256]}}
@@ -37,19 +40,19 @@ DEMO_GRID = {"transformer": {"standardize": [False], "sigma_min": [1e-2], "width
 @dataclass
 class DemoRequest:
     out: str = "runs/demo"
-    tasks: str = "reach-v3,door-open-v3,drawer-open-v3,window-close-v3"  # MT10 tasks the reference policy knows
+    tasks: str = DEFAULT_TASKS
     train: bool = False  # train a short policy on the demonstrations instead of using the reference policy
     policy: str = REFERENCE_POLICY
     config: str = "small"  # with train
     train_steps: int = 1500
     demo_episodes: int = 10  # train-split demonstrations per task (with train)
     heldout_episodes: int = 2  # dev-split demonstrations per task: the held-out prefix error
-    scale_fit: int = 30  # expert-state decisions per task, per JCAC split
-    dev: int = 10
-    calibration: int = 30
-    test: int = 15
+    scale_fit: int = 100  # expert-state decisions per task, per JCAC split
+    dev: int = 25
+    calibration: int = 60
+    test: int = 25
     alpha: float = 0.1
-    episodes: int = 5  # closed-loop episodes per task and condition
+    episodes: int = 10  # closed-loop episodes per task and condition
     perturbation: str = DEFAULT_PERTURBATION
     image_size: int = 112
     workers: int = 2
@@ -101,12 +104,14 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
     p = request.paths()
     tasks = get_suite("mt50").resolve_tasks(request.tasks)
     n = len(tasks)
-    stages = Stages([("scripted-expert demonstrations", 10 * n * (1 + request.train)),
+    # rough costs on a 2-core CPU (s), measured on the default demo
+    decisions = n * (request.scale_fit + request.dev + request.calibration + request.test)
+    stages = Stages([("scripted-expert demonstrations",
+                      3 * n * (request.heldout_episodes + request.train * request.demo_episodes)),
                      ("policy" + (" training" if request.train else ": the reference policy"),
-                      (0.2 * request.train_steps if request.train else 0) + 20),
-                     ("JCAC: expert-state decisions, scale head, calibration",
-                      3 * n * (request.scale_fit + request.dev + request.calibration + request.test) + 60),
-                     ("closed loop, clean and perturbed", 2 * n * request.episodes * 8),
+                      (0.15 * request.train_steps if request.train else 0) + 10),
+                     ("JCAC: expert-state decisions, scale head, calibration", 0.2 * decisions + 30),
+                     ("closed loop, clean and perturbed", 2 * n * request.episodes * 2.5 + 20 * n),
                      ("report", 5)], say)  # fmt: skip
     Path(request.out).mkdir(parents=True, exist_ok=True)
     record = Path(request.out) / "demo.json"

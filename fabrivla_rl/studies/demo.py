@@ -11,7 +11,6 @@ import json
 import os
 import platform
 import shutil
-from pathlib import Path
 
 from fabrivla_rl.data import RunBuffer
 
@@ -58,6 +57,10 @@ def demo_report(request, policy: str, paths: dict, stress: dict, seconds: float)
         "per_task": {t: {c: {"successes": sum(v), "episodes": len(v)} for c, v in cs.items()} for t, cs in per_task.items()},
         "paper": PAPER,
     }  # fmt: skip
+    from fabrivla_rl.studies.review_page import write_review_page
+
+    write_review_page(paths["closed_loop"] / "run", out / "review.html",
+                      title=f"fabrivla-rl demo: {len(episodes)} closed-loop episodes, ranked by risk")  # fmt: skip
     (out / "report.json").write_text(json.dumps(report, indent=2))
     (out / "report.md").write_text(to_markdown(report))
     for src in (paths["jcac"] / "calibration_report.png", paths["closed_loop"] / "stress_report.png",
@@ -111,5 +114,6 @@ def to_markdown(r: dict) -> str:
         cells = [f"{cs[c]['successes']}/{cs[c]['episodes']}" if c in cs else "—" for c in conds]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     lines += ["", "Plots: `calibration_report.png` (JCAC), `stress_report.png` (closed loop)"
-              + (", `loss.png` (training)" if req["train"] else "") + ".", ""]  # fmt: skip
+              + (", `loss.png` (training)" if req["train"] else "") + ". Episodes ranked by risk, with the frames the "
+              "policy saw: `review.html` (opens from disk).", ""]  # fmt: skip
     return "\n".join(lines)

@@ -14,14 +14,24 @@ TINY = ["--tasks", "reach-v3", "--train", "--config", "tiny", "--train-steps", "
         "--episodes", "2", "--image-size", "28", "--no-progress"]  # fmt: skip
 
 
-def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["demo", "--out", str(out), *TINY]) == 0
+    return out, printed.getvalue()
+
+
+def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, capsys):
     from fabrivla_rl.policies.jcac import Calibration, load_head
     from fabrivla_rl.policies.jcac.conformal import joint_scores
     from fabrivla_rl.policies.jcac.decisions import load_decisions
 
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), *TINY]) == 0
-    printed = capsys.readouterr().out
+    out, printed = demo
     for stage in ("[1/5] scripted-expert", "[2/5] policy training", "[3/5] JCAC", "[4/5] closed loop", "[5/5] report"):
         assert stage in printed
     report = json.loads((out / "report" / "report.json").read_text())
@@ -56,6 +66,52 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(tmp_path, 
     assert main(["demo", "--out", str(out), *TINY[:-1], "--episodes", "3", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "other settings (episodes)" in err[0]
+
+
+def _chromium():
+    import shutil
+
+    binary, driver = shutil.which("chromium"), shutil.which("chromedriver")
+    if not (binary and driver):
+        pytest.skip("Chromium is not installed (scripts/setup.sh installs chromium and chromium-driver as root)")
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install -e .[test])")
+    options = webdriver.ChromeOptions()
+    options.binary_location = binary
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1400,1000"):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(options=options, service=webdriver.ChromeService(executable_path=driver))
+
+
+def test_review_page_in_a_headless_browser(demo, tmp_path):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import Select
+
+    out, _ = demo
+    page = out / "report" / "review.html"
+    browser = _chromium()
+    try:
+        browser.get(page.resolve().as_uri())
+        rows = browser.find_elements(By.CSS_SELECTOR, "tr.episode")
+        rows_in_buffer = RunBuffer(out / "closed_loop" / "run").episode_rows()
+        assert len(rows) == len(rows_in_buffer) == 4
+        scores = [float(r.get_attribute("data-score")) for r in rows if r.get_attribute("data-score")]
+        assert scores == sorted(scores, reverse=True) and len(scores) == 4  # descending risk
+        by_item = {r.item: r.max_radius for r in rows_in_buffer}
+        assert max(by_item.values()) == pytest.approx(scores[0])
+        assert all(len(r.find_elements(By.TAG_NAME, "img")) > 0 for r in rows)  # the frames the policy saw
+        assert browser.save_screenshot(str(tmp_path / "review.png")) and (tmp_path / "review.png").stat().st_size > 5000
+        # a filter hides what it should: one condition only
+        Select(browser.find_element(By.ID, "f-condition")).select_by_value("nominal")
+        visible = [r for r in rows if r.is_displayed()]
+        assert len(visible) == 2 and all(r.get_attribute("data-condition") == "nominal" for r in visible)
+        assert browser.find_element(By.ID, "count").text == "2 shown"
+        Select(browser.find_element(By.ID, "f-condition")).select_by_value("")
+        assert sum(r.is_displayed() for r in rows) == 4
+        errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, errors
+    finally:
+        browser.quit()
 
 
 def test_demo_settings_are_checked_before_anything_runs(tmp_path, capsys):
