@@ -42,7 +42,9 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
         mine = [r for r in rows if r.condition == condition]
         assert v["episodes"] == len(mine) == 2 and v["successes"] == sum(r.success for r in mine)
         assert f"| `{condition}` | {v['successes']}/{v['episodes']} |" in md
-    assert set(report["closed_loop"]) == {"nominal", "brightness@0.6+state-noise@0.05"}
+    from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION
+
+    assert set(report["closed_loop"]) == {"nominal", DEFAULT_PERTURBATION}
     # JCAC's test coverage is the one recomputed from the stored test decisions, the frozen head and q̂
     table, _ = load_decisions(out / "decisions" / "test")
     head, _ = load_head(out / "jcac" / "heads" / "transformer")
