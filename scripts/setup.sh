@@ -18,13 +18,15 @@ fi
 
 # The review-page test drives a real headless browser: Debian's Chromium and its driver
 # (never a browser download, which fails offline).
+# Optional: without it everything else works and that one test is skipped with a one-line reason.
 if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing chromium and chromium-driver (the review-page browser test)"
-    apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q chromium chromium-driver >/dev/null; }
+    apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 \
+      || { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium chromium-driver >/dev/null 2>&1; } \
+      || echo "setup: could not install chromium; the browser test will be skipped (sudo apt-get install -y chromium chromium-driver)" >&2
   else
-    echo "setup: the browser test needs Debian's Chromium; install it with: sudo apt-get install -y chromium chromium-driver" >&2
-    exit 1
+    echo "setup: the browser test needs Debian's Chromium (skipped without it): sudo apt-get install -y chromium chromium-driver" >&2
   fi
 fi
 
