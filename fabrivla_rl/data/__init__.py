@@ -8,6 +8,8 @@ task table. Schema-1 directories are converted by :func:`~fabrivla_rl.data.migra
 Names load on first use (TensorDict-backed stores import tensordict only then).
 """
 
+from fabrivla_rl._lazy import lazy_getattr
+
 _LAZY = {
     "DemoDataset": "fabrivla_rl.data.demo_dataset",
     "EpisodeRecord": "fabrivla_rl.data.demo_dataset",
@@ -17,12 +19,6 @@ _LAZY = {
     "RunBuffer": "fabrivla_rl.data.run_buffer",
 }
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 __all__ = ["DemoDataset", "EpisodeRecord", "EpisodeRow", "PlanItem", "RunBuffer", "RunPlan"]

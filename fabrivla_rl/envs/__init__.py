@@ -4,6 +4,7 @@ Importing this package loads the suite protocol and registry only: no simulator 
 TorchRL. The executor and env factories (which import TorchRL) load on first use.
 """
 
+from fabrivla_rl._lazy import lazy_getattr
 from fabrivla_rl.envs.seeds import SPLITS, split_range
 from fabrivla_rl.envs.suite import DEFAULT_SUITE, SUITES, Embodiment, Layouts, Suite, get_suite, load_reference
 
@@ -16,13 +17,7 @@ _LAZY = {
     "make_parallel_env": "fabrivla_rl.envs.factory",
 }
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'fabrivla_rl.envs' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = ["DEFAULT_SUITE", "SPLITS", "SUITES", "Embodiment", "Layouts", "Suite", "get_suite", "load_reference", "split_range",

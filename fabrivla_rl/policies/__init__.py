@@ -4,15 +4,11 @@ Names load on first use, so the model code (``policies.fabrivla.model``, ``polic
 imports with torch and transformers alone (the GPU check script relies on it).
 """
 
+from fabrivla_rl._lazy import lazy_getattr
+
 _LAZY = {"NoisyExpertPolicy": "fabrivla_rl.policies.noisy_expert"}
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = ["NoisyExpertPolicy"]

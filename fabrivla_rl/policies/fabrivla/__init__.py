@@ -4,6 +4,8 @@ Names load on first use: the model itself needs torch and transformers only; the
 policy wrapper (``FabriVLAPolicy``) imports tensordict when it is asked for.
 """
 
+from fabrivla_rl._lazy import lazy_getattr
+
 _LAZY = {
     "checkpoint_fingerprint": "fabrivla_rl.policies.fabrivla.checkpoint",
     "count_parameters": "fabrivla_rl.policies.fabrivla.checkpoint",
@@ -16,13 +18,7 @@ _LAZY = {
     "FabriVLAPolicy": "fabrivla_rl.policies.fabrivla.policy",
 }
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = list(_LAZY)

@@ -4,6 +4,8 @@ The calibration core does not depend on FabriVLA: it needs, per decision, an exe
 prefix, a reference prefix and a positive scale σ of the same shape.
 """
 
+from fabrivla_rl._lazy import lazy_getattr
+
 _LAZY = {
     **{name: "fabrivla_rl.policies.jcac.conformal" for name in
        ("Calibration", "calibrate", "conformal_rank", "conformal_quantile", "in_joint_box", "joint_scores")},
@@ -13,13 +15,7 @@ _LAZY = {
     "JCACModule": "fabrivla_rl.policies.jcac.module",  # imports tensordict
 }
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [
