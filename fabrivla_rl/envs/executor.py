@@ -294,14 +294,8 @@ class ChunkExecutor(Transform):
         # lean path: run all but the last action here; the env's own step runs the last
         # one and builds (and renders) the only TensorDict of this decision
         rows = prefix.detach().cpu().numpy()
-        for h in range(length - 1):
-            done, success = lean.control_step(rows[h])
-            decision["executed"].append(torch.from_numpy(lean.last_executed_action))
-            decision["success"] |= success
-            if done:
-                decision["done"] = True
-                tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
-                return tensordict
+        if _run_lean_steps(lean, rows[: length - 1], decision, tensordict):
+            return tensordict
         tensordict.set(keys.ACTION_KEY, prefix[length - 1])
         tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER)
         return tensordict
@@ -324,14 +318,8 @@ class ChunkExecutor(Transform):
                 return tensordict
         rows = prefix.detach().cpu().numpy()
         head = self.n_exec - self.latency_steps
-        for h in range(head - 1):
-            done, success = lean.control_step(rows[h])
-            decision["executed"].append(torch.from_numpy(lean.last_executed_action))
-            decision["success"] |= success
-            if done:
-                decision["done"] = True
-                tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
-                return tensordict
+        if _run_lean_steps(lean, rows[: head - 1], decision, tensordict):
+            return tensordict
         decision["tail"] = rows[head:].copy()  # its own copy: the prefix buffer may be reused by the next query
         tensordict.set(keys.ACTION_KEY, prefix[head - 1])
         tensordict.set(keys.RENDER_REQUEST_KEY, _RENDER)
@@ -449,3 +437,16 @@ class ChunkExecutor(Transform):
         self._pending[0] = None
         d = _executed(tensordict_reset).shape[-1]
         return self._write_report(tensordict_reset, 0, False, torch.zeros(self.n_exec, d))
+
+
+def _run_lean_steps(lean, rows, decision: dict, tensordict: TensorDictBase) -> bool:
+    """Run ``rows`` through the lean protocol, recording each executed action; True if the episode ended."""
+    for row in rows:
+        done, success = lean.control_step(row)
+        decision["executed"].append(torch.from_numpy(lean.last_executed_action))
+        decision["success"] |= success
+        if done:
+            decision["done"] = True
+            tensordict.set(keys.REPLAY_LAST_STEP_KEY, _RENDER)
+            return True
+    return False
