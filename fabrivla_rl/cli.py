@@ -250,8 +250,9 @@ def _migrate(args: argparse.Namespace) -> int:
 
 def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--workers", type=int, default=workers, help=f"parallel env workers (default {workers})")
-    p.add_argument("--layout", default="batched", choices=["batched", "per-env"],
-                   help="batched: one policy call per step over all workers; per-env: a policy copy per worker")
+    p.add_argument("--layout", default="batched", choices=["batched", "per-env", "vectorized"],
+                   help="batched: one policy call per step over all workers; per-env: a policy copy per worker; "
+                        "vectorized: one batched simulator (ManiSkill's GPU simulation) with --workers sub-envs")
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
@@ -401,7 +402,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
     _add_suite(p, from_checkpoint=True)
-    p.add_argument("--policy", default="expert", help="'expert' (scripted expert + seeded noise) or a checkpoint")
+    p.add_argument("--policy", default="expert",
+                   help="'expert' (scripted expert + seeded noise), 'random' (seeded uniform prefixes) or a checkpoint")
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact (JSON) to attach after the policy")
     p.add_argument("--tasks", default="easy", help="comma list of tasks and/or tiers (default easy)")
     p.add_argument("--episodes", type=int, default=1, help="episodes per task, split and condition")
@@ -419,7 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="closed-loop evaluation (per task, per group, group average)")
     _add_suite(p, from_checkpoint=True)
-    p.add_argument("--policy", default="expert", help="'expert' (scripted reference) or a checkpoint directory")
+    p.add_argument("--policy", default="expert",
+                   help="'expert' (scripted reference), 'random' (seeded uniform prefixes) or a checkpoint directory")
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact to attach (radii in the buffers)")
     p.add_argument("--tasks", default="all")
     p.add_argument("--profile", default="full", help="full: 10 episodes per task; quick: 1")

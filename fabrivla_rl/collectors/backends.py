@@ -9,6 +9,8 @@ batched    ``Collector`` over a shared-memory ``ParallelEnv``          this proc
 per-env    ``MultiSyncCollector``, one plan env per worker process     every worker
 ray        ``RayCollector``, one single-env ``Collector`` per worker   every Ray worker
 isolated   ``Collector`` over one plan env in its own process          this process
+vectorized ``Collector`` over one batched simulator of ``workers``       this process (one
+           sub-env slots (:mod:`~fabrivla_rl.collectors.vectorized`)    call per step)
 =========  ==========================================================  =================
 
 :func:`choose_backend` picks from a :class:`CollectConfig` (``isolated`` is how
@@ -115,6 +117,13 @@ def _ray(config, factory, policy: PolicySource):
                         remote_configs={"num_cpus": RAY_CPUS_PER_WORKER}, sync=False, **policy.remote())  # fmt: skip
 
 
+def _vectorized(config, factory, policy: PolicySource):
+    from torchrl.collectors import Collector
+
+    # one env of batch size (slots,): a frame per slot per decision
+    return Collector(factory, policy.local(), frames_per_batch=factory.slots, **_COMMON)
+
+
 #: Backend name -> builder ``(config, plan env factory, policy source) -> TorchRL collector``.
 BACKENDS: dict[str, Callable] = {
     "single": _single,
@@ -122,6 +131,7 @@ BACKENDS: dict[str, Callable] = {
     "per-env": _per_env,
     "ray": _ray,
     "isolated": _isolated,
+    "vectorized": _vectorized,
 }
 
 
@@ -129,6 +139,8 @@ def choose_backend(config) -> str:
     """The backend of a :class:`~fabrivla_rl.collectors.CollectConfig`."""
     if config.backend == "ray":
         return "ray"
+    if config.layout == "vectorized":  # a batched simulator, even with one slot
+        return "vectorized"
     if config.workers == 1:
         return "single"
     return config.layout

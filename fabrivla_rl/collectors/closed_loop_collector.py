@@ -29,13 +29,14 @@ from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
 from fabrivla_rl.collectors.idle import STALL_BATCHES, real_count
 from fabrivla_rl.collectors.plan import check_plan
 from fabrivla_rl.collectors.plan_env import REFERENCE_AND_LATENCY, PlanEnvFactory
+from fabrivla_rl.collectors.vectorized import VectorPlanEnvFactory, check_vectorized
 from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.data.run_buffer import RunBuffer
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET, render_preset
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
-LAYOUTS = ("batched", "per-env")
+LAYOUTS = ("batched", "per-env", "vectorized")
 BACKENDS = ("local", "ray")
 
 
@@ -79,7 +80,7 @@ class CollectConfig:
         if self.workers < 1:
             raise ConfigurationError(f"workers must be >= 1, got {self.workers}")
         if self.layout not in LAYOUTS:
-            raise ConfigurationError(f"unknown layout '{self.layout}'; choose {' or '.join(LAYOUTS)}")
+            raise ConfigurationError(f"unknown layout '{self.layout}'; choose {', '.join(LAYOUTS)}")
         if self.backend not in BACKENDS:
             raise ConfigurationError(f"unknown backend '{self.backend}'; choose {' or '.join(BACKENDS)}")
         if self.render_preset is not None:
@@ -235,12 +236,24 @@ class _Progress:
 def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: EpisodeAssembler,
                  progress: _Progress, policy: PolicySource, backend: str) -> None:  # fmt: skip
     """Run ``items`` to completion with one collector; on a dead worker, say which items were in flight."""
+    if backend == "vectorized":  # one batched simulator runs one task: a collector per task
+        for task in dict.fromkeys(plan[i].task for i in items):
+            part = [i for i in items if plan[i].task == task]
+            board = _claim_board(config, out, part)
+            factory = VectorPlanEnvFactory(list(plan), board, task, config.n_exec, min(config.workers, len(part)),
+                                           config.env_kwargs())  # fmt: skip
+            _drain(make_collector(config, factory, policy, backend), part, assembler, progress, board)
+        return
     board = _claim_board(config, out, items)
     factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs(),
                              reference_fraction=config.reference_fraction,
                              variable_length=config.replan_threshold is not None,
                              latency_steps=config.latency_steps, concurrent=config.concurrent)  # fmt: skip
-    collector = make_collector(config, factory, policy, backend)
+    _drain(make_collector(config, factory, policy, backend), items, assembler, progress, board)
+
+
+def _drain(collector, items: list[int], assembler: EpisodeAssembler, progress: _Progress, board) -> None:
+    """File the collector's batches until every one of ``items`` is committed, then shut it down."""
     target = assembler.done + len(items)
     try:
         idle_batches = 0
@@ -299,6 +312,8 @@ def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig |
     config = (config or CollectConfig()).for_suite(suite)
     if config.latency_steps:
         _check_latency_conditions(plan)
+    if config.layout == "vectorized":
+        check_vectorized(plan, config)
     source = PolicySource(*config.policy_source(policy, policy_factory))
     out = Path(out)
     buffer = RunBuffer(out)

@@ -46,6 +46,7 @@ SUITES: dict[str, str] = {
     "libero": "fabrivla_rl.envs.suites.libero:LIBERO",
     "libero-safety": "fabrivla_rl.envs.suites.libero:LIBERO_SAFETY",
     "d1t": "fabrivla_rl.envs.suites.d1t:SUITE",
+    "maniskill": "fabrivla_rl.envs.suites.maniskill:SUITE",
 }
 #: The suite that commands and configs use when none is named.
 DEFAULT_SUITE = "mt50"
@@ -137,6 +138,11 @@ class Suite:
     #: values of each, e.g. ``{"lighting": ("day", "night")}``. The ``<setting>@<value>`` run
     #: conditions (:mod:`fabrivla_rl.envs.conditions`) are checked against this table.
     scene_settings: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    #: Reference of a *batched* env class for simulators that run many sub-envs in one object
+    #: (ManiSkill's GPU simulation): ``(task, *, num_envs, cameras, image_size, max_episode_steps,
+    #: render_preset) ->`` a :class:`~fabrivla_rl.collectors.vectorized.VectorControlEnv`. Suites that
+    #: give one can run on the ``vectorized`` collector backend (one plan item per sub-env slot).
+    vector_env: str | None = None
 
     def __post_init__(self):
         missing = [t for t in self.tasks if t not in self.instructions]
@@ -195,6 +201,13 @@ class Suite:
         """One task's base env (see the env contract in the module docstring)."""
         cls = load_reference(self.env, "env")
         return cls(self.check_task(task), **kwargs)
+
+    def make_vector_env(self, task: str, num_envs: int, **kwargs):
+        """One task's batched env of ``num_envs`` sub-envs (suites with a ``vector_env`` only)."""
+        if self.vector_env is None:
+            raise ConfigurationError(f"suite {self.name} has no batched simulator; the vectorized backend needs one "
+                                     "(use the batched or per-env layout)")  # fmt: skip
+        return load_reference(self.vector_env, "batched env")(self.check_task(task), num_envs=num_envs, **kwargs)
 
     def make_expert(self, task: str):
         if self.expert is None:

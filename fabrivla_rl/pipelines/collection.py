@@ -49,9 +49,13 @@ def run_plan(plan: RunPlan, out, loaded: LoadedPolicy, config: CollectConfig, pr
     if loaded.render_preset is not None and loaded.render_preset != config.render_preset and config.cameras:
         say(f"warning: {loaded.label} was trained on '{loaded.render_preset}' frames; this run renders with "
             f"'{config.render_preset}' (--render-preset {loaded.render_preset} to match)")  # fmt: skip
-    estimate = estimate_seconds(len(plan), config, loaded.per_query_s)
-    say(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
-        f"estimated at most {duration(estimate)}", flush=True)  # fmt: skip
+    if config.layout == "vectorized":  # a batched GPU simulator: no CPU estimate applies
+        say(f"{len(plan)} episodes ({loaded.label}); one batched simulator per task, {config.workers} sub-env "
+            "slot(s)", flush=True)  # fmt: skip
+    else:
+        estimate = estimate_seconds(len(plan), config, loaded.per_query_s)
+        say(f"{len(plan)} episodes ({loaded.label}); {config.workers} worker(s), {config.backend} backend; "
+            f"estimated at most {duration(estimate)}", flush=True)  # fmt: skip
     summary = collect(plan, out, loaded.module, config, policy_factory=loaded.factory, progress=progress)
     if summary["corrupt"]:
         say(f"{len(summary['corrupt'])} committed episode(s) changed after their commit and were rerun: "
@@ -67,7 +71,7 @@ def run_collection(request: PlanRequest, out, policy: str, config: CollectConfig
 
     ``request.suite=None``: a checkpoint's own suite (the scripted expert's default: MT50).
     """
-    if policy == "expert":
+    if policy in ("expert", "random"):
         plan = replace(request, suite=request.suite or DEFAULT_SUITE).build()
         loaded = load_collection_policy(policy, suite=plan.suite, n_exec=n_exec, noise_std=noise_std,
                                         cameras=cameras, jcac=jcac)  # fmt: skip

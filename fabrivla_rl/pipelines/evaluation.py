@@ -21,7 +21,8 @@ def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str | Non
     """Run the evaluation protocol; write ``eval.json``, ``eval.md`` and ``eval.png`` into ``out``.
 
     ``policy="expert"`` is the reference upper bound: the suite's scripted expert,
-    reactive (H_e = 1), noiseless, state only. Buffers go to ``out/run``.
+    reactive (H_e = 1), noiseless, state only; ``policy="random"`` the lower bound (seeded
+    uniform prefixes at the suite's H_e). Buffers go to ``out/run``.
     """
     if profile not in PROFILES:
         raise ConfigurationError(f"unknown profile '{profile}'; choose quick or full")
@@ -30,6 +31,9 @@ def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str | Non
         suite = suite or DEFAULT_SUITE
         loaded = load_collection_policy("expert", suite=suite, n_exec=1, noise_std=0.0, cameras=())
         loaded.label = "scripted expert (reactive, H_e=1)"
+    elif policy == "random":  # the lower bound, for suites without a scripted expert too
+        suite = suite or DEFAULT_SUITE
+        loaded = load_collection_policy("random", suite=suite, jcac=jcac)
     else:
         loaded = load_collection_policy(policy, jcac=jcac)
         if suite is not None and suite != loaded.suite:

@@ -1,4 +1,4 @@
-"""Build the policy a collection runs from its description (``"expert"`` or a checkpoint).
+"""Build the policy a collection runs from its description (``"expert"``, ``"random"`` or a checkpoint).
 
 Options that do not apply to a policy are refused, never ignored: a checkpoint samples its
 own noise (``noise_std``) and sees the cameras it was trained on (``cameras``); its H_e
@@ -49,7 +49,8 @@ class PolicySpec:
 
 def load_collection_policy(spec: str, *, suite: str | None = None, n_exec: int | None = None,
                            noise_std: float | None = None, cameras=None, jcac: str | None = None) -> LoadedPolicy:  # fmt: skip
-    """``spec``: ``"expert"`` (the suite's scripted expert + seeded noise) or a FabriVLA checkpoint.
+    """``spec``: ``"expert"`` (the suite's scripted expert + seeded noise), ``"random"`` (seeded uniform
+    prefixes, for suites without an expert) or a FabriVLA checkpoint.
 
     ``None`` options take the policy's own values (the suite's H_e and cameras and noise
     0.1 for the expert; the checkpoint's config otherwise). ``jcac``: a calibration artifact
@@ -58,6 +59,8 @@ def load_collection_policy(spec: str, *, suite: str | None = None, n_exec: int |
     """
     if spec == "expert":
         loaded = _expert(suite or DEFAULT_SUITE, n_exec, noise_std, cameras)
+    elif spec == "random":
+        loaded = _random(suite or DEFAULT_SUITE, n_exec, noise_std, cameras)
     else:
         loaded = _checkpoint(spec, suite, n_exec, noise_std, cameras, jcac)
     if jcac:
@@ -79,12 +82,26 @@ def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
     return LoadedPolicy(policy, label, suite, n_exec, cameras, 0.001, policy.fingerprint())
 
 
+def _random(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
+    from fabrivla_rl.envs.suite import get_suite
+    from fabrivla_rl.policies.random_chunks import RandomChunkPolicy
+
+    if noise_std is not None:
+        raise ConfigurationError("--noise-std applies to the scripted expert only; the random policy has none")
+    table = get_suite(suite)
+    n_exec = table.embodiment.n_exec if n_exec is None else int(n_exec)
+    policy = RandomChunkPolicy(suite, n_exec)
+    cameras = table.cameras if cameras is None else tuple(cameras)
+    return LoadedPolicy(policy, f"uniform random prefixes, H_e={n_exec}", suite, n_exec, cameras, 0.0005,
+                        policy.fingerprint())  # fmt: skip
+
+
 def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPolicy:
     from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, checkpoint_fingerprint, load_policy
     from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
     if not Path(spec).is_dir():
-        raise ConfigurationError(f"--policy must be 'expert' or a checkpoint directory; {spec} is not a FabriVLA checkpoint")
+        raise ConfigurationError(f"--policy must be 'expert', 'random' or a checkpoint directory; {spec} is not a FabriVLA checkpoint")
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
     from fabrivla_rl.policies.device import default_device
