@@ -46,7 +46,7 @@ def test_tasks_lists_all_tiers(capsys):
         (["--tasks", "reach-v2"], "unknown Meta-World MT50 task 'reach-v2'"),
         (["--tasks", "reach-v3", "--conditions", "nominal,fog"], "unknown condition 'fog'"),
         (["--tasks", "reach-v3", "--workers", "0"], "workers must be >= 1"),
-        (["--tasks", "reach-v3", "--policy", "no/such/checkpoint"], "must be 'expert' or a checkpoint directory"),
+        (["--tasks", "reach-v3", "--policy", "no/such/checkpoint"], "must be 'expert', 'random' or a checkpoint directory"),
         (["--tasks", "reach-v3", "--jcac", "no/such/calibration.json"], "cannot read calibration artifact"),
         (["--plan", "no/such/plan.json"], "cannot read run plan"),
         (["--tasks", "reach-v3", "--replan-threshold", "0.5"], "--replan-threshold needs JCAC's radius"),

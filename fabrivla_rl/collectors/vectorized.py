@@ -223,7 +223,7 @@ class VectorPlanEnv(EnvBase):
         return super()._reset_proc_data(tensordict, tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        prefix = tensordict.get(keys.ACTION_KEY)
+        prefix = tensordict.get(keys.ACTION_KEY).detach().to("cpu", torch.float32)  # a GPU policy's, too
         n, h = self._slots, self._n_exec
         errors = list(self._errors)
         active = (self._item != IDLE) & torch.tensor([not e for e in errors])

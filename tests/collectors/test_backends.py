@@ -28,7 +28,8 @@ def test_the_backend_comes_from_the_config_alone():
     assert choose_backend(CollectConfig(workers=2)) == "batched"
     assert choose_backend(CollectConfig(workers=2, layout="per-env")) == "per-env"
     assert choose_backend(CollectConfig(workers=3, backend="ray")) == "ray"
-    assert set(BACKENDS) == {"single", "batched", "per-env", "ray", "isolated"}
+    assert choose_backend(CollectConfig(workers=1, layout="vectorized")) == "vectorized"  # a batched simulator
+    assert set(BACKENDS) == {"single", "batched", "per-env", "ray", "isolated", "vectorized"}
 
 
 def test_worker_backends_get_a_factory_or_a_module_that_pickles():

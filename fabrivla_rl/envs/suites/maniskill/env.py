@@ -102,6 +102,11 @@ class ManiSkillEnv(LeanStepping, EnvBase):
         self._obs, _ = simulator.reset(seed=list(range(n)))
         self._make_specs(privileged_observation(self._obs).shape[-1])
 
+    @property
+    def simulator(self):
+        """ManiSkill's own (unwrapped) env beneath, for what the canonical keys leave out."""
+        return self._sim
+
     # -- specs -------------------------------------------------------------------------
     def _make_specs(self, privileged_dim: int) -> None:
         h, w = self.image_size
