@@ -11,6 +11,7 @@ import sys
 
 import pytest
 import torch
+from tensordict.nn import TensorDictSequential
 
 from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 from fabrivla_rl.collectors.backends import choose_backend
@@ -18,6 +19,7 @@ from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.data.decision_table import TIMING_COLUMNS
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.policies import NoisyExpertPolicy, RandomChunkPolicy
+from fabrivla_rl.policies.jcac import Calibration, JCACModule, ScaleHeadConfig, make_head
 from tests import synthetic_maniskill
 from tests.synthetic_maniskill import REFERENCE
 
@@ -49,6 +51,23 @@ def test_a_vectorized_run_equals_every_episode_run_alone(tmp_path, policy):
     assert len(lengths) > 1  # episodes of different lengths ended in different slots at different decisions
     if policy == "expert":
         assert 0 < sum(r.success for r in batched.episode_rows()) < len(plan)
+
+
+def test_jcac_attached_after_the_policy_gets_the_same_radii_as_running_alone(tmp_path):
+    torch.manual_seed(0)  # a random MLP head on the random policy's 8-entry state summaries
+    head = make_head(ScaleHeadConfig(kind="mlp", context_dim=8, state_dim=8, n_exec=5, action_dim=7, mlp_hidden=16))
+    calibration = Calibration(alpha="1/10", n=99, q_hat=2.5, sigma_min=1e-3, head="random-mlp",
+                              calibration_fingerprint="test")  # fmt: skip
+    policy = TensorDictSequential(RandomChunkPolicy(REFERENCE, 5), JCACModule(head, calibration))
+    plan = build_plan(REFERENCE, ["PickCube-v1"], 4)
+    collect(plan, tmp_path / "alone", policy, CollectConfig(**CONFIG), progress=False)
+    collect(plan, tmp_path / "vectorized", policy, CollectConfig(**CONFIG, workers=3, layout="vectorized"),
+            progress=False)  # fmt: skip
+    alone, batched = (RunBuffer(tmp_path / name).decisions() for name in ("alone", "vectorized"))
+    assert torch.isfinite(batched["radius"]).all() and (batched["radius"] > 0).all()
+    # a head evaluated on a batch of three rounds differently in the last bits from one row at a time
+    assert torch.allclose(alone["radius"], batched["radius"], rtol=1e-5)
+    assert torch.equal(alone["prefix"], batched["prefix"])
 
 
 def test_a_simulator_failure_ends_the_running_episodes_and_the_run_goes_on(tmp_path, monkeypatch):

@@ -125,6 +125,8 @@ def test_a_missing_install_is_one_line_naming_the_extra(monkeypatch):
         ManiSkillEnv(TASK)
     text = str(err.value)
     assert "\n" not in text and "not installed" in text and "pip install 'fabrivla_rl[maniskill]'" in text
+    dependency = simulator.missing_module_message("IPython")  # what a half-carried install says
+    assert "installed but its dependency IPython cannot be imported" in dependency
 
 
 @pytest.mark.parametrize("said, why", [

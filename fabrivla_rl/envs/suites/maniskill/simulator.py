@@ -42,12 +42,17 @@ def import_maniskill():
             import mani_skill
             import mani_skill.envs  # noqa: F401  (registers the tasks)
     except ImportError as err:
-        missing = getattr(err, "name", None) or str(err)
-        raise SimulatorUnavailable(f"ManiSkill3 is not installed ({missing} cannot be imported); install the "
-                                   f"optional extra: {INSTALL_HINT}") from None  # fmt: skip
+        raise SimulatorUnavailable(missing_module_message(getattr(err, "name", None) or str(err))) from None
     except Exception as err:  # SAPIEN's native libraries failing to load
         raise SimulatorUnavailable(f"ManiSkill3 is installed but cannot be imported: {_first_line(err)}") from None
     return gymnasium, mani_skill
+
+
+def missing_module_message(missing: str) -> str:
+    """One line for an import of ManiSkill that failed on the module ``missing``."""
+    if str(missing).split(".")[0] in ("mani_skill", "gymnasium"):
+        return f"ManiSkill3 is not installed ({missing} cannot be imported); install the optional extra: {INSTALL_HINT}"
+    return f"ManiSkill3 is installed but its dependency {missing} cannot be imported ({INSTALL_HINT} installs it)"
 
 
 def explain_failure(task: str, err: BaseException) -> str:
