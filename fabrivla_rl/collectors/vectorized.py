@@ -35,6 +35,7 @@ from torchrl.envs import EnvBase
 from fabrivla_rl import keys
 from fabrivla_rl.collectors.idle import IDLE
 from fabrivla_rl.collectors.plan import decision_noise_seed
+from fabrivla_rl.collectors.plan_env import _describe
 from fabrivla_rl.envs.conditions import condition_transforms
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
@@ -98,7 +99,6 @@ class VectorPlanEnv(EnvBase):
         n_exec: executed horizon H_e.
         slots: sub-envs of the simulator (the env's batch size).
         env_kwargs: passed to the suite's ``vector_env`` (cameras, image_size, max_episode_steps, ...).
-        vector_env: an open batched env to use instead of building one (tests, notebooks).
 
     Examples:
         >>> env = VectorPlanEnv(list(plan), board, task="PickCube-v1", n_exec=5, slots=8)
@@ -108,8 +108,7 @@ class VectorPlanEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, items, board, *, task: str, n_exec: int, slots: int, env_kwargs: dict | None = None,
-                 vector_env=None):  # fmt: skip
+    def __init__(self, items, board, *, task: str, n_exec: int, slots: int, env_kwargs: dict | None = None):
         if int(slots) < 1:
             raise ConfigurationError(f"the vectorized layout needs >= 1 sub-env slot, got {slots}")
         super().__init__(device="cpu", batch_size=(int(slots),))
@@ -118,14 +117,14 @@ class VectorPlanEnv(EnvBase):
         self._task, self._task_index = self._suite.check_task(task), self._suite.task_index(task)
         self._board, self._n_exec, self._slots = board, int(n_exec), int(slots)
         self._env_kwargs = dict(env_kwargs or {})
-        self._venv = vector_env if vector_env is not None else self._open()
+        self._venv = self._open()
         if self._venv.num_envs != self._slots:
             raise ConfigurationError(f"the batched env runs {self._venv.num_envs} sub-envs, not {self._slots}")
         n = self._slots
         self._item = torch.full((n,), IDLE, dtype=torch.int64)
         self._decision = torch.zeros(n, dtype=torch.int64)
         self._errors = [""] * n  # a reset that failed: the slot's episode ends at its first step
-        self._last: TensorDictBase | None = None  # the last output, for steps where nothing runs
+        self._last: TensorDictBase | None = None  # the last output (reward included), for steps where nothing runs
         self._instruction = NonTensorStack(*(NonTensorData(self._suite.instructions[self._task], device="cpu") for _ in range(n)))
         self._make_specs()
 
@@ -256,8 +255,8 @@ class VectorPlanEnv(EnvBase):
                 self._close_venv()
                 final = None
         failed = torch.tensor([bool(e) for e in errors]) & (self._item != IDLE)
-        if final is None:
-            final = self._last_output()
+        if final is None:  # nothing ran (every slot idle, or the simulator failed): the last output
+            final = self._last.clone()
         for key in ("done", "truncated"):  # idle slots and failed episodes end now (the idle protocol)
             final.set(key, final.get(key) | (~active | failed)[:, None])
         final.set("terminated", final.get("terminated") & ~failed[:, None])
@@ -267,13 +266,6 @@ class VectorPlanEnv(EnvBase):
         self._errors = [""] * n
         self._last = final.clone()
         return self._annotate(final, errors)
-
-    def _last_output(self) -> TensorDictBase:
-        """The output of a step where nothing ran (every slot idle, or the simulator failed): the last one."""
-        last = self._last.clone()
-        if "reward" not in last.keys():
-            last.set("reward", torch.zeros(self._slots, 1))
-        return last
 
     def _close_venv(self) -> None:
         venv, self._venv = self._venv, None
@@ -286,11 +278,6 @@ class VectorPlanEnv(EnvBase):
         if self._venv is not None:
             self._close_venv()
         super().close(raise_if_closed=raise_if_closed)
-
-
-def _describe(err: BaseException) -> str:
-    text = str(err).strip()
-    return f"{type(err).__name__}: {text.splitlines()[0] if text else ''}"
 
 
 @dataclass

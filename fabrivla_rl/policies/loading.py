@@ -69,29 +69,32 @@ def load_collection_policy(spec: str, *, suite: str | None = None, n_exec: int |
     return loaded
 
 
-def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
+def _suite_defaults(suite: str, n_exec, cameras) -> tuple[int, tuple[str, ...]]:
+    """``(n_exec, cameras)`` with the suite's H_e and cameras where not given (the built-in policies)."""
     from fabrivla_rl.envs.suite import get_suite
-    from fabrivla_rl.policies.noisy_expert import NoisyExpertPolicy
 
     table = get_suite(suite)
-    n_exec = table.embodiment.n_exec if n_exec is None else int(n_exec)
+    return (table.embodiment.n_exec if n_exec is None else int(n_exec),
+            table.cameras if cameras is None else tuple(cameras))  # fmt: skip
+
+
+def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
+    from fabrivla_rl.policies.noisy_expert import NoisyExpertPolicy
+
+    n_exec, cameras = _suite_defaults(suite, n_exec, cameras)
     noise_std = 0.1 if noise_std is None else float(noise_std)
     policy = NoisyExpertPolicy(suite, n_exec, noise_std)
     label = f"scripted expert + N(0, {noise_std:g}²) noise, H_e={n_exec}"
-    cameras = table.cameras if cameras is None else tuple(cameras)
     return LoadedPolicy(policy, label, suite, n_exec, cameras, 0.001, policy.fingerprint())
 
 
 def _random(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
-    from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.random_chunks import RandomChunkPolicy
 
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; the random policy has none")
-    table = get_suite(suite)
-    n_exec = table.embodiment.n_exec if n_exec is None else int(n_exec)
+    n_exec, cameras = _suite_defaults(suite, n_exec, cameras)
     policy = RandomChunkPolicy(suite, n_exec)
-    cameras = table.cameras if cameras is None else tuple(cameras)
     return LoadedPolicy(policy, f"uniform random prefixes, H_e={n_exec}", suite, n_exec, cameras, 0.0005,
                         policy.fingerprint())  # fmt: skip
 

@@ -97,8 +97,9 @@ class ManiSkillEnv(LeanStepping, EnvBase):
         self._steps = torch.zeros(n, dtype=torch.int64)
         self._flags = torch.zeros(3, n, dtype=torch.bool)  # success, terminated, truncated
         self._executed = torch.zeros(n, ACTION_DIM)
-        self._reward = torch.zeros(n)
+        self._reward = torch.zeros(n)  # on the simulation device: moved once per output, not per control step
         self._next_seed = 0
+        self._instructions = NonTensorStack(*(NonTensorData(self.instruction, device="cpu") for _ in range(n)))
         self._obs, _ = simulator.reset(seed=list(range(n)))
         self._make_specs(privileged_observation(self._obs).shape[-1])
 
@@ -185,7 +186,7 @@ class ManiSkillEnv(LeanStepping, EnvBase):
         obs, reward, _, _, info = self._sim.step(to_maniskill_action(executed).to(self._sim_device))
         self._obs, self._executed = obs, executed
         self._steps += 1
-        self._reward = torch.as_tensor(reward).reshape(self.num_envs).float().cpu()
+        self._reward = torch.as_tensor(reward)
         self._flags = torch.stack(episode_flags(info, self._steps, self.max_episode_steps))
         done, success = self._flags[1] | self._flags[2], self._flags[0]
         return (done, success) if self.batched else (bool(done[0]), bool(success[0]))
@@ -210,14 +211,14 @@ class ManiSkillEnv(LeanStepping, EnvBase):
             keys.STEP_COUNT_KEY: self._steps.clone(),
             keys.SUCCESS_KEY: success,
             keys.EXECUTED_ACTION_KEY: self._executed.clone(),
-            "reward": self._reward[:, None].clone(),
+            "reward": self._reward.reshape(self.num_envs, 1).float().cpu(),
             "done": done, "terminated": terminated, "truncated": truncated,
         }, batch_size=(self.num_envs,))  # fmt: skip
         if not self.batched:
             td = td[0]
             td.set(keys.INSTRUCTION_KEY, NonTensorData(self.instruction, batch_size=(), device="cpu"))
         else:
-            td.set(keys.INSTRUCTION_KEY, NonTensorStack(*(NonTensorData(self.instruction, device="cpu") for _ in range(self.num_envs))))
+            td.set(keys.INSTRUCTION_KEY, self._instructions)
         return td
 
     def close(self, *, raise_if_closed: bool = True) -> None:
