@@ -9,8 +9,10 @@ from __future__ import annotations
 import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
 
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
@@ -31,6 +33,19 @@ def _cameras(text: str | None) -> tuple[str, ...] | None:
     return None if text is None else tuple(c for c in text.split(",") if c)
 
 
+def _scene_mix(entries: list[str]) -> dict[str, tuple[str, ...]]:
+    """``["lighting=day,night"]`` -> ``{"lighting": ("day", "night")}``."""
+    from fabrivla_rl.errors import ConfigurationError
+
+    mix = {}
+    for entry in entries:
+        setting, sep, values = entry.partition("=")
+        if not sep or not setting:
+            raise ConfigurationError(f"--scene {entry!r}: write SETTING=V1,V2 (e.g. lighting=day,night)")
+        mix[setting] = tuple(v for v in values.split(",") if v)
+    return mix
+
+
 def _collect_demos(args: argparse.Namespace) -> int:
     from fabrivla_rl.collectors.demos import DemoConfig, collect_demos
     from fabrivla_rl.collectors.summary import to_markdown
@@ -40,7 +55,7 @@ def _collect_demos(args: argparse.Namespace) -> int:
                         first_episode=args.first_episode, cameras=_cameras(args.cameras), image_size=args.image_size,
                         image_stride=args.image_stride, max_episode_steps=args.max_steps,
                         keep_failed=args.keep_failed, workers=args.workers, suite=args.suite,
-                        render_preset=args.render_preset)  # fmt: skip
+                        render_preset=args.render_preset, scene_mix=_scene_mix(args.scene))  # fmt: skip
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)
     print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)", get_suite(args.suite)))
@@ -70,13 +85,63 @@ def _train(args: argparse.Namespace) -> int:
 
     cfg = recipe(args.config, steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16 or None,
                  checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
-                 freeze_text=args.freeze_text, freeze_head=args.freeze_head)  # fmt: skip
+                 freeze_text=args.freeze_text, freeze_head=args.freeze_head, padded_steps=args.padded_steps,
+                 augment=False if args.no_augment else None)  # fmt: skip
     request = TrainRequest(data=args.data, out=args.out, config=args.config, tasks=args.tasks, backbone=args.backbone,
                            action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
                            train=cfg, resume=args.resume,
                            launch=Launch(device=args.device, accumulate=args.accumulate,
                                          data_workers=args.data_workers), euler_steps=args.euler_steps)  # fmt: skip
     train_policy(request, progress=not args.no_progress)
+    return 0
+
+
+def _dagger(args: argparse.Namespace) -> int:
+    from fabrivla_rl.pipelines.dagger import DaggerRequest, run_dagger
+
+    request = DaggerRequest(policy=args.policy, data=args.data, out=args.out, rounds=args.rounds,
+                            episodes=args.episodes, steps=args.steps, lr=args.lr, batch_size=args.batch_size,
+                            heldout=args.heldout, eval_episodes=args.eval_episodes,
+                            tasks=tuple(args.tasks.split(",")) if args.tasks else None, workers=args.workers,
+                            seed=args.seed, max_episode_steps=args.max_steps)
+    run_dagger(request, progress=not args.no_progress)
+    print(f"wrote {args.out}/dagger.md and dagger.json")
+    return 0
+
+
+def _steps_curve(args: argparse.Namespace) -> int:
+    from fabrivla_rl.data import DemoDataset
+    from fabrivla_rl.errors import ConfigurationError
+    from fabrivla_rl.policies.fabrivla import load_policy
+    from fabrivla_rl.policies.fabrivla.data import build_samples
+    from fabrivla_rl.policies.fabrivla.evaluation import RAW_LIMIT, steps_curve
+    from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
+
+    try:
+        steps = sorted({int(n) for n in args.steps.split(",") if n})
+    except ValueError:
+        raise ConfigurationError(f"--steps {args.steps!r}: write a comma list of positive integers") from None
+    if not steps or steps[0] < 1:
+        raise ConfigurationError(f"--steps {args.steps!r}: write a comma list of positive integers")
+    model = load_policy(args.policy)
+    cfg = model.config
+    samples = build_samples(DemoDataset(args.heldout), cfg.head.horizon, cfg.cameras, cfg.state_dim)
+    curve = steps_curve(model, load_tokenizer(Path(args.policy) / "tokenizer"), samples, steps)
+    print(f"| N | held-out prefix MAE | raw entries beyond ±{RAW_LIMIT} |\n|---|---|---|")
+    for n, row in curve.items():
+        print(f"| {n}{' (policy)' if n == cfg.euler_steps else ''} | {row['prefix_mae']:.4f} | {row['raw_beyond']:.2%} |")
+    if args.out:
+        Path(args.out).write_text(json.dumps({"policy": args.policy, "heldout": args.heldout, "samples": len(samples),
+                                              "curve": {str(n): row for n, row in curve.items()}}, indent=2))
+    return 0
+
+
+def _export_policy(args: argparse.Namespace) -> int:
+    from fabrivla_rl.policies.fabrivla.export import export_policy
+
+    result = export_policy(args.checkpoint, args.out, dtype=args.dtype, heldout=args.heldout)
+    print(f"wrote {args.out} ({result['bytes'] / 2**20:.1f} MiB)"
+          + (f"; held-out prefix MAE {result['mae_before']:.4f} -> {result['mae_after']:.4f}" if args.heldout else ""))
     return 0
 
 
@@ -108,7 +173,7 @@ def _jcac_design(args: argparse.Namespace) -> int:
 
     design_heads(args.policy, args.out, args.decisions, tasks=args.tasks, per_task=_per_task(args, ("scale_fit", "dev")),
                  alpha=args.alpha, image_size=args.image_size, workers=args.workers,
-                 progress=not args.no_progress)  # fmt: skip
+                 progress=not args.no_progress, condition=args.condition)  # fmt: skip
     print((Path(args.out) / "head_design.md").read_text())
     return 0
 
@@ -321,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render_preset(p)
     p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
+    p.add_argument("--scene", action="append", default=[], metavar="SETTING=V1,V2",
+                   help="randomise a scene setting over episodes (seed s gets V[s %% n]), e.g. lighting=day,night")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=_collect_demos)
 
@@ -350,6 +417,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--freeze-vision", action="store_true")
     p.add_argument("--freeze-text", action="store_true")
     p.add_argument("--freeze-head", action="store_true")
+    p.add_argument("--padded-steps", default=None, choices=["hold", "masked"],
+                   help="chunk steps past a demonstration's end: trained on the held last action (default, "
+                        "the fix of the diverging N-step integration) or skipped by the loss (before the fix)")
+    p.add_argument("--no-augment", action="store_true",
+                   help="no image augmentation (default on: random crop 0.95 + colour jitter, diffusion policy's recipe)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
     p.add_argument("--heldout", default=None, help="held-out demonstrations: report executed-prefix error")
     p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
@@ -378,6 +450,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dev", type=int, default=25, help="dev episodes per task (default 25)")
     p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (default 0.1)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
+    p.add_argument("--condition", default="nominal",
+                   help="decision-level condition of every expert state (jcac-study keeps it), e.g. the training "
+                        "lighting mix lighting@day|night (default nominal)")
     _add_study_dirs(p)
     _add_device(p)
     p.set_defaults(run=_jcac_design)
@@ -458,6 +533,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     _add_device(p)
     p.set_defaults(run=_demo)
+
+    p = sub.add_parser("dagger", help="DAgger by simulator cloning: closed-loop rollouts labelled by the expert, "
+                                      "aggregated with the demonstrations, fine-tuned, for K rounds (resumable)")
+    p.add_argument("--policy", required=True, help="the round-0 policy checkpoint")
+    p.add_argument("--data", required=True, help="its demonstration dataset (train split)")
+    p.add_argument("--out", required=True, help="DAgger directory (created, or resumed)")
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--episodes", type=int, default=10, help="labelled train-split episodes per task and round")
+    p.add_argument("--steps", type=int, default=1500, help="fine-tuning steps per round")
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--heldout", default=None, help="held-out demonstrations: prefix error by Euler steps per round")
+    p.add_argument("--eval-episodes", type=int, default=0, help="dev-split closed-loop episodes per task and round")
+    p.add_argument("--tasks", default=None, help="comma list (default: the demonstrations' tasks)")
+    p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=_dagger)
+
+    p = sub.add_parser("steps-curve", help="held-out prefix error and raw out-of-range share of a policy by Euler "
+                                           "step count N (does its sampling converge?)")
+    p.add_argument("--policy", required=True, help="a FabriVLA checkpoint directory")
+    p.add_argument("--heldout", required=True, help="held-out demonstrations of its suite")
+    p.add_argument("--steps", default="1,2,5,10,20,50,100", help="comma list of N (default 1,2,5,10,20,50,100)")
+    p.add_argument("--out", default=None, help="write the curve as JSON here")
+    p.set_defaults(run=_steps_curve)
+
+    p = sub.add_parser("export-policy", help="copy a trained checkpoint without optimiser state, weights in bf16 "
+                                             "or fp32, checked on held-out demonstrations")
+    p.add_argument("checkpoint", help="a training run's checkpoint directory")
+    p.add_argument("out", help="the compact checkpoint directory to write")
+    p.add_argument("--dtype", default="bfloat16", choices=["bfloat16", "float32"])
+    p.add_argument("--heldout", default=None,
+                   help="held-out demonstrations: refuse the export if the prefix error at the policy's N moves > 2 %%")
+    p.set_defaults(run=_export_policy)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
     p.add_argument("path")

@@ -32,7 +32,10 @@ from fabrivla_rl.errors import ConfigurationError
 class DemoConfig:
     """What to collect. ``settings()`` must match when a dataset is resumed.
 
-    ``cameras`` and ``max_episode_steps`` default to the suite's.
+    ``cameras`` and ``max_episode_steps`` default to the suite's. ``scene_mix`` randomises a
+    scene setting over episodes, e.g. ``{"lighting": ("day", "night")}``: episode seed ``s``
+    runs in value ``values[s % len(values)]`` (:func:`scene_for`), so the mix is balanced over
+    consecutive seeds and a pure function of the seed on resume.
 
     Examples:
         >>> collect_demos(DemoConfig(("reach-v3",), episodes=2, image_size=64), "runs/demos")
@@ -51,9 +54,20 @@ class DemoConfig:
     suite: str = DEFAULT_SUITE
     render_preset: str = DEFAULT_PRESET
     extra: dict = field(default_factory=dict)
+    scene_mix: dict = field(default_factory=dict)
 
     def __post_init__(self):
         suite = get_suite(self.suite)
+        for setting, values in self.scene_mix.items():
+            known = suite.scene_settings.get(setting)
+            if known is None:
+                raise ConfigurationError(f"--scene {setting}=...: the {self.suite} suite has no scene setting "
+                                         f"'{setting}' (it has: {', '.join(suite.scene_settings) or 'none'})")
+            bad = [v for v in values if v not in known]
+            if not values or bad:
+                raise ConfigurationError(f"--scene {setting}=...: unknown value(s) {bad or '(none given)'}; "
+                                         f"choose from {', '.join(known)}")
+        object.__setattr__(self, "scene_mix", {k: tuple(v) for k, v in self.scene_mix.items()})
         object.__setattr__(self, "tasks", tuple(suite.resolve_tasks(list(self.tasks))))
         if self.cameras is None:
             object.__setattr__(self, "cameras", suite.cameras)
@@ -82,7 +96,12 @@ class DemoConfig:
             "max_episode_steps": self.max_episode_steps,
             "keep_failed": self.keep_failed,
             "render_preset": self.render_preset,
-        }
+        } | ({"scene_mix": {k: list(v) for k, v in self.scene_mix.items()}} if self.scene_mix else {})
+
+
+def scene_for(settings: dict, seed: int) -> dict[str, str]:
+    """The scene settings episode ``seed`` is collected in (empty without a ``scene_mix``)."""
+    return {k: values[seed % len(values)] for k, values in settings.get("scene_mix", {}).items()}
 
 
 # -- one episode (runs in a worker) ---------------------------------------------
@@ -114,6 +133,9 @@ def run_expert_episode(task: str, seed: int, settings: dict) -> tuple[TensorDict
     if expert is None:
         expert = _EXPERTS[settings["suite"], task] = suite.make_expert(task)
     stride = settings["image_stride"]
+    scene = scene_for(settings, seed)
+    if scene:
+        env.request_scene(**scene)
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
     steps, frames = [], [td.get(keys.IMAGE_KEY, None)]
     while True:
@@ -219,4 +241,4 @@ def collect_demos(config: DemoConfig, out: str | Path, *, progress: bool = True)
     return rows
 
 
-__all__ = ["DemoConfig", "collect_demos", "collect_one", "run_expert_episode"]
+__all__ = ["DemoConfig", "collect_demos", "collect_one", "run_expert_episode", "scene_for"]

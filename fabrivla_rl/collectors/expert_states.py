@@ -140,7 +140,18 @@ def _perceived(build: ExpertStateBuild, td):
     return td
 
 
-def _reset(env, seed: int, render: bool):
+def _reset(env, seed: int, render: bool, build: ExpertStateBuild | None = None):
+    """Reset to layout ``seed``, in the scene the build's condition asks for (``lighting@night``, a mix)."""
+    from fabrivla_rl.envs.conditions import SceneSetting
+
+    if build is not None:
+        if build.condition not in _PERCEPTION:
+            from fabrivla_rl.envs.conditions import condition_transforms
+
+            _PERCEPTION[build.condition] = condition_transforms(build.condition)[1]
+        for transform in _PERCEPTION[build.condition]:
+            if isinstance(transform, SceneSetting):
+                transform.request(getattr(env, "base_env", env), seed)
     return env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed, keys.RENDER_REQUEST_KEY: render}))
 
 
@@ -158,7 +169,7 @@ def expert_state(build: ExpertStateBuild, task: str, seed: int) -> TensorDict | 
     from fabrivla_rl.policies.jcac.decisions import decision_step
 
     env, expert = _env_and_expert(build, task)
-    td = _reset(env, seed, render=False)
+    td = _reset(env, seed, render=False, build=build)
     raw, executed, states = [], [], []
     while True:  # 1. the expert's episode, no frames
         states.append(td.get(keys.STATE_KEY))
@@ -172,7 +183,7 @@ def expert_state(build: ExpertStateBuild, task: str, seed: int) -> TensorDict | 
     if length < build.n_exec:
         return None
     t = decision_step(task, seed, torch.arange(length - build.n_exec + 1))  # 2. the decision step
-    td = _reset(env, seed, render=t == 0)  # 3. replay to it, rendering there only
+    td = _reset(env, seed, render=t == 0, build=build)  # 3. replay to it, rendering there only
     for k in range(t):
         td = _step(env, raw[k], render=k == t - 1)
     if not torch.equal(td.get(keys.STATE_KEY), states[t]):

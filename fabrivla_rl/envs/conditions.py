@@ -54,7 +54,8 @@ def check_condition(condition: str, suite=None) -> str:
 
         for t in decision:
             if isinstance(t, SceneSetting):
-                get_suite(suite).check_scene_setting(t.setting, t.value)
+                for value in t.values:
+                    get_suite(suite).check_scene_setting(t.setting, value)
     return condition
 
 
@@ -137,14 +138,29 @@ class SceneSetting(Stateless, Transform):
     def __init__(self, setting: str, value: str):
         super().__init__(in_keys=[], out_keys=[])
         self.setting, self.value = setting, value
+        self.values = tuple(value.split("|"))  # "day|night": a mix, by episode seed
 
-    def _reset_env_preprocess(self, tensordict):
-        base = self.container.base_env
+    def value_for(self, seed: int | None) -> str:
+        """The setting's value for the episode with layout seed ``seed``: ``values[seed % n]`` for a
+        mix (``lighting@day|night``, the rule of ``collect-demos --scene``), else the one value."""
+        if len(self.values) == 1:
+            return self.values[0]
+        if seed is None:
+            raise ConfigurationError(f"'{self.setting}@{self.value}' picks its value by episode seed; "
+                                     "the reset carries none")
+        return self.values[int(seed) % len(self.values)]
+
+    def request(self, base, seed: int | None) -> None:
+        """Ask ``base`` (a suite env with scene settings) for this setting in its next episode."""
         request = getattr(base, "request_scene", None)
         if request is None:
             raise ConfigurationError(f"{type(base).__name__} has no scene settings: '{self.setting}@{self.value}' "
-                                     "does not apply to its suite")  # fmt: skip
-        request(**{self.setting: self.value})
+                                     "does not apply to its suite")
+        request(**{self.setting: self.value_for(seed)})
+
+    def _reset_env_preprocess(self, tensordict):
+        seed = None if tensordict is None else tensordict.get(keys.EPISODE_SEED_KEY, None)
+        self.request(self.container.base_env, seed)
         return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

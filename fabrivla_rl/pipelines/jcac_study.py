@@ -25,10 +25,11 @@ PER_TASK = {"scale_fit": 200, "dev": 25, "calibration": 100, "test": 75}
 DESIGN_FILE = "head_design.json"
 
 
-def _builds(loaded, tasks: list[str], episodes: dict[str, int], image_size: int) -> dict[str, ExpertStateBuild]:
+def _builds(loaded, tasks: list[str], episodes: dict[str, int], image_size: int,
+            condition: str = "nominal") -> dict[str, ExpertStateBuild]:
     return {split: ExpertStateBuild(loaded.suite, tuple(tasks), split, n, n_exec=loaded.n_exec,
                                     cameras=tuple(loaded.cameras), image_size=image_size,
-                                    render_preset=loaded.render_preset or "legacy")  # fmt: skip
+                                    render_preset=loaded.render_preset or "legacy", condition=condition)  # fmt: skip
             for split, n in episodes.items()}
 
 
@@ -50,8 +51,12 @@ def _base_config(table, n_exec: int):
 
 def design_heads(policy: str, out, decisions, *, tasks: str = "mt10", per_task: dict | None = None,
                  alpha: float = 0.1, image_size: int = 112, workers: int = 2, grid: dict | None = None,
-                 progress: bool = True, say=print) -> dict:  # fmt: skip
+                 progress: bool = True, say=print, condition: str = "nominal") -> dict:  # fmt: skip
     """Stage 1: scale-fit and dev decisions, the head choices made on them, ``out/head_design.json``.
+
+    ``condition``: a decision-level condition every expert state is seen under, e.g. the lighting
+    mix ``lighting@day|night`` a policy was trained on; the calibration and test decisions of
+    :func:`run_study` are built under the same one (the builds recorded in the design name it).
 
     ``grid``: the candidates per head kind (default :data:`~fabrivla_rl.studies.head_selection.GRID`).
     """
@@ -65,7 +70,7 @@ def design_heads(policy: str, out, decisions, *, tasks: str = "mt10", per_task: 
     loaded = _load(policy)
     counts = {s: (per_task or PER_TASK)[s] for s in ("scale_fit", "dev")}
     task_list = get_suite(loaded.suite).resolve_tasks(tasks)
-    builds = _builds(loaded, task_list, counts, image_size)
+    builds = _builds(loaded, task_list, counts, image_size, condition)
     tables = {s: build_expert_state_decisions(loaded, b, Path(decisions) / s, workers=workers, progress=progress,
                                               say=say) for s, b in builds.items()}  # fmt: skip
     base = _base_config(tables["scale_fit"], loaded.n_exec)
@@ -100,7 +105,7 @@ def run_study(policy: str, out, decisions, *, per_task: dict | None = None, work
     fitted = {s: ExpertStateBuild(**_tuples(b)) for s, b in design.selection["builds"].items()}
     first = next(iter(fitted.values()))
     counts = {s: (per_task or PER_TASK)[s] for s in ("calibration", "test")}
-    builds = {**fitted, **_builds(loaded, list(first.tasks), counts, first.image_size)}
+    builds = {**fitted, **_builds(loaded, list(first.tasks), counts, first.image_size, first.condition)}
     tables = {}
     for split, build in builds.items():
         meta = {"head_design": design.fingerprint()} if split in counts else {}

@@ -32,6 +32,8 @@ class TrainRequest:
     launch: Launch = field(default_factory=Launch)  # device, accumulation, data workers (not the run's identity)
     architecture: dict = field(default_factory=dict)  # ablation switches: {"fusion": False}, {"gated_self_attention": False}
     euler_steps: int | None = None  # N the policy samples with (config.json); training never reads it
+    init_from: str | None = None  # a checkpoint to fine-tune (its config and normalisers are kept)
+    labels: tuple[str, ...] = ()  # DAgger label directories (fabrivla_rl.collectors.dagger) joined to the data
 
 
 def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> dict:
@@ -49,8 +51,18 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
 
     data = DemoDataset(request.data)
     suite = get_suite(data.suite)
-    config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
-    config.render_preset = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
+    init = None
+    if request.init_from:
+        init = load_policy(request.init_from)
+        config = init.config
+        if config.suite != data.suite:
+            from fabrivla_rl.errors import ConfigurationError
+
+            raise ConfigurationError(f"{request.init_from} is a {config.suite} policy; {request.data} is {data.suite}")
+        config.training = {}
+    else:
+        config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
+        config.render_preset = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
     apply_architecture(config, request.architecture)
     if request.euler_steps is not None:
         if request.euler_steps < 1:
@@ -61,8 +73,13 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
     tokenizer = make_tokenizer(config)
     tasks = suite.resolve_tasks(request.tasks) if request.tasks else None
     samples = build_samples(data, config.head.horizon, config.cameras, config.state_dim, request.action_source, tasks)
+    if request.labels:
+        from fabrivla_rl.collectors.dagger import load_labels
+        from fabrivla_rl.policies.fabrivla.data import concat_samples
+
+        samples = concat_samples([samples, *(load_labels(d, data.suite) for d in request.labels)], config.state_dim)
     report = train(config, samples, tokenizer, request.out, request.train, resume=request.resume, progress=progress,
-                   launch=request.launch)  # fmt: skip
+                   launch=request.launch, init=init)  # fmt: skip
     if report.pop("rank"):
         return report
     say(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
@@ -80,6 +97,7 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
         say(f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
             f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}")  # fmt: skip
+        report["steps_curve"] = validate_steps(model, tokenizer, test, checkpoint, request.heldout, say)
     if request.eval_episodes:
         from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 
@@ -96,6 +114,32 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         say("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
     (Path(request.out) / "train.json").write_text(json.dumps(report, indent=2))
     return report
+
+
+def validate_steps(model, tokenizer, test, checkpoint: Path, heldout: str, say=print) -> dict:
+    """The held-out error by Euler step count N, recorded in the checkpoint's ``config.json``
+    (``training.validation``) with the N it samples at; warns when the error grows with N."""
+    from fabrivla_rl.policies.fabrivla.checkpoint import CONFIG as CONFIG_FILE
+    from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig
+    from fabrivla_rl.policies.fabrivla.evaluation import CURVE_STEPS, RAW_LIMIT, curve_rises, steps_curve
+
+    n = model.config.euler_steps
+    steps = sorted(set(CURVE_STEPS) | {n})
+    curve = steps_curve(model, tokenizer, test, steps)
+    say("held-out prefix MAE by Euler steps N: " + ", ".join(f"N={k} {row['prefix_mae']:.4f}" for k, row in curve.items())
+        + f"; raw entries beyond ±{RAW_LIMIT} at N={n}: {curve[n]['raw_beyond']:.2%}")
+    rises = n >= 5 and curve_rises(curve, n)
+    if rises:
+        say(f"warning: the held-out error at the policy's N={n} is more than 10 % above the best over N >= 5 "
+            "(the sampled flow diverges; see the README's 'Sampling that converges')")
+    config = FabriVLAConfig.load(checkpoint / CONFIG_FILE)
+    config.training = config.training | {"validation": {
+        "heldout": str(heldout), "euler_steps": n, "rises_with_n": bool(rises),
+        "prefix_mae_by_n": {str(k): row["prefix_mae"] for k, row in curve.items()},
+        "raw_beyond_by_n": {str(k): row["raw_beyond"] for k, row in curve.items()},
+    }}
+    config.save(checkpoint / CONFIG_FILE)
+    return {str(k): row for k, row in curve.items()}
 
 
 #: The §5.4 ablation switches a training request may set, and where they live in the config.

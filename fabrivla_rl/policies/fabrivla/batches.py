@@ -3,7 +3,7 @@
 The ``keyed`` scheme: step ``s`` of a run with seed ``seed`` trains on a global batch of
 ``B`` demonstration samples drawn from a generator keyed by ``(seed, s)``; sample ``j`` of
 that batch gets its flow-matching noise ``(ε, t)`` from a generator keyed by
-``(seed, s, j)``. Each of ``W`` processes takes its contiguous ``B / W`` slice of the
+``(seed, s, j)``, and its image augmentation (when on) from another stream of the same key. Each of ``W`` processes takes its contiguous ``B / W`` slice of the
 batch (the distributed sampler), split into ``K`` micro-batches for gradient accumulation.
 The samples and the noise a step trains on are therefore the same for every ``W`` and
 ``K``, and a run resumes on any number of processes without random-generator state.
@@ -19,11 +19,12 @@ import numpy as np
 import torch
 
 from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.policies.fabrivla.augmentation import Augmentation
 from fabrivla_rl.policies.fabrivla.data import ChunkSamples
 from fabrivla_rl.policies.fabrivla.processor import PromptBuilder, preprocess_images
 
 SCHEMES = ("keyed", "sequential")
-_INDEX, _NOISE = 0, 1  # stream tags keep the index and noise generators apart
+_INDEX, _NOISE, _AUGMENT = 0, 1, 2  # stream tags keep the index, noise and augmentation generators apart
 
 
 def keyed_generator(*key: int) -> torch.Generator:
@@ -47,9 +48,13 @@ def sample_noise(seed: int, step: int, positions, shape: tuple[int, int]) -> tup
     return torch.stack(eps), torch.stack(t)
 
 
-def make_batch(samples: ChunkSamples, prompts: PromptBuilder, image_size: int, index: torch.Tensor) -> dict:
-    """The model inputs of the samples ``index`` (on the CPU)."""
+def make_batch(samples: ChunkSamples, prompts: PromptBuilder, image_size: int, index: torch.Tensor,
+               augment: tuple[Augmentation, list[torch.Generator]] | None = None) -> dict:
+    """The model inputs of the samples ``index`` (on the CPU); ``augment``: an augmentation and
+    one generator per sample, applied to the frames before resizing."""
     frames = samples.frames[index]  # (B, V, 3, h, w)
+    if augment is not None:
+        frames = augment[0](frames, augment[1])
     pixels = preprocess_images(frames.flatten(0, 1), image_size)
     ids, mask = prompts(samples.instructions(index), views=frames.shape[1])
     return {
@@ -74,7 +79,8 @@ class StepBatches(torch.utils.data.Dataset):
     """
 
     def __init__(self, samples: ChunkSamples, prompts: PromptBuilder, image_size: int, *, seed: int, batch: int,
-                 horizon: int, width: int, rank: int = 0, world: int = 1, accumulate: int = 1):  # fmt: skip
+                 horizon: int, width: int, rank: int = 0, world: int = 1, accumulate: int = 1,
+                 augmentation: Augmentation | None = None):  # fmt: skip
         if batch % (world * accumulate):
             raise ConfigurationError(f"the global batch {batch} must divide into {world} process(es) × "
                                      f"{accumulate} accumulation step(s)")  # fmt: skip
@@ -83,6 +89,7 @@ class StepBatches(torch.utils.data.Dataset):
         self.share = batch // world
         self.first = rank * self.share
         self.micro = self.share // accumulate
+        self.augmentation = augmentation
 
     def __len__(self) -> int:  # steps are addressed by number; the sampler says which
         return 2**62
@@ -92,6 +99,9 @@ class StepBatches(torch.utils.data.Dataset):
         out = []
         for start in range(self.first, self.first + self.share, self.micro):
             positions = range(start, start + self.micro)
-            inputs = make_batch(self.samples, self.prompts, self.image_size, index[start: start + self.micro])
+            augment = None
+            if self.augmentation is not None:
+                augment = (self.augmentation, [keyed_generator(self.seed, _AUGMENT, step, j) for j in positions])
+            inputs = make_batch(self.samples, self.prompts, self.image_size, index[start: start + self.micro], augment)
             out.append((inputs, sample_noise(self.seed, step, positions, self.shape)))
         return out

@@ -31,6 +31,11 @@ def save_policy(model: FabriVLA, path: str | Path, extra: dict | None = None) ->
     return path
 
 
+def _identity(config: FabriVLAConfig) -> dict:
+    """The config without its training record (which ``train`` writes and later checks extend)."""
+    return {k: v for k, v in config.to_dict().items() if k != "training"}
+
+
 def load_policy(path: str | Path, config: FabriVLAConfig | None = None) -> FabriVLA:
     """Rebuild from ``config.json`` (or check it against ``config``) and load the weights."""
     from safetensors import SafetensorError
@@ -40,8 +45,8 @@ def load_policy(path: str | Path, config: FabriVLAConfig | None = None) -> Fabri
     if not (path / WEIGHTS).exists() or not (path / CONFIG).exists():
         raise DataError(f"{path} is not a FabriVLA checkpoint (needs {WEIGHTS} and {CONFIG})")
     saved = FabriVLAConfig.load(path / CONFIG)
-    if config is not None and config.to_dict() != saved.to_dict():
-        diff = sorted(k for k, v in config.to_dict().items() if saved.to_dict().get(k) != v)
+    if config is not None and _identity(config) != _identity(saved):
+        diff = sorted(k for k, v in _identity(config).items() if _identity(saved).get(k) != v)
         raise DataError(f"checkpoint {path} was saved with another config (differs in: {', '.join(diff)})")
     saved.backbone_path = None  # the weights below hold the backbone
     model = FabriVLA(saved)

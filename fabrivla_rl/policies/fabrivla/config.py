@@ -50,6 +50,9 @@ class FabriVLAConfig:
     render_preset: str = LEGACY_PRESET  # the frames it was trained on (checkpoints without the field: legacy)
     tokenizer: str = "word"  # "word": offline word-level vocabulary; "checkpoint": from the backbone dir
     backbone_path: str | None = None  # a local HF InternVL checkpoint directory
+    #: How it was trained and validated (padded-step rule, augmentation, the held-out error by N and the N
+    #: it was validated at); written by ``train``, informational (checkpoints without it: not recorded)
+    training: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if isinstance(self.head, dict):

@@ -92,3 +92,22 @@ def build_samples(
         tasks=tuple(table),
         task_instructions=tuple(suite.instructions[t] for t in table),
     )
+
+
+def concat_samples(parts: list[ChunkSamples], state_dim: int) -> ChunkSamples:
+    """Samples of one suite's datasets (demonstrations, DAgger labels) as one set; states cut to ``state_dim``."""
+    if len({p.tasks for p in parts}) != 1 or len({p.actions.shape[1:] for p in parts}) != 1:
+        raise DataError("cannot join training samples of different task tables or chunk shapes")
+    if len({p.frames.shape[1:] for p in parts}) != 1:
+        shapes = sorted({tuple(p.frames.shape[1:]) for p in parts})
+        raise DataError(f"cannot join training samples with different frames (views, channels, size): {shapes}")
+    return ChunkSamples(
+        frames=torch.cat([p.frames for p in parts]),
+        state=torch.cat([p.state[:, :state_dim] for p in parts]),
+        actions=torch.cat([p.actions for p in parts]),
+        action_is_pad=torch.cat([p.action_is_pad for p in parts]),
+        task_index=torch.cat([p.task_index for p in parts]),
+        episode_seed=torch.cat([p.episode_seed for p in parts]),
+        tasks=parts[0].tasks,
+        task_instructions=parts[0].task_instructions,
+    )

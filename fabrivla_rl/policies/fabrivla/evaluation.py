@@ -49,6 +49,50 @@ def policy_prefix_errors(model: FabriVLA, tokenizer, samples: ChunkSamples, seed
     return torch.cat(errors), torch.cat(weights)
 
 
+#: The Euler step counts ``train`` checks the held-out error at (N = 1 is the conditional mean, not a flow sample).
+CURVE_STEPS = (1, 2, 5, 10, 20, 50)
+#: A raw normalised chunk entry beyond this has left the training range [-1, 1] (the divergence signature).
+RAW_LIMIT = 1.05
+
+
+@torch.no_grad()
+def steps_curve(model: FabriVLA, tokenizer, samples: ChunkSamples, steps=CURVE_STEPS, seed: int = 0,
+                batch: int = 64) -> dict[int, dict[str, float]]:
+    """Per N: the held-out executed-prefix MAE (env units) and the fraction of the raw integrator
+    output's normalised entries (all H steps × d valid dims, before any clamp) beyond ±``RAW_LIMIT``.
+
+    One backbone pass per batch serves every N, and every N integrates the same noise.
+    """
+    cfg = model.config
+    model.eval()
+    prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
+    g = torch.Generator().manual_seed(seed)
+    err = {n: 0.0 for n in steps}
+    beyond = {n: 0.0 for n in steps}
+    weight, entries = 0.0, 0
+    for start in range(0, len(samples), batch):
+        index = torch.arange(start, min(start + batch, len(samples)))
+        b = make_batch(model, prompts, samples, index)
+        q = model.query(b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
+        noise = (torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1).to(b["state"].device)
+        target = b["actions"][:, : cfg.n_exec]
+        mask = (~b["action_is_pad"][:, : cfg.n_exec]).float()[..., None].expand_as(target)
+        weight += float(mask.sum())
+        entries += len(index) * cfg.head.horizon * cfg.valid_action_dims
+        for n in steps:
+            raw = model.sample(q, noise, steps=n)
+            beyond[n] += float((raw[..., : cfg.valid_action_dims].abs() > RAW_LIMIT).sum())
+            pred = model.action_norm.denormalize(raw)[:, : cfg.n_exec, : cfg.valid_action_dims]
+            err[n] += float(((pred - target).abs() * mask).sum())
+    return {n: {"prefix_mae": err[n] / max(weight, 1), "raw_beyond": beyond[n] / max(entries, 1)} for n in steps}
+
+
+def curve_rises(curve: dict[int, dict[str, float]], at: int, tolerance: float = 0.10) -> bool:
+    """Whether the error at N = ``at`` exceeds the best over N ≥ 5 by more than ``tolerance`` (relative)."""
+    best = min(row["prefix_mae"] for n, row in curve.items() if n >= 5)
+    return curve[at]["prefix_mae"] > (1 + tolerance) * best
+
+
 def mean_chunk_baseline_error(train: ChunkSamples, test: ChunkSamples, n_exec: int) -> float:
     """The same error for a baseline that always predicts its task's mean training prefix."""
     err, weight = 0.0, 0.0

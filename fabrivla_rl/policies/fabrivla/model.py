@@ -54,17 +54,23 @@ class FabriVLA(nn.Module):
 
     # -- training ------------------------------------------------------------------
     def forward(self, batch: dict, noise: tuple[torch.Tensor, torch.Tensor] | None = None,
-                generator: torch.Generator | None = None, reduction: str = "mean") -> torch.Tensor:  # fmt: skip
+                generator: torch.Generator | None = None, reduction: str = "mean",
+                padded_steps: str = "masked") -> torch.Tensor:  # fmt: skip
         """The training loss (:meth:`loss`): ``forward`` so that ``DistributedDataParallel`` sees the call."""
-        return self.loss(batch, generator=generator, noise=noise, reduction=reduction)
+        return self.loss(batch, generator=generator, noise=noise, reduction=reduction, padded_steps=padded_steps)
 
     def loss(self, batch: dict, generator: torch.Generator | None = None,
-             noise: tuple[torch.Tensor, torch.Tensor] | None = None, reduction: str = "mean") -> torch.Tensor:  # fmt: skip
-        """‖v − (a − ε)‖² over the d valid dims of non-padded steps (ε ~ U[-1,1], t ~ Beta(2,2)).
+             noise: tuple[torch.Tensor, torch.Tensor] | None = None, reduction: str = "mean",
+             padded_steps: str = "masked") -> torch.Tensor:  # fmt: skip
+        """‖v − (a − ε)‖² over the d valid dims (ε ~ U[-1,1], t ~ Beta(2,2)).
 
-        ``noise``: the ``(ε, t)`` to use (``(B, H, D)``, ``(B,)``); otherwise drawn from
-        ``generator``. ``reduction="sum"`` returns the sum over valid elements (the caller
-        divides by a count taken over a larger batch: the distributed trainer's global batch).
+        ``padded_steps`` (:data:`PADDED_STEPS`): ``"masked"`` skips the chunk steps past the
+        demonstration's end (TorchRL's ``action_is_pad``); ``"hold"`` trains them too, on their
+        target — the last action held (LeRobot's ``do_mask_loss_for_padding=False``), so the
+        field is constrained on every step it integrates. ``noise``: the ``(ε, t)`` to use
+        (``(B, H, D)``, ``(B,)``); otherwise drawn from ``generator``. ``reduction="sum"``
+        returns the sum over the counted elements (the caller divides by a count taken over a
+        larger batch: the distributed trainer's global batch; see :func:`loss_weights`).
         """
         q = self.query(batch["pixel_values"], batch["input_ids"], batch["attention_mask"], batch["state"])
         a = self.action_norm.normalize(batch["actions"].float())  # (B, H, D)
@@ -77,7 +83,7 @@ class FabriVLA(nn.Module):
         x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * a
         v = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
         err = (v.float() - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
-        valid = (~batch["action_is_pad"]).to(err.dtype)[..., None].expand_as(err)
+        valid = loss_weights(batch["action_is_pad"], padded_steps).to(err.dtype)[..., None].expand_as(err)
         total = (err * valid).sum()
         return total if reduction == "sum" else total / valid.sum().clamp_min(1)
 
@@ -120,6 +126,17 @@ class FabriVLA(nn.Module):
             v[..., d:] = -noise[..., d:]
             x = x + v / steps
         return x
+
+
+#: How the loss treats chunk steps past a demonstration's end: skipped, or trained on the held last action.
+PADDED_STEPS = ("masked", "hold")
+
+
+def loss_weights(action_is_pad: torch.Tensor, padded_steps: str) -> torch.Tensor:
+    """Which chunk steps ``(B, H)`` the loss counts (1) under the ``padded_steps`` rule."""
+    if padded_steps not in PADDED_STEPS:
+        raise ValueError(f"padded_steps must be one of {PADDED_STEPS}, got {padded_steps!r}")
+    return torch.ones_like(action_is_pad) if padded_steps == "hold" else ~action_is_pad
 
 
 def sample_beta22(n: int, generator: torch.Generator | None, device) -> torch.Tensor:

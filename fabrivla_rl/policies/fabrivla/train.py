@@ -24,11 +24,12 @@ from tqdm.auto import tqdm
 from fabrivla_rl.errors import ConfigurationError, DataError
 from fabrivla_rl.policies.device import autocast, move, resolve_device
 from fabrivla_rl.policies.fabrivla import batches
+from fabrivla_rl.policies.fabrivla.augmentation import Augmentation
 from fabrivla_rl.policies.fabrivla.checkpoint import load_policy, save_policy
 from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig
 from fabrivla_rl.policies.fabrivla.data import ChunkSamples
 from fabrivla_rl.policies.fabrivla.distributed import Processes
-from fabrivla_rl.policies.fabrivla.model import FabriVLA
+from fabrivla_rl.policies.fabrivla.model import PADDED_STEPS, FabriVLA, loss_weights
 from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
 
 
@@ -48,12 +49,18 @@ class TrainConfig:
     warmup_steps: int = 100
     final_lr_fraction: float = 0.1  # cosine decay from lr to lr * this over the run
     noise_scheme: str = "keyed"  # batches.SCHEMES; records without it trained "sequential"
+    #: model.PADDED_STEPS: "hold" trains the steps past a demonstration's end on the held last action
+    #: (the fix of the diverging N-step integration; see the README); records without it trained "masked"
+    padded_steps: str = "hold"
+    augment: bool = True  # the image augmentation of :mod:`~fabrivla_rl.policies.fabrivla.augmentation`
 
     def __post_init__(self):
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigurationError("steps and batch size must be >= 1")
         if self.noise_scheme not in batches.SCHEMES:
             raise ConfigurationError(f"noise scheme {self.noise_scheme!r}: use one of {', '.join(batches.SCHEMES)}")
+        if self.padded_steps not in PADDED_STEPS:
+            raise ConfigurationError(f"padded steps {self.padded_steps!r}: use one of {', '.join(PADDED_STEPS)}")
 
 
 @dataclass(frozen=True)
@@ -87,10 +94,20 @@ RECIPE_SOURCES = {
 }  # fmt: skip
 
 
+#: What a training record without the field was trained with (a resume keeps it).
+LEGACY_TRAIN_FIELDS = {"noise_scheme": "sequential", "padded_steps": "masked", "augment": False}
+
+
 def recipe(config: str, **overrides) -> TrainConfig:
     """The preset's recipe with the given fields overridden (``None`` values are ignored)."""
     values = RECIPES.get(config, {}) | {k: v for k, v in overrides.items() if v is not None}
     return TrainConfig(**values)
+
+
+def training_record(cfg: TrainConfig) -> dict:
+    """What a checkpoint's ``config.json`` records of how it was trained (``training``)."""
+    return {"padded_steps": cfg.padded_steps, "augmentation": Augmentation().to_dict() if cfg.augment else None,
+            "steps": cfg.steps}
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -162,9 +179,12 @@ def plot_loss(losses: list[float], path: Path) -> None:
 
 def train(
     config: FabriVLAConfig, samples: ChunkSamples, tokenizer, out: str | Path, cfg: TrainConfig,
-    resume: bool = False, progress: bool = True, launch: Launch = Launch(),
+    resume: bool = False, progress: bool = True, launch: Launch = Launch(), init: FabriVLA | None = None,
 ) -> dict:  # fmt: skip
     """Train and checkpoint into ``out`` (``checkpoint/``, ``loss.png``); returns the training summary.
+
+    ``init``: start from this model's weights and normalisation statistics instead of a fresh
+    model (a DAgger round fine-tunes the previous round's policy); a resume ignores it.
 
     Under ``torchrun`` every process calls this; rank 0 alone writes. The caller writes
     the run's record (:func:`fabrivla_rl.pipelines.training.train_policy` writes
@@ -178,17 +198,24 @@ def train(
     if resume and ckpt.exists():
         model = load_policy(ckpt, config)
         summary = json.loads((ckpt / "train_state.json").read_text())
-        saved = {"noise_scheme": "sequential"} | summary["train_config"]  # records before the keyed scheme
-        cfg = TrainConfig(**(asdict(cfg) | {"noise_scheme": saved["noise_scheme"]}))
+        saved = LEGACY_TRAIN_FIELDS | summary["train_config"]  # records before these fields
+        cfg = TrainConfig(**(asdict(cfg) | {k: saved[k] for k in LEGACY_TRAIN_FIELDS}))
         if saved != asdict(cfg) | {"steps": saved["steps"]}:
             raise DataError(f"{ckpt} was trained with other settings; start a new --out")
     else:
         if resume:
             raise DataError(f"nothing to resume in {out}")
-        model = FabriVLA(config)
-        model.action_norm.fit(samples.all_actions())
-        model.state_norm.fit(samples.state)
+        if init is not None:
+            model = FabriVLA(config)
+            model.load_state_dict(init.state_dict())
+        else:
+            model = FabriVLA(config)
+            model.action_norm.fit(samples.all_actions())
+            model.state_norm.fit(samples.state)
         summary = {"losses": [], "step": 0, "seconds": 0.0}
+    if cfg.noise_scheme == "sequential" and cfg.augment:
+        raise ConfigurationError("image augmentation needs the keyed noise scheme (--no-augment for a sequential run)")
+    model.config.training = training_record(cfg)
     if cfg.noise_scheme == "sequential" and (procs.world > 1 or launch.accumulate > 1):
         raise ConfigurationError(f"{ckpt} was trained with the sequential noise scheme, which runs in one process "
                                  "without accumulation; resume it that way or start a new --out")  # fmt: skip
@@ -249,7 +276,8 @@ def _step_batches(model, prompts, samples, cfg: TrainConfig, procs: Processes, l
         return sequential()
     dataset = batches.StepBatches(samples, prompts, model.backbone.image_size, seed=cfg.seed, batch=cfg.batch_size,
                                   horizon=model.config.head.horizon, width=model.config.head.action_dim,
-                                  rank=procs.rank, world=procs.world, accumulate=launch.accumulate)  # fmt: skip
+                                  rank=procs.rank, world=procs.world, accumulate=launch.accumulate,
+                                  augmentation=Augmentation() if cfg.augment else None)  # fmt: skip
     loader = torch.utils.data.DataLoader(dataset, sampler=range(first, cfg.steps), batch_size=None,
                                          num_workers=launch.data_workers,
                                          pin_memory=procs.device.type == "cuda")  # fmt: skip
@@ -265,7 +293,8 @@ def _optimiser_step(net, optimizer, params, micro_batches, cfg: TrainConfig, pro
     """
     device = procs.device
     valid_dims = net.module.config.valid_action_dims if procs.world > 1 else net.config.valid_action_dims
-    count = sum((~inputs["action_is_pad"]).sum() for inputs, _ in micro_batches).double() * valid_dims
+    count = sum(loss_weights(inputs["action_is_pad"], cfg.padded_steps).sum()
+                for inputs, _ in micro_batches).double() * valid_dims
     count = procs.sum(count.to(device))
     for group in optimizer.param_groups:
         group["lr"] = learning_rate(cfg, step)
@@ -278,7 +307,7 @@ def _optimiser_step(net, optimizer, params, micro_batches, cfg: TrainConfig, pro
         sync = contextlib.nullcontext() if last or procs.world == 1 else net.no_sync()
         with sync:
             with autocast(device, cfg.bf16):
-                summed = net(inputs, reduction="sum", **kwargs)
+                summed = net(inputs, reduction="sum", padded_steps=cfg.padded_steps, **kwargs)
             (summed * (procs.world / count)).float().backward()
         total += summed.detach().double()
     loss = float(procs.sum(total) / count)
