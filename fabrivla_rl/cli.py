@@ -91,7 +91,8 @@ def _train(args: argparse.Namespace) -> int:
                            action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
                            train=cfg, resume=args.resume,
                            launch=Launch(device=args.device, accumulate=args.accumulate,
-                                         data_workers=args.data_workers), euler_steps=args.euler_steps)  # fmt: skip
+                                         data_workers=args.data_workers), euler_steps=args.euler_steps,
+                           init_from=args.init_from, prediction=args.prediction)  # fmt: skip
     train_policy(request, progress=not args.no_progress)
     return 0
 
@@ -418,11 +419,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--freeze-text", action="store_true")
     p.add_argument("--freeze-head", action="store_true")
     p.add_argument("--padded-steps", default=None, choices=["hold", "masked"],
-                   help="chunk steps past a demonstration's end: trained on the held last action (default, "
-                        "the fix of the diverging N-step integration) or skipped by the loss (before the fix)")
+                   help="chunk steps past a demonstration's end: trained on the held last action (default: the "
+                        "sampler integrates them) or skipped by the loss (checkpoints trained before)")
+    p.add_argument("--prediction", default=None, choices=["velocity", "clean"],
+                   help="what the head outputs: the velocity (the paper, the presets' default) or the clean chunk "
+                        "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md)")
     p.add_argument("--no-augment", action="store_true",
                    help="no image augmentation (default on: random crop 0.95 + colour jitter, diffusion policy's recipe)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
+    p.add_argument("--init-from", default=None, metavar="CKPT",
+                   help="fine-tune this checkpoint (its config and normalisation statistics are kept)")
     p.add_argument("--heldout", default=None, help="held-out demonstrations: report executed-prefix error")
     p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
     p.add_argument("--no-progress", action="store_true")

@@ -33,6 +33,7 @@ class TrainRequest:
     architecture: dict = field(default_factory=dict)  # ablation switches: {"fusion": False}, {"gated_self_attention": False}
     euler_steps: int | None = None  # N the policy samples with (config.json); training never reads it
     init_from: str | None = None  # a checkpoint to fine-tune (its config and normalisers are kept)
+    prediction: str | None = None  # the head's output: "velocity" (paper) or "clean" (default: the preset's)
     labels: tuple[str, ...] = ()  # DAgger label directories (fabrivla_rl.collectors.dagger) joined to the data
 
 
@@ -59,11 +60,24 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
             from fabrivla_rl.errors import ConfigurationError
 
             raise ConfigurationError(f"{request.init_from} is a {config.suite} policy; {request.data} is {data.suite}")
+        frames = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
+        if frames != config.render_preset:
+            from fabrivla_rl.errors import ConfigurationError
+
+            raise ConfigurationError(f"{request.init_from} was trained on '{config.render_preset}' frames; "
+                                     f"{request.data} has '{frames}' frames")
         config.training = {}
     else:
         config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
         config.render_preset = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
     apply_architecture(config, request.architecture)
+    if request.prediction is not None:
+        if init is not None and request.prediction != config.head.prediction:
+            from fabrivla_rl.errors import ConfigurationError
+
+            raise ConfigurationError(f"{request.init_from} predicts '{config.head.prediction}'; a fine-tune keeps it")
+        config.head.prediction = request.prediction
+        config.__post_init__()
     if request.euler_steps is not None:
         if request.euler_steps < 1:
             from fabrivla_rl.errors import ConfigurationError

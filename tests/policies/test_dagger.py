@@ -82,6 +82,13 @@ def test_a_round_fine_tunes_on_demonstrations_plus_labels_and_reports(tiny_polic
     assert 0 <= row["rollout_success"] <= 1 and row["dev_episodes"] == 1
     assert "50" in row["steps_curve"]
     assert "| 1 |" in (out / "dagger.md").read_text()
+    # fine-tuned from the round-0 policy: its normalisation statistics are kept, its weights move
+    from fabrivla_rl.policies.fabrivla import load_policy
+
+    before, after = load_policy(tiny_policy), load_policy(row["policy"])
+    assert torch.equal(before.action_norm.low, after.action_norm.low)
+    assert torch.equal(before.action_norm.high, after.action_norm.high)
+    assert any(not torch.equal(a, b) for a, b in zip(before.parameters(), after.parameters()))
     stamp = (out / "round_1" / "policy" / "train.json").stat().st_mtime_ns
     assert main(args) == 0  # resumed: the finished round is not trained again
     assert (out / "round_1" / "policy" / "train.json").stat().st_mtime_ns == stamp

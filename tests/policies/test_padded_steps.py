@@ -1,10 +1,10 @@
-"""The fix of the diverging N-step integration: the loss constrains the field on padded chunk steps.
+"""The loss constrains the field on padded chunk steps (``padded_steps="hold"``).
 
 Chunk steps past a demonstration's end are flagged ``action_is_pad``. Skipping them in the loss
-("masked", before the fix) leaves the velocity there unconstrained, yet the sampler integrates
-every step of the chunk, and the action encoder feeds those entries back into the valid ones:
-on the D1-T policy (short episodes: 26-39 % of the tail padded) the 50-step flow diverged
-(README, "Sampling that converges"). "hold" trains those steps on the held last action.
+("masked", what checkpoints were trained with before) leaves the velocity there unconstrained,
+yet the sampler integrates every step of the chunk and the action encoder feeds those entries
+back into the valid ones. "hold" trains them on the held last action. (On the D1-T policy this
+alone did not stop the N-step divergence; the clean-chunk output did: docs/policies_v2.md.)
 """
 
 import pytest

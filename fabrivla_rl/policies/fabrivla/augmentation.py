@@ -27,7 +27,6 @@ from fabrivla_rl.errors import ConfigurationError
 #: The published recipe the defaults come from.
 RECIPE = "diffusion policy / UMI timm encoder: RandomCrop 0.95 + ColorJitter(0.3, 0.4, 0.5, 0.08)"
 
-_GREY = torch.tensor([0.299, 0.587, 0.114])
 _TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
 
 
@@ -92,18 +91,24 @@ class Augmentation:
         return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
 
 
+def _grey(x: torch.Tensor) -> torch.Tensor:
+    """ITU-R 601 luma of ``(B, 3, h, w)`` frames, ``(B, 1, h, w)``."""
+    return (x[:, 0:1] * 0.299).add_(x[:, 1:2], alpha=0.587).add_(x[:, 2:3], alpha=0.114)
+
+
 def _colour(x, brightness, contrast, saturation, hue) -> torch.Tensor:
     """torchvision's brightness, contrast and saturation adjustments, then a hue rotation (``x`` in [0, 1])."""
-    x = (x * brightness[:, None, None, None]).clamp(0, 1)
-    grey = torch.einsum("bchw,c->bhw", x, _GREY)[:, None]
-    mean = grey.mean((2, 3), keepdim=True)
-    x = (contrast[:, None, None, None] * x + (1 - contrast[:, None, None, None]) * mean).clamp(0, 1)
-    grey = torch.einsum("bchw,c->bhw", x, _GREY)[:, None]
-    x = (saturation[:, None, None, None] * x + (1 - saturation[:, None, None, None]) * grey).clamp(0, 1)
+    per_image = (-1, 1, 1, 1)
+    x = x.mul(brightness.view(per_image)).clamp_(0, 1)
+    mean = _grey(x).mean((2, 3), keepdim=True)
+    x = x.mul_(contrast.view(per_image)).add_(mean * (1 - contrast.view(per_image))).clamp_(0, 1)
+    grey = _grey(x)
+    x = x.mul_(saturation.view(per_image)).add_(grey * (1 - saturation.view(per_image))).clamp_(0, 1)
     angle = hue * 2 * math.pi
     cos, sin = torch.cos(angle), torch.sin(angle)
     rot = torch.zeros(x.shape[0], 3, 3)
     rot[:, 0, 0] = 1
     rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
     transform = torch.linalg.inv(_TO_YIQ) @ rot @ _TO_YIQ  # (B, 3, 3)
-    return torch.einsum("bij,bjhw->bihw", transform, x).clamp(0, 1)
+    b, c, h, w = x.shape
+    return torch.bmm(transform, x.reshape(b, c, h * w)).view(b, c, h, w).clamp_(0, 1)

@@ -81,8 +81,9 @@ class FabriVLA(nn.Module):
         else:
             eps, t = (x.to(a.device) for x in noise)
         x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * a
-        v = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
-        err = (v.float() - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
+        out = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
+        v = as_velocity(out.float(), x_t, t, self.config.head.prediction, floor=CLEAN_LOSS_FLOOR)
+        err = (v - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
         valid = loss_weights(batch["action_is_pad"], padded_steps).to(err.dtype)[..., None].expand_as(err)
         total = (err * valid).sum()
         return total if reduction == "sum" else total / valid.sum().clamp_min(1)
@@ -122,10 +123,34 @@ class FabriVLA(nn.Module):
             return self.sampler().sample(query.cache, embodiment, noise, steps, d)
         for i in range(steps):
             t = torch.full((b,), i / steps, device=x.device)
-            v = self.head.velocity(x, t, query.cache, embodiment, recompute_kv=recompute_kv)
+            out = self.head.velocity(x, t, query.cache, embodiment, recompute_kv=recompute_kv)
+            v = as_velocity(out, x, t, self.config.head.prediction)
             v[..., d:] = -noise[..., d:]
             x = x + v / steps
         return x
+
+
+#: What the head outputs: the velocity v (the paper) or the clean chunk â, with v = (â − x_t) / (1 − t).
+PREDICTIONS = ("velocity", "clean")
+#: In the loss, 1 − t is floored here for the clean parameterisation (its v-space loss weighs the
+#: clean-chunk error by 1 / (1 − t)², which t ~ Beta(2, 2) rarely but possibly draws near 1).
+CLEAN_LOSS_FLOOR = 0.05
+
+
+def as_velocity(out: torch.Tensor, x: torch.Tensor, t: torch.Tensor, prediction: str, floor: float = 0.0):
+    """The velocity the head's output ``out`` stands for at ``(x, t)`` (``t``: ``(B,)``).
+
+    With ``prediction="clean"`` the output is the predicted clean chunk â and v = (â − x) / (1 − t):
+    its Jacobian in x is (∂â/∂x − I) / (1 − t), contracting wherever â depends weakly on x, so
+    an error of the network cannot grow along the integration as the velocity's own can. The
+    sampler's step times are i / N < 1; the loss floors 1 − t at ``floor``.
+    """
+    if prediction == "velocity":
+        return out
+    if prediction != "clean":
+        raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
+    remaining = (1 - t).clamp_min(floor) if floor else 1 - t
+    return (out - x) / remaining.view(-1, *([1] * (x.dim() - 1)))
 
 
 #: How the loss treats chunk steps past a demonstration's end: skipped, or trained on the held last action.

@@ -105,9 +105,12 @@ class EulerSampler:
         tembs = time_embedding(times, self.width, head.cfg.time_scale)[:, None, None, :]  # (N, 1, 1, e)
         mask = cache.mask[:, None, None, :]
         pad_velocity = -noise[..., valid_dims:]
+        clean = head.cfg.prediction == "clean"
         x = noise
         for i in range(steps):
             v = self.velocity(x, tembs[i], base, cache, mask)
+            if clean:  # the output is the clean chunk â: v = (â − x) / (1 − t)
+                v = (v - x) / (1 - i / steps)
             v[..., valid_dims:] = pad_velocity
             x = x + v / steps
         return x

@@ -50,7 +50,8 @@ class TrainConfig:
     final_lr_fraction: float = 0.1  # cosine decay from lr to lr * this over the run
     noise_scheme: str = "keyed"  # batches.SCHEMES; records without it trained "sequential"
     #: model.PADDED_STEPS: "hold" trains the steps past a demonstration's end on the held last action
-    #: (the fix of the diverging N-step integration; see the README); records without it trained "masked"
+    #: (the sampler integrates them, so the field must be trained there; docs/policies_v2.md); records
+    #: without the field trained "masked"
     padded_steps: str = "hold"
     augment: bool = True  # the image augmentation of :mod:`~fabrivla_rl.policies.fabrivla.augmentation`
 
