@@ -145,7 +145,7 @@ def validate_steps(model, tokenizer, test, checkpoint: Path, heldout: str, say=p
     rises = n >= 5 and curve_rises(curve, n)
     if rises:
         say(f"warning: the held-out error at the policy's N={n} is more than 10 % above the best over N >= 5 "
-            "(the sampled flow diverges; see the README's 'Sampling that converges')")
+            "(the sampled flow drifts; see docs/policies_v2.md)")
     config = FabriVLAConfig.load(checkpoint / CONFIG_FILE)
     config.training = config.training | {"validation": {
         "heldout": str(heldout), "euler_steps": n, "rises_with_n": bool(rises),
