@@ -55,7 +55,7 @@ def _collect_demos(args: argparse.Namespace) -> int:
                         first_episode=args.first_episode, cameras=_cameras(args.cameras), image_size=args.image_size,
                         image_stride=args.image_stride, max_episode_steps=args.max_steps,
                         keep_failed=args.keep_failed, workers=args.workers, suite=args.suite,
-                        render_preset=args.render_preset, scene_mix=_scene_mix(args.scene))  # fmt: skip
+                        render_preset=args.render_preset, scene_mix=_scene_mix(args.scene))
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)
     print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)", get_suite(args.suite)))
@@ -86,13 +86,13 @@ def _train(args: argparse.Namespace) -> int:
     cfg = recipe(args.config, steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16 or None,
                  checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
                  freeze_text=args.freeze_text, freeze_head=args.freeze_head, padded_steps=args.padded_steps,
-                 augment=False if args.no_augment else None)  # fmt: skip
+                 augment=False if args.no_augment else None)
     request = TrainRequest(data=args.data, out=args.out, config=args.config, tasks=args.tasks, backbone=args.backbone,
                            action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
                            train=cfg, resume=args.resume,
                            launch=Launch(device=args.device, accumulate=args.accumulate,
                                          data_workers=args.data_workers), euler_steps=args.euler_steps,
-                           init_from=args.init_from, prediction=args.prediction)  # fmt: skip
+                           init_from=args.init_from, prediction=args.prediction)
     train_policy(request, progress=not args.no_progress)
     return 0
 
@@ -174,7 +174,7 @@ def _jcac_design(args: argparse.Namespace) -> int:
 
     design_heads(args.policy, args.out, args.decisions, tasks=args.tasks, per_task=_per_task(args, ("scale_fit", "dev")),
                  alpha=args.alpha, image_size=args.image_size, workers=args.workers,
-                 progress=not args.no_progress, condition=args.condition)  # fmt: skip
+                 progress=not args.no_progress, condition=args.condition)
     print((Path(args.out) / "head_design.md").read_text())
     return 0
 

@@ -29,7 +29,7 @@ def _builds(loaded, tasks: list[str], episodes: dict[str, int], image_size: int,
             condition: str = "nominal") -> dict[str, ExpertStateBuild]:
     return {split: ExpertStateBuild(loaded.suite, tuple(tasks), split, n, n_exec=loaded.n_exec,
                                     cameras=tuple(loaded.cameras), image_size=image_size,
-                                    render_preset=loaded.render_preset or "legacy", condition=condition)  # fmt: skip
+                                    render_preset=loaded.render_preset or "legacy", condition=condition)
             for split, n in episodes.items()}
 
 
@@ -51,7 +51,7 @@ def _base_config(table, n_exec: int):
 
 def design_heads(policy: str, out, decisions, *, tasks: str = "mt10", per_task: dict | None = None,
                  alpha: float = 0.1, image_size: int = 112, workers: int = 2, grid: dict | None = None,
-                 progress: bool = True, say=print, condition: str = "nominal") -> dict:  # fmt: skip
+                 progress: bool = True, say=print, condition: str = "nominal") -> dict:
     """Stage 1: scale-fit and dev decisions, the head choices made on them, ``out/head_design.json``.
 
     ``condition``: a decision-level condition every expert state is seen under, e.g. the lighting

@@ -93,7 +93,7 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
 
         samples = concat_samples([samples, *(load_labels(d, data.suite) for d in request.labels)], config.state_dim)
     report = train(config, samples, tokenizer, request.out, request.train, resume=request.resume, progress=progress,
-                   launch=request.launch, init=init)  # fmt: skip
+                   launch=request.launch, init=init)
     if report.pop("rank"):
         return report
     say(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "

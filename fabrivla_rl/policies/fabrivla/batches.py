@@ -80,7 +80,7 @@ class StepBatches(torch.utils.data.Dataset):
 
     def __init__(self, samples: ChunkSamples, prompts: PromptBuilder, image_size: int, *, seed: int, batch: int,
                  horizon: int, width: int, rank: int = 0, world: int = 1, accumulate: int = 1,
-                 augmentation: Augmentation | None = None):  # fmt: skip
+                 augmentation: Augmentation | None = None):
         if batch % (world * accumulate):
             raise ConfigurationError(f"the global batch {batch} must divide into {world} process(es) × "
                                      f"{accumulate} accumulation step(s)")  # fmt: skip

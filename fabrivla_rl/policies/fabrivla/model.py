@@ -55,13 +55,13 @@ class FabriVLA(nn.Module):
     # -- training ------------------------------------------------------------------
     def forward(self, batch: dict, noise: tuple[torch.Tensor, torch.Tensor] | None = None,
                 generator: torch.Generator | None = None, reduction: str = "mean",
-                padded_steps: str = "masked") -> torch.Tensor:  # fmt: skip
+                padded_steps: str = "masked") -> torch.Tensor:
         """The training loss (:meth:`loss`): ``forward`` so that ``DistributedDataParallel`` sees the call."""
         return self.loss(batch, generator=generator, noise=noise, reduction=reduction, padded_steps=padded_steps)
 
     def loss(self, batch: dict, generator: torch.Generator | None = None,
              noise: tuple[torch.Tensor, torch.Tensor] | None = None, reduction: str = "mean",
-             padded_steps: str = "masked") -> torch.Tensor:  # fmt: skip
+             padded_steps: str = "masked") -> torch.Tensor:
         """‖v − (a − ε)‖² over the d valid dims (ε ~ U[-1,1], t ~ Beta(2,2)).
 
         ``padded_steps`` (:data:`PADDED_STEPS`): ``"masked"`` skips the chunk steps past the

@@ -278,7 +278,7 @@ def _step_batches(model, prompts, samples, cfg: TrainConfig, procs: Processes, l
     dataset = batches.StepBatches(samples, prompts, model.backbone.image_size, seed=cfg.seed, batch=cfg.batch_size,
                                   horizon=model.config.head.horizon, width=model.config.head.action_dim,
                                   rank=procs.rank, world=procs.world, accumulate=launch.accumulate,
-                                  augmentation=Augmentation() if cfg.augment else None)  # fmt: skip
+                                  augmentation=Augmentation() if cfg.augment else None)
     loader = torch.utils.data.DataLoader(dataset, sampler=range(first, cfg.steps), batch_size=None,
                                          num_workers=launch.data_workers,
                                          pin_memory=procs.device.type == "cuda")  # fmt: skip
