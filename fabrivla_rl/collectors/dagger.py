@@ -58,6 +58,7 @@ class LabelJob:
     label: bool = True
     noise_salt: int = 0  # decorrelates the policy noise of different rounds on the same seeds
     workers: int = 2
+    scene_mix: tuple[tuple[str, tuple[str, ...]], ...] = ()  # (setting, values): seed s runs values[s % n]
 
     def __post_init__(self):
         if self.episodes < 1 or self.workers < 0:
@@ -103,7 +104,12 @@ def run_episode(job: LabelJob, task: str, seed: int) -> tuple[dict, dict[str, to
     """One closed-loop episode of the policy; with ``job.label``, the expert's chunk at every decision."""
     from fabrivla_rl.envs.cloning import cloned, expert_lookahead
 
+    from fabrivla_rl.collectors.demos import scene_for
+
     loaded, env, expert = _policy_and_env(job, task)
+    scene = scene_for({"scene_mix": dict(job.scene_mix)}, seed)
+    if scene:  # the demonstrations' scene mix (e.g. day/night lighting), by the same seed rule
+        env.base_env.request_scene(**scene)
     horizon = loaded.module.config.head.horizon if hasattr(loaded.module, "config") else loaded.n_exec
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
     rows: dict[str, list] = {"frames": [], "state": [], "actions": [], "pad": []}
@@ -127,7 +133,7 @@ def run_episode(job: LabelJob, task: str, seed: int) -> tuple[dict, dict[str, to
             break
         td = out
     record = {"task": task, "seed": int(seed), "success": success, "steps": steps, "decisions": decision,
-              "policy": loaded.fingerprint, "labelled": job.label}
+              "policy": loaded.fingerprint, "labelled": job.label, "scene": scene}
     labels = {k: torch.stack(v) for k, v in rows.items()} if job.label else None
     return record, labels
 
@@ -155,7 +161,7 @@ def label_episodes(job: LabelJob, out: str | Path, *, progress: bool = True) -> 
     """Run (and label) every episode of ``job`` into ``out``, resuming; returns the episode records."""
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    settings = asdict(job) | {"tasks": list(job.tasks)}
+    settings = asdict(job) | {"tasks": list(job.tasks), "scene_mix": {k: list(v) for k, v in job.scene_mix}}
     settings.pop("workers")
     manifest = root / "job.json"
     if manifest.exists() and json.loads(manifest.read_text()) != settings:

@@ -80,6 +80,8 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
     data = DemoDataset(request.data)
     manifest = data.manifest()
     suite, size = data.suite, int(manifest["settings"]["image_size"])
+    # rollouts (labelled and dev) run in the demonstrations' scene mix, e.g. their day/night lighting
+    scene_mix = tuple((k, tuple(v)) for k, v in sorted(manifest["settings"].get("scene_mix", {}).items()))
     tasks = tuple(request.tasks) if request.tasks else tuple(sorted({r.task for r in data.records() if r.kept}))
     if not tasks:
         raise DataError(f"{request.data} holds no kept demonstrations")
@@ -88,7 +90,7 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
         here = out / f"round_{k}"
         say(f"DAgger round {k}/{request.rounds}: closed-loop episodes of {policy}, labelled by the expert")
         job = LabelJob(policy, suite, tasks, "train", request.episodes, image_size=size, noise_salt=k,
-                       workers=request.workers, max_episode_steps=request.max_episode_steps)
+                       workers=request.workers, max_episode_steps=request.max_episode_steps, scene_mix=scene_mix)
         records = label_episodes(job, here / "labels", progress=progress)
         label_dirs.append(str(here / "labels"))
         trained = here / "policy"
@@ -114,7 +116,7 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
         }
         if request.eval_episodes:
             ev = LabelJob(new_policy, suite, tasks, "dev", request.eval_episodes, image_size=size, label=False,
-                          workers=request.workers, max_episode_steps=request.max_episode_steps)
+                          workers=request.workers, max_episode_steps=request.max_episode_steps, scene_mix=scene_mix)
             evals = label_episodes(ev, here / "eval", progress=progress)
             row["dev_success"] = sum(r["success"] for r in evals) / len(evals)
             row["dev_episodes"] = len(evals)

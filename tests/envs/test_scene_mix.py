@@ -66,3 +66,18 @@ def test_bad_scene_mixes_are_refused_in_one_line(tmp_path, scene, message):
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert message in result.stderr
     assert not (tmp_path / "d").exists()
+
+
+def test_dagger_rollouts_run_in_the_demonstrations_scene_mix(tmp_path):
+    from fabrivla_rl.cli import main
+    from fabrivla_rl.collectors.dagger import LabelJob, run_episode
+
+    config = DemoConfig(("cube_to_tray",), episodes=1, image_size=32, image_stride=10, workers=0, suite="d1t")
+    collect_demos(config, tmp_path / "demos", progress=False)
+    assert main(["train", "--config", "tiny", "--data", str(tmp_path / "demos"), "--out", str(tmp_path / "run"),
+                 "--batch-size", "2", "--steps", "1", "--no-progress"]) == 0
+    job = LabelJob(str(tmp_path / "run" / "checkpoint"), "d1t", ("cube_to_tray",), "train", 2, image_size=32,
+                   max_episode_steps=2, workers=0, scene_mix=(("lighting", ("day", "night")),))
+    (day, day_labels), (night, night_labels) = (run_episode(job, "cube_to_tray", s) for s in job.seeds())
+    assert (day["scene"], night["scene"]) == ({"lighting": "day"}, {"lighting": "night"})
+    assert night_labels["frames"].float().mean() < 0.5 * day_labels["frames"].float().mean()
