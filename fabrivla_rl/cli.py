@@ -92,7 +92,8 @@ def _train(args: argparse.Namespace) -> int:
                            train=cfg, resume=args.resume,
                            launch=Launch(device=args.device, accumulate=args.accumulate,
                                          data_workers=args.data_workers), euler_steps=args.euler_steps,
-                           init_from=args.init_from, prediction=args.prediction)
+                           init_from=args.init_from, prediction=args.prediction, clean_bound=args.clean_bound,
+                           labels=tuple(d for d in (args.labels or "").split(",") if d))
     train_policy(request, progress=not args.no_progress)
     return 0
 
@@ -104,7 +105,7 @@ def _dagger(args: argparse.Namespace) -> int:
                             episodes=args.episodes, steps=args.steps, lr=args.lr, batch_size=args.batch_size,
                             heldout=args.heldout, eval_episodes=args.eval_episodes,
                             tasks=tuple(args.tasks.split(",")) if args.tasks else None, workers=args.workers,
-                            seed=args.seed, max_episode_steps=args.max_steps)
+                            seed=args.seed, max_episode_steps=args.max_steps, clean_bound=args.clean_bound)
     run_dagger(request, progress=not args.no_progress)
     print(f"wrote {args.out}/dagger.md and dagger.json")
     return 0
@@ -424,6 +425,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prediction", default=None, choices=["velocity", "clean"],
                    help="what the head outputs: the velocity (the paper, the presets' default) or the clean chunk "
                         "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md)")
+    p.add_argument("--clean-bound", type=float, default=None, metavar="B",
+                   help="with the clean output: bound the predicted chunk by B (â = B·tanh(out/B), B >= 1); also "
+                        "on a fine-tune")
+    p.add_argument("--labels", default=None, metavar="DIRS",
+                   help="comma list of DAgger label directories (fabrivla-rl dagger's round_k/labels) to train on "
+                        "beside the demonstrations")
     p.add_argument("--no-augment", action="store_true",
                    help="no image augmentation (default on: random crop 0.95 + colour jitter, diffusion policy's recipe)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
@@ -556,6 +563,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--clean-bound", type=float, default=None, metavar="B",
+                   help="bound the clean output by B from round 1 on (see train --clean-bound)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_dagger)
 

@@ -48,6 +48,7 @@ class DaggerRequest:
     workers: int = 2
     seed: int = 0
     max_episode_steps: int | None = None  # default: the suite's horizon
+    clean_bound: float | None = None  # bound the clean output from round 1 on (HeadConfig.clean_bound)
 
     def __post_init__(self):
         if self.rounds < 1 or self.episodes < 1 or self.steps < 1:
@@ -61,6 +62,8 @@ class DaggerRequest:
         d = asdict(self)
         d.pop("workers")
         d["tasks"] = list(self.tasks) if self.tasks else None
+        if d["clean_bound"] is None:  # plans written before the option resume unchanged
+            d.pop("clean_bound")
         return d
 
 
@@ -100,7 +103,7 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
             resume = (trained / "checkpoint" / "train_state.json").exists()
             train_policy(TrainRequest(data=request.data, out=str(trained), tasks=",".join(tasks),
                                       heldout=request.heldout, train=cfg, resume=resume, init_from=policy,
-                                      labels=tuple(label_dirs)), progress=progress, say=say)
+                                      labels=tuple(label_dirs), clean_bound=request.clean_bound), progress=progress, say=say)
         report = json.loads((trained / "train.json").read_text())
         new_policy = str(trained / "checkpoint")
         row = {

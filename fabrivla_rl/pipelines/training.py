@@ -34,6 +34,7 @@ class TrainRequest:
     euler_steps: int | None = None  # N the policy samples with (config.json); training never reads it
     init_from: str | None = None  # a checkpoint to fine-tune (its config and normalisers are kept)
     prediction: str | None = None  # the head's output: "velocity" (paper) or "clean" (default: the preset's)
+    clean_bound: float | None = None  # bound the clean output by B (HeadConfig.clean_bound); a fine-tune may set it
     labels: tuple[str, ...] = ()  # DAgger label directories (fabrivla_rl.collectors.dagger) joined to the data
 
 
@@ -77,6 +78,9 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
 
             raise ConfigurationError(f"{request.init_from} predicts '{config.head.prediction}'; a fine-tune keeps it")
         config.head.prediction = request.prediction
+        config.__post_init__()
+    if request.clean_bound is not None:
+        config.head.clean_bound = float(request.clean_bound)
         config.__post_init__()
     if request.euler_steps is not None:
         if request.euler_steps < 1:

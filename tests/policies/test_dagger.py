@@ -99,3 +99,24 @@ def test_dagger_cli_errors_are_one_line(tmp_path):
                              "--data", str(tmp_path), "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "not a checkpoint directory" in result.stderr
+
+
+def test_train_joins_label_directories_and_refuses_a_bound_on_the_velocity_output(tiny_policy, demo_root, tmp_path):
+    job = LabelJob(tiny_policy, "mt50", ("reach-v3",), "train", episodes=1, image_size=28, max_episode_steps=9,
+                   workers=0)
+    records = label_episodes(job, tmp_path / "labels", progress=False)
+    out = tmp_path / "ft"
+    common = ["train", "--config", "tiny", "--data", str(demo_root), "--tasks", "reach-v3", "--batch-size", "4",
+              "--steps", "1", "--init-from", tiny_policy, "--no-progress"]
+    assert main([*common, "--out", str(out), "--labels", str(tmp_path / "labels")]) == 0
+    from fabrivla_rl.data import DemoDataset
+    from fabrivla_rl.policies.fabrivla import preset
+    from fabrivla_rl.policies.fabrivla.data import build_samples
+
+    cfg = preset("tiny")
+    demos = build_samples(DemoDataset(demo_root), cfg.head.horizon, cfg.cameras, cfg.state_dim, tasks=["reach-v3"])
+    assert json.loads((out / "train.json").read_text())["samples"] == len(demos) + records[0]["decisions"]
+    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", *common, "--out", str(tmp_path / "b"),
+                             "--clean-bound", "1.05"], capture_output=True, text=True)
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert "clean_bound" in result.stderr and not (tmp_path / "b" / "train.json").exists()

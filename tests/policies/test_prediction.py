@@ -66,3 +66,37 @@ def test_lean_sampler_matches_the_reference_loop_for_clean_output():
         lean, reference = model.sample(query, noise, steps=steps), model.sample(query, noise, steps=steps, reference=True)
         torch.testing.assert_close(lean, reference, atol=1e-5, rtol=0)
         assert lean[..., 4:].abs().max() < 1e-6  # padded dims still end at 0
+
+
+def test_a_bounded_clean_output_keeps_every_sampled_entry_within_the_bound():
+    import pytest
+
+    from fabrivla_rl.errors import ConfigurationError
+    from fabrivla_rl.policies.fabrivla import FabriVLA, preset
+    from fabrivla_rl.policies.fabrivla.model import Query
+
+    torch.manual_seed(0)
+    samples = {}
+    for bound in (None, 1.05):
+        cfg = preset("tiny")
+        cfg.head.prediction, cfg.head.clean_bound = "clean", bound
+        cfg.__post_init__()
+        torch.manual_seed(0)
+        model = FabriVLA(cfg).eval()
+        with torch.no_grad():  # an output layer far too large: the unbounded chunk overshoots [-1, 1]
+            for p in model.head.parameters():
+                p.mul_(3.0)
+        ctx, mask = torch.randn(4, 5, cfg.width), torch.ones(4, 5, dtype=torch.bool)
+        state = torch.zeros(4, 24)
+        cache = model.head.prepare(ctx, mask, state, model._embodiment(4, "cpu"))
+        query = Query(cache=cache, pooled_context=ctx.mean(1), state=state)
+        noise = torch.rand(4, cfg.head.horizon, 24) * 2 - 1
+        lean = model.sample(query, noise, steps=10)
+        torch.testing.assert_close(lean, model.sample(query, noise, steps=10, reference=True), atol=1e-3, rtol=1e-4)
+        samples[bound] = lean[..., :4]
+    assert samples[None].abs().max() > 1.05  # the test's premise: unbounded, the sample leaves the range
+    assert samples[1.05].abs().max() <= 1.05
+    cfg = preset("tiny")
+    cfg.head.clean_bound = 1.05
+    with pytest.raises(ConfigurationError, match="clean_bound"):
+        cfg.__post_init__()  # the paper's velocity output has no clean chunk to bound

@@ -33,6 +33,10 @@ class HeadConfig:
     #: (the paper: v directly) or "clean" (the clean chunk â, with v = (â − x) / (1 − t): an exact
     #: per-entry restoring term, the fix of the diverging N-step integration; see docs/policies_v2.md)
     prediction: str = "velocity"
+    #: With ``prediction="clean"``: â = B · tanh(output / B), a clean chunk bounded by B in normalised
+    #: units (the actions' range is [−1, 1]); None: unbounded. DDPM's ``clip_sample`` for x₀ predictions,
+    #: made smooth so the loss still has a gradient there (see docs/policies_v2.md)
+    clean_bound: float | None = None
 
 
 @dataclass
@@ -63,6 +67,9 @@ class FabriVLAConfig:
             self.head = HeadConfig(**self.head)
         if self.head.prediction not in ("velocity", "clean"):
             raise ConfigurationError(f"head prediction {self.head.prediction!r}: use velocity or clean")
+        if self.head.clean_bound is not None and (self.head.prediction != "clean" or not self.head.clean_bound >= 1.0):
+            raise ConfigurationError(f"clean_bound {self.head.clean_bound}: needs prediction 'clean' and a bound >= 1 "
+                                     "(the actions' normalised range is [-1, 1])")
         self.cameras = tuple(self.cameras)
         if not 1 <= self.shallow_layer < self.kept_layers:
             raise ConfigurationError(

@@ -82,7 +82,8 @@ class FabriVLA(nn.Module):
             eps, t = (x.to(a.device) for x in noise)
         x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * a
         out = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
-        v = as_velocity(out.float(), x_t, t, self.config.head.prediction, floor=CLEAN_LOSS_FLOOR)
+        v = as_velocity(out.float(), x_t, t, self.config.head.prediction, floor=CLEAN_LOSS_FLOOR,
+                        bound=self.config.head.clean_bound)
         err = (v - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
         valid = loss_weights(batch["action_is_pad"], padded_steps).to(err.dtype)[..., None].expand_as(err)
         total = (err * valid).sum()
@@ -124,7 +125,7 @@ class FabriVLA(nn.Module):
         for i in range(steps):
             t = torch.full((b,), i / steps, device=x.device)
             out = self.head.velocity(x, t, query.cache, embodiment, recompute_kv=recompute_kv)
-            v = as_velocity(out, x, t, self.config.head.prediction)
+            v = as_velocity(out, x, t, self.config.head.prediction, bound=self.config.head.clean_bound)
             v[..., d:] = -noise[..., d:]
             x = x + v / steps
         return x
@@ -137,20 +138,27 @@ PREDICTIONS = ("velocity", "clean")
 CLEAN_LOSS_FLOOR = 0.05
 
 
-def as_velocity(out: torch.Tensor, x: torch.Tensor, t: torch.Tensor, prediction: str, floor: float = 0.0):
+def bounded_clean(out: torch.Tensor, bound: float | None) -> torch.Tensor:
+    """The clean chunk â of a head output: ``bound · tanh(out / bound)``, or ``out`` unbounded."""
+    return out if bound is None else bound * torch.tanh(out / bound)
+
+
+def as_velocity(out: torch.Tensor, x: torch.Tensor, t: torch.Tensor, prediction: str, floor: float = 0.0,
+                bound: float | None = None):
     """The velocity the head's output ``out`` stands for at ``(x, t)`` (``t``: ``(B,)``).
 
     With ``prediction="clean"`` the output is the predicted clean chunk â and v = (â − x) / (1 − t):
     its Jacobian in x is (∂â/∂x − I) / (1 − t), contracting wherever â depends weakly on x, so
     an error of the network cannot grow along the integration as the velocity's own can. The
-    sampler's step times are i / N < 1; the loss floors 1 − t at ``floor``.
+    sampler's step times are i / N < 1; the loss floors 1 − t at ``floor``. ``bound``: â is
+    :func:`bounded_clean` of the output (the last Euler step lands on â, so the sample is bounded too).
     """
     if prediction == "velocity":
         return out
     if prediction != "clean":
         raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
     remaining = (1 - t).clamp_min(floor) if floor else 1 - t
-    return (out - x) / remaining.view(-1, *([1] * (x.dim() - 1)))
+    return (bounded_clean(out, bound) - x) / remaining.view(-1, *([1] * (x.dim() - 1)))
 
 
 #: How the loss treats chunk steps past a demonstration's end: skipped, or trained on the held last action.

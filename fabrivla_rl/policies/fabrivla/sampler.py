@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from fabrivla_rl.policies.fabrivla.head import ContextCache, FlowHead, time_embedding
+from fabrivla_rl.policies.fabrivla.model import bounded_clean
 
 
 class _Block:
@@ -105,12 +106,12 @@ class EulerSampler:
         tembs = time_embedding(times, self.width, head.cfg.time_scale)[:, None, None, :]  # (N, 1, 1, e)
         mask = cache.mask[:, None, None, :]
         pad_velocity = -noise[..., valid_dims:]
-        clean = head.cfg.prediction == "clean"
+        clean, bound = head.cfg.prediction == "clean", head.cfg.clean_bound
         x = noise
         for i in range(steps):
             v = self.velocity(x, tembs[i], base, cache, mask)
             if clean:  # the output is the clean chunk â: v = (â − x) / (1 − t)
-                v = (v - x) / (1 - i / steps)
+                v = (bounded_clean(v, bound) - x) / (1 - i / steps)
             v[..., valid_dims:] = pad_velocity
             x = x + v / steps
         return x
