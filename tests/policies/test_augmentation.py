@@ -51,6 +51,19 @@ def test_random_crop_moves_the_content_by_at_most_the_margin():
     assert len(set(zip(rows.tolist(), cols.tolist()))) > 1  # and it does move
 
 
+def test_inference_sees_the_centre_window_of_the_training_crops():
+    from fabrivla_rl.policies.fabrivla.processor import preprocess_images
+
+    frames = torch.randint(0, 256, (6, 1, 3, 28, 28), dtype=torch.uint8)
+    crops = Augmentation(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0)(frames, _gens(6))
+    centre = preprocess_images(frames.flatten(0, 1), 28, crop=0.95)
+    trained = preprocess_images(crops.flatten(0, 1), 28)
+    whole = preprocess_images(frames.flatten(0, 1), 28)
+    # the centre window is the mean of the training windows: nearer them than the whole frame is
+    assert (centre - trained).abs().mean() < 0.8 * (whole - trained).abs().mean()
+    assert not torch.equal(centre, whole)
+
+
 def test_bad_ranges_are_refused():
     from fabrivla_rl.errors import ConfigurationError
 
@@ -69,7 +82,9 @@ def test_training_records_the_augmentation_and_the_steps_curve(demo_root, tmp_pa
     args = ["train", "--config", "tiny", "--data", str(demo_root), "--out", str(out), "--batch-size", "4",
             "--steps", "2", "--no-progress", "--heldout", str(demo_root)]
     assert main(args + ([] if augment else ["--no-augment"])) == 0
-    training = json.loads((out / "checkpoint" / "config.json").read_text())["training"]
+    config = json.loads((out / "checkpoint" / "config.json").read_text())
+    training = config["training"]
+    assert config["frame_crop"] == (0.95 if augment else 1.0)  # inference sees the crops' mean view
     assert training["padded_steps"] == "hold"
     assert (training["augmentation"]["recipe"] == RECIPE) if augment else training["augmentation"] is None
     validation = training["validation"]

@@ -80,15 +80,18 @@ class Augmentation:
 
     def _crop(self, x: torch.Tensor, fx: torch.Tensor, fy: torch.Tensor) -> torch.Tensor:
         """A ``crop``-sided window at a random position, resized back (bilinear)."""
-        if self.crop == 1:
-            return x
-        s = self.crop
-        theta = torch.zeros(x.shape[0], 2, 3)
-        theta[:, 0, 0] = theta[:, 1, 1] = s
-        theta[:, 0, 2] = (fx * 2 - 1) * (1 - s)  # the window's centre, anywhere it stays inside the frame
-        theta[:, 1, 2] = (fy * 2 - 1) * (1 - s)
-        grid = F.affine_grid(theta, list(x.shape), align_corners=False)
-        return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
+        return x if self.crop == 1 else crop_window(x, self.crop, fx, fy)
+
+
+def crop_window(x: torch.Tensor, side: float, fx: torch.Tensor, fy: torch.Tensor) -> torch.Tensor:
+    """Per image of ``(B, 3, h, w)`` float frames: the ``side``-sided window at position ``(fx, fy)`` in
+    [0, 1]² (0.5, 0.5: the centre, the view the policy gets at inference), resized back (bilinear)."""
+    theta = torch.zeros(x.shape[0], 2, 3, device=x.device)
+    theta[:, 0, 0] = theta[:, 1, 1] = side
+    theta[:, 0, 2] = (fx * 2 - 1) * (1 - side)  # the window's centre, anywhere it stays inside the frame
+    theta[:, 1, 2] = (fy * 2 - 1) * (1 - side)
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
 
 
 def _grey(x: torch.Tensor) -> torch.Tensor:

@@ -49,13 +49,14 @@ def sample_noise(seed: int, step: int, positions, shape: tuple[int, int]) -> tup
 
 
 def make_batch(samples: ChunkSamples, prompts: PromptBuilder, image_size: int, index: torch.Tensor,
-               augment: tuple[Augmentation, list[torch.Generator]] | None = None) -> dict:
+               augment: tuple[Augmentation, list[torch.Generator]] | None = None, frame_crop: float = 1.0) -> dict:
     """The model inputs of the samples ``index`` (on the CPU); ``augment``: an augmentation and
-    one generator per sample, applied to the frames before resizing."""
+    one generator per sample, applied to the frames before resizing; without it, the policy's
+    centre ``frame_crop`` (what it sees at inference)."""
     frames = samples.frames[index]  # (B, V, 3, h, w)
     if augment is not None:
         frames = augment[0](frames, augment[1])
-    pixels = preprocess_images(frames.flatten(0, 1), image_size)
+    pixels = preprocess_images(frames.flatten(0, 1), image_size, crop=1.0 if augment is not None else frame_crop)
     ids, mask = prompts(samples.instructions(index), views=frames.shape[1])
     return {
         "pixel_values": pixels,

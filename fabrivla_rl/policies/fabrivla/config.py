@@ -55,6 +55,9 @@ class FabriVLAConfig:
     n_exec: int = 5  # H_e
     euler_steps: int = 50  # N
     cameras: tuple[str, ...] = ("corner2",)
+    #: The centre fraction of each frame side the policy sees, resized back (the mean view of a training
+    #: random crop: what diffusion policy / UMI do at evaluation); 1: the whole frame (checkpoints before it)
+    frame_crop: float = 1.0
     render_preset: str = LEGACY_PRESET  # the frames it was trained on (checkpoints without the field: legacy)
     tokenizer: str = "word"  # "word": offline word-level vocabulary; "checkpoint": from the backbone dir
     backbone_path: str | None = None  # a local HF InternVL checkpoint directory
@@ -71,6 +74,8 @@ class FabriVLAConfig:
             raise ConfigurationError(f"clean_bound {self.head.clean_bound}: needs prediction 'clean' and a bound >= 1 "
                                      "(the actions' normalised range is [-1, 1])")
         self.cameras = tuple(self.cameras)
+        if not 0 < self.frame_crop <= 1:
+            raise ConfigurationError(f"frame_crop must be in (0, 1], got {self.frame_crop}")
         if not 1 <= self.shallow_layer < self.kept_layers:
             raise ConfigurationError(
                 f"need 1 <= m < M, got m={self.shallow_layer}, M={self.kept_layers}"

@@ -87,7 +87,7 @@ class FabriVLAPolicy(TensorDictModuleBase):
         images = td.get(keys.IMAGE_KEY)
         frames = torch.stack([images.get(cam).to(device) for cam in self.config.cameras], dim=1)  # (B, V, 3, h, w)
         views = frames.shape[1]
-        pixels = preprocess_images(frames.flatten(0, 1), self.model.backbone.image_size)
+        pixels = preprocess_images(frames.flatten(0, 1), self.model.backbone.image_size, crop=self.config.frame_crop)
         instructions = tensordict[keys.INSTRUCTION_KEY]  # a str, or a list of str when batched
         instructions = [instructions] if isinstance(instructions, str) else list(instructions)
         ids, mask = self.prompts(instructions, views, device=device)

@@ -82,11 +82,20 @@ class PromptBuilder:
         return ids.to(device or "cpu"), mask.to(device or "cpu")
 
 
-def preprocess_images(frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> torch.Tensor:
-    """``(N, 3, h, w)`` uint8 -> ``(N, 3, size, size)`` float, resized (bilinear, antialiased) and normalised."""
+def preprocess_images(frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD,
+                      crop: float = 1.0) -> torch.Tensor:
+    """``(N, 3, h, w)`` uint8 -> ``(N, 3, size, size)`` float, resized (bilinear, antialiased) and normalised.
+
+    ``crop < 1``: first the centre ``crop``-sided window, resized back (the policy's ``frame_crop``).
+    """
     if frames.dtype != torch.uint8 or frames.ndim != 4 or frames.shape[1] != 3:
         raise DataError(f"expected uint8 frames of shape (N, 3, H, W), got {frames.dtype} {tuple(frames.shape)}")
     x = frames.float().div_(255.0)
+    if crop < 1:
+        from fabrivla_rl.policies.fabrivla.augmentation import crop_window
+
+        half = torch.full((x.shape[0],), 0.5, device=x.device)
+        x = crop_window(x, crop, half, half)
     if x.shape[-2:] != (size, size):
         x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
     mean_t = torch.tensor(mean, device=x.device).view(1, 3, 1, 1)

@@ -123,7 +123,8 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 def make_batch(model: FabriVLA, prompts: PromptBuilder, samples: ChunkSamples, index: torch.Tensor) -> dict:
     """The inputs of samples ``index``, on the model's device."""
     device = next(model.parameters()).device
-    return move(batches.make_batch(samples, prompts, model.backbone.image_size, index), device)
+    return move(batches.make_batch(samples, prompts, model.backbone.image_size, index,
+                                   frame_crop=model.config.frame_crop), device)
 
 
 def _freeze(model: FabriVLA, cfg: TrainConfig) -> None:
@@ -217,6 +218,8 @@ def train(
     if cfg.noise_scheme == "sequential" and cfg.augment:
         raise ConfigurationError("image augmentation needs the keyed noise scheme (--no-augment for a sequential run)")
     model.config.training = training_record(cfg)
+    # inference sees the centre of the frame, the mean view of the training random crops (diffusion policy / UMI)
+    model.config.frame_crop = Augmentation().crop if cfg.augment else 1.0
     if cfg.noise_scheme == "sequential" and (procs.world > 1 or launch.accumulate > 1):
         raise ConfigurationError(f"{ckpt} was trained with the sequential noise scheme, which runs in one process "
                                  "without accumulation; resume it that way or start a new --out")  # fmt: skip
