@@ -54,3 +54,14 @@ def test_the_d1t_policy_trained_with_the_velocity_output_drifts_with_n(d1t_heldo
     cfg, curve = _curve(D1T_OLD, d1t_heldout)
     assert cfg.head.prediction == "velocity"  # trained before the fix
     assert _ratio(curve) > 2.0, curve  # what the fix removes
+
+
+def test_the_augmented_mt10_reference_sees_the_centre_window_and_converges_at_n50(tmp_path):
+    checkpoint = ROOT / "docs/reference_policy_v2/checkpoint"
+    collect_demos(DemoConfig(("door-open-v3", "drawer-close-v3"), split="dev", episodes=1, first_episode=5,
+                             image_size=112, image_stride=2, workers=0, render_preset="fast"),
+                  tmp_path / "dev", progress=False)
+    cfg, curve = _curve(checkpoint, tmp_path / "dev")
+    assert cfg.euler_steps == 50 and cfg.frame_crop == 0.95
+    assert cfg.training["augmentation"] is not None
+    assert _ratio(curve) < 1.25, curve  # measured on its 39 dev demonstrations: 1.03
