@@ -32,8 +32,9 @@ def save_policy(model: FabriVLA, path: str | Path, extra: dict | None = None) ->
 
 
 def _identity(config: FabriVLAConfig) -> dict:
-    """The config without its training record (which ``train`` writes and later checks extend)."""
-    return {k: v for k, v in config.to_dict().items() if k != "training"}
+    """The config without what ``train`` derives from its own settings: the training record (later
+    checks extend it) and the inference ``frame_crop`` (follows the augmentation, which a resume checks)."""
+    return {k: v for k, v in config.to_dict().items() if k not in ("training", "frame_crop")}
 
 
 def load_policy(path: str | Path, config: FabriVLAConfig | None = None) -> FabriVLA:
