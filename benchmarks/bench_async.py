@@ -30,8 +30,6 @@ tail costs what ``d`` simulator steps cost.
 
 from __future__ import annotations
 
-import fabrivla_rl  # noqa: F401
-
 import argparse
 import hashlib
 import json
@@ -44,6 +42,7 @@ from pathlib import Path
 
 import torch
 
+import fabrivla_rl  # noqa: F401
 from fabrivla_rl.collectors import CollectConfig, RunBuffer, build_plan, collect
 from fabrivla_rl.policies.loading import load_collection_policy
 
@@ -76,9 +75,16 @@ def settings(latencies: list[int]) -> list[tuple[str, int, bool]]:
 
 
 def run(d: int, concurrent: bool, loaded, plan, args) -> dict:
-    config = CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
-                           n_exec=loaded.n_exec, cameras=tuple(loaded.cameras), render_preset=loaded.render_preset,
-                           latency_steps=d, concurrent=concurrent)  # fmt: skip
+    config = CollectConfig(
+        image_size=args.image_size,
+        max_episode_steps=args.max_steps,
+        workers=args.workers,
+        n_exec=loaded.n_exec,
+        cameras=tuple(loaded.cameras),
+        render_preset=loaded.render_preset,
+        latency_steps=d,
+        concurrent=concurrent,
+    )
     out = Path(tempfile.mkdtemp(prefix="bench_async_"))
     try:
         summary = collect(plan, out / "run", loaded.module, config, policy_factory=loaded.factory, progress=False)
@@ -89,11 +95,17 @@ def run(d: int, concurrent: bool, loaded, plan, args) -> dict:
         steps = int(table["executed_steps"].sum())
         query_s = float(table["latency_s"].sum())  # one row per decision (workers=1: one call per row)
         digest = hashlib.sha256(table["executed"].numpy().tobytes() + table["prefix"].numpy().tobytes()).hexdigest()
-        return {"s_per_episode": per_decision * decisions / episodes, "decisions_per_episode": decisions / episodes,
-                "steps_per_episode": steps / episodes, "s_per_decision": per_decision,
-                "ms_per_control_step": 1e3 * per_decision * decisions / steps, "query_s": query_s / decisions,
-                "env_s": per_decision - query_s / decisions, "successes": summary["successes"],
-                "digest": digest[:16]}  # fmt: skip
+        return {
+            "s_per_episode": per_decision * decisions / episodes,
+            "decisions_per_episode": decisions / episodes,
+            "steps_per_episode": steps / episodes,
+            "s_per_decision": per_decision,
+            "ms_per_control_step": 1e3 * per_decision * decisions / steps,
+            "query_s": query_s / decisions,
+            "env_s": per_decision - query_s / decisions,
+            "successes": summary["successes"],
+            "digest": digest[:16],
+        }
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
@@ -122,8 +134,11 @@ def tail_ms(suite: str, task: str, d: int, repeats: int = 200) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--suite", default="mt50")
-    parser.add_argument("--policy", default=DEFAULT_POLICY if Path(DEFAULT_POLICY).is_dir() else None,
-                        help=f"a checkpoint of a chunking policy (default {DEFAULT_POLICY})")
+    parser.add_argument(
+        "--policy",
+        default=DEFAULT_POLICY if Path(DEFAULT_POLICY).is_dir() else None,
+        help=f"a checkpoint of a chunking policy (default {DEFAULT_POLICY})",
+    )
     parser.add_argument("--latencies", default="0,2,4", help="comma list of d (0 is the synchronous baseline)")
     parser.add_argument("--tasks", default="reach-v3", help="comma list of the suite's tasks")
     parser.add_argument("--episodes", type=int, default=2, help="episodes per task per run")
@@ -133,8 +148,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--threads", type=int, default=1, help="torch threads of this process")
     parser.add_argument("--render-threads", type=int, default=1, help="LP_NUM_THREADS, if not set already")
-    parser.add_argument("--control-hz", type=float, default=0.0,
-                        help="pace each control step to 1/HZ s of wall time, as a robot does (default: unpaced)")
+    parser.add_argument(
+        "--control-hz",
+        type=float,
+        default=0.0,
+        help="pace each control step to 1/HZ s of wall time, as a robot does (default: unpaced)",
+    )
     parser.add_argument("--out", default="benchmarks/results/bench_async.json")
     args = parser.parse_args()
     if args.control_hz > 0:
@@ -155,11 +174,16 @@ def main() -> None:
         for name, d, concurrent in table if r % 2 == 0 else table[::-1]:
             results[name].append(run(d, concurrent, loaded, plan, args))
             row = results[name][-1]
-            print(f"round {r + 1} {name:>15}: {row['s_per_episode']:.2f} s/episode, "
-                  f"{row['s_per_decision'] * 1e3:.1f} ms/decision (query {row['query_s'] * 1e3:.1f}, "
-                  f"rest {row['env_s'] * 1e3:.1f})", flush=True)  # fmt: skip
-    median = {name: {k: statistics.median(x[k] for x in rows) for k in rows[0] if k != "digest"}
-              for name, rows in results.items()}  # fmt: skip
+            print(
+                f"round {r + 1} {name:>15}: {row['s_per_episode']:.2f} s/episode, "
+                f"{row['s_per_decision'] * 1e3:.1f} ms/decision (query {row['query_s'] * 1e3:.1f}, "
+                f"rest {row['env_s'] * 1e3:.1f})",
+                flush=True,
+            )
+    median = {
+        name: {k: statistics.median(x[k] for x in rows) for k in rows[0] if k != "digest"}
+        for name, rows in results.items()
+    }
     base = median["d=0"] if "d=0" in median else None
     ratios = {}
     for name, d, concurrent in table:
@@ -171,39 +195,60 @@ def main() -> None:
             entry["tail_ms"] = tail_ms(args.suite, plan[0].task, d)
             entry["tail_share_of_serial_decision"] = entry["tail_ms"] / 1e3 / median[f"d={d} serial"]["s_per_decision"]
             entry["same_episodes_as_serial"] = {x["digest"] for x in results[name]} == {
-                x["digest"] for x in results[f"d={d} serial"]}  # fmt: skip
+                x["digest"] for x in results[f"d={d} serial"]
+            }
         if base is not None and d:
             entry["vs_d0"] = {k: m[k] / base[k] for k in ("s_per_episode", "s_per_decision", "ms_per_control_step")}
         if entry:
             ratios[name] = entry
-    report = {"suite": args.suite, "policy": args.policy, "n_exec": loaded.n_exec, "tasks": args.tasks,
-              "control_hz": args.control_hz or None,
-              "episodes_per_run": len(plan), "max_steps": args.max_steps, "image_size": args.image_size,
-              "rounds": args.rounds, "workers": args.workers, "torch_threads": torch.get_num_threads(),
-              "LP_NUM_THREADS": os.environ["LP_NUM_THREADS"], "cpu_count": os.cpu_count(),
-              "load_average_before": load_before, "load_average_after": os.getloadavg(),
-              "seconds": time.perf_counter() - t0, "settings": median, "ratios": ratios, "runs": results}  # fmt: skip
+    report = {
+        "suite": args.suite,
+        "policy": args.policy,
+        "n_exec": loaded.n_exec,
+        "tasks": args.tasks,
+        "control_hz": args.control_hz or None,
+        "episodes_per_run": len(plan),
+        "max_steps": args.max_steps,
+        "image_size": args.image_size,
+        "rounds": args.rounds,
+        "workers": args.workers,
+        "torch_threads": torch.get_num_threads(),
+        "LP_NUM_THREADS": os.environ["LP_NUM_THREADS"],
+        "cpu_count": os.cpu_count(),
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
+        "seconds": time.perf_counter() - t0,
+        "settings": median,
+        "ratios": ratios,
+        "runs": results,
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2))
     pacing = f"control steps paced to {args.control_hz:g} Hz, " if args.control_hz else ""
-    print(f"\nmedians of {args.rounds} rounds; {pacing}{len(plan)} episodes per run, {args.max_steps} steps max, "
-          f"{args.workers} worker(s), torch threads {torch.get_num_threads()}, LP_NUM_THREADS "
-          f"{os.environ['LP_NUM_THREADS']}, {os.cpu_count()} CPUs, 1-min load {load_before[0]:.1f} before, "
-          f"{os.getloadavg()[0]:.1f} after:")  # fmt: skip
-    print(f"{'setting':>15} | s/episode | decisions/ep | ms/decision | query ms | rest ms | ms/step | "
-          "conc/serial per ep | tail ms | vs d=0 per ep | vs d=0 per step")  # fmt: skip
+    print(
+        f"\nmedians of {args.rounds} rounds; {pacing}{len(plan)} episodes per run, {args.max_steps} steps max, "
+        f"{args.workers} worker(s), torch threads {torch.get_num_threads()}, LP_NUM_THREADS "
+        f"{os.environ['LP_NUM_THREADS']}, {os.cpu_count()} CPUs, 1-min load {load_before[0]:.1f} before, "
+        f"{os.getloadavg()[0]:.1f} after:"
+    )
+    print(
+        f"{'setting':>15} | s/episode | decisions/ep | ms/decision | query ms | rest ms | ms/step | "
+        "conc/serial per ep | tail ms | vs d=0 per ep | vs d=0 per step"
+    )
     for name, _, _ in table:
         m, ratio = median[name], ratios.get(name, {})
         cs = ratio.get("concurrent_vs_serial", {}).get("s_per_episode")
         same = ratio.get("same_episodes_as_serial")
         v0 = ratio.get("vs_d0", {})
-        print(f"{name:>15} | {m['s_per_episode']:9.2f} | {m['decisions_per_episode']:12.1f} | "
-              f"{m['s_per_decision'] * 1e3:11.1f} | {m['query_s'] * 1e3:8.1f} | {m['env_s'] * 1e3:7.1f} | "
-              f"{m['ms_per_control_step']:7.2f} | "
-              f"{'' if cs is None else f'{cs:.3f}' + ('' if same else ' (DIFFERENT episodes!)'):>18} | "
-              f"{'' if 'tail_ms' not in ratio else format(ratio['tail_ms'], '.2f'):>7} | "
-              f"{'' if not v0 else format(v0['s_per_episode'], '.3f'):>13} | "
-              f"{'' if not v0 else format(v0['ms_per_control_step'], '.3f'):>15}")  # fmt: skip
+        print(
+            f"{name:>15} | {m['s_per_episode']:9.2f} | {m['decisions_per_episode']:12.1f} | "
+            f"{m['s_per_decision'] * 1e3:11.1f} | {m['query_s'] * 1e3:8.1f} | {m['env_s'] * 1e3:7.1f} | "
+            f"{m['ms_per_control_step']:7.2f} | "
+            f"{'' if cs is None else f'{cs:.3f}' + ('' if same else ' (DIFFERENT episodes!)'):>18} | "
+            f"{'' if 'tail_ms' not in ratio else format(ratio['tail_ms'], '.2f'):>7} | "
+            f"{'' if not v0 else format(v0['s_per_episode'], '.3f'):>13} | "
+            f"{'' if not v0 else format(v0['ms_per_control_step'], '.3f'):>15}"
+        )
     print(f"wrote {args.out}")
 
 

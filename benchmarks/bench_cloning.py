@@ -13,8 +13,6 @@ decisions/s; and the ratios against ``fixed``.
 
 from __future__ import annotations
 
-import fabrivla_rl  # noqa: F401
-
 import argparse
 import json
 import os
@@ -25,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+import fabrivla_rl  # noqa: F401
 from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 from fabrivla_rl.policies.loading import load_collection_policy
 
@@ -32,16 +31,29 @@ POLICY, JCAC = "docs/reference_policy/checkpoint", "docs/jcac_mt10/calibration_t
 
 
 def run(setting: str, threshold: float, loaded, args) -> dict:
-    extra = {"fixed": {}, "fixed+references": {"reference_fraction": 1.0},
-             "replan+references": {"reference_fraction": 1.0, "replan_threshold": threshold}}[setting]  # fmt: skip
-    config = CollectConfig(image_size=112, max_episode_steps=args.max_steps, workers=args.workers, n_exec=loaded.n_exec,
-                           cameras=tuple(loaded.cameras), render_preset=loaded.render_preset, **extra)  # fmt: skip
+    extra = {
+        "fixed": {},
+        "fixed+references": {"reference_fraction": 1.0},
+        "replan+references": {"reference_fraction": 1.0, "replan_threshold": threshold},
+    }[setting]
+    config = CollectConfig(
+        image_size=112,
+        max_episode_steps=args.max_steps,
+        workers=args.workers,
+        n_exec=loaded.n_exec,
+        cameras=tuple(loaded.cameras),
+        render_preset=loaded.render_preset,
+        **extra,
+    )
     out = Path(tempfile.mkdtemp(prefix="bench_cloning_"))
     try:
         plan = build_plan(loaded.suite, "mt10", 1, first_episode=args.first_episode)
         summary = collect(plan, out / "run", loaded.module, config, policy_factory=loaded.factory, progress=False)
-        return {"s_per_episode": summary["seconds"] / summary["ran"], "decisions_per_episode":
-                summary["decisions"] / summary["ran"], "steady_decisions_per_s": summary["steady_decisions_per_s"]}  # fmt: skip
+        return {
+            "s_per_episode": summary["seconds"] / summary["ran"],
+            "decisions_per_episode": summary["decisions"] / summary["ran"],
+            "steady_decisions_per_s": summary["steady_decisions_per_s"],
+        }
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
@@ -68,20 +80,33 @@ def main() -> None:
             print(setting, results[setting][-1], flush=True)
     median = {s: {k: statistics.median(x[k] for x in rows) for k in rows[0]} for s, rows in results.items()}
     base = median["fixed"]
-    report = {"settings": median, "rounds": results, "threshold_q75": threshold, "torch_threads": args.threads,
-              "LP_NUM_THREADS": os.environ["LP_NUM_THREADS"], "workers": args.workers, "max_steps": args.max_steps,
-              "cpu_count": os.cpu_count(),
-              "ratios_vs_fixed": {s: {"s_per_episode": m["s_per_episode"] / base["s_per_episode"],
-                                      "s_per_decision": (m["s_per_episode"] / m["decisions_per_episode"])
-                                      / (base["s_per_episode"] / base["decisions_per_episode"])}
-                                  for s, m in median.items()}}  # fmt: skip
+    report = {
+        "settings": median,
+        "rounds": results,
+        "threshold_q75": threshold,
+        "torch_threads": args.threads,
+        "LP_NUM_THREADS": os.environ["LP_NUM_THREADS"],
+        "workers": args.workers,
+        "max_steps": args.max_steps,
+        "cpu_count": os.cpu_count(),
+        "ratios_vs_fixed": {
+            s: {
+                "s_per_episode": m["s_per_episode"] / base["s_per_episode"],
+                "s_per_decision": (m["s_per_episode"] / m["decisions_per_episode"])
+                / (base["s_per_episode"] / base["decisions_per_episode"]),
+            }
+            for s, m in median.items()
+        },
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2))
     for s, m in median.items():
         ratio = report["ratios_vs_fixed"][s]
-        print(f"{s:>18}: {m['s_per_episode']:.2f} s/episode, {m['decisions_per_episode']:.1f} decisions/episode, "
-              f"{m['steady_decisions_per_s']:.2f} decisions/s; vs fixed: {ratio['s_per_episode']:.2f}x per episode, "
-              f"{ratio['s_per_decision']:.2f}x per decision")  # fmt: skip
+        print(
+            f"{s:>18}: {m['s_per_episode']:.2f} s/episode, {m['decisions_per_episode']:.1f} decisions/episode, "
+            f"{m['steady_decisions_per_s']:.2f} decisions/s; vs fixed: {ratio['s_per_episode']:.2f}x per episode, "
+            f"{ratio['s_per_decision']:.2f}x per decision"
+        )
     print(f"wrote {args.out}")
 
 

@@ -12,8 +12,6 @@ decisions/s (start-up excluded) and the ratio now / before per configuration.
 
 from __future__ import annotations
 
-import fabrivla_rl  # noqa: F401
-
 import argparse
 import functools
 import json
@@ -25,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+import fabrivla_rl  # noqa: F401
 from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET
 
@@ -49,8 +48,9 @@ def make_policy(name: str, reference_sampler: bool):
 def run(policy_name: str, setting: str, workers: int, args) -> float:
     policy = make_policy(policy_name, reference_sampler=setting == "before")
     preset = {"before": "legacy", "faithful": "faithful", "now": DEFAULT_PRESET}[setting]
-    config = CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=workers,
-                           render_preset=preset)  # fmt: skip
+    config = CollectConfig(
+        image_size=args.image_size, max_episode_steps=args.max_steps, workers=workers, render_preset=preset
+    )
     out = Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
     try:
         plan = build_plan("mt50", ["reach-v3"], args.episodes * workers)
@@ -78,17 +78,33 @@ def main() -> None:
             order = settings if r % 2 == 0 else settings[::-1]
             for setting in order:
                 rates[p, w, setting].append(run(p, setting, w, args))
-                print(f"round {r + 1} {p:6s} {w} worker(s) {setting:6s} {rates[p, w, setting][-1]:6.2f} decisions/s",
-                      flush=True)  # fmt: skip
-    result = {"torch_threads": torch.get_num_threads(), "cpus": os.cpu_count(), "default_preset": DEFAULT_PRESET,
-              "image_size": args.image_size, "max_steps": args.max_steps, "rounds": args.rounds, "configs": {}}  # fmt: skip
+                print(
+                    f"round {r + 1} {p:6s} {w} worker(s) {setting:6s} {rates[p, w, setting][-1]:6.2f} decisions/s",
+                    flush=True,
+                )
+    result = {
+        "torch_threads": torch.get_num_threads(),
+        "cpus": os.cpu_count(),
+        "default_preset": DEFAULT_PRESET,
+        "image_size": args.image_size,
+        "max_steps": args.max_steps,
+        "rounds": args.rounds,
+        "configs": {},
+    }
     print(f"\nsteady decisions/s, medians of {args.rounds} rounds (torch threads {args.threads}, {args.image_size}²):")
     for p, w in configs:
         before, faithful, now = (statistics.median(rates[p, w, s]) for s in settings)
-        result["configs"][f"{p}_{w}"] = {"before": before, "faithful": faithful, "now": now, "ratio": now / before,
-                                         "faithful_ratio": faithful / before}  # fmt: skip
-        print(f"  {p:6s} {w} worker(s): before {before:6.2f}  faithful {faithful:6.2f} ({faithful / before:.2f}x)  "
-              f"now ({DEFAULT_PRESET}) {now:6.2f} ({now / before:.2f}x)")  # fmt: skip
+        result["configs"][f"{p}_{w}"] = {
+            "before": before,
+            "faithful": faithful,
+            "now": now,
+            "ratio": now / before,
+            "faithful_ratio": faithful / before,
+        }
+        print(
+            f"  {p:6s} {w} worker(s): before {before:6.2f}  faithful {faithful:6.2f} ({faithful / before:.2f}x)  "
+            f"now ({DEFAULT_PRESET}) {now:6.2f} ({now / before:.2f}x)"
+        )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2))
     print(f"wrote {args.out}")

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import fabrivla_rl  # noqa: F401  (GL backend first)
 
+# isort: split
 import argparse
 import functools
 import json
@@ -44,16 +45,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict
+from turns import Turns, median_with_ci
 
 from fabrivla_rl import keys
 from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 from fabrivla_rl.collectors.idle import IDLE
-from fabrivla_rl.keys import PLAN_ITEM_KEY as ITEM_KEY
-from fabrivla_rl.envs.suites.mt50 import INSTRUCTIONS, TASKS
-from fabrivla_rl.envs.suites.mt50.env import ROTATE_180, make_simulator
 from fabrivla_rl.envs.rendering import CameraRenderer, render_threads_per_worker
 from fabrivla_rl.envs.seeds import layout_rng, split_range
-from turns import Turns, median_with_ci
+from fabrivla_rl.envs.suites.mt50 import INSTRUCTIONS, TASKS
+from fabrivla_rl.envs.suites.mt50.env import ROTATE_180, make_simulator
+from fabrivla_rl.keys import PLAN_ITEM_KEY as ITEM_KEY
 
 # one task, so that neither side builds simulators after start-up (a plan env switching
 # tasks builds the new task's simulator at that reset: ~0.5 s, once per task and worker)
@@ -69,14 +70,18 @@ class GymDecisionEnv(gym.Env):
     def __init__(self, task: str, n_exec: int, camera: str, size: int, max_steps: int):
         self.task, self.n_exec, self.max_steps = task, n_exec, max_steps
         self.sim = make_simulator(task)
-        self.renderer = CameraRenderer(self.sim.model, (camera,), size, size, rotate_180=ROTATE_180, preset=BENCH_PRESET)
+        self.renderer = CameraRenderer(
+            self.sim.model, (camera,), size, size, rotate_180=ROTATE_180, preset=BENCH_PRESET
+        )
         self.camera = camera
         self.episode = 0
-        self.observation_space = gym.spaces.Dict({
-            "image": gym.spaces.Box(0, 255, (3, size, size), np.uint8),
-            "state": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
-            "privileged": gym.spaces.Box(-np.inf, np.inf, (39,), np.float64),
-        })  # fmt: skip
+        self.observation_space = gym.spaces.Dict(
+            {
+                "image": gym.spaces.Box(0, 255, (3, size, size), np.uint8),
+                "state": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+                "privileged": gym.spaces.Box(-np.inf, np.inf, (39,), np.float64),
+            }
+        )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n_exec, 4), np.float32)
 
     def _obs(self, obs):
@@ -115,7 +120,7 @@ def render_here_first() -> None:
 
 
 def _make_gym_env(task, n_exec, camera, size, max_steps):
-    import fabrivla_rl  # noqa: F401
+    import fabrivla_rl  # noqa: F401, F811
 
     return GymDecisionEnv(task, n_exec, camera, size, max_steps)
 
@@ -127,8 +132,11 @@ def gym_loop(policy, envs: int, decisions: int, n_exec: int, camera: str, size: 
     t0 = time.perf_counter()
     mode = gym.vector.AutoresetMode.SAME_STEP
     with render_threads_per_worker(envs):
-        vec = (gym.vector.SyncVectorEnv(fns, autoreset_mode=mode) if envs == 1
-               else gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=mode))  # fmt: skip
+        vec = (
+            gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+            if envs == 1
+            else gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=mode)
+        )
     obs, _ = vec.reset()
     started = time.perf_counter()
     task_index = torch.tensor([TASKS.index(task) for task in tasks])
@@ -136,15 +144,17 @@ def gym_loop(policy, envs: int, decisions: int, n_exec: int, camera: str, size: 
     while done < decisions:
         td = TensorDict(
             {
-                keys.OBSERVATION_KEY: {"image": {camera: torch.from_numpy(obs["image"])},
-                                       "state": torch.from_numpy(obs["state"])},
+                keys.OBSERVATION_KEY: {
+                    "image": {camera: torch.from_numpy(obs["image"])},
+                    "state": torch.from_numpy(obs["state"]),
+                },
                 keys.PRIVILEGED_OBS_KEY: torch.from_numpy(obs["privileged"]),
                 keys.INSTRUCTION_KEY: [INSTRUCTIONS[task] for task in tasks],
                 keys.NOISE_SEED_KEY: torch.arange(envs) + 1000 * step,
                 ("plan", "task_index"): task_index,
             },
             batch_size=[envs],
-        )  # fmt: skip
+        )
         prefix = policy(td).get(keys.ACTION_KEY).numpy()
         obs, _, _, _, _ = vec.step(prefix)
         if step == 0:  # like ours: the rate after the first batch
@@ -153,25 +163,49 @@ def gym_loop(policy, envs: int, decisions: int, n_exec: int, camera: str, size: 
         step += 1
     end = time.perf_counter()
     vec.close()
-    return {"end_to_end": done / (time.perf_counter() - t0), "steady": (done - envs) / (end - started - first_step_s),
-            "startup_s": started - t0 + first_step_s, "decisions": done}
+    return {
+        "end_to_end": done / (time.perf_counter() - t0),
+        "steady": (done - envs) / (end - started - first_step_s),
+        "startup_s": started - t0 + first_step_s,
+        "decisions": done,
+    }
 
 
-def ours(policy, policy_factory, workers: int, layout: str, episodes: int, n_exec: int, camera: str, size: int,
-         max_steps: int) -> tuple[float, int]:  # fmt: skip
+def ours(
+    policy,
+    policy_factory,
+    workers: int,
+    layout: str,
+    episodes: int,
+    n_exec: int,
+    camera: str,
+    size: int,
+    max_steps: int,
+) -> tuple[float, int]:
     out = Path(tempfile.mkdtemp(prefix="bench_collect_"))
     try:
         plan = build_plan("mt50", list(BENCH_TASKS), episodes)
-        config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
-                               workers=workers, layout=layout, render_preset=BENCH_PRESET)  # fmt: skip
+        config = CollectConfig(
+            n_exec=n_exec,
+            cameras=(camera,),
+            image_size=size,
+            max_episode_steps=max_steps,
+            workers=workers,
+            layout=layout,
+            render_preset=BENCH_PRESET,
+        )
         t0 = time.perf_counter()
         if layout == "per-env":  # each worker builds its own copy (transformers hooks do not pickle)
             summary = collect(plan, out, None, config, policy_factory=policy_factory, progress=False)
         else:
             summary = collect(plan, out, policy, config, progress=False)
         total = time.perf_counter() - t0
-        return {"end_to_end": summary["decisions"] / total, "steady": summary["steady_decisions_per_s"],
-                "startup_s": summary["startup_s"], "decisions": summary["decisions"]}
+        return {
+            "end_to_end": summary["decisions"] / total,
+            "steady": summary["steady_decisions_per_s"],
+            "startup_s": summary["startup_s"],
+            "decisions": summary["decisions"],
+        }
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
@@ -196,12 +230,25 @@ def interleaved(policy, envs: int, episodes: int, n_exec: int, camera: str, size
             turns.finish(name)
 
     out = Path(tempfile.mkdtemp(prefix="bench_collect_"))
-    config = CollectConfig(n_exec=n_exec, cameras=(camera,), image_size=size, max_episode_steps=max_steps,
-                           workers=envs, render_preset=BENCH_PRESET)  # fmt: skip
-    ours_job = functools.partial(collect, build_plan("mt50", list(BENCH_TASKS), episodes), out,
-                                 turns.gate("ours", policy, _real_decisions), config, progress=False)  # fmt: skip
-    gym_job = functools.partial(gym_loop, turns.gate("gym", policy), envs, episodes * decisions_per_episode,
-                                n_exec, camera, size, max_steps)  # fmt: skip
+    config = CollectConfig(
+        n_exec=n_exec,
+        cameras=(camera,),
+        image_size=size,
+        max_episode_steps=max_steps,
+        workers=envs,
+        render_preset=BENCH_PRESET,
+    )
+    ours_job = functools.partial(
+        collect,
+        build_plan("mt50", list(BENCH_TASKS), episodes),
+        out,
+        turns.gate("ours", policy, _real_decisions),
+        config,
+        progress=False,
+    )
+    gym_job = functools.partial(
+        gym_loop, turns.gate("gym", policy), envs, episodes * decisions_per_episode, n_exec, camera, size, max_steps
+    )
     threads = [threading.Thread(target=run, args=(name, job)) for name, job in (("ours", ours_job), ("gym", gym_job))]
     try:
         for thread in threads:
@@ -214,8 +261,12 @@ def interleaved(policy, envs: int, episodes: int, n_exec: int, camera: str, size
         raise RuntimeError("; ".join(failures))
     ratios = turns.paired_ratios()
     rates = {name: statistics.median(t.rate for t in turns.full(name)) for name in turns.names}
-    return {"turn_decisions": decisions_per_episode * envs, "paired_ratios": ratios,
-            "ratio": median_with_ci(ratios), "median_turn_rates": rates}  # fmt: skip
+    return {
+        "turn_decisions": decisions_per_episode * envs,
+        "paired_ratios": ratios,
+        "ratio": median_with_ci(ratios),
+        "median_turn_rates": rates,
+    }
 
 
 def _median(values: list[dict]) -> dict:
@@ -223,8 +274,10 @@ def _median(values: list[dict]) -> dict:
 
 
 def _line(r: dict) -> str:
-    return (f"steady {r['steady']:6.2f} decisions/s, end to end {r['end_to_end']:6.2f} "
-            f"(start-up {r['startup_s']:.1f} s, {r['decisions']} decisions)")
+    return (
+        f"steady {r['steady']:6.2f} decisions/s, end to end {r['end_to_end']:6.2f} "
+        f"(start-up {r['startup_s']:.1f} s, {r['decisions']} decisions)"
+    )
 
 
 def paired_ratios(samples: dict) -> dict:
@@ -234,7 +287,7 @@ def paired_ratios(samples: dict) -> dict:
 
 
 def make_module(name: str):
-    import fabrivla_rl  # noqa: F401
+    import fabrivla_rl  # noqa: F401, F811
 
     return make_policy(name)[0]
 
@@ -268,7 +321,7 @@ def rounds(args, policy, n_exec: int) -> dict:
     decisions_per_episode = -(-steps // n_exec)  # random-weight policies never succeed early
     samples = {name: [] for name in configs}
     for r in range(args.rounds):  # interleaved rounds, order rotated: drift hits every configuration
-        names = list(configs)[r % len(configs):] + list(configs)[: r % len(configs)]
+        names = list(configs)[r % len(configs) :] + list(configs)[: r % len(configs)]
         for name in names:
             torch.set_num_threads(args.threads)  # (collectors restore it; pinned here all the same)
             samples[name].append(configs[name]())
@@ -288,10 +341,15 @@ def rounds(args, policy, n_exec: int) -> dict:
         "two_vs_one_worker_batched": ratio("ours_2_batched", "ours_1"),
         "batched_vs_per_env_2_workers": ratio("ours_2_batched", "ours_2_per_env"),
     }
-    result["ratios_end_to_end"] = {k: ratio(*pair, kind="end_to_end") for k, pair in (
-        ("ours_vs_gym_1_env", ("ours_1", "gym_1")), ("ours_vs_gym_2_envs_batched", ("ours_2_batched", "gym_2_async")),
-        ("two_vs_one_worker_batched", ("ours_2_batched", "ours_1")),
-        ("batched_vs_per_env_2_workers", ("ours_2_batched", "ours_2_per_env")))}  # fmt: skip
+    result["ratios_end_to_end"] = {
+        k: ratio(*pair, kind="end_to_end")
+        for k, pair in (
+            ("ours_vs_gym_1_env", ("ours_1", "gym_1")),
+            ("ours_vs_gym_2_envs_batched", ("ours_2_batched", "gym_2_async")),
+            ("two_vs_one_worker_batched", ("ours_2_batched", "ours_1")),
+            ("batched_vs_per_env_2_workers", ("ours_2_batched", "ours_2_per_env")),
+        )
+    }
     result["paired_ratios_per_round"] = paired_ratios(samples)
     for kind in ("steady", "end_to_end"):
         ratios = ", ".join(f"{k} {v:.2f}x" for k, v in result[f"ratios_{kind}"].items())
@@ -306,8 +364,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
     parser.add_argument("--episodes", type=int, default=12, help="episodes of reach-v3 per configuration and round")
-    parser.add_argument("--turn-episodes", type=int, default=30,
-                        help="episodes per pipeline in the interleaved-turns comparison (0: skip it)")
+    parser.add_argument(
+        "--turn-episodes",
+        type=int,
+        default=30,
+        help="episodes per pipeline in the interleaved-turns comparison (0: skip it)",
+    )
     parser.add_argument("--policy", default="small", help="small, tiny or expert")
     parser.add_argument("--image-size", type=int, default=112)
     parser.add_argument("--max-steps", type=int, default=50)
@@ -317,9 +379,17 @@ def main() -> None:
     render_here_first()
     policy, n_exec = make_policy(args.policy)
     camera, size, steps = "corner2", args.image_size, args.max_steps
-    result = {"torch_threads": args.threads, "cpu_count": os.cpu_count(), "policy": args.policy, "n_exec": n_exec,
-              "image_size": size, "max_steps": steps, "episodes": args.episodes, "tasks": list(BENCH_TASKS),
-              "turn_episodes": args.turn_episodes}  # fmt: skip
+    result = {
+        "torch_threads": args.threads,
+        "cpu_count": os.cpu_count(),
+        "policy": args.policy,
+        "n_exec": n_exec,
+        "image_size": size,
+        "max_steps": steps,
+        "episodes": args.episodes,
+        "tasks": list(BENCH_TASKS),
+        "turn_episodes": args.turn_episodes,
+    }
     if args.turn_episodes:
         result["interleaved"] = {}
         for envs in (2, 1):
@@ -327,10 +397,13 @@ def main() -> None:
             r = interleaved(policy, envs, args.turn_episodes, n_exec, camera, size, steps)
             result["interleaved"][f"{envs}_env{'s' if envs > 1 else ''}"] = r
             ci = r["ratio"]["ci"]
-            print(f"interleaved turns, {envs} env(s): ours vs gymnasium {r['ratio']['median']:.3f}x "
-                  f"(95% CI {ci[0]:.3f}-{ci[1]:.3f}, {r['ratio']['n']} pairs of {r['turn_decisions']}-decision turns; "
-                  f"turn medians ours {r['median_turn_rates']['ours']:.2f}, gym {r['median_turn_rates']['gym']:.2f} "
-                  "decisions/s)", flush=True)  # fmt: skip
+            print(
+                f"interleaved turns, {envs} env(s): ours vs gymnasium {r['ratio']['median']:.3f}x "
+                f"(95% CI {ci[0]:.3f}-{ci[1]:.3f}, {r['ratio']['n']} pairs of {r['turn_decisions']}-decision turns; "
+                f"turn medians ours {r['median_turn_rates']['ours']:.2f}, gym {r['median_turn_rates']['gym']:.2f} "
+                "decisions/s)",
+                flush=True,
+            )
     if args.rounds:
         result.update(rounds(args, policy, n_exec))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

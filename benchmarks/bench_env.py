@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
 
+# isort: split
 import argparse
 import functools
 import json
@@ -147,10 +148,14 @@ def measure_control_step_cost(args, rng) -> dict:
 def measure_render_schedule(args, rng) -> dict:
     """(b) one 400-step episode: frames once per decision vs at every control step."""
     size = (args.image_size, args.image_size)
-    t_decision, r_decision = episode_time(make_decision_env("mt50", args.task, n_exec=args.n_exec, image_size=size), args.n_exec, rng)
+    t_decision, r_decision = episode_time(
+        make_decision_env("mt50", args.task, n_exec=args.n_exec, image_size=size), args.n_exec, rng
+    )
     t_every, r_every = episode_time(MetaWorldEnv(args.task, image_size=size), args.n_exec, rng)
-    print(f"(b) 400-step episode, {args.image_size}px: per decision {t_decision:.2f} s ({r_decision} renders),"
-          f" every step {t_every:.2f} s ({r_every} renders) -> {t_every / t_decision:.2f}x")
+    print(
+        f"(b) 400-step episode, {args.image_size}px: per decision {t_decision:.2f} s ({r_decision} renders),"
+        f" every step {t_every:.2f} s ({r_every} renders) -> {t_every / t_decision:.2f}x"
+    )
     return {
         "b_episode_s_render_per_decision": t_decision,
         "b_episode_s_render_every_step": t_every,

@@ -12,8 +12,6 @@ the median seconds per decision of each and their ratio.
 
 from __future__ import annotations
 
-import fabrivla_rl  # noqa: F401
-
 import argparse
 import json
 import os
@@ -25,6 +23,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+import fabrivla_rl  # noqa: F401
 from fabrivla_rl import keys
 from fabrivla_rl.envs import get_suite, make_decision_env
 
@@ -54,8 +53,13 @@ def torchrl_wrapper():
 
     spec = SAFETY_TASKS[TASK]
     sim = OffScreenRenderEnv(bddl_file_name=str(spec.bddl), camera_heights=SIZE, camera_widths=SIZE, hard_reset=False)
-    return LiberoWrapper(sim, init_states=load_initial_states(spec), init_state_mode="fixed", init_state_id=0,
-                         wrist_camera="robot0_eye_in_hand")  # fmt: skip
+    return LiberoWrapper(
+        sim,
+        init_states=load_initial_states(spec),
+        init_state_mode="fixed",
+        init_state_id=0,
+        wrist_camera="robot0_eye_in_hand",
+    )
 
 
 def time_torchrl(env, actions: np.ndarray, n_exec: int) -> float:
@@ -91,10 +95,20 @@ def main() -> None:
         times["torchrl"].append(time_torchrl(theirs, actions, n_exec))
         times["ours"].append(time_ours(ours, actions, n_exec))
     result = {name: {"median_s_per_decision": statistics.median(v), "rounds": v} for name, v in times.items()}
-    result["ratio_torchrl_over_ours"] = result["torchrl"]["median_s_per_decision"] / result["ours"]["median_s_per_decision"]
-    result["settings"] = {"task": TASK, "n_exec": n_exec, "cameras": 2, "image_size": SIZE, "decisions": args.decisions,
-                          "torch_threads": torch.get_num_threads(), "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS"),
-                          "MUJOCO_GL": os.environ.get("MUJOCO_GL"), "render_preset": "legacy (LIBERO's own)"}  # fmt: skip
+    result["ratio_torchrl_over_ours"] = (
+        result["torchrl"]["median_s_per_decision"] / result["ours"]["median_s_per_decision"]
+    )
+    result["settings"] = {
+        "task": TASK,
+        "n_exec": n_exec,
+        "cameras": 2,
+        "image_size": SIZE,
+        "decisions": args.decisions,
+        "torch_threads": torch.get_num_threads(),
+        "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS"),
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL"),
+        "render_preset": "legacy (LIBERO's own)",
+    }
     for name in ("torchrl", "ours"):
         print(f"{name:8s} {result[name]['median_s_per_decision'] * 1000:7.1f} ms per decision")
     print(f"ratio torchrl / ours: {result['ratio_torchrl_over_ours']:.2f}x")

@@ -20,8 +20,6 @@ Usage: python benchmarks/bench_policy.py [--threads 2] [--parts abcde] [--out be
 
 from __future__ import annotations
 
-import fabrivla_rl  # noqa: F401
-
 import argparse
 import json
 import os
@@ -30,6 +28,7 @@ from pathlib import Path
 
 import torch
 
+import fabrivla_rl  # noqa: F401
 from fabrivla_rl.policies.fabrivla import FabriVLA, preset
 from fabrivla_rl.policies.fabrivla.backbone import internvl_config, tokens_per_image
 from fabrivla_rl.policies.fabrivla.head import FlowHead
@@ -64,8 +63,16 @@ def head_sampling(config, views: int, steps: int, repeats: int, batch: int = 1) 
     run(False)  # warm-up
     cached = min(run(False) for _ in range(repeats))
     recomputed = min(run(True) for _ in range(repeats))
-    return {"batch": batch, "context_tokens": n_ctx + 1, "width": width, "blocks": cfg.blocks, "horizon": cfg.horizon,
-            "cached_s": cached, "recomputed_s": recomputed, "speedup": recomputed / cached}  # fmt: skip
+    return {
+        "batch": batch,
+        "context_tokens": n_ctx + 1,
+        "width": width,
+        "blocks": cfg.blocks,
+        "horizon": cfg.horizon,
+        "cached_s": cached,
+        "recomputed_s": recomputed,
+        "speedup": recomputed / cached,
+    }
 
 
 @torch.no_grad()
@@ -102,8 +109,12 @@ def sampler_steps(config, views: int, steps: int, rounds: int, batch: int) -> di
     n_ctx = context_length(config, views)
     embodiment = torch.zeros(batch, dtype=torch.long)
     with torch.no_grad():
-        cache = head.prepare(torch.randn(batch, n_ctx, width), torch.ones(batch, n_ctx, dtype=torch.bool),
-                             torch.zeros(batch, cfg.action_dim), embodiment)  # fmt: skip
+        cache = head.prepare(
+            torch.randn(batch, n_ctx, width),
+            torch.ones(batch, n_ctx, dtype=torch.bool),
+            torch.zeros(batch, cfg.action_dim),
+            embodiment,
+        )
     noise = torch.rand(batch, cfg.horizon, cfg.action_dim) * 2 - 1
     sampler = EulerSampler(head)
     d = config.valid_action_dims
@@ -129,8 +140,15 @@ def sampler_steps(config, views: int, steps: int, rounds: int, batch: int) -> di
         ref.append(reference())
         new.append(lean())
     r, n = statistics.median(ref), statistics.median(new)
-    return {"batch": batch, "width": width, "blocks": cfg.blocks, "reference_ms_per_step": r * 1e3,
-            "sampler_ms_per_step": n * 1e3, "speedup": r / n, "rounds": rounds}  # fmt: skip
+    return {
+        "batch": batch,
+        "width": width,
+        "blocks": cfg.blocks,
+        "reference_ms_per_step": r * 1e3,
+        "sampler_ms_per_step": n * 1e3,
+        "speedup": r / n,
+        "rounds": rounds,
+    }
 
 
 def jcac_latency(batch: int, repeats: int) -> dict:
@@ -151,8 +169,13 @@ def jcac_latency(batch: int, repeats: int) -> dict:
             t0 = time.perf_counter()
             head(prefix, context, state)
             times.append(time.perf_counter() - t0)
-    return {"batch": batch, "parameters": count_parameters(head), "median_ms": float(np.median(times)) * 1e3,
-            "p90_ms": float(np.percentile(times, 90)) * 1e3, "calls": repeats}  # fmt: skip
+    return {
+        "batch": batch,
+        "parameters": count_parameters(head),
+        "median_ms": float(np.median(times)) * 1e3,
+        "p90_ms": float(np.percentile(times, 90)) * 1e3,
+        "calls": repeats,
+    }
 
 
 def calibration_time(n: int, repeats: int = 5) -> float:
@@ -201,10 +224,18 @@ def d1t_query_latency(policy: str, jcac: str, repeats: int, euler_steps: int | N
             head.append(t2 - t1)
     env.close()
     ms = lambda v, q: float(np.percentile(v, q)) * 1e3  # noqa: E731
-    return {"policy": policy, "jcac": jcac, "views": list(loaded.cameras), "euler_steps": loaded.integration_steps,
-            "median_ms": ms(whole, 50), "p90_ms": ms(whole, 90), "jcac_median_ms": ms(head, 50),
-            "jcac_p90_ms": ms(head, 90), "calls": repeats,
-            "paper": {"median_ms": 220.5, "p90_ms": 225.7, "jcac_ms": 0.481, "card": "NVIDIA GeForce RTX 5090"}}  # fmt: skip
+    return {
+        "policy": policy,
+        "jcac": jcac,
+        "views": list(loaded.cameras),
+        "euler_steps": loaded.integration_steps,
+        "median_ms": ms(whole, 50),
+        "p90_ms": ms(whole, 90),
+        "jcac_median_ms": ms(head, 50),
+        "jcac_p90_ms": ms(head, 90),
+        "calls": repeats,
+        "paper": {"median_ms": 220.5, "p90_ms": 225.7, "jcac_ms": 0.481, "card": "NVIDIA GeForce RTX 5090"},
+    }
 
 
 def main() -> None:
@@ -215,8 +246,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the sampler comparison (c)")
     parser.add_argument("--parts", default="abcde", help="which measurements to run (subset of 'abcde')")
     parser.add_argument("--d1t-policy", default="docs/d1t_policy/checkpoint", help="(e): a D1-T checkpoint")
-    parser.add_argument("--d1t-jcac", default="docs/d1t_policy/jcac/calibration_transformer.json",
-                        help="(e): its JCAC artifact")  # fmt: skip
+    parser.add_argument(
+        "--d1t-jcac", default="docs/d1t_policy/jcac/calibration_transformer.json", help="(e): its JCAC artifact"
+    )
     parser.add_argument("--out", default="benchmarks/results/bench_policy.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -225,9 +257,11 @@ def main() -> None:
     for name, views, batch in (("paper", 2, 1), ("paper", 2, 8), ("small", 1, 1)) if "a" in args.parts else ():
         r = head_sampling(preset(name), views, args.steps, args.repeats if batch == 1 else 1, batch)
         result[f"head_{name}_batch{batch}"] = r
-        print(f"(a) head only, {name} dims, batch {batch} (e={r['width']}, L={r['blocks']}, H={r['horizon']}, "
-              f"{r['context_tokens']} context tokens): cached K/V {r['cached_s'] * 1e3:.0f} ms, "
-              f"recomputed {r['recomputed_s'] * 1e3:.0f} ms -> {r['speedup']:.2f}x")  # fmt: skip
+        print(
+            f"(a) head only, {name} dims, batch {batch} (e={r['width']}, L={r['blocks']}, H={r['horizon']}, "
+            f"{r['context_tokens']} context tokens): cached K/V {r['cached_s'] * 1e3:.0f} ms, "
+            f"recomputed {r['recomputed_s'] * 1e3:.0f} ms -> {r['speedup']:.2f}x"
+        )
     for batch in (1, 8) if "b" in args.parts else ():
         s = small_query_latency(batch, args.repeats)
         result[f"small_query_s_batch{batch}"] = s
@@ -235,13 +269,17 @@ def main() -> None:
     for name, views, batch in (("small", 1, 1), ("small", 1, 8), ("paper", 2, 1)) if "c" in args.parts else ():
         r = sampler_steps(preset(name), views, args.steps, args.rounds if name == "small" else 2, batch)
         result[f"sampler_{name}_batch{batch}"] = r
-        print(f"(c) Euler step, {name} dims (head only), batch {batch}: reference {r['reference_ms_per_step']:.2f} ms, "
-              f"lean sampler {r['sampler_ms_per_step']:.2f} ms -> {r['speedup']:.2f}x fewer ms per step")  # fmt: skip
+        print(
+            f"(c) Euler step, {name} dims (head only), batch {batch}: reference {r['reference_ms_per_step']:.2f} ms, "
+            f"lean sampler {r['sampler_ms_per_step']:.2f} ms -> {r['speedup']:.2f}x fewer ms per step"
+        )
     for batch in (1, 64) if "d" in args.parts else ():
         r = jcac_latency(batch, 500 if batch == 1 else 100)
         result[f"jcac_head_batch{batch}"] = r
-        print(f"(d) JCAC Transformer head ({r['parameters']:,} parameters), batch {batch}: median {r['median_ms']:.3f} ms, "
-              f"P90 {r['p90_ms']:.3f} ms")  # fmt: skip
+        print(
+            f"(d) JCAC Transformer head ({r['parameters']:,} parameters), batch {batch}: median {r['median_ms']:.3f} ms, "
+            f"P90 {r['p90_ms']:.3f} ms"
+        )
     if "d" in args.parts:
         seconds = calibration_time(1000)
         result["jcac_calibration_s_n1000"] = seconds
@@ -252,9 +290,11 @@ def main() -> None:
         for key, steps in (("d1t_query_batch1", None), ("d1t_query_batch1_n50", 50)):
             r = d1t_query_latency(args.d1t_policy, args.d1t_jcac, 20 * args.repeats, euler_steps=steps)
             result[key] = r
-            print(f"(e) D1-T, small policy (N={r['euler_steps']}) + JCAC, two 112² views, batch 1: median "
-                  f"{r['median_ms']:.1f} ms, P90 {r['p90_ms']:.1f} ms; JCAC module {r['jcac_median_ms']:.3f} ms "
-                  "(paper, RTX 5090: 220.5 / 225.7 ms, JCAC head 0.481 ms)")  # fmt: skip
+            print(
+                f"(e) D1-T, small policy (N={r['euler_steps']}) + JCAC, two 112² views, batch 1: median "
+                f"{r['median_ms']:.1f} ms, P90 {r['p90_ms']:.1f} ms; JCAC module {r['jcac_median_ms']:.3f} ms "
+                "(paper, RTX 5090: 220.5 / 225.7 ms, JCAC head 0.481 ms)"
+            )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

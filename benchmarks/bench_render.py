@@ -23,9 +23,11 @@ from pathlib import Path
 import fabrivla_rl  # noqa: F401  (GL backend before mujoco)
 
 #: Presets of the library plus reference points that are not presets (shadows off).
-EXTRA = {"no-shadows": dict(shadow_size=512, samples=0, buffer="image", shadows=False),
-         "1024-noaa-image": dict(shadow_size=1024, samples=0, buffer="image"),
-         "2048": dict(shadow_size=2048)}  # fmt: skip
+EXTRA = {
+    "no-shadows": dict(shadow_size=512, samples=0, buffer="image", shadows=False),
+    "1024-noaa-image": dict(shadow_size=1024, samples=0, buffer="image"),
+    "2048": dict(shadow_size=2048),
+}
 
 
 def _measure(task: str, size: int, frames: int, threads: int) -> dict:
@@ -63,7 +65,7 @@ def _measure(task: str, size: int, frames: int, threads: int) -> dict:
                 if env._ep.done:
                     break
                 env.control_step(action)
-        order = names[k % len(names):] + names[: k % len(names)]
+        order = names[k % len(names) :] + names[: k % len(names)]
         shot = {}
         for name in order:
             env = envs[name]
@@ -79,8 +81,13 @@ def _measure(task: str, size: int, frames: int, threads: int) -> dict:
     out = {}
     for name in names:
         med = float(np.median(times[name]))
-        out[name] = {"median_ms": 1e3 * med, "ratio_to_legacy": med / legacy, "mean_abs_diff": float(np.mean(diffs[name])),
-                     "max_abs_diff": maxdiff[name], "library_preset": name in RENDER_PRESETS}  # fmt: skip
+        out[name] = {
+            "median_ms": 1e3 * med,
+            "ratio_to_legacy": med / legacy,
+            "mean_abs_diff": float(np.mean(diffs[name])),
+            "max_abs_diff": maxdiff[name],
+            "library_preset": name in RENDER_PRESETS,
+        }
     for env in envs.values():
         env.close()
     return out
@@ -105,10 +112,18 @@ def main() -> None:
             print(f"  {'preset':18s} {'median ms':>9s} {'x legacy':>8s} {'mean |diff|':>11s} {'max |diff|':>10s}")
             for name, r in res.items():
                 star = "" if r["library_preset"] else "  (reference, not a preset)"
-                print(f"  {name:18s} {r['median_ms']:9.1f} {r['ratio_to_legacy']:8.2f} {r['mean_abs_diff']:11.3f} "
-                      f"{r['max_abs_diff']:10d}{star}")  # fmt: skip
-    meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "torch_threads": 1, "task": args.task,
-            "frames": args.frames, "camera": "corner2"}  # fmt: skip
+                print(
+                    f"  {name:18s} {r['median_ms']:9.1f} {r['ratio_to_legacy']:8.2f} {r['mean_abs_diff']:11.3f} "
+                    f"{r['max_abs_diff']:10d}{star}"
+                )
+    meta = {
+        "machine": platform.platform(),
+        "cpus": os.cpu_count(),
+        "torch_threads": 1,
+        "task": args.task,
+        "frames": args.frames,
+        "camera": "corner2",
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"meta": meta, "results": results}, indent=2))
     print(f"\nwrote {args.out}")

@@ -62,8 +62,11 @@ def _time(fn, device, repeats: int, warmup: int = 2) -> dict:
         _sync(device)
         times.append((time.perf_counter() - t0) * 1000)
     times.sort()
-    return {"median_ms": statistics.median(times), "p90_ms": times[min(len(times) - 1, int(0.9 * len(times)))],
-            "repeats": repeats}  # fmt: skip
+    return {
+        "median_ms": statistics.median(times),
+        "p90_ms": times[min(len(times) - 1, int(0.9 * len(times)))],
+        "repeats": repeats,
+    }
 
 
 def _prompt_ids(model: FabriVLA, views: int, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -110,8 +113,13 @@ def query_checks(config_name: str, device: torch.device, repeats: int, bf16: boo
 
     out["head_cached_kv"] = _time(head(False), device, repeats)
     out["head_recomputed_kv"] = _time(head(True), device, repeats)
-    jcac_cfg = ScaleHeadConfig(kind="transformer", context_dim=config.width, state_dim=config.head.action_dim,
-                               n_exec=config.n_exec, action_dim=config.valid_action_dims)  # fmt: skip
+    jcac_cfg = ScaleHeadConfig(
+        kind="transformer",
+        context_dim=config.width,
+        state_dim=config.head.action_dim,
+        n_exec=config.n_exec,
+        action_dim=config.valid_action_dims,
+    )
     jcac = make_head(jcac_cfg).to(device).eval()
     prefix = torch.zeros(1, config.n_exec, config.valid_action_dims, device=device)
     ctx, st = torch.zeros(1, config.width, device=device), torch.zeros(1, config.head.action_dim, device=device)
@@ -134,25 +142,48 @@ def _synthetic_samples(config, n: int = 64):
     g = torch.Generator().manual_seed(1)
     size = int(config.backbone["vision_config"]["image_size"][0])
     h, d = config.head.horizon, config.valid_action_dims
-    return ChunkSamples(frames=torch.randint(0, 256, (n, 2, 3, size, size), generator=g, dtype=torch.uint8),
-                        state=torch.rand(n, config.state_dim, generator=g), actions=torch.rand(n, h, d, generator=g),
-                        action_is_pad=torch.zeros(n, h, dtype=torch.bool), task_index=torch.zeros(n, dtype=torch.long),
-                        episode_seed=torch.arange(n), tasks=("cube_to_tray",), task_instructions=(INSTRUCTION,))  # fmt: skip
+    return ChunkSamples(
+        frames=torch.randint(0, 256, (n, 2, 3, size, size), generator=g, dtype=torch.uint8),
+        state=torch.rand(n, config.state_dim, generator=g),
+        actions=torch.rand(n, h, d, generator=g),
+        action_is_pad=torch.zeros(n, h, dtype=torch.bool),
+        task_index=torch.zeros(n, dtype=torch.long),
+        episode_seed=torch.arange(n),
+        tasks=("cube_to_tray",),
+        task_instructions=(INSTRUCTION,),
+    )
 
 
-def _ddp_worker(rank: int, world: int, port: int, config_name: str, steps: int, batch: int, device: str,
-                bf16: bool, out: str, data_workers: int) -> None:  # fmt: skip
+def _ddp_worker(
+    rank: int,
+    world: int,
+    port: int,
+    config_name: str,
+    steps: int,
+    batch: int,
+    device: str,
+    bf16: bool,
+    out: str,
+    data_workers: int,
+) -> None:
     from fabrivla_rl.policies.fabrivla.processor import word_tokenizer
     from fabrivla_rl.policies.fabrivla.train import Launch, TrainConfig, train
 
-    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
-                      MASTER_PORT=str(port))  # fmt: skip
+    os.environ.update(
+        RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port)
+    )
     torch.set_num_threads(1 if device == "cpu" else torch.get_num_threads())
     config = preset(config_name)
     config.cameras = ("third_person", "wrist")
-    report = train(config, _synthetic_samples(config), word_tokenizer(256, [INSTRUCTION]), out,
-                   TrainConfig(steps=steps, batch_size=batch, lr=1e-4, bf16=bf16, checkpoint_every=10**9, warmup_steps=1),
-                   progress=False, launch=Launch(device=device, data_workers=data_workers))  # fmt: skip
+    report = train(
+        config,
+        _synthetic_samples(config),
+        word_tokenizer(256, [INSTRUCTION]),
+        out,
+        TrainConfig(steps=steps, batch_size=batch, lr=1e-4, bf16=bf16, checkpoint_every=10**9, warmup_steps=1),
+        progress=False,
+        launch=Launch(device=device, data_workers=data_workers),
+    )
     if rank == 0:
         Path(out, "ddp.json").write_text(json.dumps(report))
 
@@ -163,13 +194,25 @@ def ddp_check(config_name: str, device: torch.device, steps: int, batch: int, bf
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with tempfile.TemporaryDirectory() as tmp:
-        torch.multiprocessing.spawn(_ddp_worker, nprocs=world, join=True,
-                                    args=(world, port, config_name, steps, batch, device.type, bf16, tmp, data_workers))  # fmt: skip
+        torch.multiprocessing.spawn(
+            _ddp_worker,
+            nprocs=world,
+            join=True,
+            args=(world, port, config_name, steps, batch, device.type, bf16, tmp, data_workers),
+        )
         report = json.loads(Path(tmp, "ddp.json").read_text())
     seconds = report["seconds"]
-    return {"config": config_name, "processes": world, "backend": "nccl" if device.type == "cuda" else "gloo",
-            "global_batch": batch, "steps": steps, "data_workers": data_workers, "seconds_per_step": seconds / steps,
-            "samples_per_second": batch * steps / seconds, "first_loss": report["first_loss"]}  # fmt: skip
+    return {
+        "config": config_name,
+        "processes": world,
+        "backend": "nccl" if device.type == "cuda" else "gloo",
+        "global_batch": batch,
+        "steps": steps,
+        "data_workers": data_workers,
+        "seconds_per_step": seconds / steps,
+        "samples_per_second": batch * steps / seconds,
+        "first_loss": report["first_loss"],
+    }
 
 
 def device_name(device: torch.device) -> str:
@@ -183,21 +226,32 @@ def table(result: dict) -> str:
     rows = [
         ("device", result["device"]),
         ("torch / transformers", f"{result['torch']} / {result['transformers']}"),
-        (f"query, {q['config']} ({q['parameters'] / 1e6:.1f} M params, {q['context_tokens']} context tokens), batch 1",
-         f"median {q['query']['median_ms']:.1f} ms, P90 {q['query']['p90_ms']:.1f} ms "
-         f"(paper {PAPER['query_median_ms']} / {PAPER['query_p90_ms']} ms, {PAPER['card']})"),
+        (
+            f"query, {q['config']} ({q['parameters'] / 1e6:.1f} M params, {q['context_tokens']} context tokens), batch 1",
+            f"median {q['query']['median_ms']:.1f} ms, P90 {q['query']['p90_ms']:.1f} ms "
+            f"(paper {PAPER['query_median_ms']} / {PAPER['query_p90_ms']} ms, {PAPER['card']})",
+        ),
         ("head only, N=50, K/V cached", f"median {q['head_cached_kv']['median_ms']:.1f} ms"),
-        ("head only, N=50, K/V recomputed", f"median {q['head_recomputed_kv']['median_ms']:.1f} ms "
-         f"({q['head_recomputed_kv']['median_ms'] / q['head_cached_kv']['median_ms']:.2f}x)"),
-        (f"JCAC head ({q['jcac_parameters']:,} params), batch 1",
-         f"median {q['jcac_head']['median_ms']:.3f} ms, P90 {q['jcac_head']['p90_ms']:.3f} ms (paper {PAPER['jcac_head_ms']} ms)"),
-    ]  # fmt: skip
+        (
+            "head only, N=50, K/V recomputed",
+            f"median {q['head_recomputed_kv']['median_ms']:.1f} ms "
+            f"({q['head_recomputed_kv']['median_ms'] / q['head_cached_kv']['median_ms']:.2f}x)",
+        ),
+        (
+            f"JCAC head ({q['jcac_parameters']:,} params), batch 1",
+            f"median {q['jcac_head']['median_ms']:.3f} ms, P90 {q['jcac_head']['p90_ms']:.3f} ms (paper {PAPER['jcac_head_ms']} ms)",
+        ),
+    ]
     if "peak_memory_gib" in q:
         rows.append(("peak GPU memory (query checks)", f"{q['peak_memory_gib']:.2f} GiB"))
     if d:
-        rows.append((f"DDP training, {d['config']}, {d['processes']} x {d['backend']}, global batch {d['global_batch']}, "
-                     f"{d['data_workers']} data workers",
-                     f"{d['seconds_per_step'] * 1000:.0f} ms/step, {d['samples_per_second']:.1f} samples/s"))  # fmt: skip
+        rows.append(
+            (
+                f"DDP training, {d['config']}, {d['processes']} x {d['backend']}, global batch {d['global_batch']}, "
+                f"{d['data_workers']} data workers",
+                f"{d['seconds_per_step'] * 1000:.0f} ms/step, {d['samples_per_second']:.1f} samples/s",
+            )
+        )
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
@@ -210,9 +264,13 @@ def main(argv=None) -> int:
     p.add_argument("--ddp-steps", type=int, default=5)
     p.add_argument("--ddp-batch", type=int, default=8, help="global batch of the DDP steps")
     p.add_argument("--no-ddp", action="store_true")
-    p.add_argument("--data-workers", type=int, default=None,
-                   help="DataLoader workers per DDP process (default: 2 on a GPU, 0 on a CPU); run with 0 and 2 to see "
-                        "whether batch preparation keeps the GPU fed")
+    p.add_argument(
+        "--data-workers",
+        type=int,
+        default=None,
+        help="DataLoader workers per DDP process (default: 2 on a GPU, 0 on a CPU); run with 0 and 2 to see "
+        "whether batch preparation keeps the GPU fed",
+    )
     p.add_argument("--device", default=None, help="default: CUDA when available, else CPU")
     p.add_argument("--threads", type=int, default=None, help="torch threads (CPU)")
     p.add_argument("--out", default="benchmarks/results/gpu_check.json")
@@ -223,9 +281,16 @@ def main(argv=None) -> int:
     bf16 = device.type == "cuda" and bf16_supported(device)  # the paper's precision on a GPU; fp32 on a CPU
     import transformers
 
-    result = {"device": device_name(device), "device_type": device.type, "bf16": bf16, "torch": torch.__version__,
-              "transformers": transformers.__version__, "python": platform.python_version(), "paper": PAPER,
-              "query_checks": query_checks(args.config, device, args.repeats, bf16)}  # fmt: skip
+    result = {
+        "device": device_name(device),
+        "device_type": device.type,
+        "bf16": bf16,
+        "torch": torch.__version__,
+        "transformers": transformers.__version__,
+        "python": platform.python_version(),
+        "paper": PAPER,
+        "query_checks": query_checks(args.config, device, args.repeats, bf16),
+    }
     if not args.no_ddp:
         workers = args.data_workers if args.data_workers is not None else (2 if device.type == "cuda" else 0)
         result["ddp"] = ddp_check(args.ddp_config, device, args.ddp_steps, args.ddp_batch, bf16, workers)

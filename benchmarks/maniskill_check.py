@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from importlib import metadata
 import platform
 import sys
 import tempfile
 import time
+from importlib import metadata
 from pathlib import Path
 
 import torch
@@ -109,9 +109,16 @@ def measure(suite, task: str, n: int, steps: int, image_size: int) -> dict:
             layout = bool(torch.allclose(first, last, atol=1e-5))
     finally:
         env.close()
-    return {"num_envs": n, "build_s": build_s, "raw_steps_s": raw_steps_s, "suite_steps_s": wrapped_steps_s,
-            "suite_over_raw": wrapped_steps_s / raw_steps_s, "render_ms": render_ms, "decisions_s": decisions_s,
-            "layout_per_slot_reproducible": layout}  # fmt: skip
+    return {
+        "num_envs": n,
+        "build_s": build_s,
+        "raw_steps_s": raw_steps_s,
+        "suite_steps_s": wrapped_steps_s,
+        "suite_over_raw": wrapped_steps_s / raw_steps_s,
+        "render_ms": render_ms,
+        "decisions_s": decisions_s,
+        "layout_per_slot_reproducible": layout,
+    }
 
 
 def collect_episodes(suite_ref: str, task: str, n: int, episodes: int, image_size: int) -> dict:
@@ -140,18 +147,34 @@ def main(argv=None) -> int:
         version = metadata.version("mani_skill")
     except metadata.PackageNotFoundError:
         version = None
-    report = {"device": device_name(), "suite": args.suite, "task": args.task, "image_size": args.image_size,
-              "torch_threads": torch.get_num_threads(), "mani_skill": version, "rows": rows, "collect": collected}  # fmt: skip
+    report = {
+        "device": device_name(),
+        "suite": args.suite,
+        "task": args.task,
+        "image_size": args.image_size,
+        "torch_threads": torch.get_num_threads(),
+        "mani_skill": version,
+        "rows": rows,
+        "collect": collected,
+    }
     print(f"ManiSkill3 check on {report['device']} ({args.suite}, {args.task}, {args.image_size}px camera)")
-    print("| N | build s | raw steps/s | suite steps/s | suite/raw | render ms | decisions/s (H_e=5) | layout by seed |")
+    print(
+        "| N | build s | raw steps/s | suite steps/s | suite/raw | render ms | decisions/s (H_e=5) | layout by seed |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        layout = "-" if r["layout_per_slot_reproducible"] is None else ("yes" if r["layout_per_slot_reproducible"] else "NO")
-        print(f"| {r['num_envs']} | {r['build_s']:.1f} | {r['raw_steps_s']:.0f} | {r['suite_steps_s']:.0f} | "
-              f"{r['suite_over_raw']:.2f} | {r['render_ms']:.1f} | {r['decisions_s']:.0f} | {layout} |")  # fmt: skip
+        layout = (
+            "-" if r["layout_per_slot_reproducible"] is None else ("yes" if r["layout_per_slot_reproducible"] else "NO")
+        )
+        print(
+            f"| {r['num_envs']} | {r['build_s']:.1f} | {r['raw_steps_s']:.0f} | {r['suite_steps_s']:.0f} | "
+            f"{r['suite_over_raw']:.2f} | {r['render_ms']:.1f} | {r['decisions_s']:.0f} | {layout} |"
+        )
     c = collected
-    print(f"vectorized collection, {c['slots']} slots: {c['ran']} episodes, {c['successes']} successes, "
-          f"{c['decisions_per_s']:.0f} decisions/s")  # fmt: skip
+    print(
+        f"vectorized collection, {c['slots']} slots: {c['ran']} episodes, {c['successes']} successes, "
+        f"{c['decisions_per_s']:.0f} decisions/s"
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))

@@ -53,7 +53,7 @@ class Turns:
         self._started = 0.0
         self.turns: list[Turn] = []
 
-    def gate(self, name: str, policy, count_decisions=None) -> "GatedPolicy":
+    def gate(self, name: str, policy, count_decisions=None) -> GatedPolicy:
         """``policy``, made to wait for ``name``'s turn before each call."""
         return GatedPolicy(policy, self, name, count_decisions)
 
@@ -103,17 +103,29 @@ class Turns:
     def paired_ratios(self) -> list[float]:
         """Rate of ``names[0]`` over ``names[1]``, for each turn and the other's next turn (both full)."""
         first, second = self.names
-        return [a.rate / b.rate for a, b in zip(self.turns, self.turns[1:])
-                if (a.name, b.name) == (first, second) and self._is_full(a) and self._is_full(b)]  # fmt: skip
+        return [
+            a.rate / b.rate
+            for a, b in zip(self.turns, self.turns[1:])
+            if (a.name, b.name) == (first, second) and self._is_full(a) and self._is_full(b)
+        ]
 
 
 def median_with_ci(values: list[float], confidence: float = 0.95) -> dict:
     """The median and a bootstrap confidence interval for it (SciPy, percentile method)."""
     if len(values) < 3:
-        return {"median": float(np.median(values)) if values else float("nan"), "ci": [float("nan")] * 2,
-                "n": len(values)}  # fmt: skip
-    res = stats.bootstrap((np.asarray(values),), np.median, confidence_level=confidence, method="percentile",
-                          n_resamples=5000, random_state=0)  # fmt: skip
+        return {
+            "median": float(np.median(values)) if values else float("nan"),
+            "ci": [float("nan")] * 2,
+            "n": len(values),
+        }
+    res = stats.bootstrap(
+        (np.asarray(values),),
+        np.median,
+        confidence_level=confidence,
+        method="percentile",
+        n_resamples=5000,
+        random_state=0,
+    )
     ci = res.confidence_interval
     return {"median": float(np.median(values)), "ci": [float(ci.low), float(ci.high)], "n": len(values)}
 

@@ -6,14 +6,13 @@ exit with status 2; an interrupted run exits with 130 and can be resumed.
 
 from __future__ import annotations
 
-import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
-
 import argparse
 import json
 import sys
 import time
 from pathlib import Path
 
+import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
 
@@ -51,11 +50,21 @@ def _collect_demos(args: argparse.Namespace) -> int:
     from fabrivla_rl.collectors.summary import to_markdown
     from fabrivla_rl.envs import get_suite
 
-    config = DemoConfig(tasks=tuple(args.tasks.split(",")), split=args.split, episodes=args.episodes,
-                        first_episode=args.first_episode, cameras=_cameras(args.cameras), image_size=args.image_size,
-                        image_stride=args.image_stride, max_episode_steps=args.max_steps,
-                        keep_failed=args.keep_failed, workers=args.workers, suite=args.suite,
-                        render_preset=args.render_preset, scene_mix=_scene_mix(args.scene))
+    config = DemoConfig(
+        tasks=tuple(args.tasks.split(",")),
+        split=args.split,
+        episodes=args.episodes,
+        first_episode=args.first_episode,
+        cameras=_cameras(args.cameras),
+        image_size=args.image_size,
+        image_stride=args.image_stride,
+        max_episode_steps=args.max_steps,
+        keep_failed=args.keep_failed,
+        workers=args.workers,
+        suite=args.suite,
+        render_preset=args.render_preset,
+        scene_mix=_scene_mix(args.scene),
+    )
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)
     print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)", get_suite(args.suite)))
@@ -72,8 +81,10 @@ def _params(args: argparse.Namespace) -> int:
     with torch.device("meta"):  # nothing is downloaded or allocated
         model = FabriVLA(config)
     counts = count_parameters(model)
-    print(f"FabriVLA '{args.config}' (M={config.kept_layers}, m={config.shallow_layer}, L={config.head.blocks}, "
-          f"H={config.head.horizon}, D={config.head.action_dim}, e={config.width})")  # fmt: skip
+    print(
+        f"FabriVLA '{args.config}' (M={config.kept_layers}, m={config.shallow_layer}, L={config.head.blocks}, "
+        f"H={config.head.horizon}, D={config.head.action_dim}, e={config.width})"
+    )
     for name, n in counts.items():
         print(f"  {name:28s} {n:>14,d}  ({n / 1e6:8.2f} M)")
     return 0
@@ -83,17 +94,38 @@ def _train(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.training import TrainRequest, train_policy
     from fabrivla_rl.policies.fabrivla.train import Launch, recipe
 
-    cfg = recipe(args.config, steps=args.steps, batch_size=args.batch_size, lr=args.lr, bf16=args.bf16 or None,
-                 checkpoint_every=args.checkpoint_every, seed=args.seed, freeze_vision=args.freeze_vision,
-                 freeze_text=args.freeze_text, freeze_head=args.freeze_head, padded_steps=args.padded_steps,
-                 augment=False if args.no_augment else None)
-    request = TrainRequest(data=args.data, out=args.out, config=args.config, tasks=args.tasks, backbone=args.backbone,
-                           action_source=args.action_source, heldout=args.heldout, eval_episodes=args.eval_episodes,
-                           train=cfg, resume=args.resume,
-                           launch=Launch(device=args.device, accumulate=args.accumulate,
-                                         data_workers=args.data_workers), euler_steps=args.euler_steps,
-                           init_from=args.init_from, prediction=args.prediction, clean_bound=args.clean_bound,
-                           labels=tuple(d for d in (args.labels or "").split(",") if d))
+    cfg = recipe(
+        args.config,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        bf16=args.bf16 or None,
+        checkpoint_every=args.checkpoint_every,
+        seed=args.seed,
+        freeze_vision=args.freeze_vision,
+        freeze_text=args.freeze_text,
+        freeze_head=args.freeze_head,
+        padded_steps=args.padded_steps,
+        augment=False if args.no_augment else None,
+    )
+    request = TrainRequest(
+        data=args.data,
+        out=args.out,
+        config=args.config,
+        tasks=args.tasks,
+        backbone=args.backbone,
+        action_source=args.action_source,
+        heldout=args.heldout,
+        eval_episodes=args.eval_episodes,
+        train=cfg,
+        resume=args.resume,
+        launch=Launch(device=args.device, accumulate=args.accumulate, data_workers=args.data_workers),
+        euler_steps=args.euler_steps,
+        init_from=args.init_from,
+        prediction=args.prediction,
+        clean_bound=args.clean_bound,
+        labels=tuple(d for d in (args.labels or "").split(",") if d),
+    )
     train_policy(request, progress=not args.no_progress)
     return 0
 
@@ -101,11 +133,23 @@ def _train(args: argparse.Namespace) -> int:
 def _dagger(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.dagger import DaggerRequest, run_dagger
 
-    request = DaggerRequest(policy=args.policy, data=args.data, out=args.out, rounds=args.rounds,
-                            episodes=args.episodes, steps=args.steps, lr=args.lr, batch_size=args.batch_size,
-                            heldout=args.heldout, eval_episodes=args.eval_episodes,
-                            tasks=tuple(args.tasks.split(",")) if args.tasks else None, workers=args.workers,
-                            seed=args.seed, max_episode_steps=args.max_steps, clean_bound=args.clean_bound)
+    request = DaggerRequest(
+        policy=args.policy,
+        data=args.data,
+        out=args.out,
+        rounds=args.rounds,
+        episodes=args.episodes,
+        steps=args.steps,
+        lr=args.lr,
+        batch_size=args.batch_size,
+        heldout=args.heldout,
+        eval_episodes=args.eval_episodes,
+        tasks=tuple(args.tasks.split(",")) if args.tasks else None,
+        workers=args.workers,
+        seed=args.seed,
+        max_episode_steps=args.max_steps,
+        clean_bound=args.clean_bound,
+    )
     run_dagger(request, progress=not args.no_progress)
     print(f"wrote {args.out}/dagger.md and dagger.json")
     return 0
@@ -131,10 +175,21 @@ def _steps_curve(args: argparse.Namespace) -> int:
     curve = steps_curve(model, load_tokenizer(Path(args.policy) / "tokenizer"), samples, steps)
     print(f"| N | held-out prefix MAE | raw entries beyond ±{RAW_LIMIT} |\n|---|---|---|")
     for n, row in curve.items():
-        print(f"| {n}{' (policy)' if n == cfg.euler_steps else ''} | {row['prefix_mae']:.4f} | {row['raw_beyond']:.2%} |")
+        print(
+            f"| {n}{' (policy)' if n == cfg.euler_steps else ''} | {row['prefix_mae']:.4f} | {row['raw_beyond']:.2%} |"
+        )
     if args.out:
-        Path(args.out).write_text(json.dumps({"policy": args.policy, "heldout": args.heldout, "samples": len(samples),
-                                              "curve": {str(n): row for n, row in curve.items()}}, indent=2))
+        Path(args.out).write_text(
+            json.dumps(
+                {
+                    "policy": args.policy,
+                    "heldout": args.heldout,
+                    "samples": len(samples),
+                    "curve": {str(n): row for n, row in curve.items()},
+                },
+                indent=2,
+            )
+        )
     return 0
 
 
@@ -142,8 +197,10 @@ def _export_policy(args: argparse.Namespace) -> int:
     from fabrivla_rl.policies.fabrivla.export import export_policy
 
     result = export_policy(args.checkpoint, args.out, dtype=args.dtype, heldout=args.heldout)
-    print(f"wrote {args.out} ({result['bytes'] / 2**20:.1f} MiB)"
-          + (f"; held-out prefix MAE {result['mae_before']:.4f} -> {result['mae_after']:.4f}" if args.heldout else ""))
+    print(
+        f"wrote {args.out} ({result['bytes'] / 2**20:.1f} MiB)"
+        + (f"; held-out prefix MAE {result['mae_before']:.4f} -> {result['mae_after']:.4f}" if args.heldout else "")
+    )
     return 0
 
 
@@ -154,11 +211,24 @@ def _demo(args: argparse.Namespace) -> int:
 
     if args.fresh:
         clear(args.out)
-    request = DemoRequest(out=args.out, tasks=args.tasks, train=args.train, policy=args.policy, config=args.config,
-                          train_steps=args.train_steps, demo_episodes=args.demo_episodes,
-                          heldout_episodes=args.heldout_episodes, scale_fit=args.scale_fit, dev=args.dev,
-                          calibration=args.calibration, test=args.test, episodes=args.episodes,
-                          perturbation=args.perturbation, image_size=args.image_size, workers=args.workers)  # fmt: skip
+    request = DemoRequest(
+        out=args.out,
+        tasks=args.tasks,
+        train=args.train,
+        policy=args.policy,
+        config=args.config,
+        train_steps=args.train_steps,
+        demo_episodes=args.demo_episodes,
+        heldout_episodes=args.heldout_episodes,
+        scale_fit=args.scale_fit,
+        dev=args.dev,
+        calibration=args.calibration,
+        test=args.test,
+        episodes=args.episodes,
+        perturbation=args.perturbation,
+        image_size=args.image_size,
+        workers=args.workers,
+    )
     run_demo(request, progress=not args.no_progress)
     print((Path(args.out) / "report" / "report.md").read_text())
     return 0
@@ -173,9 +243,18 @@ def _jcac_design(args: argparse.Namespace) -> int:
 
     from fabrivla_rl.pipelines.jcac_study import design_heads
 
-    design_heads(args.policy, args.out, args.decisions, tasks=args.tasks, per_task=_per_task(args, ("scale_fit", "dev")),
-                 alpha=args.alpha, image_size=args.image_size, workers=args.workers,
-                 progress=not args.no_progress, condition=args.condition)
+    design_heads(
+        args.policy,
+        args.out,
+        args.decisions,
+        tasks=args.tasks,
+        per_task=_per_task(args, ("scale_fit", "dev")),
+        alpha=args.alpha,
+        image_size=args.image_size,
+        workers=args.workers,
+        progress=not args.no_progress,
+        condition=args.condition,
+    )
     print((Path(args.out) / "head_design.md").read_text())
     return 0
 
@@ -185,16 +264,21 @@ def _jcac_study(args: argparse.Namespace) -> int:
 
     from fabrivla_rl.pipelines.jcac_study import run_study
 
-    run_study(args.policy, args.out, args.decisions, per_task=_per_task(args, ("calibration", "test")),
-              workers=args.workers, progress=not args.no_progress)  # fmt: skip
+    run_study(
+        args.policy,
+        args.out,
+        args.decisions,
+        per_task=_per_task(args, ("calibration", "test")),
+        workers=args.workers,
+        progress=not args.no_progress,
+    )
     print((Path(args.out) / "calibration_report.md").read_text())
     return 0
 
 
 def _study(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from dataclasses import replace
+    from pathlib import Path
 
     from fabrivla_rl.pipelines.ablation import AblationPlan, run_ablation
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan, run_closed_loop
@@ -205,13 +289,20 @@ def _study(args: argparse.Namespace) -> int:
     if (args.plan or args.plan_arg) is None:
         from fabrivla_rl.errors import ConfigurationError
 
-        raise ConfigurationError(f"give the study plan: fabrivla-rl study declare PLAN, or study {args.study} --plan PLAN")
+        raise ConfigurationError(
+            f"give the study plan: fabrivla-rl study declare PLAN, or study {args.study} --plan PLAN"
+        )
     path = args.plan or args.plan_arg
     if args.study == "declare":
         plan = load_study_plan(path)
     else:
-        kinds = {"stress": StressPlan, "closed-loop-coverage": ClosedLoopPlan, "libero-safety": LiberoSafetyPlan,
-                 "d1t": D1TDeploymentPlan, "ablation": AblationPlan}  # fmt: skip
+        kinds = {
+            "stress": StressPlan,
+            "closed-loop-coverage": ClosedLoopPlan,
+            "libero-safety": LiberoSafetyPlan,
+            "d1t": D1TDeploymentPlan,
+            "ablation": AblationPlan,
+        }
         plan = kinds[args.study].load(path)
     if args.study == "ablation":
         run_ablation(plan, progress=not args.no_progress)
@@ -245,8 +336,16 @@ def _calibrate(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.calibration import calibrate_policy
 
     datasets = {"scale_fit": args.scale_fit, "dev": args.dev, "calibration": args.calibration, "test": args.test}
-    report = calibrate_policy(args.policy, datasets, args.out, alpha=args.alpha, sigma_min=args.sigma_min,
-                              epochs=args.epochs, n_exec=args.n_exec, progress=not args.no_progress)  # fmt: skip
+    report = calibrate_policy(
+        args.policy,
+        datasets,
+        args.out,
+        alpha=args.alpha,
+        sigma_min=args.sigma_min,
+        epochs=args.epochs,
+        n_exec=args.n_exec,
+        progress=not args.no_progress,
+    )
     out = Path(args.out)
     print((out / "calibration_report.md").read_text())
     print(f"wrote {out}/calibration_report.json, .md and .png")
@@ -261,25 +360,51 @@ def _collection_config(args: argparse.Namespace):
 
         raise ConfigurationError("--replan-threshold needs JCAC's radius: give the calibration with --jcac")
 
-    return CollectConfig(image_size=args.image_size, max_episode_steps=args.max_steps, workers=args.workers,
-                         layout=args.layout, backend=args.backend, ray_address=args.ray_address,
-                         video=args.video, render_preset=args.render_preset, reference_fraction=args.references,
-                         replan_threshold=args.replan_threshold, replan_steps=args.replan_steps,
-                         latency_steps=args.latency_steps, concurrent=not args.serial)  # fmt: skip
+    return CollectConfig(
+        image_size=args.image_size,
+        max_episode_steps=args.max_steps,
+        workers=args.workers,
+        layout=args.layout,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        video=args.video,
+        render_preset=args.render_preset,
+        reference_fraction=args.references,
+        replan_threshold=args.replan_threshold,
+        replan_steps=args.replan_steps,
+        latency_steps=args.latency_steps,
+        concurrent=not args.serial,
+    )
 
 
 def _collect(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.collection import PlanRequest, run_collection
 
-    request = PlanRequest(suite=args.suite, tasks=args.tasks, episodes=args.episodes, splits=tuple(args.splits.split(",")),
-                          conditions=tuple(args.conditions.split(",")), first_episode=args.first_episode,
-                          plan=args.plan)  # fmt: skip
-    summary = run_collection(request, args.out, args.policy, _collection_config(args), n_exec=args.n_exec,
-                             noise_std=args.noise_std, cameras=_cameras(args.cameras), jcac=args.jcac,
-                             progress=not args.no_progress)  # fmt: skip
+    request = PlanRequest(
+        suite=args.suite,
+        tasks=args.tasks,
+        episodes=args.episodes,
+        splits=tuple(args.splits.split(",")),
+        conditions=tuple(args.conditions.split(",")),
+        first_episode=args.first_episode,
+        plan=args.plan,
+    )
+    summary = run_collection(
+        request,
+        args.out,
+        args.policy,
+        _collection_config(args),
+        n_exec=args.n_exec,
+        noise_std=args.noise_std,
+        cameras=_cameras(args.cameras),
+        jcac=args.jcac,
+        progress=not args.no_progress,
+    )
     if summary["ran"]:
-        print(f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
-              f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s")  # fmt: skip
+        print(
+            f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
+            f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s"
+        )
     from pathlib import Path
 
     from fabrivla_rl.data import RunBuffer
@@ -296,12 +421,22 @@ def _eval(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.evaluation import evaluate_policy
     from fabrivla_rl.studies.evaluation import to_markdown
 
-    report = evaluate_policy(args.policy, args.out, _collection_config(args), suite=args.suite, tasks=args.tasks,
-                             profile=args.profile, episodes=args.episodes, split=args.split, jcac=args.jcac,
-                             progress=not args.no_progress)  # fmt: skip
+    report = evaluate_policy(
+        args.policy,
+        args.out,
+        _collection_config(args),
+        suite=args.suite,
+        tasks=args.tasks,
+        profile=args.profile,
+        episodes=args.episodes,
+        split=args.split,
+        jcac=args.jcac,
+        progress=not args.no_progress,
+    )
     print(to_markdown(report, f"{report['suite']} evaluation: {report['policy']}"))
-    print(f"wrote {args.out}/eval.json, eval.md and eval.png (run buffers in {args.out}/run) "
-          f"in {report['seconds']:.0f} s")  # fmt: skip
+    print(
+        f"wrote {args.out}/eval.json, eval.md and eval.png (run buffers in {args.out}/run) in {report['seconds']:.0f} s"
+    )
     return 0
 
 
@@ -317,28 +452,52 @@ def _migrate(args: argparse.Namespace) -> int:
 
 def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--workers", type=int, default=workers, help=f"parallel env workers (default {workers})")
-    p.add_argument("--layout", default="batched", choices=["batched", "per-env", "vectorized"],
-                   help="batched: one policy call per step over all workers; per-env: a policy copy per worker; "
-                        "vectorized: one batched simulator (ManiSkill's GPU simulation) with --workers sub-envs")
+    p.add_argument(
+        "--layout",
+        default="batched",
+        choices=["batched", "per-env", "vectorized"],
+        help="batched: one policy call per step over all workers; per-env: a policy copy per worker; "
+        "vectorized: one batched simulator (ManiSkill's GPU simulation) with --workers sub-envs",
+    )
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
     _add_render_preset(p, policy_default=True)
-    p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
+    p.add_argument(
+        "--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)"
+    )
     p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
-    p.add_argument("--references", type=float, default=0.0, metavar="FRACTION",
-                   help="share of decisions that get the scripted expert's prefix by simulator cloning (default 0)")
-    p.add_argument("--replan-threshold", type=float, default=None, metavar="RADIUS",
-                   help="radius-triggered replanning: run only --replan-steps actions of a prefix whose largest JCAC "
-                        "radius exceeds RADIUS (needs --jcac; 'inf' is fixed H_e; default: off)")
+    p.add_argument(
+        "--references",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="share of decisions that get the scripted expert's prefix by simulator cloning (default 0)",
+    )
+    p.add_argument(
+        "--replan-threshold",
+        type=float,
+        default=None,
+        metavar="RADIUS",
+        help="radius-triggered replanning: run only --replan-steps actions of a prefix whose largest JCAC "
+        "radius exceeds RADIUS (needs --jcac; 'inf' is fixed H_e; default: off)",
+    )
     p.add_argument("--replan-steps", type=int, default=1, help="actions run when the radius exceeds it (default 1)")
-    p.add_argument("--latency-steps", type=int, default=0, metavar="D",
-                   help="asynchronous execution: the next decision is computed from the observation D steps before a "
-                        "prefix ends, while those steps run, and its chunk is executed from index D (needs a "
-                        "checkpoint; 0..H_e-1; default 0: synchronous)")
-    p.add_argument("--serial", action="store_true",
-                   help="with --latency-steps: run the D steps after the query instead of during it (same episodes, "
-                        "for timing comparisons)")
+    p.add_argument(
+        "--latency-steps",
+        type=int,
+        default=0,
+        metavar="D",
+        help="asynchronous execution: the next decision is computed from the observation D steps before a "
+        "prefix ends, while those steps run, and its chunk is executed from index D (needs a "
+        "checkpoint; 0..H_e-1; default 0: synchronous)",
+    )
+    p.add_argument(
+        "--serial",
+        action="store_true",
+        help="with --latency-steps: run the D steps after the query instead of during it (same episodes, "
+        "for timing comparisons)",
+    )
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -346,8 +505,12 @@ def _add_render_preset(p: argparse.ArgumentParser, policy_default: bool = False)
     from fabrivla_rl.envs.rendering import DEFAULT_PRESET, RENDER_PRESETS
 
     default = f"a checkpoint's own preset, else {DEFAULT_PRESET}" if policy_default else DEFAULT_PRESET
-    p.add_argument("--render-preset", default=None if policy_default else DEFAULT_PRESET, choices=list(RENDER_PRESETS),
-                   help=f"render settings (default: {default}; legacy: the scene's own, as before presets)")
+    p.add_argument(
+        "--render-preset",
+        default=None if policy_default else DEFAULT_PRESET,
+        choices=list(RENDER_PRESETS),
+        help=f"render settings (default: {default}; legacy: the scene's own, as before presets)",
+    )
 
 
 def _add_study_dirs(p: argparse.ArgumentParser) -> None:
@@ -360,10 +523,15 @@ def _add_study_dirs(p: argparse.ArgumentParser) -> None:
 
 def _add_suite(p: argparse.ArgumentParser, from_checkpoint: bool = False) -> None:
     if from_checkpoint:  # a checkpoint knows its suite
-        p.add_argument("--suite", default=None, help="suite name or 'package.module:SUITE' (default: the checkpoint's; "
-                                                     f"{DEFAULT_SUITE} for the expert)")  # fmt: skip
+        p.add_argument(
+            "--suite",
+            default=None,
+            help=f"suite name or 'package.module:SUITE' (default: the checkpoint's; {DEFAULT_SUITE} for the expert)",
+        )
         return
-    p.add_argument("--suite", default=DEFAULT_SUITE, help=f"suite name or 'package.module:SUITE' (default {DEFAULT_SUITE})")
+    p.add_argument(
+        "--suite", default=DEFAULT_SUITE, help=f"suite name or 'package.module:SUITE' (default {DEFAULT_SUITE})"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -386,10 +554,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--image-stride", type=int, default=5, help="store a frame every N control steps")
     _add_render_preset(p)
-    p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
+    p.add_argument(
+        "--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)"
+    )
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
-    p.add_argument("--scene", action="append", default=[], metavar="SETTING=V1,V2",
-                   help="randomise a scene setting over episodes (seed s gets V[s %% n]), e.g. lighting=day,night")
+    p.add_argument(
+        "--scene",
+        action="append",
+        default=[],
+        metavar="SETTING=V1,V2",
+        help="randomise a scene setting over episodes (seed s gets V[s %% n]), e.g. lighting=day,night",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=_collect_demos)
 
@@ -404,38 +579,69 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", default=None, help="restrict to these tasks (default: all in the dataset)")
     p.add_argument("--backbone", default=None, help="local InternVL checkpoint directory (paper config)")
     p.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the config's recipe; small 1500)")
-    p.add_argument("--batch-size", type=int, default=None,
-                   help="global batch, whatever the number of processes (default: the recipe's; small 32)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="global batch, whatever the number of processes (default: the recipe's; small 32)",
+    )
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the recipe's; small 3e-4)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast (the paper recipe's default)")
     p.add_argument("--checkpoint-every", type=int, default=None)
     _add_device(p, "; under torchrun each process takes the GPU of its local rank")
     p.add_argument("--accumulate", type=int, default=1, help="micro-batches per optimiser step and process")
-    p.add_argument("--euler-steps", type=int, default=None,
-                   help="N Euler steps the trained policy samples with (default: the config's, 50 / 10 for tiny)")
+    p.add_argument(
+        "--euler-steps",
+        type=int,
+        default=None,
+        help="N Euler steps the trained policy samples with (default: the config's, 50 / 10 for tiny)",
+    )
     p.add_argument("--data-workers", type=int, default=0, help="DataLoader worker processes preparing batches")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--action-source", default="executed", choices=["executed", "raw"])
     p.add_argument("--freeze-vision", action="store_true")
     p.add_argument("--freeze-text", action="store_true")
     p.add_argument("--freeze-head", action="store_true")
-    p.add_argument("--padded-steps", default=None, choices=["hold", "masked"],
-                   help="chunk steps past a demonstration's end: trained on the held last action (default: the "
-                        "sampler integrates them) or skipped by the loss (checkpoints trained before)")
-    p.add_argument("--prediction", default=None, choices=["velocity", "clean"],
-                   help="what the head outputs: the velocity (the paper, the presets' default) or the clean chunk "
-                        "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md)")
-    p.add_argument("--clean-bound", type=float, default=None, metavar="B",
-                   help="with the clean output: bound the predicted chunk by B (â = B·tanh(out/B), B >= 1); also "
-                        "on a fine-tune")
-    p.add_argument("--labels", default=None, metavar="DIRS",
-                   help="comma list of DAgger label directories (fabrivla-rl dagger's round_k/labels) to train on "
-                        "beside the demonstrations")
-    p.add_argument("--no-augment", action="store_true",
-                   help="no image augmentation (default on: random crop 0.95 + colour jitter, diffusion policy's recipe)")
+    p.add_argument(
+        "--padded-steps",
+        default=None,
+        choices=["hold", "masked"],
+        help="chunk steps past a demonstration's end: trained on the held last action (default: the "
+        "sampler integrates them) or skipped by the loss (checkpoints trained before)",
+    )
+    p.add_argument(
+        "--prediction",
+        default=None,
+        choices=["velocity", "clean"],
+        help="what the head outputs: the velocity (the paper, the presets' default) or the clean chunk "
+        "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md)",
+    )
+    p.add_argument(
+        "--clean-bound",
+        type=float,
+        default=None,
+        metavar="B",
+        help="with the clean output: bound the predicted chunk by B (â = B·tanh(out/B), B >= 1); also on a fine-tune",
+    )
+    p.add_argument(
+        "--labels",
+        default=None,
+        metavar="DIRS",
+        help="comma list of DAgger label directories (fabrivla-rl dagger's round_k/labels) to train on "
+        "beside the demonstrations",
+    )
+    p.add_argument(
+        "--no-augment",
+        action="store_true",
+        help="no image augmentation (default on: random crop 0.95 + colour jitter, diffusion policy's recipe)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
-    p.add_argument("--init-from", default=None, metavar="CKPT",
-                   help="fine-tune this checkpoint (its config and normalisation statistics are kept)")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="CKPT",
+        help="fine-tune this checkpoint (its config and normalisation statistics are kept)",
+    )
     p.add_argument("--heldout", default=None, help="held-out demonstrations: report executed-prefix error")
     p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
     p.add_argument("--no-progress", action="store_true")
@@ -463,9 +669,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dev", type=int, default=25, help="dev episodes per task (default 25)")
     p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (default 0.1)")
     p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
-    p.add_argument("--condition", default="nominal",
-                   help="decision-level condition of every expert state (jcac-study keeps it), e.g. the training "
-                        "lighting mix lighting@day|night (default nominal)")
+    p.add_argument(
+        "--condition",
+        default="nominal",
+        help="decision-level condition of every expert state (jcac-study keeps it), e.g. the training "
+        "lighting mix lighting@day|night (default nominal)",
+    )
     _add_study_dirs(p)
     _add_device(p)
     p.set_defaults(run=_jcac_design)
@@ -478,8 +687,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_device(p)
     p.set_defaults(run=_jcac_study)
 
-    p = sub.add_parser("study", help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN', "
-                                     "'closed-loop-coverage', 'libero-safety', 'd1t' or 'ablation' --plan PLAN runs it")  # fmt: skip
+    p = sub.add_parser(
+        "study",
+        help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN', "
+        "'closed-loop-coverage', 'libero-safety', 'd1t' or 'ablation' --plan PLAN runs it",
+    )
     p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety", "d1t", "ablation"])
     p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
     p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
@@ -490,8 +702,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("collect", help="closed-loop collection of a run plan into decision/episode buffers")
     _add_suite(p, from_checkpoint=True)
-    p.add_argument("--policy", default="expert",
-                   help="'expert' (scripted expert + seeded noise), 'random' (seeded uniform prefixes) or a checkpoint")
+    p.add_argument(
+        "--policy",
+        default="expert",
+        help="'expert' (scripted expert + seeded noise), 'random' (seeded uniform prefixes) or a checkpoint",
+    )
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact (JSON) to attach after the policy")
     p.add_argument("--tasks", default="easy", help="comma list of tasks and/or tiers (default easy)")
     p.add_argument("--episodes", type=int, default=1, help="episodes per task, split and condition")
@@ -500,7 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-episode", type=int, default=0)
     p.add_argument("--plan", default=None, help="an explicit plan.json instead of --tasks/--episodes/...")
     p.add_argument("--cameras", default=None, help="cameras ('' for none; default: the suite's, or the checkpoint's)")
-    p.add_argument("--n-exec", type=int, default=None, help="executed horizon H_e (default: the suite's or the checkpoint's)")
+    p.add_argument(
+        "--n-exec", type=int, default=None, help="executed horizon H_e (default: the suite's or the checkpoint's)"
+    )
     p.add_argument("--noise-std", type=float, default=None, help="noise of the expert policy, per action entry (0.1)")
     p.add_argument("--out", required=True, help="run directory (created, or resumed)")
     _add_collection_options(p, workers=2)
@@ -509,8 +726,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="closed-loop evaluation (per task, per group, group average)")
     _add_suite(p, from_checkpoint=True)
-    p.add_argument("--policy", default="expert",
-                   help="'expert' (scripted reference), 'random' (seeded uniform prefixes) or a checkpoint directory")
+    p.add_argument(
+        "--policy",
+        default="expert",
+        help="'expert' (scripted reference), 'random' (seeded uniform prefixes) or a checkpoint directory",
+    )
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact to attach (radii in the buffers)")
     p.add_argument("--tasks", default="all")
     p.add_argument("--profile", default="full", help="full: 10 episodes per task; quick: 1")
@@ -523,12 +743,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION, DEFAULT_TASKS, REFERENCE_POLICY
 
-    p = sub.add_parser("demo", help="the main job end to end at small scale: demonstrations, policy, JCAC, closed "
-                                    "loop clean and perturbed, report (resumable)")  # fmt: skip
+    p = sub.add_parser(
+        "demo",
+        help="the main job end to end at small scale: demonstrations, policy, JCAC, closed "
+        "loop clean and perturbed, report (resumable)",
+    )
     p.add_argument("--out", default="runs/demo", help="demo directory (created, or resumed; default runs/demo)")
     p.add_argument("--tasks", default=DEFAULT_TASKS, help=f"MT50 tasks (default {DEFAULT_TASKS})")
-    p.add_argument("--train", action="store_true", help="train a short policy on the demonstrations instead of "
-                   "using the committed reference policy")  # fmt: skip
+    p.add_argument(
+        "--train",
+        action="store_true",
+        help="train a short policy on the demonstrations instead of using the committed reference policy",
+    )
     p.add_argument("--policy", default=REFERENCE_POLICY, help="the checkpoint to use without --train")
     p.add_argument("--config", default="small", help="with --train: paper, small or tiny")
     p.add_argument("--train-steps", type=int, default=1500)
@@ -547,8 +773,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_device(p)
     p.set_defaults(run=_demo)
 
-    p = sub.add_parser("dagger", help="DAgger by simulator cloning: closed-loop rollouts labelled by the expert, "
-                                      "aggregated with the demonstrations, fine-tuned, for K rounds (resumable)")
+    p = sub.add_parser(
+        "dagger",
+        help="DAgger by simulator cloning: closed-loop rollouts labelled by the expert, "
+        "aggregated with the demonstrations, fine-tuned, for K rounds (resumable)",
+    )
     p.add_argument("--policy", required=True, help="the round-0 policy checkpoint")
     p.add_argument("--data", required=True, help="its demonstration dataset (train split)")
     p.add_argument("--out", required=True, help="DAgger directory (created, or resumed)")
@@ -560,29 +789,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout", default=None, help="held-out demonstrations: prefix error by Euler steps per round")
     p.add_argument("--eval-episodes", type=int, default=0, help="dev-split closed-loop episodes per task and round")
     p.add_argument("--tasks", default=None, help="comma list (default: the demonstrations' tasks)")
-    p.add_argument("--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)")
+    p.add_argument(
+        "--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)"
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--clean-bound", type=float, default=None, metavar="B",
-                   help="bound the clean output by B from round 1 on (see train --clean-bound)")
+    p.add_argument(
+        "--clean-bound",
+        type=float,
+        default=None,
+        metavar="B",
+        help="bound the clean output by B from round 1 on (see train --clean-bound)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(run=_dagger)
 
-    p = sub.add_parser("steps-curve", help="held-out prefix error and raw out-of-range share of a policy by Euler "
-                                           "step count N (does its sampling converge?)")
+    p = sub.add_parser(
+        "steps-curve",
+        help="held-out prefix error and raw out-of-range share of a policy by Euler "
+        "step count N (does its sampling converge?)",
+    )
     p.add_argument("--policy", required=True, help="a FabriVLA checkpoint directory")
     p.add_argument("--heldout", required=True, help="held-out demonstrations of its suite")
     p.add_argument("--steps", default="1,2,5,10,20,50,100", help="comma list of N (default 1,2,5,10,20,50,100)")
     p.add_argument("--out", default=None, help="write the curve as JSON here")
     p.set_defaults(run=_steps_curve)
 
-    p = sub.add_parser("export-policy", help="copy a trained checkpoint without optimiser state, weights in bf16 "
-                                             "or fp32, checked on held-out demonstrations")
+    p = sub.add_parser(
+        "export-policy",
+        help="copy a trained checkpoint without optimiser state, weights in bf16 "
+        "or fp32, checked on held-out demonstrations",
+    )
     p.add_argument("checkpoint", help="a training run's checkpoint directory")
     p.add_argument("out", help="the compact checkpoint directory to write")
     p.add_argument("--dtype", default="bfloat16", choices=["bfloat16", "float32"])
-    p.add_argument("--heldout", default=None,
-                   help="held-out demonstrations: refuse the export if the prefix error at the policy's N moves > 2 %%")
+    p.add_argument(
+        "--heldout",
+        default=None,
+        help="held-out demonstrations: refuse the export if the prefix error at the policy's N moves > 2 %%",
+    )
     p.set_defaults(run=_export_policy)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
@@ -592,8 +837,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_device(p: argparse.ArgumentParser, more: str = "") -> None:
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N for the policy and scale head (default: "
-                   f"$FABRIVLA_DEVICE, else CUDA when available, else CPU{more})")  # fmt: skip
+    p.add_argument(
+        "--device",
+        default=None,
+        help="cpu, cuda or cuda:N for the policy and scale head (default: "
+        f"$FABRIVLA_DEVICE, else CUDA when available, else CPU{more})",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,8 +27,8 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import hashlib
 import base64
+import hashlib
 import shutil
 import subprocess
 import sys
@@ -38,33 +38,89 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 #: What the GPU image lacks for ``fabrivla_rl`` + ManiSkill3 (its own list: the device README).
 WHEELS = (
-    "mani-skill==3.0.1", "sapien==3.0.3", "gymnasium==1.4.0", "farama-notifications==0.0.4", "dacite==1.9.3",
-    "transforms3d==0.4.2", "trimesh==5.2.5", "tyro==1.0.17", "docstring-parser==0.18.0", "typeguard==4.7.0",
-    "GitPython==3.2.1", "gitdb==4.0.12", "smmap==5.0.3", "pytorch-kinematics==0.7.6", "pytorch-seed==0.2.0",
-    "arm-pytorch-utilities==0.5.0", "defusedxml==0.7.1", "tensordict==0.14.3", "torchrl==0.14.1", "pyvers==0.2.3",
-    "hoptorch==0.1.4", "orjson==3.13.0", "mujoco==3.3.0", "glfw==2.11.1", "etils==1.15.0", "absl-py",
-    "PyOpenGL==4.0.0", "ipython==9.19.1", "ipython-pygments-lexers==1.2.0", "decorator", "jedi==0.20.2",
-    "parso==0.8.8", "matplotlib-inline==0.2.2", "pexpect==4.9.0", "ptyprocess==0.7.0", "prompt-toolkit==3.0.53",
-    "wcwidth==0.9.6", "stack-data==0.6.3", "asttokens==3.0.2", "executing==2.3.0", "pure-eval==0.2.4",
+    "mani-skill==3.0.1",
+    "sapien==3.0.3",
+    "gymnasium==1.4.0",
+    "farama-notifications==0.0.4",
+    "dacite==1.9.3",
+    "transforms3d==0.4.2",
+    "trimesh==5.2.5",
+    "tyro==1.0.17",
+    "docstring-parser==0.18.0",
+    "typeguard==4.7.0",
+    "GitPython==3.2.1",
+    "gitdb==4.0.12",
+    "smmap==5.0.3",
+    "pytorch-kinematics==0.7.6",
+    "pytorch-seed==0.2.0",
+    "arm-pytorch-utilities==0.5.0",
+    "defusedxml==0.7.1",
+    "tensordict==0.14.3",
+    "torchrl==0.14.1",
+    "pyvers==0.2.3",
+    "hoptorch==0.1.4",
+    "orjson==3.13.0",
+    "mujoco==3.3.0",
+    "glfw==2.11.1",
+    "etils==1.15.0",
+    "absl-py",
+    "PyOpenGL==4.0.0",
+    "ipython==9.19.1",
+    "ipython-pygments-lexers==1.2.0",
+    "decorator",
+    "jedi==0.20.2",
+    "parso==0.8.8",
+    "matplotlib-inline==0.2.2",
+    "pexpect==4.9.0",
+    "ptyprocess==0.7.0",
+    "prompt-toolkit==3.0.53",
+    "wcwidth==0.9.6",
+    "stack-data==0.6.3",
+    "asttokens==3.0.2",
+    "executing==2.3.0",
+    "pure-eval==0.2.4",
     "traitlets==5.16.1",
-)  # fmt: skip
-PLATFORMS = [f"manylinux_2_{n}_x86_64" for n in (17, 24, 27, 28, 31, 34, 35)] + ["manylinux2014_x86_64",
-                                                                                 "manylinux1_x86_64"]  # fmt: skip
+)
+PLATFORMS = [f"manylinux_2_{n}_x86_64" for n in (17, 24, 27, 28, 31, 34, 35)] + [
+    "manylinux2014_x86_64",
+    "manylinux1_x86_64",
+]
 #: ManiSkill's bulky data the suite's six tasks never load: other robots' meshes, environment maps,
 #: scene datasets. Code and small metadata (read at import: task lists, configs) stay everywhere.
-DROP_DATA = ("mani_skill/assets/robots/", "mani_skill/assets/environment_maps/", "mani_skill/assets/maniskill2-scene",
-             "mani_skill/utils/scene_builder/")  # fmt: skip
-KEEP_DATA = ("mani_skill/assets/robots/panda/panda_v2.urdf", "mani_skill/assets/robots/panda/franka_description/",
-             "mani_skill/utils/scene_builder/table/")  # fmt: skip
+DROP_DATA = (
+    "mani_skill/assets/robots/",
+    "mani_skill/assets/environment_maps/",
+    "mani_skill/assets/maniskill2-scene",
+    "mani_skill/utils/scene_builder/",
+)
+KEEP_DATA = (
+    "mani_skill/assets/robots/panda/panda_v2.urdf",
+    "mani_skill/assets/robots/panda/franka_description/",
+    "mani_skill/utils/scene_builder/table/",
+)
 SMALL = 64 * 1024  # bytes: metadata below this size stays wherever it is
 
 
 def download(out: Path, python_version: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     for spec in WHEELS:
-        cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:", "--python-version",
-               python_version, "--implementation", "cp", *[a for p in PLATFORMS for a in ("--platform", p)],
-               "-d", str(out), spec]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "-q",
+            "--no-deps",
+            "--only-binary=:all:",
+            "--python-version",
+            python_version,
+            "--implementation",
+            "cp",
+            *[a for p in PLATFORMS for a in ("--platform", p)],
+            "-d",
+            str(out),
+            spec,
+        ]
         subprocess.run(cmd, check=True)
     return sorted(out.glob("*.whl"))
 
@@ -112,8 +168,12 @@ def cut(files: list[Path], out: Path, part_bytes: int) -> list[Path]:
     for k, slices in enumerate(parts, 1):
         folder = out / f"part{k}"
         folder.mkdir(parents=True)
-        script = ["#!/usr/bin/env bash", "set -euo pipefail", 'here="$(cd "$(dirname "$0")" && pwd)"',
-                  "mkdir -p /tmp/ms_parts"]  # fmt: skip
+        script = [
+            "#!/usr/bin/env bash",
+            "set -euo pipefail",
+            'here="$(cd "$(dirname "$0")" && pwd)"',
+            "mkdir -p /tmp/ms_parts",
+        ]
         for i, (f, start, length) in enumerate(slices):
             piece = folder / f"{i:03d}.bin"
             with f.open("rb") as src:
@@ -121,10 +181,12 @@ def cut(files: list[Path], out: Path, part_bytes: int) -> list[Path]:
                 piece.write_bytes(src.read(length))
             script.append(f'cat "$here/{piece.name}" >> "/tmp/ms_parts/{f.name}"')
         if k == len(parts):
-            script += ["mkdir -p /tmp/site",
-                       "python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade "
-                       "--target /tmp/site /tmp/ms_parts/*.whl",
-                       'echo "installed into /tmp/site: PYTHONPATH=/tmp/site:. python3 benchmarks/maniskill_check.py"']  # fmt: skip
+            script += [
+                "mkdir -p /tmp/site",
+                "python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade "
+                "--target /tmp/site /tmp/ms_parts/*.whl",
+                'echo "installed into /tmp/site: PYTHONPATH=/tmp/site:. python3 benchmarks/maniskill_check.py"',
+            ]
         (folder / "install.sh").write_text("\n".join(script) + "\n")
         folders.append(folder)
     return folders
@@ -135,8 +197,12 @@ def main(argv=None) -> int:
     p.add_argument("--python-version", default="3.12", help="the device's Python (default 3.12)")
     p.add_argument("--part-mib", type=float, default=26.0, help="MiB per part (64 MiB a call, this repo included)")
     p.add_argument("--out", default=str(ROOT / ".device" / "maniskill"))
-    p.add_argument("--install-here", default=None, metavar="DIR",
-                   help="join the parts and install them into DIR on this machine (tests the packing)")
+    p.add_argument(
+        "--install-here",
+        default=None,
+        metavar="DIR",
+        help="join the parts and install them into DIR on this machine (tests the packing)",
+    )
     args = p.parse_args(argv)
     out = Path(args.out)
     wheels = download(out / "wheels", args.python_version)
@@ -161,9 +227,23 @@ def main(argv=None) -> int:
                         dst.write(Path(piece).read_bytes())
         for f in files:
             assert (joined / f.name).read_bytes() == f.read_bytes(), f"{f.name} did not join back"
-        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-index", "--no-deps", "--no-compile",
-                        "--upgrade", "--target", args.install_here, *map(str, sorted(joined.glob("*.whl")))],
-                       check=True)  # fmt: skip
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "install",
+                "-q",
+                "--no-index",
+                "--no-deps",
+                "--no-compile",
+                "--upgrade",
+                "--target",
+                args.install_here,
+                *map(str, sorted(joined.glob("*.whl"))),
+            ],
+            check=True,
+        )
         print(f"joined and installed into {args.install_here}")
     return 0
 

@@ -26,9 +26,11 @@ def trace(checkpoint: str, seed: int, split: str = "dev") -> bool:
         td.set(keys.NOISE_SEED_KEY, torch.tensor(decision_noise_seed(seed, decision, 0)))
         out = loaded.module(td)
         first = out.get(keys.ACTION_KEY)[0].numpy()
-        print(f"d{decision:2d} opening={p[6]:.4f} grip={np.round(p[7:10], 3)} cube={np.round(p[10:13], 3)} "
-              f"tray={np.round(p[17:19], 3)} gripper policy={first[6]:+.2f} expert={wanted[6]:+.2f} "
-              f"max|arm diff|={np.abs(first[:6] - wanted[:6]).max():.3f}")
+        print(
+            f"d{decision:2d} opening={p[6]:.4f} grip={np.round(p[7:10], 3)} cube={np.round(p[10:13], 3)} "
+            f"tray={np.round(p[17:19], 3)} gripper policy={first[6]:+.2f} expert={wanted[6]:+.2f} "
+            f"max|arm diff|={np.abs(first[:6] - wanted[:6]).max():.3f}"
+        )
         td = env.step(out)["next"]
         if td.get("done").item():
             return bool(td.get(keys.SUCCESS_KEY).any())

@@ -1,9 +1,9 @@
 """Shared fixtures: small frames keep rendering cheap on CPU machines."""
 
-import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
-
 import pytest
 import torch
+
+import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
 
 SMALL = (64, 64)
 

@@ -56,7 +56,8 @@ class SyntheticManiSkill:
         b = len(env_idx)
         self.tcp[env_idx] = torch.tensor([0.0, 0.0, 0.2]) + 0.02 * (torch.rand(b, 3, generator=g) - 0.5)
         self.goal[env_idx] = torch.rand(b, 3, generator=g) * torch.tensor([0.2, 0.2, 0.1]) + torch.tensor(
-            [-0.1, -0.1, 0.05])
+            [-0.1, -0.1, 0.05]
+        )
         self.fingers[env_idx] = 0.04
         self.elapsed[env_idx] = 0
         return self._obs(), {"reconfigure": False}
@@ -71,8 +72,13 @@ class SyntheticManiSkill:
         self.elapsed += 1
         distance = (self.tcp - self.goal).norm(dim=1)
         success = distance < GOAL_TOLERANCE
-        return self._obs(), -distance, success.clone(), torch.zeros(self.num_envs, dtype=torch.bool), {
-            "success": success, "elapsed_steps": self.elapsed.clone()}
+        return (
+            self._obs(),
+            -distance,
+            success.clone(),
+            torch.zeros(self.num_envs, dtype=torch.bool),
+            {"success": success, "elapsed_steps": self.elapsed.clone()},
+        )
 
     def _get_obs_sensor_data(self):
         n, (h, w) = self.num_envs, self.size
@@ -91,8 +97,14 @@ class SyntheticManiSkill:
         n = self.num_envs
         qpos = torch.cat([torch.zeros(n, 7), self.fingers], dim=1)
         tcp_pose = torch.cat([self.tcp, torch.tensor(TCP_DOWN).expand(n, 4)], dim=1)
-        return {"agent": {"qpos": qpos, "qvel": torch.zeros(n, 9)},
-                "extra": {"tcp_pose": tcp_pose, "goal_pos": self.goal.clone(), "is_grasped": torch.zeros(n, dtype=torch.bool)}}  # fmt: skip
+        return {
+            "agent": {"qpos": qpos, "qvel": torch.zeros(n, 9)},
+            "extra": {
+                "tcp_pose": tcp_pose,
+                "goal_pos": self.goal.clone(),
+                "is_grasped": torch.zeros(n, dtype=torch.bool),
+            },
+        }
 
 
 class SyntheticManiSkillEnv(ManiSkillEnv):
@@ -115,5 +127,9 @@ class GoToGoal:
         return action
 
 
-SUITE = replace(MANISKILL, env="tests.synthetic_maniskill:SyntheticManiSkillEnv",
-                vector_env="tests.synthetic_maniskill:SyntheticManiSkillEnv", expert="tests.synthetic_maniskill:GoToGoal")
+SUITE = replace(
+    MANISKILL,
+    env="tests.synthetic_maniskill:SyntheticManiSkillEnv",
+    vector_env="tests.synthetic_maniskill:SyntheticManiSkillEnv",
+    expert="tests.synthetic_maniskill:GoToGoal",
+)

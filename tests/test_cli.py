@@ -26,8 +26,22 @@ def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
 
 
 def test_collect_demos_cli_writes_the_summary(tmp_path, capsys):
-    code = main(["collect-demos", "--tasks", "reach-v3", "--episodes", "1", "--workers", "0",
-                 "--image-size", "32", "--out", str(tmp_path), "--no-progress"])  # fmt: skip
+    code = main(
+        [
+            "collect-demos",
+            "--tasks",
+            "reach-v3",
+            "--episodes",
+            "1",
+            "--workers",
+            "0",
+            "--image-size",
+            "32",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "| reach-v3 | easy | 1 | 1 | 0 | 0 | 1.00 |" in out
@@ -46,7 +60,10 @@ def test_tasks_lists_all_tiers(capsys):
         (["--tasks", "reach-v2"], "unknown Meta-World MT50 task 'reach-v2'"),
         (["--tasks", "reach-v3", "--conditions", "nominal,fog"], "unknown condition 'fog'"),
         (["--tasks", "reach-v3", "--workers", "0"], "workers must be >= 1"),
-        (["--tasks", "reach-v3", "--policy", "no/such/checkpoint"], "must be 'expert', 'random' or a checkpoint directory"),
+        (
+            ["--tasks", "reach-v3", "--policy", "no/such/checkpoint"],
+            "must be 'expert', 'random' or a checkpoint directory",
+        ),
         (["--tasks", "reach-v3", "--jcac", "no/such/calibration.json"], "cannot read calibration artifact"),
         (["--plan", "no/such/plan.json"], "cannot read run plan"),
         (["--tasks", "reach-v3", "--replan-threshold", "0.5"], "--replan-threshold needs JCAC's radius"),
@@ -61,8 +78,20 @@ def test_collect_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
 
 
 def test_collect_cli_writes_buffers_and_resumes(tmp_path, capsys):
-    args = ["collect", "--tasks", "reach-v3", "--episodes", "1", "--workers", "1", "--image-size", "32",
-            "--out", str(tmp_path / "run"), "--no-progress"]  # fmt: skip
+    args = [
+        "collect",
+        "--tasks",
+        "reach-v3",
+        "--episodes",
+        "1",
+        "--workers",
+        "1",
+        "--image-size",
+        "32",
+        "--out",
+        str(tmp_path / "run"),
+        "--no-progress",
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "estimated at most" in out.splitlines()[0] and "ran 1 episodes" in out
@@ -77,9 +106,14 @@ def test_collect_cli_writes_buffers_and_resumes(tmp_path, capsys):
     [
         (["study", "stress"], "give the study plan"),
         (["study", "stress", "--plan", "no/such/plan.json"], "cannot read the study plan"),
-        (["jcac-study", "--policy", "p", "--out", "no/such/dir", "--decisions", "d"], "run 'fabrivla-rl jcac-design' first"),
-        (["collect", "--tasks", "reach-v3", "--conditions", "displace@30:0.05", "--out", "o"],
-         "displace@<int:float:float> needs 3 argument(s)"),
+        (
+            ["jcac-study", "--policy", "p", "--out", "no/such/dir", "--decisions", "d"],
+            "run 'fabrivla-rl jcac-design' first",
+        ),
+        (
+            ["collect", "--tasks", "reach-v3", "--conditions", "displace@30:0.05", "--out", "o"],
+            "displace@<int:float:float> needs 3 argument(s)",
+        ),
     ],
 )
 def test_study_bad_input_is_one_line_and_nonzero(args, message):

@@ -18,8 +18,23 @@ def test_success_summary_averages_tiers_and_gives_wilson_intervals():
 
 
 def test_eval_cli_with_the_expert(tmp_path, capsys):
-    assert main(["eval", "--policy", "expert", "--tasks", "reach-v3,push-v3", "--profile", "quick",
-                 "--out", str(tmp_path), "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--policy",
+                "expert",
+                "--tasks",
+                "reach-v3,push-v3",
+                "--profile",
+                "quick",
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "estimated at most" in out.splitlines()[0]
     report = json.loads((tmp_path / "eval.json").read_text())

@@ -14,23 +14,40 @@ import pytest
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[1]
-BLOCKER = '''
+BLOCKER = """
 import importlib.abc, sys
 class _Refuse(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path, target=None):
         if name.split(".")[0] in ("tensordict", "torchrl", "mujoco", "metaworld", "gymnasium", "robosuite", "ray"):
             raise ImportError("not on the GPU machine: " + name)
 sys.meta_path.insert(0, _Refuse())
-'''
+"""
 
 
 def test_gpu_check_runs_on_cpu_without_the_simulation_stack(tmp_path):
     (tmp_path / "sitecustomize.py").write_text(BLOCKER)
     out = tmp_path / "gpu_check.json"
     env = os.environ | {"PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}", "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "gpu_check.py"), "--config", "tiny", "--ddp-config", "tiny",
-           "--repeats", "3", "--ddp-steps", "2", "--ddp-batch", "4", "--data-workers", "1", "--threads", "1",
-           "--out", str(out)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "gpu_check.py"),
+        "--config",
+        "tiny",
+        "--ddp-config",
+        "tiny",
+        "--repeats",
+        "3",
+        "--ddp-steps",
+        "2",
+        "--ddp-batch",
+        "4",
+        "--data-workers",
+        "1",
+        "--threads",
+        "1",
+        "--out",
+        str(out),
+    ]
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     check = subprocess.run([sys.executable, "-c", "import tensordict"], env=env, capture_output=True, text=True)

@@ -49,7 +49,11 @@ def test_analysis_loads_neither_torchrl_nor_any_env():
 
 
 def test_the_registry_names_a_suite_without_importing_its_simulator():
-    tops = _fresh("import json, sys; from fabrivla_rl.envs import get_suite; s = [get_suite(n) for n in "
-                  "('mt50', 'libero-safety', 'd1t', 'maniskill')]; "
-                  "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))")  # fmt: skip
-    assert not {"metaworld", "robosuite", "libero", "mujoco", "torchrl", "mani_skill", "sapien", "gymnasium"} & set(tops)
+    tops = _fresh(
+        "import json, sys; from fabrivla_rl.envs import get_suite; s = [get_suite(n) for n in "
+        "('mt50', 'libero-safety', 'd1t', 'maniskill')]; "
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
+    assert not {"metaworld", "robosuite", "libero", "mujoco", "torchrl", "mani_skill", "sapien", "gymnasium"} & set(
+        tops
+    )

@@ -35,10 +35,14 @@ def test_the_trimmed_wheel_keeps_code_metadata_the_panda_and_the_table_and_a_tru
         names = set(z.namelist())
         record = z.read("mani_skill-3.0.1.dist-info/RECORD").decode().splitlines()
         kept = {n: z.read(n) for n in names}
-    assert names == {"mani_skill/envs/tasks/pick_cube.py", "mani_skill/assets/partnet_mobility/meta/info.json",
-                     "mani_skill/assets/robots/panda/panda_v2.urdf",
-                     "mani_skill/assets/robots/panda/franka_description/meshes/link0.glb",
-                     "mani_skill/utils/scene_builder/table/assets/table.glb", "mani_skill-3.0.1.dist-info/RECORD"}  # fmt: skip
+    assert names == {
+        "mani_skill/envs/tasks/pick_cube.py",
+        "mani_skill/assets/partnet_mobility/meta/info.json",
+        "mani_skill/assets/robots/panda/panda_v2.urdf",
+        "mani_skill/assets/robots/panda/franka_description/meshes/link0.glb",
+        "mani_skill/utils/scene_builder/table/assets/table.glb",
+        "mani_skill-3.0.1.dist-info/RECORD",
+    }
     for line in record[:-1]:
         name, digest, size = line.split(",")
         want = base64.urlsafe_b64encode(hashlib.sha256(kept[name]).digest()).rstrip(b"=").decode()

@@ -31,8 +31,13 @@ def toy_plan():
 
 def run(tmp_path, name, **config):
     out = tmp_path / name
-    collect(toy_plan(), out, NoisyExpertPolicy(REFERENCE, 4, noise_std=0.05), CollectConfig(**(CONFIG | config)),
-            progress=False)  # fmt: skip
+    collect(
+        toy_plan(),
+        out,
+        NoisyExpertPolicy(REFERENCE, 4, noise_std=0.05),
+        CollectConfig(**(CONFIG | config)),
+        progress=False,
+    )
     return RunBuffer(out)
 
 
@@ -80,7 +85,7 @@ def test_an_executor_over_an_env_without_executed_action_says_what_to_add():
     with pytest.raises(ConfigurationError, match="put RecordExecutedAction"):
         env.reset()
     with pytest.raises(ConfigurationError, match="put RecordExecutedAction"):
-        env.observation_spec
+        _ = env.observation_spec
 
 
 def test_plan_to_buffers_with_the_suites_own_names(batched):
@@ -112,8 +117,11 @@ def test_evaluation_report_uses_the_suites_groups(batched, tmp_path):
 
 def test_demonstrations_and_expert_state_decisions(tmp_path):
     root = tmp_path / "demos"
-    rows = collect_demos(DemoConfig(TASKS, suite=REFERENCE, split="test", episodes=3, image_size=16, image_stride=1,
-                                    workers=0), root, progress=False)  # fmt: skip
+    rows = collect_demos(
+        DemoConfig(TASKS, suite=REFERENCE, split="test", episodes=3, image_size=16, image_stride=1, workers=0),
+        root,
+        progress=False,
+    )
     assert [r["group"] for r in rows] == ["left", "right"] and all(r["succeeded"] == 3 for r in rows)
     data = DemoDataset(root)
     assert data.suite == REFERENCE and data.tasks == list(TASKS)

@@ -31,8 +31,10 @@ def _initial_states(task: str) -> np.ndarray:
     """``(N_STATES, 4)``: start xy and goal xy; goals on the task's side of the plane."""
     rng = np.random.default_rng(TASKS.index(task))
     start = rng.uniform(-0.3, 0.3, (N_STATES, 2))
-    goal = np.stack([rng.uniform(0.4, 0.8, N_STATES) * (-1 if task == "reach-left" else 1),
-                     rng.uniform(-0.5, 0.5, N_STATES)], axis=1)  # fmt: skip
+    goal = np.stack(
+        [rng.uniform(0.4, 0.8, N_STATES) * (-1 if task == "reach-left" else 1), rng.uniform(-0.5, 0.5, N_STATES)],
+        axis=1,
+    )
     return np.concatenate([start, goal], axis=1).astype(np.float32)
 
 
@@ -44,28 +46,41 @@ class PointMassEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, task: str, *, cameras=("top",), image_size=(16, 16), max_episode_steps: int = 40,
-                 render_preset: str = "legacy"):  # fmt: skip
+    def __init__(
+        self,
+        task: str,
+        *,
+        cameras=("top",),
+        image_size=(16, 16),
+        max_episode_steps: int = 40,
+        render_preset: str = "legacy",
+    ):
         # render_preset is part of the env contract; frames drawn by hand have no settings to apply
         super().__init__(device="cpu", batch_size=())
         self.task, self.cameras, self.size = task, tuple(cameras), tuple(image_size)
         self.max_episode_steps = max_episode_steps
         obs = Composite(state=Unbounded(shape=(2,), dtype=torch.float32))
         if self.cameras:
-            obs["image"] = Composite({c: Bounded(0, 255, shape=(3, *self.size), dtype=torch.uint8) for c in self.cameras})
-        self.observation_spec = Composite({
-            keys.OBSERVATION_KEY: obs,
-            keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(4,), dtype=torch.float32)),
-            keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=SUITE.instructions[task]),
-            keys.STEP_COUNT_KEY: Bounded(0, max_episode_steps, shape=(), dtype=torch.int64),
-            keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
-        })  # fmt: skip
+            obs["image"] = Composite(
+                {c: Bounded(0, 255, shape=(3, *self.size), dtype=torch.uint8) for c in self.cameras}
+            )
+        self.observation_spec = Composite(
+            {
+                keys.OBSERVATION_KEY: obs,
+                keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(4,), dtype=torch.float32)),
+                keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=SUITE.instructions[task]),
+                keys.STEP_COUNT_KEY: Bounded(0, max_episode_steps, shape=(), dtype=torch.int64),
+                keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
+            }
+        )
         self.full_state_spec = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
         self.action_spec = Bounded(-1.0, 1.0, shape=(2,), dtype=torch.float32)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
-        self.full_done_spec = Composite(done=Categorical(2, shape=(1,), dtype=torch.bool),
-                                        terminated=Categorical(2, shape=(1,), dtype=torch.bool),
-                                        truncated=Categorical(2, shape=(1,), dtype=torch.bool))  # fmt: skip
+        self.full_done_spec = Composite(
+            done=Categorical(2, shape=(1,), dtype=torch.bool),
+            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
+            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+        )
         self._pos = self._goal = np.zeros(2, np.float32)
         self._seed, self._t = 0, 0
 
@@ -86,16 +101,21 @@ class PointMassEnv(EnvBase):
         if render and self.cameras:
             observation["image"] = {c: self._image() for c in self.cameras}
         done = success or truncated
-        return TensorDict({
-            keys.OBSERVATION_KEY: observation,
-            keys.PRIVILEGED_KEY: {"observation": torch.from_numpy(np.concatenate([self._pos, self._goal]))},
-            keys.INSTRUCTION_KEY: NonTensorData(SUITE.instructions[self.task]),
-            keys.EPISODE_SEED_KEY: torch.tensor(self._seed),
-            keys.STEP_COUNT_KEY: torch.tensor(self._t),
-            keys.SUCCESS_KEY: torch.tensor([success]),
-            "reward": torch.tensor([-float(np.linalg.norm(self._goal - self._pos))]),
-            "done": torch.tensor([done]), "terminated": torch.tensor([success]), "truncated": torch.tensor([truncated]),
-        }, batch_size=())  # fmt: skip
+        return TensorDict(
+            {
+                keys.OBSERVATION_KEY: observation,
+                keys.PRIVILEGED_KEY: {"observation": torch.from_numpy(np.concatenate([self._pos, self._goal]))},
+                keys.INSTRUCTION_KEY: NonTensorData(SUITE.instructions[self.task]),
+                keys.EPISODE_SEED_KEY: torch.tensor(self._seed),
+                keys.STEP_COUNT_KEY: torch.tensor(self._t),
+                keys.SUCCESS_KEY: torch.tensor([success]),
+                "reward": torch.tensor([-float(np.linalg.norm(self._goal - self._pos))]),
+                "done": torch.tensor([done]),
+                "terminated": torch.tensor([success]),
+                "truncated": torch.tensor([truncated]),
+            },
+            batch_size=(),
+        )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         seed = 0 if tensordict is None else int(tensordict.get(keys.EPISODE_SEED_KEY, 0))
@@ -159,9 +179,21 @@ SUITE = Suite(
     groups={"left": ("reach-left",), "right": ("reach-right",)},
     instructions={"reach-left": "reach the goal on the left", "reach-right": "reach the goal on the right"},
     embodiment=Embodiment("point mass", action_dim=2, state_dim=2, n_exec=4, horizon=40, head_index=1),
-    layouts=Layouts("fixed", {name: SeedRange(name, a, b) for name, a, b in (
-        ("train", 0, 10), ("dev", 10, 14), ("scale_fit", 14, 24), ("calibration", 24, 32), ("test", 32, 36),
-        ("eval", 36, 40))}, count=N_STATES),  # fmt: skip
+    layouts=Layouts(
+        "fixed",
+        {
+            name: SeedRange(name, a, b)
+            for name, a, b in (
+                ("train", 0, 10),
+                ("dev", 10, 14),
+                ("scale_fit", 14, 24),
+                ("calibration", 24, 32),
+                ("test", 32, 36),
+                ("eval", 36, 40),
+            )
+        },
+        count=N_STATES,
+    ),
     cameras=("top",),
     env="tests.toy_suite:PointMassEnv",
     expert="tests.toy_suite:GoToGoal",

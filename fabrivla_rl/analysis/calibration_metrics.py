@@ -53,8 +53,9 @@ def coverage_curve(test_scores: np.ndarray, calibration_scores: np.ndarray, alph
     def defined(a) -> bool:
         return n >= math.ceil(1 / Fraction(str(a))) - 1
 
-    return [float((test_scores <= quantile(calibration_scores, a)).mean()) if defined(a) else float("nan")
-            for a in alphas]  # fmt: skip
+    return [
+        float((test_scores <= quantile(calibration_scores, a)).mean()) if defined(a) else float("nan") for a in alphas
+    ]
 
 
 def joint_inside(radius: np.ndarray, residual: np.ndarray) -> np.ndarray:
@@ -74,7 +75,12 @@ def coverage_by_group(inside: np.ndarray, groups, target: float) -> dict[str, di
     for g in dict.fromkeys(groups.tolist()):
         hits = inside[groups == g]
         lo, hi = wilson_interval(int(hits.sum()), len(hits))
-        out[str(g)] = {"n": int(len(hits)), "covered": int(hits.sum()), "coverage": float(hits.mean()),
-                       "wilson95": [lo, hi], "target_in_interval": lo <= target <= hi,
-                       "below_target": hi < target}  # fmt: skip
+        out[str(g)] = {
+            "n": int(len(hits)),
+            "covered": int(hits.sum()),
+            "coverage": float(hits.mean()),
+            "wilson95": [lo, hi],
+            "target_in_interval": lo <= target <= hi,
+            "below_target": hi < target,
+        }
     return out

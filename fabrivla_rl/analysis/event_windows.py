@@ -67,14 +67,24 @@ def event_windows(rollouts: list[Rollout], window: int) -> dict:
     for r in rollouts:
         for t in r.events:
             start = t - window
-            row = {"episode": r.episode, "configuration": r.configuration, "step": int(t), "valid": False,
-                   "why": "", "score": None, "controls": []}  # fmt: skip
+            row = {
+                "episode": r.episode,
+                "configuration": r.configuration,
+                "step": int(t),
+                "valid": False,
+                "why": "",
+                "score": None,
+                "controls": [],
+            }
             if start < 0:
                 row["why"] = f"the event at step {t} leaves no full {window}-step window before it"
                 events.append(row)
                 continue
-            controls = [c for c in by_config[r.configuration] if c.episode != r.episode and c.length >= t
-                        and not any(e <= t + window for e in c.events)]  # fmt: skip
+            controls = [
+                c
+                for c in by_config[r.configuration]
+                if c.episode != r.episode and c.length >= t and not any(e <= t + window for e in c.events)
+            ]
             row["score"] = window_score(r, start, t)
             row["controls"] = [(c.episode, window_score(c, start, t)) for c in controls]
             row["controls"] = [(e, s) for e, s in row["controls"] if np.isfinite(s)]
@@ -87,8 +97,13 @@ def event_windows(rollouts: list[Rollout], window: int) -> dict:
                 scores += [row["score"], *(s for _, s in row["controls"])]
                 is_event += [True] + [False] * len(row["controls"])
             events.append(row)
-    return {"window": window, "events": events, "valid_events": sum(e["valid"] for e in events),
-            "scores": scores, "is_event": is_event}  # fmt: skip
+    return {
+        "window": window,
+        "events": events,
+        "valid_events": sum(e["valid"] for e in events),
+        "scores": scores,
+        "is_event": is_event,
+    }
 
 
 __all__ = ["Rollout", "event_windows", "window_score"]

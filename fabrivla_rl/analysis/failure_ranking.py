@@ -54,12 +54,20 @@ def failure_auroc(scores, failed, *, strata=None, n_boot: int = 2000, seed: int 
         raise ValueError("scores contain NaN or infinite values")
     counts = {"n": int(len(scores)), "n_failures": int(failed.sum()), "n_successes": int((~failed).sum())}
     if len(scores) == 0 or _one_class(failed):
-        return {"defined": False, "auroc": None, "ci95": None, **counts,
-                "reason": "one class only: AUROC is not defined"}  # fmt: skip
+        return {
+            "defined": False,
+            "auroc": None,
+            "ci95": None,
+            **counts,
+            "reason": "one class only: AUROC is not defined",
+        }
     auroc = float(roc_auc_score(failed, scores))
     rng = np.random.default_rng(seed)
-    groups = [np.arange(len(scores))] if strata is None else \
-        [np.flatnonzero(np.asarray(strata) == s) for s in dict.fromkeys(np.asarray(strata).tolist())]  # fmt: skip
+    groups = (
+        [np.arange(len(scores))]
+        if strata is None
+        else [np.flatnonzero(np.asarray(strata) == s) for s in dict.fromkeys(np.asarray(strata).tolist())]
+    )
     values, one_class = [], 0
     for _ in range(n_boot):
         index = np.concatenate([rng.choice(g, size=len(g), replace=True) for g in groups])
@@ -69,8 +77,16 @@ def failure_auroc(scores, failed, *, strata=None, n_boot: int = 2000, seed: int 
         values.append(_rank_auc(failed[index], scores[index]))
     tail = (1 - level) / 2 * 100
     ci = [float(np.percentile(values, tail)), float(np.percentile(values, 100 - tail))] if values else None
-    return {"defined": True, "auroc": auroc, "ci95": ci, **counts, "n_boot": n_boot, "one_class_resamples": one_class,
-            "stratified": strata is not None, "seed": seed}  # fmt: skip
+    return {
+        "defined": True,
+        "auroc": auroc,
+        "ci95": ci,
+        **counts,
+        "n_boot": n_boot,
+        "one_class_resamples": one_class,
+        "stratified": strata is not None,
+        "seed": seed,
+    }
 
 
 def within_task_concordance(scores, failed, tasks) -> dict:

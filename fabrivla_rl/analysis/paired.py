@@ -35,8 +35,16 @@ def paired_difference(a, b, *, weights=None, n_boot: int = 2000, seed: int = 0, 
 
     out = {"mean": float(weighted_mean(diff, w)) if len(diff) else None, "n": int(len(diff)), "ci95": None}
     if len(diff) >= 2 and np.ptp(diff) > 0:
-        res = bootstrap((diff, w), weighted_mean, paired=True, vectorized=True, n_resamples=n_boot,
-                        confidence_level=level, method="percentile", random_state=np.random.default_rng(seed))  # fmt: skip
+        res = bootstrap(
+            (diff, w),
+            weighted_mean,
+            paired=True,
+            vectorized=True,
+            n_resamples=n_boot,
+            confidence_level=level,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        )
         out["ci95"] = [float(res.confidence_interval.low), float(res.confidence_interval.high)]
     elif len(diff) >= 2:
         out["ci95"] = [float(diff[0]), float(diff[0])]  # every pair differs by the same amount

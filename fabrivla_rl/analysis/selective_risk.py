@@ -43,8 +43,9 @@ def area_under_risk(scores, failed) -> float:
     return float(np.sum(widths * risk))
 
 
-def selective_risk_curve(scores, failed, *, n_boot: int = 2000, seed: int = 0, level: float = 0.95,
-                         grid: int = 20) -> dict:  # fmt: skip
+def selective_risk_curve(
+    scores, failed, *, n_boot: int = 2000, seed: int = 0, level: float = 0.95, grid: int = 20
+) -> dict:
     """The curve, its percentile episode-bootstrap band on a grid of retained fractions, the prevalence.
 
     Returns ``fractions`` (the grid, 1/grid .. 1), ``risk`` (the observed curve there),
@@ -60,11 +61,21 @@ def selective_risk_curve(scores, failed, *, n_boot: int = 2000, seed: int = 0, l
         boot[b] = risk_at(fractions, scores[idx], failed[idx])
     tail = (1 - level) / 2
     retained, risk = selective_risk(scores, failed)
-    return {"fractions": fractions.tolist(), "risk": risk_at(fractions, scores, failed).tolist(),
-            "low": np.quantile(boot, tail, axis=0).tolist(), "high": np.quantile(boot, 1 - tail, axis=0).tolist(),
-            "prevalence": float(failed.mean()), "half_retained_risk": float(risk_at([0.5], scores, failed)[0]),
-            "area": area_under_risk(scores, failed), "curve_fraction": retained.tolist(), "curve_risk": risk.tolist(),
-            "n": int(len(scores)), "n_boot": n_boot, "level": level, "seed": seed}  # fmt: skip
+    return {
+        "fractions": fractions.tolist(),
+        "risk": risk_at(fractions, scores, failed).tolist(),
+        "low": np.quantile(boot, tail, axis=0).tolist(),
+        "high": np.quantile(boot, 1 - tail, axis=0).tolist(),
+        "prevalence": float(failed.mean()),
+        "half_retained_risk": float(risk_at([0.5], scores, failed)[0]),
+        "area": area_under_risk(scores, failed),
+        "curve_fraction": retained.tolist(),
+        "curve_risk": risk.tolist(),
+        "n": int(len(scores)),
+        "n_boot": n_boot,
+        "level": level,
+        "seed": seed,
+    }
 
 
 __all__ = ["area_under_risk", "risk_at", "selective_risk", "selective_risk_curve"]

@@ -50,8 +50,11 @@ def success_summary(outcomes: Mapping[str, Sequence[bool]], groups: Mapping[str,
         rates = [tasks[t]["rate"] for t in names if t in tasks]
         if rates:
             k, n = int(sum(flags)), len(flags)
-            summary_groups[group] = {"tasks": len(rates), "rate": sum(rates) / len(rates),
-                                     "wilson95_pooled": list(wilson_interval(k, n))}  # fmt: skip
+            summary_groups[group] = {
+                "tasks": len(rates),
+                "rate": sum(rates) / len(rates),
+                "wilson95_pooled": list(wilson_interval(k, n)),
+            }
     summary = {"tasks": tasks, "groups": summary_groups}
     if len(summary_groups) == len(groups):
         summary["average_of_groups"] = average_of_groups({t: v["rate"] for t, v in tasks.items()}, groups)

@@ -5,5 +5,16 @@ from fabrivla_rl.collectors.demos import DemoConfig, collect_demos
 from fabrivla_rl.collectors.plan import PlanItem, RunPlan, build_plan, check_plan
 from fabrivla_rl.data import DemoDataset, EpisodeRow, RunBuffer
 
-__all__ = ["CollectConfig", "DemoConfig", "DemoDataset", "EpisodeRow", "PlanItem", "RunBuffer", "RunPlan",
-           "build_plan", "check_plan", "collect", "collect_demos"]
+__all__ = [
+    "CollectConfig",
+    "DemoConfig",
+    "DemoDataset",
+    "EpisodeRow",
+    "PlanItem",
+    "RunBuffer",
+    "RunPlan",
+    "build_plan",
+    "check_plan",
+    "collect",
+    "collect_demos",
+]

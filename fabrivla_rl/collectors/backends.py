@@ -101,8 +101,9 @@ def _batched(config, factory, policy: PolicySource):
 def _per_env(config, factory, policy: PolicySource):
     from torchrl.collectors import MultiSyncCollector
 
-    return MultiSyncCollector([factory] * config.workers, frames_per_batch=config.workers, cat_results="stack",
-                              **_COMMON, **policy.remote())  # fmt: skip
+    return MultiSyncCollector(
+        [factory] * config.workers, frames_per_batch=config.workers, cat_results="stack", **_COMMON, **policy.remote()
+    )
 
 
 def _ray(config, factory, policy: PolicySource):
@@ -112,9 +113,16 @@ def _ray(config, factory, policy: PolicySource):
     # like Ray's own OMP_NUM_THREADS: the renderer stays within the CPUs Ray reserved
     factory = replace(factory, render_threads=RAY_CPUS_PER_WORKER)
     # RayCollector has no endless mode (total_frames=-1 yields nothing): a bound never reached
-    return RayCollector([factory] * config.workers, frames_per_batch=1, total_frames=2**62, collector_class=Collector,
-                        collector_kwargs={"trust_policy": True, "use_buffers": False},
-                        remote_configs={"num_cpus": RAY_CPUS_PER_WORKER}, sync=False, **policy.remote())  # fmt: skip
+    return RayCollector(
+        [factory] * config.workers,
+        frames_per_batch=1,
+        total_frames=2**62,
+        collector_class=Collector,
+        collector_kwargs={"trust_policy": True, "use_buffers": False},
+        remote_configs={"num_cpus": RAY_CPUS_PER_WORKER},
+        sync=False,
+        **policy.remote(),
+    )
 
 
 def _vectorized(config, factory, policy: PolicySource):

@@ -89,22 +89,27 @@ class CollectConfig:
             raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
         if not 0 <= self.reference_fraction <= 1:
             raise ConfigurationError(f"reference_fraction must be in [0, 1], got {self.reference_fraction}")
-        if self.replan_threshold is not None and (self.replan_threshold != self.replan_threshold
-                                                  or self.replan_threshold < 0):  # fmt: skip
+        if self.replan_threshold is not None and (
+            self.replan_threshold != self.replan_threshold or self.replan_threshold < 0
+        ):
             raise ConfigurationError(f"the replanning threshold must be >= 0 (or inf), got {self.replan_threshold}")
         if self.n_exec is not None and self.replan_threshold is not None and not 1 <= self.replan_steps < self.n_exec:
-            raise ConfigurationError(f"replan_steps must be in 1..{self.n_exec - 1} (H_e = {self.n_exec}), "
-                                     f"got {self.replan_steps}")  # fmt: skip
+            raise ConfigurationError(
+                f"replan_steps must be in 1..{self.n_exec - 1} (H_e = {self.n_exec}), got {self.replan_steps}"
+            )
         if self.latency_steps:
             from fabrivla_rl.envs.executor import check_latency
 
             # the bound d < H_e is checked once H_e is known (for_suite builds the config again)
-            check_latency(self.latency_steps, self.latency_steps + 1 if self.n_exec is None else self.n_exec,
-                          variable_length=self.replan_threshold is not None)  # fmt: skip
+            check_latency(
+                self.latency_steps,
+                self.latency_steps + 1 if self.n_exec is None else self.n_exec,
+                variable_length=self.replan_threshold is not None,
+            )
             if self.reference_fraction > 0:
                 raise ConfigurationError(REFERENCE_AND_LATENCY)
 
-    def for_suite(self, suite) -> "CollectConfig":
+    def for_suite(self, suite) -> CollectConfig:
         """This config with the suite's defaults filled in."""
         suite = get_suite(suite)
         return replace(
@@ -117,8 +122,11 @@ class CollectConfig:
 
     def identity(self) -> dict:
         d = asdict(self)
-        out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()
-               if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy", "render_preset")}  # fmt: skip
+        out = {
+            k: (list(v) if isinstance(v, tuple) else v)
+            for k, v in d.items()
+            if k in ("n_exec", "cameras", "image_size", "max_episode_steps", "policy", "render_preset")
+        }
         if self.reference_fraction:  # runs without them keep the identity they always had
             out["reference_fraction"] = self.reference_fraction
         if self.replan_threshold is not None:
@@ -134,21 +142,28 @@ class CollectConfig:
             from fabrivla_rl.policies.latency import LatencyFactory, with_latency
 
             args = (self.latency_steps, self.n_exec)
-            return (None if policy is None else with_latency(policy, *args),
-                    None if factory is None else LatencyFactory(factory, *args))  # fmt: skip
+            return (
+                None if policy is None else with_latency(policy, *args),
+                None if factory is None else LatencyFactory(factory, *args),
+            )
         if self.replan_threshold is None:
             return policy, factory
         from fabrivla_rl.policies.replanning import ReplanningFactory, with_replanning
 
         args = (self.replan_threshold, self.n_exec, self.replan_steps)
-        return (None if policy is None else with_replanning(policy, *args),
-                None if factory is None else ReplanningFactory(factory, *args))  # fmt: skip
+        return (
+            None if policy is None else with_replanning(policy, *args),
+            None if factory is None else ReplanningFactory(factory, *args),
+        )
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of the suite env (settings left to the suite are left out)."""
-        kwargs = {"cameras": None if self.cameras is None else tuple(self.cameras),
-                  "image_size": (self.image_size, self.image_size), "max_episode_steps": self.max_episode_steps,
-                  "render_preset": self.render_preset}
+        kwargs = {
+            "cameras": None if self.cameras is None else tuple(self.cameras),
+            "image_size": (self.image_size, self.image_size),
+            "max_episode_steps": self.max_episode_steps,
+            "render_preset": self.render_preset,
+        }
         return {k: v for k, v in kwargs.items() if v is not None}
 
 
@@ -175,9 +190,11 @@ def _check_latency_conditions(plan: RunPlan) -> None:
 
     dynamic = sorted({it.condition for it in plan if perturbs_dynamics(it.condition)})
     if dynamic:
-        raise ConfigurationError(f"a latency budget (latency_steps > 0) runs deferred tails on the simulator's own "
-                                 f"control step; conditions that act at control steps ({', '.join(dynamic)}) "
-                                 "cannot be combined with it")  # fmt: skip
+        raise ConfigurationError(
+            f"a latency budget (latency_steps > 0) runs deferred tails on the simulator's own "
+            f"control step; conditions that act at control steps ({', '.join(dynamic)}) "
+            "cannot be combined with it"
+        )
 
 
 def _claim_board(config: CollectConfig, out: Path, pending: list[int]):
@@ -219,8 +236,9 @@ def _batches(collector):
         except Exception as err:
             if _is_worker_death(err):
                 raise WorkerLost(_first_line(err)) from err
-            raise EnvError(f"collection stopped: {_first_line(err)}; complete episodes are kept — "
-                           "rerun the same command to resume") from err  # fmt: skip
+            raise EnvError(
+                f"collection stopped: {_first_line(err)}; complete episodes are kept — rerun the same command to resume"
+            ) from err
         yield batch
 
 
@@ -233,22 +251,37 @@ class _Progress:
     last_batch_at: float | None = None  # after filing the last batch (worker shutdown excluded)
 
 
-def _run_attempt(items: list[int], config: CollectConfig, plan: RunPlan, out: Path, assembler: EpisodeAssembler,
-                 progress: _Progress, policy: PolicySource, backend: str) -> None:  # fmt: skip
+def _run_attempt(
+    items: list[int],
+    config: CollectConfig,
+    plan: RunPlan,
+    out: Path,
+    assembler: EpisodeAssembler,
+    progress: _Progress,
+    policy: PolicySource,
+    backend: str,
+) -> None:
     """Run ``items`` to completion with one collector; on a dead worker, say which items were in flight."""
     if backend == "vectorized":  # one batched simulator runs one task: a collector per task
         for task in dict.fromkeys(plan[i].task for i in items):
             part = [i for i in items if plan[i].task == task]
             board = _claim_board(config, out, part)
-            factory = VectorPlanEnvFactory(list(plan), board, task, config.n_exec, min(config.workers, len(part)),
-                                           config.env_kwargs())  # fmt: skip
+            factory = VectorPlanEnvFactory(
+                list(plan), board, task, config.n_exec, min(config.workers, len(part)), config.env_kwargs()
+            )
             _drain(make_collector(config, factory, policy, backend), part, assembler, progress, board)
         return
     board = _claim_board(config, out, items)
-    factory = PlanEnvFactory(list(plan), board, config.n_exec, config.env_kwargs(),
-                             reference_fraction=config.reference_fraction,
-                             variable_length=config.replan_threshold is not None,
-                             latency_steps=config.latency_steps, concurrent=config.concurrent)  # fmt: skip
+    factory = PlanEnvFactory(
+        list(plan),
+        board,
+        config.n_exec,
+        config.env_kwargs(),
+        reference_fraction=config.reference_fraction,
+        variable_length=config.replan_threshold is not None,
+        latency_steps=config.latency_steps,
+        concurrent=config.concurrent,
+    )
     _drain(make_collector(config, factory, policy, backend), items, assembler, progress, board)
 
 
@@ -268,14 +301,17 @@ def _drain(collector, items: list[int], assembler: EpisodeAssembler, progress: _
             progress.bar.update(committed)
             idle_batches = 0 if committed or real else idle_batches + 1
             rate = assembler.decisions / max(time.perf_counter() - progress.t0, 1e-9)
-            progress.bar.set_postfix(success=f"{assembler.successes}/{assembler.done}",
-                                     decisions_per_s=f"{rate:.1f}", refresh=False)  # fmt: skip
+            progress.bar.set_postfix(
+                success=f"{assembler.successes}/{assembler.done}", decisions_per_s=f"{rate:.1f}", refresh=False
+            )
             if assembler.done >= target:
                 return
             if idle_batches > STALL_BATCHES:  # every env idles but episodes are missing
                 missing = sorted(set(items) - assembler.buffer.committed())
-                raise EnvError(f"{len(missing)} claimed episodes never finished (first: {missing[:5]}); "
-                               "rerun the same command to resume")  # fmt: skip
+                raise EnvError(
+                    f"{len(missing)} claimed episodes never finished (first: {missing[:5]}); "
+                    "rerun the same command to resume"
+                )
     except WorkerLost as err:
         err.in_flight = board.claimed() - assembler.buffer.committed()
         raise
@@ -283,8 +319,15 @@ def _drain(collector, items: list[int], assembler: EpisodeAssembler, progress: _
         collector.shutdown()
 
 
-def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig | None = None, *,
-            policy_factory=None, progress: bool = True) -> dict:  # fmt: skip
+def collect(
+    plan: RunPlan,
+    out: str | Path,
+    policy=None,
+    config: CollectConfig | None = None,
+    *,
+    policy_factory=None,
+    progress: bool = True,
+) -> dict:
     """Run every plan item not yet in ``out`` (resuming), and return a short summary.
 
     ``policy``: a TensorDict module (optionally followed by JCAC) for backends that run it
@@ -321,8 +364,13 @@ def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig |
     corrupt = buffer.verify()
     committed = buffer.committed()
     pending = [it.item for it in plan if it.item not in committed]
-    summary = {"planned": len(plan), "already_done": len(plan) - len(pending), "ran": 0, "seconds": 0.0,
-               "corrupt": corrupt}  # fmt: skip
+    summary = {
+        "planned": len(plan),
+        "already_done": len(plan) - len(pending),
+        "ran": 0,
+        "seconds": 0.0,
+        "corrupt": corrupt,
+    }
     if not pending:
         return summary
     started_ray = config.backend == "ray" and start_ray(config)
@@ -350,8 +398,10 @@ def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig |
                 elif err.in_flight and config.workers > 1:
                     suspects += sorted(err.in_flight - set(suspects))
                 else:
-                    raise EnvError(f"collection stopped: a worker died ({err}); complete episodes are kept — "
-                                   "rerun the same command to resume") from err  # fmt: skip
+                    raise EnvError(
+                        f"collection stopped: a worker died ({err}); complete episodes are kept — "
+                        "rerun the same command to resume"
+                    ) from err
     finally:
         track.bar.close()
         torch.set_num_threads(threads)
@@ -359,8 +409,13 @@ def collect(plan: RunPlan, out: str | Path, policy=None, config: CollectConfig |
             stop_ray()
     end = time.perf_counter()
     first = track.first_batch_at or end
-    summary.update(ran=assembler.done, successes=assembler.successes, decisions=assembler.decisions,
-                   seconds=end - track.t0, startup_s=first - track.t0)  # fmt: skip
+    summary.update(
+        ran=assembler.done,
+        successes=assembler.successes,
+        decisions=assembler.decisions,
+        seconds=end - track.t0,
+        startup_s=first - track.t0,
+    )
     summary["decisions_per_s"] = summary["decisions"] / max(summary["seconds"], 1e-9)
     # steady state: from the first batch to the last, without start-up and worker shutdown
     last = track.last_batch_at or end

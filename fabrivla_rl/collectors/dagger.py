@@ -92,8 +92,11 @@ def _policy_and_env(job: LabelJob, task: str):
     key = ("env", task)
     if key not in _WORKER:
         suite = get_suite(job.suite)
-        env_kwargs = {"cameras": loaded.cameras, "image_size": (job.image_size,) * 2,
-                      "max_episode_steps": job.max_episode_steps or suite.embodiment.horizon}
+        env_kwargs = {
+            "cameras": loaded.cameras,
+            "image_size": (job.image_size,) * 2,
+            "max_episode_steps": job.max_episode_steps or suite.embodiment.horizon,
+        }
         if loaded.render_preset is not None:
             env_kwargs["render_preset"] = loaded.render_preset
         _WORKER[key] = (make_decision_env(suite, task, n_exec=loaded.n_exec, **env_kwargs), suite.make_expert(task))
@@ -102,9 +105,8 @@ def _policy_and_env(job: LabelJob, task: str):
 
 def run_episode(job: LabelJob, task: str, seed: int) -> tuple[dict, dict[str, torch.Tensor] | None]:
     """One closed-loop episode of the policy; with ``job.label``, the expert's chunk at every decision."""
-    from fabrivla_rl.envs.cloning import cloned, expert_lookahead
-
     from fabrivla_rl.collectors.demos import scene_for
+    from fabrivla_rl.envs.cloning import cloned, expert_lookahead
 
     loaded, env, expert = _policy_and_env(job, task)
     scene = scene_for({"scene_mix": dict(job.scene_mix)}, seed)
@@ -132,8 +134,16 @@ def run_episode(job: LabelJob, task: str, seed: int) -> tuple[dict, dict[str, to
         if out.get("done").item():
             break
         td = out
-    record = {"task": task, "seed": int(seed), "success": success, "steps": steps, "decisions": decision,
-              "policy": loaded.fingerprint, "labelled": job.label, "scene": scene}
+    record = {
+        "task": task,
+        "seed": int(seed),
+        "success": success,
+        "steps": steps,
+        "decisions": decision,
+        "policy": loaded.fingerprint,
+        "labelled": job.label,
+        "scene": scene,
+    }
     labels = {k: torch.stack(v) for k, v in rows.items()} if job.label else None
     return record, labels
 
@@ -186,8 +196,10 @@ def label_episodes(job: LabelJob, out: str | Path, *, progress: bool = True) -> 
             from fabrivla_rl.envs.rendering import render_threads_per_worker
 
             ctx = mp.get_context("spawn")
-            with render_threads_per_worker(job.workers), ProcessPoolExecutor(job.workers, mp_context=ctx,
-                                                                               initializer=_quiet_worker) as pool:
+            with (
+                render_threads_per_worker(job.workers),
+                ProcessPoolExecutor(job.workers, mp_context=ctx, initializer=_quiet_worker) as pool,
+            ):
                 futures = [pool.submit(_commit, root, job, t, s) for t, s in todo]
                 try:
                     for future in as_completed(futures):
@@ -229,9 +241,13 @@ def load_labels(root: str | Path, suite: str):
     if not parts["frames"]:
         raise DataError(f"{root} holds no DAgger labels")
     return ChunkSamples(
-        frames=torch.cat(parts["frames"]), state=torch.cat(parts["state"]), actions=torch.cat(parts["actions"]),
-        action_is_pad=torch.cat(parts["pad"]), task_index=torch.cat(parts["task"]),
-        episode_seed=torch.cat(parts["seed"]), tasks=tuple(table.tasks),
+        frames=torch.cat(parts["frames"]),
+        state=torch.cat(parts["state"]),
+        actions=torch.cat(parts["actions"]),
+        action_is_pad=torch.cat(parts["pad"]),
+        task_index=torch.cat(parts["task"]),
+        episode_seed=torch.cat(parts["seed"]),
+        tasks=tuple(table.tasks),
         task_instructions=tuple(table.instructions[t] for t in table.tasks),
     )
 

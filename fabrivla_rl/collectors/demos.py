@@ -61,12 +61,15 @@ class DemoConfig:
         for setting, values in self.scene_mix.items():
             known = suite.scene_settings.get(setting)
             if known is None:
-                raise ConfigurationError(f"--scene {setting}=...: the {self.suite} suite has no scene setting "
-                                         f"'{setting}' (it has: {', '.join(suite.scene_settings) or 'none'})")
+                raise ConfigurationError(
+                    f"--scene {setting}=...: the {self.suite} suite has no scene setting "
+                    f"'{setting}' (it has: {', '.join(suite.scene_settings) or 'none'})"
+                )
             bad = [v for v in values if v not in known]
             if not values or bad:
-                raise ConfigurationError(f"--scene {setting}=...: unknown value(s) {bad or '(none given)'}; "
-                                         f"choose from {', '.join(known)}")
+                raise ConfigurationError(
+                    f"--scene {setting}=...: unknown value(s) {bad or '(none given)'}; choose from {', '.join(known)}"
+                )
         object.__setattr__(self, "scene_mix", {k: tuple(v) for k, v in self.scene_mix.items()})
         object.__setattr__(self, "tasks", tuple(suite.resolve_tasks(list(self.tasks))))
         if self.cameras is None:
@@ -111,8 +114,14 @@ _EXPERTS: dict[tuple, object] = {}
 
 def _env_for(task: str, settings: dict):
     preset = settings["render_preset"]
-    key = (settings["suite"], task, tuple(settings["cameras"]), settings["image_size"], settings["max_episode_steps"],
-           preset)  # fmt: skip
+    key = (
+        settings["suite"],
+        task,
+        tuple(settings["cameras"]),
+        settings["image_size"],
+        settings["max_episode_steps"],
+        preset,
+    )
     if key not in _ENVS:
         _ENVS[key] = make_control_env(
             settings["suite"],
@@ -205,8 +214,10 @@ def collect_demos(config: DemoConfig, out: str | Path, *, progress: bool = True)
     dataset.init(settings, config.suite, list(suite.tasks))
     corrupt = dataset.verify()
     if corrupt:
-        print(f"{len(corrupt)} committed episode(s) changed after their commit and will be rerun: "
-              f"{', '.join(sorted(corrupt))}")  # fmt: skip
+        print(
+            f"{len(corrupt)} committed episode(s) changed after their commit and will be rerun: "
+            f"{', '.join(sorted(corrupt))}"
+        )
     todo = [(t, s) for t in config.tasks for s in config.seeds() if not dataset.is_done(t, s)]
     total = len(config.tasks) * config.episodes
     bar = tqdm(total=total, initial=total - len(todo), desc="expert demos", unit="ep", disable=not progress)

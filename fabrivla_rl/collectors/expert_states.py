@@ -84,14 +84,17 @@ class ExpertStateBuild:
 
         control, _ = condition_transforms(self.condition)
         if control:
-            raise ConfigurationError(f"'{self.condition}' perturbs the dynamics (control steps), not a static state: "
-                                     "expert-state decisions can only carry decision-level perturbations")  # fmt: skip
+            raise ConfigurationError(
+                f"'{self.condition}' perturbs the dynamics (control steps), not a static state: "
+                "expert-state decisions can only carry decision-level perturbations"
+            )
 
     def chunks(self) -> list[tuple[str, int, int]]:
         """``(task, first, stop)`` episode-index ranges, task by task."""
         last = self.first_episode + self.episodes
-        return [(t, a, min(a + self.chunk, last)) for t in self.tasks
-                for a in range(self.first_episode, last, self.chunk)]  # fmt: skip
+        return [
+            (t, a, min(a + self.chunk, last)) for t in self.tasks for a in range(self.first_episode, last, self.chunk)
+        ]
 
     def identity(self) -> dict:
         d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -120,8 +123,12 @@ def _env_and_expert(build: ExpertStateBuild, task: str):
     key = (build.suite, task, build.cameras, build.image_size, build.render_preset, build.max_episode_steps)
     if key not in _CACHE:
         suite = get_suite(build.suite)
-        kwargs = {"cameras": build.cameras, "image_size": (build.image_size,) * 2, "render_preset": build.render_preset,
-                  "max_episode_steps": build.max_episode_steps or suite.embodiment.horizon}  # fmt: skip
+        kwargs = {
+            "cameras": build.cameras,
+            "image_size": (build.image_size,) * 2,
+            "render_preset": build.render_preset,
+            "max_episode_steps": build.max_episode_steps or suite.embodiment.horizon,
+        }
         _CACHE[key] = (make_control_env(suite, task, **kwargs), suite.make_expert(task))
     return _CACHE[key]
 
@@ -284,8 +291,16 @@ def _run_chunk(build: ExpertStateBuild, root: str, task: str, first: int, stop: 
 
 
 # -- the build ---------------------------------------------------------------------------
-def build_expert_state_decisions(loaded, build: ExpertStateBuild, out, *, workers: int = 2, meta: dict | None = None,
-                                 progress: bool = True, say=print) -> TensorDict:  # fmt: skip
+def build_expert_state_decisions(
+    loaded,
+    build: ExpertStateBuild,
+    out,
+    *,
+    workers: int = 2,
+    meta: dict | None = None,
+    progress: bool = True,
+    say=print,
+) -> TensorDict:
     """Build (or resume) ``build``'s decisions of the policy ``loaded`` into ``out``; return the table.
 
     ``loaded``: a :class:`~fabrivla_rl.policies.loading.LoadedPolicy` (its ``factory``
@@ -313,8 +328,13 @@ def build_expert_state_decisions(loaded, build: ExpertStateBuild, out, *, worker
     todo = [c for c, d in zip(chunks, dirs) if not d.exists()]
     total = build.episodes * len(build.tasks)
     done_episodes = total - sum(stop - first for _, first, stop in todo)
-    bar = tqdm(total=total, initial=done_episodes, desc=f"expert-state decisions ({build.split})", unit="ep",
-               disable=not progress)  # fmt: skip
+    bar = tqdm(
+        total=total,
+        initial=done_episodes,
+        desc=f"expert-state decisions ({build.split})",
+        unit="ep",
+        disable=not progress,
+    )
     t0 = time.perf_counter()
     if todo and workers <= 1:
         for task, first, stop in todo:
@@ -323,8 +343,9 @@ def build_expert_state_decisions(loaded, build: ExpertStateBuild, out, *, worker
     elif todo:
         factory = loaded.factory or _Given(loaded.module)
         threads = max(1, (os.cpu_count() or 1) // workers)
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(factory, threads)) as pool:  # fmt: skip
+        with ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(factory, threads)
+        ) as pool:
             pending = {pool.submit(_run_chunk, build, str(root), *c): c for c in todo}
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -336,12 +357,24 @@ def build_expert_state_decisions(loaded, build: ExpertStateBuild, out, *, worker
     parts = [TensorDict.load_memmap(d / "table") for d in dirs]
     table = torch.cat([p.to_tensordict() for p in parts if len(p)])
     shutil.rmtree(root / "table", ignore_errors=True)  # the joined table of an earlier, complete build
-    save_decisions(table, root, {"split": build.split, "n_exec": build.n_exec, "suite": build.suite,
-                                 "tasks": list(_suite_tasks(build.suite)), "policy_fingerprint": loaded.fingerprint,
-                                 "build": identity, **(meta or {})})  # fmt: skip
+    save_decisions(
+        table,
+        root,
+        {
+            "split": build.split,
+            "n_exec": build.n_exec,
+            "suite": build.suite,
+            "tasks": list(_suite_tasks(build.suite)),
+            "policy_fingerprint": loaded.fingerprint,
+            "build": identity,
+            **(meta or {}),
+        },
+    )
     if todo:
-        say(f"{build.split}: {len(table)} decisions from {total} episodes in {time.perf_counter() - t0:.0f} s "
-            f"({workers} worker(s))")  # fmt: skip
+        say(
+            f"{build.split}: {len(table)} decisions from {total} episodes in {time.perf_counter() - t0:.0f} s "
+            f"({workers} worker(s))"
+        )
     return table
 
 

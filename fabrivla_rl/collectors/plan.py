@@ -29,9 +29,15 @@ def decision_noise_seed(episode_noise_seed: int, decision: int) -> int:
 
 
 def build_plan(
-    suite: str, tasks: Sequence[str] | str, episodes: int, *, splits: Sequence[str] = ("eval",),
-    conditions: Sequence[str] = ("nominal",), first_episode: int = 0, rollouts: int = 1,
-) -> RunPlan:  # fmt: skip
+    suite: str,
+    tasks: Sequence[str] | str,
+    episodes: int,
+    *,
+    splits: Sequence[str] = ("eval",),
+    conditions: Sequence[str] = ("nominal",),
+    first_episode: int = 0,
+    rollouts: int = 1,
+) -> RunPlan:
     """tasks x splits x episodes x conditions x rollouts of ``suite``, task-major.
 
     ``rollouts`` > 1 repeats each (task, layout, condition) with different policy noise
@@ -59,7 +65,9 @@ def build_plan(
                 for condition in conditions:
                     seed = layouts.seed(episode)
                     for rollout in range(rollouts):
-                        items.append(PlanItem(len(items), suite, task, layouts.split, episode, seed, condition, rollout))
+                        items.append(
+                            PlanItem(len(items), suite, task, layouts.split, episode, seed, condition, rollout)
+                        )
     return RunPlan(items)
 
 

@@ -53,8 +53,12 @@ from fabrivla_rl.envs.rendering import set_render_threads
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
 
-PLAN_KEY, ITEM_KEY, TASK_INDEX_KEY, DECISION_KEY = (keys.PLAN_KEY, keys.PLAN_ITEM_KEY, keys.PLAN_TASK_INDEX_KEY,
-                                                    keys.PLAN_DECISION_KEY)  # fmt: skip
+PLAN_KEY, ITEM_KEY, TASK_INDEX_KEY, DECISION_KEY = (
+    keys.PLAN_KEY,
+    keys.PLAN_ITEM_KEY,
+    keys.PLAN_TASK_INDEX_KEY,
+    keys.PLAN_DECISION_KEY,
+)
 ERROR_KEY = keys.PLAN_ERROR_KEY
 _SCALAR = torch.Size([])
 
@@ -94,9 +98,19 @@ class PlanEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, items, board, *, n_exec: int, env_kwargs: dict | None = None, cache_size: int = 2,
-                 reference_fraction: float = 0.0, variable_length: bool = False, latency_steps: int = 0,
-                 concurrent: bool = True):  # fmt: skip
+    def __init__(
+        self,
+        items,
+        board,
+        *,
+        n_exec: int,
+        env_kwargs: dict | None = None,
+        cache_size: int = 2,
+        reference_fraction: float = 0.0,
+        variable_length: bool = False,
+        latency_steps: int = 0,
+        concurrent: bool = True,
+    ):
         super().__init__(device="cpu", batch_size=())
         if not 0 <= reference_fraction <= 1:
             raise ConfigurationError(f"reference_fraction must be in [0, 1], got {reference_fraction}")
@@ -151,9 +165,16 @@ class PlanEnv(EnvBase):
         env = self._envs.pop(key, None)
         if env is None:
             control, decision = condition_transforms(condition)
-            env = make_decision_env(self._suite, task, n_exec=self._n_exec, control_transforms=control,
-                                    decision_transforms=decision, variable_length=self._variable_length,
-                                    **self._latency, **self._env_kwargs)  # fmt: skip
+            env = make_decision_env(
+                self._suite,
+                task,
+                n_exec=self._n_exec,
+                control_transforms=control,
+                decision_transforms=decision,
+                variable_length=self._variable_length,
+                **self._latency,
+                **self._env_kwargs,
+            )
         self._envs[key] = env
         while len(self._envs) > self._cache_size:
             _, old = self._envs.popitem(last=False)
@@ -187,11 +208,17 @@ class PlanEnv(EnvBase):
         ids = torch.tensor(
             [IDLE, IDLE, cur.decision, 0]
             if item is None
-            else [item.item, self._task_index[item.task], cur.decision,
-                  decision_noise_seed(item.noise_seed, cur.decision)]
+            else [
+                item.item,
+                self._task_index[item.task],
+                cur.decision,
+                decision_noise_seed(item.noise_seed, cur.decision),
+            ]
         )
-        td.set(PLAN_KEY, TensorDict._new_unsafe({"item": ids[0], "task_index": ids[1], "decision": ids[2]},
-                                                batch_size=_SCALAR))  # fmt: skip
+        td.set(
+            PLAN_KEY,
+            TensorDict._new_unsafe({"item": ids[0], "task_index": ids[1], "decision": ids[2]}, batch_size=_SCALAR),
+        )
         td.set(ERROR_KEY, NonTensorData(error, batch_size=_SCALAR, device="cpu"))
         td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
         if td.get(keys.TRUE_STATE_KEY, None) is None:  # nothing perturbed the state
@@ -257,9 +284,11 @@ class PlanEnv(EnvBase):
         super().close(raise_if_closed=raise_if_closed)
 
 
-REFERENCE_AND_LATENCY = ("expert references (reference_fraction > 0) clone the simulator at the decision's "
-                          "rendered state, which a deferred tail (latency_steps > 0) has moved on from; use one "
-                          "or the other")  # fmt: skip
+REFERENCE_AND_LATENCY = (
+    "expert references (reference_fraction > 0) clone the simulator at the decision's "
+    "rendered state, which a deferred tail (latency_steps > 0) has moved on from; use one "
+    "or the other"
+)
 
 
 def _close(env: EnvBase) -> None:
@@ -299,6 +328,13 @@ class PlanEnvFactory:
 
         if self.render_threads and os.getpid() != self.creator_pid:
             set_render_threads(self.render_threads)
-        return PlanEnv(self.items, self.board, n_exec=self.n_exec, env_kwargs=self.env_kwargs,
-                       reference_fraction=self.reference_fraction, variable_length=self.variable_length,
-                       latency_steps=self.latency_steps, concurrent=self.concurrent)  # fmt: skip
+        return PlanEnv(
+            self.items,
+            self.board,
+            n_exec=self.n_exec,
+            env_kwargs=self.env_kwargs,
+            reference_fraction=self.reference_fraction,
+            variable_length=self.variable_length,
+            latency_steps=self.latency_steps,
+            concurrent=self.concurrent,
+        )

@@ -20,11 +20,22 @@ LATENCY_KEY = keys.LATENCY_KEY
 #: the assembler files only these (a row has ~45 leaves; fewer leaves make filing and the
 #: per-episode stack cheaper).
 FILED_KEYS = (
-    keys.ACTION_KEY, keys.PLAN_KEY, keys.EPISODE_SEED_KEY, keys.STEP_COUNT_KEY, keys.STATE_KEY, keys.TRUE_STATE_KEY,
+    keys.ACTION_KEY,
+    keys.PLAN_KEY,
+    keys.EPISODE_SEED_KEY,
+    keys.STEP_COUNT_KEY,
+    keys.STATE_KEY,
+    keys.TRUE_STATE_KEY,
     keys.IMAGE_KEY,
-    keys.POLICY_QUERY_KEY, keys.JCAC_KEY, ("next", keys.EXECUTOR_KEY), ("next", keys.PLAN_ERROR_KEY), ("next", "done"),
-    ("next", *keys.IMAGE_KEY), ("next", *keys.REFERENCE_KEY), ("next", *keys.CONSTRAINT_ONSETS_KEY),
-)  # fmt: skip
+    keys.POLICY_QUERY_KEY,
+    keys.JCAC_KEY,
+    ("next", keys.EXECUTOR_KEY),
+    ("next", keys.PLAN_ERROR_KEY),
+    ("next", "done"),
+    ("next", *keys.IMAGE_KEY),
+    ("next", *keys.REFERENCE_KEY),
+    ("next", *keys.CONSTRAINT_ONSETS_KEY),
+)
 
 
 class TimedPolicy(TensorDictModuleBase):

@@ -12,8 +12,17 @@ from fabrivla_rl.analysis.success import average_of_groups, group_scores
 from fabrivla_rl.data.demo_dataset import EpisodeRecord
 from fabrivla_rl.envs.suite import Suite
 
-COLUMNS = ("task", "group", "attempted", "succeeded", "discarded", "errors", "success_rate",
-           "mean_length", "mean_first_success")  # fmt: skip
+COLUMNS = (
+    "task",
+    "group",
+    "attempted",
+    "succeeded",
+    "discarded",
+    "errors",
+    "success_rate",
+    "mean_length",
+    "mean_first_success",
+)
 
 
 def summarize(records: Sequence[EpisodeRecord], tasks: Sequence[str], seeds: Sequence[int], suite: Suite) -> list[dict]:

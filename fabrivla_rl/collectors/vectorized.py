@@ -71,22 +71,36 @@ def check_vectorized(plan, config) -> None:
     """A clear error unless ``plan`` and ``config`` can run on the vectorized backend."""
     suite = get_suite(plan.suite)
     if suite.vector_env is None:
-        raise ConfigurationError(f"suite {suite.name} has no batched simulator; the vectorized layout needs one "
-                                 "(use the batched or per-env layout)")  # fmt: skip
+        raise ConfigurationError(
+            f"suite {suite.name} has no batched simulator; the vectorized layout needs one "
+            "(use the batched or per-env layout)"
+        )
     if config.backend == "ray":
-        raise ConfigurationError("the vectorized layout runs one batched simulator in this process; it cannot be "
-                                 "combined with the Ray backend")  # fmt: skip
-    refused = [name for name, on in (("expert references (reference_fraction > 0)", config.reference_fraction > 0),
-                                     ("radius-triggered replanning", config.replan_threshold is not None),
-                                     ("a latency budget (latency_steps > 0)", config.latency_steps > 0)) if on]  # fmt: skip
+        raise ConfigurationError(
+            "the vectorized layout runs one batched simulator in this process; it cannot be "
+            "combined with the Ray backend"
+        )
+    refused = [
+        name
+        for name, on in (
+            ("expert references (reference_fraction > 0)", config.reference_fraction > 0),
+            ("radius-triggered replanning", config.replan_threshold is not None),
+            ("a latency budget (latency_steps > 0)", config.latency_steps > 0),
+        )
+        if on
+    ]
     if refused:
-        raise ConfigurationError(f"the vectorized layout steps every sub-env together and cannot run {refused[0]}; "
-                                 "use the batched or per-env layout")  # fmt: skip
+        raise ConfigurationError(
+            f"the vectorized layout steps every sub-env together and cannot run {refused[0]}; "
+            "use the batched or per-env layout"
+        )
     acting = sorted({it.condition for it in plan if any(condition_transforms(it.condition))})
     if acting:
-        raise ConfigurationError(f"the vectorized layout runs conditions that add no transform (nominal); "
-                                 f"{', '.join(acting)} act on one env at a time: use the batched or per-env "
-                                 "layout")  # fmt: skip
+        raise ConfigurationError(
+            f"the vectorized layout runs conditions that add no transform (nominal); "
+            f"{', '.join(acting)} act on one env at a time: use the batched or per-env "
+            "layout"
+        )
 
 
 class VectorPlanEnv(EnvBase):
@@ -125,7 +139,9 @@ class VectorPlanEnv(EnvBase):
         self._decision = torch.zeros(n, dtype=torch.int64)
         self._errors = [""] * n  # a reset that failed: the slot's episode ends at its first step
         self._last: TensorDictBase | None = None  # the last output (reward included), for steps where nothing runs
-        self._instruction = NonTensorStack(*(NonTensorData(self._suite.instructions[self._task], device="cpu") for _ in range(n)))
+        self._instruction = NonTensorStack(
+            *(NonTensorData(self._suite.instructions[self._task], device="cpu") for _ in range(n))
+        )
         self._make_specs()
 
     def _open(self):
@@ -148,21 +164,29 @@ class VectorPlanEnv(EnvBase):
             success=Categorical(2, shape=(n, 1), dtype=torch.bool),
             executed_actions=Bounded(-1.0, 1.0, shape=(n, self._n_exec, d), dtype=torch.float32),
             shape=(n,),
-        )  # fmt: skip
+        )
         self.full_observation_spec = obs
-        self.full_action_spec = Composite({keys.ACTION_KEY: Bounded(-1.0, 1.0, shape=(n, self._n_exec, d),
-                                                                    dtype=torch.float32)}, shape=(n,))  # fmt: skip
+        self.full_action_spec = Composite(
+            {keys.ACTION_KEY: Bounded(-1.0, 1.0, shape=(n, self._n_exec, d), dtype=torch.float32)}, shape=(n,)
+        )
         self.full_reward_spec = venv.full_reward_spec.clone()
         self.full_done_spec = venv.full_done_spec.clone()
 
     # -- outputs ---------------------------------------------------------------
     def _annotate(self, td: TensorDictBase, errors: list[str]) -> TensorDictBase:
         idle = self._item == IDLE
-        noise = [0 if item == IDLE else decision_noise_seed(self._items[item].noise_seed, decision)
-                 for item, decision in zip(self._item.tolist(), self._decision.tolist())]  # fmt: skip
+        noise = [
+            0 if item == IDLE else decision_noise_seed(self._items[item].noise_seed, decision)
+            for item, decision in zip(self._item.tolist(), self._decision.tolist())
+        ]
         task_index = torch.where(idle, IDLE, self._task_index)
-        td.set(PLAN_KEY, TensorDict({"item": self._item.clone(), "task_index": task_index,
-                                     "decision": self._decision.clone()}, batch_size=(self._slots,)))  # fmt: skip
+        td.set(
+            PLAN_KEY,
+            TensorDict(
+                {"item": self._item.clone(), "task_index": task_index, "decision": self._decision.clone()},
+                batch_size=(self._slots,),
+            ),
+        )
         td.set(ERROR_KEY, NonTensorStack(*(NonTensorData(e, device="cpu") for e in errors)))
         td.set(keys.POLICY_QUERY_KEY, TensorDict({"noise_seed": torch.tensor(noise)}, batch_size=(self._slots,)))
         td.set(keys.TRUE_STATE_KEY, td.get(keys.STATE_KEY).clone())
@@ -170,15 +194,21 @@ class VectorPlanEnv(EnvBase):
         return td
 
     def _report(self, td: TensorDictBase, steps: torch.Tensor, success: torch.Tensor, executed: torch.Tensor):
-        td.set(keys.EXECUTOR_KEY, TensorDict({"executed_steps": steps, "success": success[:, None],
-                                              "executed_actions": executed}, batch_size=(self._slots,)))  # fmt: skip
+        td.set(
+            keys.EXECUTOR_KEY,
+            TensorDict(
+                {"executed_steps": steps, "success": success[:, None], "executed_actions": executed},
+                batch_size=(self._slots,),
+            ),
+        )
         return td
 
     def _blank_report(self, td: TensorDictBase) -> TensorDictBase:
         d = self.full_action_spec[keys.ACTION_KEY].shape[-1]
         n = self._slots
-        return self._report(td, torch.zeros(n, dtype=torch.int64), torch.zeros(n, dtype=torch.bool),
-                            torch.zeros(n, self._n_exec, d))  # fmt: skip
+        return self._report(
+            td, torch.zeros(n, dtype=torch.int64), torch.zeros(n, dtype=torch.bool), torch.zeros(n, self._n_exec, d)
+        )
 
     def _output(self, render: bool) -> TensorDictBase:
         return self._venv.control_output(render=render).exclude(keys.INSTRUCTION_KEY)
@@ -208,7 +238,11 @@ class VectorPlanEnv(EnvBase):
             for slot in starting:
                 self._errors[slot] = _describe(err)
         out = self._blank_report(self._output(render=True))
-        for key in ("done", "terminated", "truncated"):  # every slot starts a decision (the collector reset the done ones)
+        for key in (
+            "done",
+            "terminated",
+            "truncated",
+        ):  # every slot starts a decision (the collector reset the done ones)
             out.set(key, torch.zeros_like(out.get(key)))
         self._last = out.clone()
         del out["reward"]
@@ -292,5 +326,6 @@ class VectorPlanEnvFactory:
     env_kwargs: dict = field(default_factory=dict)
 
     def __call__(self) -> VectorPlanEnv:
-        return VectorPlanEnv(self.items, self.board, task=self.task, n_exec=self.n_exec, slots=self.slots,
-                             env_kwargs=self.env_kwargs)  # fmt: skip
+        return VectorPlanEnv(
+            self.items, self.board, task=self.task, n_exec=self.n_exec, slots=self.slots, env_kwargs=self.env_kwargs
+        )

@@ -117,11 +117,14 @@ def read_versioned_json(path: Path, version: int, missing: str, what: str) -> di
     except ValueError as err:
         raise DataError(f"corrupt {what} {path}: {err}") from err
     if raw.get("schema_version") == 1 and version == 2:
-        raise DataError(f"{path.parent} uses storage schema 1 (MT50 only, no suite names); convert it in place "
-                        f"with: fabrivla-rl migrate {path.parent}")  # fmt: skip
+        raise DataError(
+            f"{path.parent} uses storage schema 1 (MT50 only, no suite names); convert it in place "
+            f"with: fabrivla-rl migrate {path.parent}"
+        )
     if raw.get("schema_version") != version:
-        raise DataError(f"{path.parent} has schema version {raw.get('schema_version')}, "
-                        f"this code reads version {version}")  # fmt: skip
+        raise DataError(
+            f"{path.parent} has schema version {raw.get('schema_version')}, this code reads version {version}"
+        )
     return raw
 
 

@@ -44,8 +44,13 @@ import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 
 ITEM, TASK_INDEX, CONDITION_INDEX, SEED, DECISION, STEP = (
-    "item", "task_index", "condition_index", "seed", "decision", "step"
-)  # fmt: skip
+    "item",
+    "task_index",
+    "condition_index",
+    "seed",
+    "decision",
+    "step",
+)
 PREFIX, EXECUTED, EXECUTED_STEPS, PREFIX_SUCCESS = "prefix", "executed", "executed_steps", "prefix_success"
 OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT = "observed_state", "true_state", "state", "context"
 SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS = "sigma", "radius", "max_radius", "mean_radius"
@@ -53,9 +58,32 @@ REFERENCE, SCORE, LATENCY, THUMBNAIL = "reference", "score", "latency_s", "thumb
 CONSTRAINT_ONSETS, CONSTRAINT_FLAGS = "constraint_onsets", "constraint_flags"
 
 #: Every column, in table order (``thumbnail`` is a sub-table keyed by camera).
-COLUMNS = (ITEM, TASK_INDEX, CONDITION_INDEX, SEED, DECISION, STEP, PREFIX, EXECUTED, EXECUTED_STEPS,
-           PREFIX_SUCCESS, OBSERVED_STATE, TRUE_STATE, STATE, CONTEXT, SIGMA, RADIUS, MAX_RADIUS, MEAN_RADIUS,
-           REFERENCE, SCORE, LATENCY, CONSTRAINT_ONSETS, CONSTRAINT_FLAGS, THUMBNAIL)  # fmt: skip
+COLUMNS = (
+    ITEM,
+    TASK_INDEX,
+    CONDITION_INDEX,
+    SEED,
+    DECISION,
+    STEP,
+    PREFIX,
+    EXECUTED,
+    EXECUTED_STEPS,
+    PREFIX_SUCCESS,
+    OBSERVED_STATE,
+    TRUE_STATE,
+    STATE,
+    CONTEXT,
+    SIGMA,
+    RADIUS,
+    MAX_RADIUS,
+    MEAN_RADIUS,
+    REFERENCE,
+    SCORE,
+    LATENCY,
+    CONSTRAINT_ONSETS,
+    CONSTRAINT_FLAGS,
+    THUMBNAIL,
+)
 #: Columns that measure time and so differ between otherwise identical runs.
 TIMING_COLUMNS = (LATENCY,)
 
@@ -94,12 +122,30 @@ def _constraint_columns(onsets, step: torch.Tensor, executed_steps: torch.Tensor
 
 
 def decision_rows(
-    *, prefix: torch.Tensor, item=None, task_index=None, condition_index=None, seed=None, decision=None, step=None,
-    executed=None, executed_steps=None, prefix_success=None, observed_state=None, true_state=None, state=None,
+    *,
+    prefix: torch.Tensor,
+    item=None,
+    task_index=None,
+    condition_index=None,
+    seed=None,
+    decision=None,
+    step=None,
+    executed=None,
+    executed_steps=None,
+    prefix_success=None,
+    observed_state=None,
+    true_state=None,
+    state=None,
     context=None,
-    sigma=None, radius=None, reference=None, score=None, latency_s=None, constraint_onsets=None,
-    images: TensorDictBase | None = None, thumbnail_size: int = 0,
-) -> TensorDict:  # fmt: skip
+    sigma=None,
+    radius=None,
+    reference=None,
+    score=None,
+    latency_s=None,
+    constraint_onsets=None,
+    images: TensorDictBase | None = None,
+    thumbnail_size: int = 0,
+) -> TensorDict:
     """The decision-table rows of ``N`` queries (``prefix``: ``(N, H_e, d)``); see the module docstring.
 
     Examples:
@@ -124,7 +170,8 @@ def decision_rows(
         PREFIX: prefix,
         EXECUTED: _floats(executed, (n, h_e, d)),
         EXECUTED_STEPS: _ids(executed_steps, n),
-        PREFIX_SUCCESS: torch.zeros(n, dtype=torch.bool) if prefix_success is None
+        PREFIX_SUCCESS: torch.zeros(n, dtype=torch.bool)
+        if prefix_success is None
         else torch.as_tensor(prefix_success).reshape(n).clone(),
         OBSERVED_STATE: vector(observed_state),
         TRUE_STATE: vector(observed_state if true_state is None else true_state),
@@ -139,7 +186,8 @@ def decision_rows(
         LATENCY: _floats(latency_s, (n,), torch.float64),
     }
     columns[CONSTRAINT_ONSETS], columns[CONSTRAINT_FLAGS] = _constraint_columns(
-        constraint_onsets, columns[STEP], columns[EXECUTED_STEPS], n, h_e)
+        constraint_onsets, columns[STEP], columns[EXECUTED_STEPS], n, h_e
+    )
     if images is not None and thumbnail_size > 0:
         columns[THUMBNAIL] = thumbnails(images, thumbnail_size)
     return TensorDict(columns, batch_size=[n])

@@ -72,7 +72,7 @@ class EpisodeRecord:
     error: str | None = None
 
     @classmethod
-    def from_json(cls, path: Path) -> "EpisodeRecord":
+    def from_json(cls, path: Path) -> EpisodeRecord:
         return read_record(cls, path, "episode record")
 
 
@@ -119,7 +119,9 @@ class DemoDataset:
     def verify(self) -> dict[str, str]:
         """Check every kept episode against its commit digest; move corrupt ones aside (rerun on resume)."""
         episodes = sorted(p for p in self.root.glob("episodes/*/[0-9]*") if p.is_dir())
-        return {f"{path.parent.name}/{int(path.name)}": problem for path, problem in quarantine_corrupt(episodes).items()}
+        return {
+            f"{path.parent.name}/{int(path.name)}": problem for path, problem in quarantine_corrupt(episodes).items()
+        }
 
     # -- episodes --------------------------------------------------------------
     def _episode_dir(self, task: str, seed: int) -> Path:

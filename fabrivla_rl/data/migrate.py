@@ -42,8 +42,9 @@ def migrate(root: str | Path, suite: str, tasks: Sequence[str]) -> str:
             raise DataError(f"{root} is not a schema-1 run (schema {meta.get('schema_version')})")
         plan = _load(root / "plan.json")
         plan["version"] = 2
-        plan["items"] = [{"item": it["item"], "suite": suite, **{k: v for k, v in it.items() if k != "item"}}
-                         for it in plan["items"]]  # fmt: skip
+        plan["items"] = [
+            {"item": it["item"], "suite": suite, **{k: v for k, v in it.items() if k != "item"}} for it in plan["items"]
+        ]
         for episode in sorted((root / "episodes").glob("[0-9]*")):
             _check_loads(episode / "decisions")
             row = _load(episode / "episode.json")

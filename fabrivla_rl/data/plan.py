@@ -88,12 +88,14 @@ class RunPlan(Sequence[PlanItem]):
         Path(path).write_text(json.dumps(self.to_json(), indent=1))
 
     @classmethod
-    def load(cls, path: str | Path) -> "RunPlan":
+    def load(cls, path: str | Path) -> RunPlan:
         try:
             raw = json.loads(Path(path).read_text())
             if raw.get("version") == 1:
-                raise DataError(f"{path} is a version-1 plan (MT50 only, no suite names); convert its run "
-                                f"directory with: fabrivla-rl migrate {Path(path).parent}")  # fmt: skip
+                raise DataError(
+                    f"{path} is a version-1 plan (MT50 only, no suite names); convert its run "
+                    f"directory with: fabrivla-rl migrate {Path(path).parent}"
+                )
             if raw.get("version") != PLAN_VERSION:
                 raise DataError(f"{path}: plan version {raw.get('version')}, expected {PLAN_VERSION}")
             items = [PlanItem(**it) for it in raw["items"]]

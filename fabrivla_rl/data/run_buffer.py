@@ -79,7 +79,7 @@ class EpisodeRow:
     constraint_onsets: list[int] | None = None  # per (hazard, kind) slot: first control step, -1 never
 
     @classmethod
-    def from_json(cls, path: Path) -> "EpisodeRow":
+    def from_json(cls, path: Path) -> EpisodeRow:
         return read_record(cls, path, "episode row")
 
 
@@ -112,8 +112,13 @@ class RunBuffer:
                 raise DataError(f"{self.root} holds a run of another plan; use a new --out")
         else:
             plan.save(self.root / "plan.json")
-            meta = {"schema_version": SCHEMA_VERSION, "settings": settings, "conditions": plan.conditions,
-                    "suite": plan.suite, "tasks": list(tasks)}  # fmt: skip
+            meta = {
+                "schema_version": SCHEMA_VERSION,
+                "settings": settings,
+                "conditions": plan.conditions,
+                "suite": plan.suite,
+                "tasks": list(tasks),
+            }
             write_json_atomic(self.root / "run.json", meta)
         remove_partial_writes(self.root, "episodes/.tmp-*")
 
@@ -217,8 +222,10 @@ class RunBuffer:
         table = self.decisions().exclude(THUMBNAIL)
         record = self.record()
         tasks, conditions = record["tasks"], record["conditions"]
-        data = {"task": [tasks[i] for i in table[TASK_INDEX].tolist()],
-                "condition": [conditions[i] for i in table[CONDITION_INDEX].tolist()]}  # fmt: skip
+        data = {
+            "task": [tasks[i] for i in table[TASK_INDEX].tolist()],
+            "condition": [conditions[i] for i in table[CONDITION_INDEX].tolist()],
+        }
         for key in table.keys(include_nested=True, leaves_only=True):
             value = table.get(key)
             name = key if isinstance(key, str) else "/".join(key)

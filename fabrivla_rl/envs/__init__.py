@@ -20,5 +20,15 @@ _LAZY = {
 __getattr__ = lazy_getattr(__name__, _LAZY)
 
 
-__all__ = ["DEFAULT_SUITE", "SPLITS", "SUITES", "Embodiment", "Layouts", "Suite", "get_suite", "load_reference", "split_range",
-           *_LAZY]  # fmt: skip
+__all__ = [
+    "DEFAULT_SUITE",
+    "SPLITS",
+    "SUITES",
+    "Embodiment",
+    "Layouts",
+    "Suite",
+    "get_suite",
+    "load_reference",
+    "split_range",
+    *_LAZY,
+]

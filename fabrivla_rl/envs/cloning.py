@@ -59,6 +59,7 @@ def restore_mjdata(data, saved) -> None:
             target[...] = value
     data.time = saved.time
 
+
 _NO_RENDER = torch.tensor(False)
 
 

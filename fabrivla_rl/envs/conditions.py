@@ -67,8 +67,9 @@ def condition_factory(name: str) -> ConditionFactory:
         from fabrivla_rl.envs.suite import load_reference
 
         return load_reference(name, "condition factory")
-    raise ConfigurationError(f"unknown condition '{name}'; built in: {', '.join(sorted(CONDITIONS))} "
-                             "(or give 'package.module:factory')")  # fmt: skip
+    raise ConfigurationError(
+        f"unknown condition '{name}'; built in: {', '.join(sorted(CONDITIONS))} (or give 'package.module:factory')"
+    )
 
 
 def condition_transforms(condition: str) -> tuple[list[Transform], list[Transform]]:
@@ -146,16 +147,19 @@ class SceneSetting(Stateless, Transform):
         if len(self.values) == 1:
             return self.values[0]
         if seed is None:
-            raise ConfigurationError(f"'{self.setting}@{self.value}' picks its value by episode seed; "
-                                     "the reset carries none")
+            raise ConfigurationError(
+                f"'{self.setting}@{self.value}' picks its value by episode seed; the reset carries none"
+            )
         return self.values[int(seed) % len(self.values)]
 
     def request(self, base, seed: int | None) -> None:
         """Ask ``base`` (a suite env with scene settings) for this setting in its next episode."""
         request = getattr(base, "request_scene", None)
         if request is None:
-            raise ConfigurationError(f"{type(base).__name__} has no scene settings: '{self.setting}@{self.value}' "
-                                     "does not apply to its suite")
+            raise ConfigurationError(
+                f"{type(base).__name__} has no scene settings: '{self.setting}@{self.value}' "
+                "does not apply to its suite"
+            )
         request(**{self.setting: self.value_for(seed)})
 
     def _reset_env_preprocess(self, tensordict):
@@ -170,8 +174,9 @@ class SceneSetting(Stateless, Transform):
 def _scene(setting: str):
     def factory(argument: str | None):
         if not argument:
-            raise ConfigurationError(f"{setting}@<value> needs a value, e.g. {setting}@"
-                                     f"{'night' if setting == 'lighting' else 'obstacle'}")  # fmt: skip
+            raise ConfigurationError(
+                f"{setting}@<value> needs a value, e.g. {setting}@{'night' if setting == 'lighting' else 'obstacle'}"
+            )
         return [], [SceneSetting(setting, argument)]
 
     return factory
@@ -257,5 +262,14 @@ CONDITIONS: dict[str, ConditionFactory] = {
     "crash": _crash,
 }
 
-__all__ = ["CONDITIONS", "FaultInjection", "InjectedFault", "ProcessCrash", "SceneSetting", "check_condition", "condition_factory",
-           "condition_transforms", "perturbs_dynamics"]
+__all__ = [
+    "CONDITIONS",
+    "FaultInjection",
+    "InjectedFault",
+    "ProcessCrash",
+    "SceneSetting",
+    "check_condition",
+    "condition_factory",
+    "condition_transforms",
+    "perturbs_dynamics",
+]

@@ -76,7 +76,7 @@ class DeferredTail:
     def ran(self) -> bool:
         return self.outcome is not None or self.error is not None
 
-    def join(self) -> "DeferredTail":
+    def join(self) -> DeferredTail:
         """Wait for a running thread (nothing is in flight afterwards); a serial tail stays pending."""
         if self.thread is not None:
             self.thread.join()
@@ -93,11 +93,12 @@ class DeferredTail:
                 raise self.error
         except Exception as err:
             task = getattr(self.env, "task", type(self.env).__name__)
-            raise EnvError(f"{task}: the deferred tail of the previous prefix failed: "
-                           f"{type(err).__name__}: {err}") from err  # fmt: skip
+            raise EnvError(
+                f"{task}: the deferred tail of the previous prefix failed: {type(err).__name__}: {err}"
+            ) from err
         return self.outcome
 
-    def snapshot(self) -> "DeferredTail":
+    def snapshot(self) -> DeferredTail:
         """A joined copy (simulator cloning keeps it beside the env's own snapshot)."""
         self.join()
         copy = DeferredTail(self.env, self.rows, concurrent=False)

@@ -54,10 +54,14 @@ def _executed(td: TensorDictBase) -> torch.Tensor:
     if executed is None:
         raise ConfigurationError(_MISSING_EXECUTED)
     return executed
+
+
 _SCALAR = torch.Size([])
-_NOT_LEAN = ("a latency budget (latency_steps > 0) runs the deferred tail on the base env's control_step: it needs "
-             "the lean path (a ControlStepEnv base env that writes executed_action, with no control-step transforms "
-             "beneath the executor)")  # fmt: skip
+_NOT_LEAN = (
+    "a latency budget (latency_steps > 0) runs the deferred tail on the base env's control_step: it needs "
+    "the lean path (a ControlStepEnv base env that writes executed_action, with no control-step transforms "
+    "beneath the executor)"
+)
 
 
 def check_latency(latency_steps: int, n_exec: int, *, variable_length: bool = False) -> int:
@@ -67,11 +71,15 @@ def check_latency(latency_steps: int, n_exec: int, *, variable_length: bool = Fa
     except (TypeError, ValueError):
         d = -1
     if d != latency_steps or d < 0 or (d and d >= int(n_exec)):
-        raise ConfigurationError(f"the latency budget must be an integer in 0..H_e-1 = 0..{int(n_exec) - 1} control "
-                                 f"steps (the head of a prefix keeps at least one), got {latency_steps}")  # fmt: skip
+        raise ConfigurationError(
+            f"the latency budget must be an integer in 0..H_e-1 = 0..{int(n_exec) - 1} control "
+            f"steps (the head of a prefix keeps at least one), got {latency_steps}"
+        )
     if d and variable_length:
-        raise ConfigurationError("a latency budget (latency_steps > 0) runs fixed-length prefixes; it cannot be "
-                                 "combined with variable-length prefixes (radius-triggered replanning)")  # fmt: skip
+        raise ConfigurationError(
+            "a latency budget (latency_steps > 0) runs fixed-length prefixes; it cannot be "
+            "combined with variable-length prefixes (radius-triggered replanning)"
+        )
     return d
 
 
@@ -213,8 +221,9 @@ class ChunkExecutor(Transform):
         tensor(3)
     """
 
-    def __init__(self, n_exec: int = 5, *, variable_length: bool = False, latency_steps: int = 0,
-                 concurrent: bool = True):  # fmt: skip
+    def __init__(
+        self, n_exec: int = 5, *, variable_length: bool = False, latency_steps: int = 0, concurrent: bool = True
+    ):
         if int(n_exec) < 1:
             raise ConfigurationError(f"the executed horizon H_e must be >= 1, got {n_exec}")
         check_latency(latency_steps, n_exec, variable_length=variable_length)
@@ -275,14 +284,17 @@ class ChunkExecutor(Transform):
         if prefix is None:
             raise EnvError(f"the executor expects an ({self.n_exec}, d) prefix under '{keys.ACTION_KEY}'")
         if prefix.ndim != 2 or prefix.shape[0] != self.n_exec:
-            raise EnvError(
-                f"the executor runs prefixes of shape ({self.n_exec}, d); got {tuple(prefix.shape)}"
-            )
+            raise EnvError(f"the executor runs prefixes of shape ({self.n_exec}, d); got {tuple(prefix.shape)}")
         if self.latency_steps:
             return self._inv_call_deferred(tensordict, prefix)
         length = self._length(tensordict)
-        decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False,
-                                     "length": length}  # fmt: skip
+        decision = self._decision = {
+            "prefix": prefix,
+            "executed": [],
+            "success": False,
+            "done": False,
+            "length": length,
+        }
         lean = self._lean_base() if length > 1 else None
         decision["lean"] = lean is not None
         if lean is None:
@@ -305,8 +317,15 @@ class ChunkExecutor(Transform):
         lean = self._lean_base()
         if lean is None:
             raise ConfigurationError(_NOT_LEAN)
-        decision = self._decision = {"prefix": prefix, "executed": [], "success": False, "done": False,
-                                     "length": self.n_exec, "lean": True, "base": lean}  # fmt: skip
+        decision = self._decision = {
+            "prefix": prefix,
+            "executed": [],
+            "success": False,
+            "done": False,
+            "length": self.n_exec,
+            "lean": True,
+            "base": lean,
+        }
         tail, self._pending[0] = self._pending[0], None
         if tail is not None:
             executed, done, success = tail.result()
@@ -331,8 +350,10 @@ class ChunkExecutor(Transform):
             return self.n_exec
         length = tensordict.get(keys.PREFIX_LENGTH_KEY, None)
         if length is None:
-            raise EnvError(f"this executor runs variable-length prefixes: the input needs '{keys.PREFIX_LENGTH_KEY}' "
-                           f"(1..{self.n_exec})")  # fmt: skip
+            raise EnvError(
+                f"this executor runs variable-length prefixes: the input needs '{keys.PREFIX_LENGTH_KEY}' "
+                f"(1..{self.n_exec})"
+            )
         return min(max(int(length), 1), self.n_exec)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -63,13 +63,18 @@ def make_decision_env(
     if late and (transforms or not implements_control_step(base)):
         base.close()
         beneath = ", ".join(type(t).__name__ for t in transforms)
-        what = (f"{type(base).__name__} does not implement the lean control-step protocol"
-                if not implements_control_step(base) else
-                f"control-step transforms sit beneath the executor ({beneath})")  # fmt: skip
-        raise ConfigurationError(f"{suite.name}/{task}: latency_steps={latency_steps} runs deferred tails on the "
-                                 f"base env's control_step, and {what}; use latency_steps=0 here")  # fmt: skip
-    executor = ChunkExecutor(n_exec, variable_length=variable_length, latency_steps=latency_steps,
-                             concurrent=concurrent)  # fmt: skip
+        what = (
+            f"{type(base).__name__} does not implement the lean control-step protocol"
+            if not implements_control_step(base)
+            else f"control-step transforms sit beneath the executor ({beneath})"
+        )
+        raise ConfigurationError(
+            f"{suite.name}/{task}: latency_steps={latency_steps} runs deferred tails on the "
+            f"base env's control_step, and {what}; use latency_steps=0 here"
+        )
+    executor = ChunkExecutor(
+        n_exec, variable_length=variable_length, latency_steps=latency_steps, concurrent=concurrent
+    )
     return TransformedEnv(base, Compose(*transforms, executor, *decision_transforms))
 
 
@@ -107,8 +112,10 @@ class LeanParallelEnv(ParallelEnv):
             if not messages_follow:
                 poll_s = min(2 * poll_s, self._POLL_S[1])
             if time.monotonic() > deadline:
-                raise RuntimeError(f"Failed to run all workers within the {self.BATCHED_PIPE_TIMEOUT} sec time "
-                                   "limit; raise it with the BATCHED_PIPE_TIMEOUT env variable.")  # fmt: skip
+                raise RuntimeError(
+                    f"Failed to run all workers within the {self.BATCHED_PIPE_TIMEOUT} sec time "
+                    "limit; raise it with the BATCHED_PIPE_TIMEOUT env variable."
+                )
             dead = [i for i in waiting if not self._workers[i].is_alive() and not flags[index[i]]]
             if dead:
                 try:

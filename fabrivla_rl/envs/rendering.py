@@ -73,7 +73,6 @@ def render_preset(name: str | RenderPreset) -> RenderPreset:
     return RENDER_PRESETS[name]
 
 
-
 class CameraRenderer:
     """Renders a fixed set of named cameras of one MuJoCo model into uint8 CHW tensors.
 
@@ -90,8 +89,15 @@ class CameraRenderer:
     is freed, and at every render.
     """
 
-    def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], height: int, width: int,
-                 rotate_180: frozenset[str] = frozenset(), preset: str | RenderPreset = LEGACY_PRESET):  # fmt: skip
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        cameras: tuple[str, ...],
+        height: int,
+        width: int,
+        rotate_180: frozenset[str] = frozenset(),
+        preset: str | RenderPreset = LEGACY_PRESET,
+    ):
         known = [model.camera(i).name for i in range(model.ncam)]
         unknown = [c for c in cameras if c not in known]
         if unknown:

@@ -29,9 +29,7 @@ class SeedRange:
 
     def seed(self, index: int) -> int:
         if not 0 <= index < len(self):
-            raise ConfigurationError(
-                f"episode index {index} is outside split '{self.split}' (0..{len(self) - 1})"
-            )
+            raise ConfigurationError(f"episode index {index} is outside split '{self.split}' (0..{len(self) - 1})")
         return self.start + index
 
 

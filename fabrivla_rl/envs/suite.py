@@ -190,8 +190,10 @@ class Suite:
             has = f"it has {', '.join(self.scene_settings)}" if self.scene_settings else "it has none"
             raise ConfigurationError(f"suite {self.name} has no scene setting '{setting}' ({has})")
         if value not in self.scene_settings[setting]:
-            raise ConfigurationError(f"unknown {setting} '{value}' for suite {self.name}; choose one of "
-                                     f"{', '.join(self.scene_settings[setting])}")  # fmt: skip
+            raise ConfigurationError(
+                f"unknown {setting} '{value}' for suite {self.name}; choose one of "
+                f"{', '.join(self.scene_settings[setting])}"
+            )
 
     def group_of(self, task: str) -> str:
         return next(g for g, tasks in self.groups.items() if task in tasks)
@@ -205,8 +207,10 @@ class Suite:
     def make_vector_env(self, task: str, num_envs: int, **kwargs):
         """One task's batched env of ``num_envs`` sub-envs (suites with a ``vector_env`` only)."""
         if self.vector_env is None:
-            raise ConfigurationError(f"suite {self.name} has no batched simulator; the vectorized backend needs one "
-                                     "(use the batched or per-env layout)")  # fmt: skip
+            raise ConfigurationError(
+                f"suite {self.name} has no batched simulator; the vectorized backend needs one "
+                "(use the batched or per-env layout)"
+            )
         return load_reference(self.vector_env, "batched env")(self.check_task(task), num_envs=num_envs, **kwargs)
 
     def make_expert(self, task: str):
@@ -222,8 +226,9 @@ def get_suite(reference: str | Suite) -> Suite:
     if reference in SUITES:
         return load_reference(SUITES[reference], "suite")
     if ":" not in str(reference):
-        raise ConfigurationError(f"unknown suite '{reference}'; registered: {', '.join(SUITES)} "
-                                 "(or give 'package.module:ATTRIBUTE')")  # fmt: skip
+        raise ConfigurationError(
+            f"unknown suite '{reference}'; registered: {', '.join(SUITES)} (or give 'package.module:ATTRIBUTE')"
+        )
     suite = load_reference(reference, "suite")
     if not isinstance(suite, Suite):
         raise ConfigurationError(f"{reference} is not a Suite")

@@ -47,13 +47,15 @@ class AblationPlan:
         self.variants, self.seeds = tuple(self.variants), tuple(int(s) for s in self.seeds)
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown or "full" not in self.variants or len(self.variants) < 2:
-            raise ConfigurationError(f"ablation variants must include 'full' and at least one of "
-                                     f"{', '.join(v for v in VARIANTS if v != 'full')}; got {list(self.variants)}")  # fmt: skip
+            raise ConfigurationError(
+                f"ablation variants must include 'full' and at least one of "
+                f"{', '.join(v for v in VARIANTS if v != 'full')}; got {list(self.variants)}"
+            )
         if not self.seeds:
             raise ConfigurationError("the ablation needs at least one training seed")
 
     @classmethod
-    def load(cls, path: str | Path, data: dict | None = None) -> "AblationPlan":
+    def load(cls, path: str | Path, data: dict | None = None) -> AblationPlan:
         from fabrivla_rl.pipelines.stress import read_plan_file
 
         data = dict(read_plan_file(path) if data is None else data)
@@ -89,8 +91,16 @@ def run_ablation(plan: AblationPlan, *, progress: bool = True, say=print) -> dic
             continue
         say(f"[{i}/{len(jobs)}] training {variant}, seed {seed} -> {run}")
         cfg = recipe(plan.config, steps=plan.steps, batch_size=plan.batch_size, lr=plan.lr, seed=seed)
-        request = TrainRequest(data=plan.data, out=str(run), config=plan.config, heldout=plan.heldout,
-                               eval_episodes=plan.eval_episodes, train=cfg, launch=Launch(),
-                               architecture=VARIANTS[variant], resume=(run / "checkpoint").exists())  # fmt: skip
+        request = TrainRequest(
+            data=plan.data,
+            out=str(run),
+            config=plan.config,
+            heldout=plan.heldout,
+            eval_episodes=plan.eval_episodes,
+            train=cfg,
+            launch=Launch(),
+            architecture=VARIANTS[variant],
+            resume=(run / "checkpoint").exists(),
+        )
         train_policy(request, progress=progress, say=say)
     return ablation_report(plan)

@@ -16,8 +16,18 @@ from fabrivla_rl.errors import DataError
 SPLITS = ("scale_fit", "dev", "calibration", "test")
 
 
-def calibrate_policy(policy: str, datasets: dict[str, str], out, *, alpha: float = 0.1, sigma_min: float = 1e-3,
-                     epochs: int = 200, n_exec: int | None = None, progress: bool = True, say=print) -> dict:  # fmt: skip
+def calibrate_policy(
+    policy: str,
+    datasets: dict[str, str],
+    out,
+    *,
+    alpha: float = 0.1,
+    sigma_min: float = 1e-3,
+    epochs: int = 200,
+    n_exec: int | None = None,
+    progress: bool = True,
+    say=print,
+) -> dict:
     """``datasets``: split (scale_fit, dev, calibration, test) -> demonstration dataset directory."""
     from fabrivla_rl.policies.jcac.conformal import exact_alpha
     from fabrivla_rl.policies.jcac.decisions import cached_decisions
@@ -33,8 +43,9 @@ def calibrate_policy(policy: str, datasets: dict[str, str], out, *, alpha: float
     for split in SPLITS:
         dataset = DemoDataset(datasets[split])
         meta = {"split": split, "policy": str(policy), "policy_fingerprint": loaded.fingerprint}
-        tables[split], reused = cached_decisions(loaded.module, dataset, loaded.n_exec, out / "decisions" / split,
-                                                 meta, progress=progress)  # fmt: skip
+        tables[split], reused = cached_decisions(
+            loaded.module, dataset, loaded.n_exec, out / "decisions" / split, meta, progress=progress
+        )
         task_tables.add(tuple(dataset.tasks))
         if reused:
             say(f"{split}: reusing {len(tables[split])} decisions of this policy in {out / 'decisions' / split}")
@@ -42,7 +53,16 @@ def calibrate_policy(policy: str, datasets: dict[str, str], out, *, alpha: float
         raise DataError("the four datasets come from different suites (task tables differ)")
     context, state = tables["scale_fit"]["context"].shape[-1], tables["scale_fit"]["state"].shape[-1]
     d = tables["scale_fit"]["prefix"].shape[-1]
-    base = ScaleHeadConfig(context_dim=context, state_dim=state, n_exec=loaded.n_exec, action_dim=d,
-                           sigma_min=sigma_min)  # fmt: skip
-    return run_calibration_study(tables, alpha, out, base, tasks=list(task_tables.pop()),
-                                 policy_fingerprint=loaded.fingerprint, epochs=epochs, progress=progress)  # fmt: skip
+    base = ScaleHeadConfig(
+        context_dim=context, state_dim=state, n_exec=loaded.n_exec, action_dim=d, sigma_min=sigma_min
+    )
+    return run_calibration_study(
+        tables,
+        alpha,
+        out,
+        base,
+        tasks=list(task_tables.pop()),
+        policy_fingerprint=loaded.fingerprint,
+        epochs=epochs,
+        progress=progress,
+    )

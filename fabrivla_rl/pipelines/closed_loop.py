@@ -83,8 +83,10 @@ class ClosedLoopPlan(StressPlan):
         main = range(self.first_episode, self.first_episode + self.episodes)
         dev = range(self.dev_first_episode, self.dev_first_episode + self.dev_episodes)
         if self.dev_episodes < 1 or set(main) & set(dev):
-            raise ConfigurationError(f"the development run needs >= 1 episode per task, disjoint from the study's "
-                                     f"(episodes {main.start}..{main.stop - 1}; dev {dev.start}..{dev.stop - 1})")  # fmt: skip
+            raise ConfigurationError(
+                f"the development run needs >= 1 episode per task, disjoint from the study's "
+                f"(episodes {main.start}..{main.stop - 1}; dev {dev.start}..{dev.stop - 1})"
+            )
         if not 0 < self.reference_fraction <= 1 or not self.aci_gamma > 0 or not self.tracking_lr > 0:
             raise ConfigurationError("reference_fraction must be in (0, 1], aci_gamma and tracking_lr > 0")
 
@@ -98,8 +100,11 @@ class ClosedLoopPlan(StressPlan):
 
     def rules(self) -> list[tuple[str, float | None, tuple[str, ...]]]:
         """``(name, quantile, conditions)`` of every run: fixed H_e, the frozen threshold, the curve."""
-        return [(FIXED, None, self.conditions), (rule_name(self.replan_quantile), self.replan_quantile, self.conditions),
-                *[(rule_name(q), q, self.curve_conditions) for q in self.curve_quantiles]]  # fmt: skip
+        return [
+            (FIXED, None, self.conditions),
+            (rule_name(self.replan_quantile), self.replan_quantile, self.conditions),
+            *[(rule_name(q), q, self.curve_conditions) for q in self.curve_quantiles],
+        ]
 
 
 def _collect_config(plan: ClosedLoopPlan, **kw):
@@ -117,22 +122,35 @@ def freeze_thresholds(plan: ClosedLoopPlan, loaded, *, progress: bool = True, sa
     out = Path(plan.out)
     path = out / THRESHOLDS_FILE
     quantiles = sorted({plan.replan_quantile, *plan.curve_quantiles})
-    dev = {"split": plan.split, "first_episode": plan.dev_first_episode, "episodes": plan.dev_episodes,
-           "tasks": plan.tasks, "condition": "nominal", "rule": FIXED}  # fmt: skip
+    dev = {
+        "split": plan.split,
+        "first_episode": plan.dev_first_episode,
+        "episodes": plan.dev_episodes,
+        "tasks": plan.tasks,
+        "condition": "nominal",
+        "rule": FIXED,
+    }
     if path.exists():
         frozen = json.loads(path.read_text())
         if frozen["dev"] != dev or sorted(float(q) for q in frozen["thresholds"]) != quantiles:
             raise DataError(f"{path} was frozen for another development run or quantiles; declare a new study")
         return {float(q): v for q, v in frozen["thresholds"].items()}
-    dev_plan = build_plan(loaded.suite, plan.tasks, plan.dev_episodes, splits=(plan.split,),
-                          first_episode=plan.dev_first_episode)  # fmt: skip
+    dev_plan = build_plan(
+        loaded.suite, plan.tasks, plan.dev_episodes, splits=(plan.split,), first_episode=plan.dev_first_episode
+    )
     run_plan(dev_plan, out / "dev", loaded, _collect_config(plan), progress=progress, say=say)
     radii = RunBuffer(out / "dev").decisions()["max_radius"].double().numpy()
     thresholds = {q: float(np.quantile(radii, q)) for q in quantiles}
-    path.write_text(json.dumps({"dev": dev, "decisions": int(len(radii)),
-                                "thresholds": {str(q): t for q, t in thresholds.items()}}, indent=2))  # fmt: skip
-    say(f"froze replanning thresholds on {len(radii)} development decisions: "
-        + ", ".join(f"q{q:g} = {t:.3f}" for q, t in thresholds.items()))  # fmt: skip
+    path.write_text(
+        json.dumps(
+            {"dev": dev, "decisions": int(len(radii)), "thresholds": {str(q): t for q, t in thresholds.items()}},
+            indent=2,
+        )
+    )
+    say(
+        f"froze replanning thresholds on {len(radii)} development decisions: "
+        + ", ".join(f"q{q:g} = {t:.3f}" for q, t in thresholds.items())
+    )
     return thresholds
 
 
@@ -150,20 +168,27 @@ def calibration_scores(plan: ClosedLoopPlan, fingerprint: str) -> np.ndarray:
         scores = np.asarray(json.loads(path.read_text())["scores"])
     else:
         if not Path(plan.calibration_decisions).exists():
-            raise DataError(f"the calibration decisions {plan.calibration_decisions} do not exist: rebuild them with "
-                            "the JCAC study's commands (README, 'JCAC at the paper's scale')")  # fmt: skip
+            raise DataError(
+                f"the calibration decisions {plan.calibration_decisions} do not exist: rebuild them with "
+                "the JCAC study's commands (README, 'JCAC at the paper's scale')"
+            )
         table, _ = load_decisions(plan.calibration_decisions)
         with torch.no_grad():
             sigma = head(table["prefix"], table["context"], table["state"])
         scores = joint_scores(table["reference"], table["prefix"], sigma).double().numpy()
     q_hat = conformal_quantile(scores, calibration.alpha)
     if len(scores) != calibration.n or abs(q_hat - calibration.q_hat) > 1e-5 * max(1.0, abs(calibration.q_hat)):
-        raise DataError(f"the calibration scores ({len(scores)}, q̂ {q_hat:.6f}) are not the ones {plan.jcac} was "
-                        f"calibrated on ({calibration.n}, q̂ {calibration.q_hat:.6f})")  # fmt: skip
+        raise DataError(
+            f"the calibration scores ({len(scores)}, q̂ {q_hat:.6f}) are not the ones {plan.jcac} was "
+            f"calibrated on ({calibration.n}, q̂ {calibration.q_hat:.6f})"
+        )
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"jcac": plan.jcac, "n": len(scores), "q_hat": calibration.q_hat,
-                                    "scores": [float(s) for s in scores]}))  # fmt: skip
+        path.write_text(
+            json.dumps(
+                {"jcac": plan.jcac, "n": len(scores), "q_hat": calibration.q_hat, "scores": [float(s) for s in scores]}
+            )
+        )
     return scores
 
 
@@ -184,10 +209,20 @@ def run_closed_loop(plan: ClosedLoopPlan, *, progress: bool = True, say=print) -
     timing_path = Path(plan.out) / "runs" / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
     for name, quantile, conditions in plan.rules():
-        run = build_plan(loaded.suite, plan.tasks, plan.episodes, splits=(plan.split,), conditions=conditions,
-                         first_episode=plan.first_episode)  # fmt: skip
-        config = _collect_config(plan, reference_fraction=plan.reference_fraction, replan_steps=plan.replan_steps,
-                                 replan_threshold=None if quantile is None else thresholds[quantile])  # fmt: skip
+        run = build_plan(
+            loaded.suite,
+            plan.tasks,
+            plan.episodes,
+            splits=(plan.split,),
+            conditions=conditions,
+            first_episode=plan.first_episode,
+        )
+        config = _collect_config(
+            plan,
+            reference_fraction=plan.reference_fraction,
+            replan_steps=plan.replan_steps,
+            replan_threshold=None if quantile is None else thresholds[quantile],
+        )
         say(f"{name}: " + ("fixed H_e" if quantile is None else f"replan when max radius > {thresholds[quantile]:.3f}"))
         summary = run_plan(run, Path(plan.out) / "runs" / name, loaded, config, progress=progress, say=say)
         if summary["ran"]:  # wall time of the episodes run now (a resumed run adds to it)
@@ -196,6 +231,8 @@ def run_closed_loop(plan: ClosedLoopPlan, *, progress: bool = True, say=print) -
             entry["episodes"] += summary["ran"]
             timing_path.write_text(json.dumps(timing, indent=2))
     report = closed_loop_report(plan, lock, thresholds, scores, timing, seconds=time.perf_counter() - t0)
-    say(f"closed-loop coverage study done in {time.perf_counter() - t0:.0f} s; report in "
-        f"{plan.out}/closed_loop_report.md")  # fmt: skip
+    say(
+        f"closed-loop coverage study done in {time.perf_counter() - t0:.0f} s; report in "
+        f"{plan.out}/closed_loop_report.md"
+    )
     return report

@@ -55,7 +55,9 @@ class D1TDeploymentPlan(StressPlan):
         object.__setattr__(self, "reference", tuple(self.reference))
         conditions = (self.clean, self.obstacle, *self.reference)
         if len(set(conditions)) < len(conditions):
-            raise ConfigurationError(f"the clean, obstacle and reference conditions must differ, got {list(conditions)}")
+            raise ConfigurationError(
+                f"the clean, obstacle and reference conditions must differ, got {list(conditions)}"
+            )
         object.__setattr__(self, "conditions", conditions)
         if self.episodes < 1:
             raise ConfigurationError(f"trials per layout must be >= 1, got {self.episodes}")
@@ -75,7 +77,7 @@ class D1TDeploymentPlan(StressPlan):
         return d
 
     @classmethod
-    def load(cls, path, data: dict | None = None) -> "D1TDeploymentPlan":
+    def load(cls, path, data: dict | None = None) -> D1TDeploymentPlan:
         from fabrivla_rl.pipelines.stress import read_plan_file
 
         data = dict(read_plan_file(path) if data is None else data)
@@ -94,8 +96,9 @@ def monitor_digest(path: str | Path) -> str:
     from fabrivla_rl.data.atomic import directory_digest
 
     if not Path(path, "monitor.json").exists():
-        raise DataError(f"no context-shift monitor in {path}: 'fabrivla-rl jcac-study' writes one into "
-                        "<out>/context_shift")  # fmt: skip
+        raise DataError(
+            f"no context-shift monitor in {path}: 'fabrivla-rl jcac-study' writes one into <out>/context_shift"
+        )
     return directory_digest(Path(path))[:16]
 
 
@@ -112,8 +115,14 @@ def run_d1t_deployment(plan: D1TDeploymentPlan, *, progress: bool = True, say=pr
         raise ConfigurationError(f"{plan.policy} is a policy for suite '{frozen.suite}', not 'd1t'")
     record = _check_lock(plan, fingerprints(plan, frozen), say)  # before anything runs (the monitor is locked too)
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
-    run_plan_ = build_plan(loaded.suite, plan.tasks, plan.episodes, splits=(plan.split,), conditions=plan.conditions,
-                           first_episode=plan.first_episode)  # fmt: skip
+    run_plan_ = build_plan(
+        loaded.suite,
+        plan.tasks,
+        plan.episodes,
+        splits=(plan.split,),
+        conditions=plan.conditions,
+        first_episode=plan.first_episode,
+    )
     config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
     t_run = time.perf_counter()
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)

@@ -92,18 +92,46 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
     for k in range(1, request.rounds + 1):
         here = out / f"round_{k}"
         say(f"DAgger round {k}/{request.rounds}: closed-loop episodes of {policy}, labelled by the expert")
-        job = LabelJob(policy, suite, tasks, "train", request.episodes, image_size=size, noise_salt=k,
-                       workers=request.workers, max_episode_steps=request.max_episode_steps, scene_mix=scene_mix)
+        job = LabelJob(
+            policy,
+            suite,
+            tasks,
+            "train",
+            request.episodes,
+            image_size=size,
+            noise_salt=k,
+            workers=request.workers,
+            max_episode_steps=request.max_episode_steps,
+            scene_mix=scene_mix,
+        )
         records = label_episodes(job, here / "labels", progress=progress)
         label_dirs.append(str(here / "labels"))
         trained = here / "policy"
         if not (trained / "train.json").exists():
-            cfg = recipe("small", steps=request.steps, lr=request.lr, batch_size=request.batch_size,
-                         seed=request.seed + k, warmup_steps=min(100, request.steps // 10))
+            cfg = recipe(
+                "small",
+                steps=request.steps,
+                lr=request.lr,
+                batch_size=request.batch_size,
+                seed=request.seed + k,
+                warmup_steps=min(100, request.steps // 10),
+            )
             resume = (trained / "checkpoint" / "train_state.json").exists()
-            train_policy(TrainRequest(data=request.data, out=str(trained), tasks=",".join(tasks),
-                                      heldout=request.heldout, train=cfg, resume=resume, init_from=policy,
-                                      labels=tuple(label_dirs), clean_bound=request.clean_bound), progress=progress, say=say)
+            train_policy(
+                TrainRequest(
+                    data=request.data,
+                    out=str(trained),
+                    tasks=",".join(tasks),
+                    heldout=request.heldout,
+                    train=cfg,
+                    resume=resume,
+                    init_from=policy,
+                    labels=tuple(label_dirs),
+                    clean_bound=request.clean_bound,
+                ),
+                progress=progress,
+                say=say,
+            )
         report = json.loads((trained / "train.json").read_text())
         new_policy = str(trained / "checkpoint")
         row = {
@@ -118,8 +146,18 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
             "steps_curve": report.get("steps_curve"),
         }
         if request.eval_episodes:
-            ev = LabelJob(new_policy, suite, tasks, "dev", request.eval_episodes, image_size=size, label=False,
-                          workers=request.workers, max_episode_steps=request.max_episode_steps, scene_mix=scene_mix)
+            ev = LabelJob(
+                new_policy,
+                suite,
+                tasks,
+                "dev",
+                request.eval_episodes,
+                image_size=size,
+                label=False,
+                workers=request.workers,
+                max_episode_steps=request.max_episode_steps,
+                scene_mix=scene_mix,
+            )
             evals = label_episodes(ev, here / "eval", progress=progress)
             row["dev_success"] = sum(r["success"] for r in evals) / len(evals)
             row["dev_episodes"] = len(evals)
@@ -139,8 +177,10 @@ def _n_mae(row: dict, n: str) -> float | None:
 
 def _row_line(row: dict) -> str:
     mae = _n_mae(row, "50")
-    parts = [f"round {row['round']}: rollouts of the labelled policy succeeded {row['rollout_success']:.0%} "
-             f"({row['labelled_episodes']} train-split episodes, {row['labelled_states']} states labelled)"]
+    parts = [
+        f"round {row['round']}: rollouts of the labelled policy succeeded {row['rollout_success']:.0%} "
+        f"({row['labelled_episodes']} train-split episodes, {row['labelled_states']} states labelled)"
+    ]
     if mae is not None:
         parts.append(f"held-out MAE at N=50 {mae:.4f}")
     if "dev_success" in row:
@@ -149,17 +189,25 @@ def _row_line(row: dict) -> str:
 
 
 def to_markdown(result: dict) -> str:
-    lines = [f"# DAgger by simulator cloning ({result['suite']}: {', '.join(result['tasks'])})", "",
-             "| round | rollout success of the labelled policy (train split) | states labelled | training samples "
-             "| held-out prefix MAE N=5 / 10 / 50 | dev success |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"# DAgger by simulator cloning ({result['suite']}: {', '.join(result['tasks'])})",
+        "",
+        "| round | rollout success of the labelled policy (train split) | states labelled | training samples "
+        "| held-out prefix MAE N=5 / 10 / 50 | dev success |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in result["rounds"]:
         mae = " / ".join("—" if _n_mae(r, n) is None else f"{_n_mae(r, n):.4f}" for n in ("5", "10", "50"))
         dev = f"{r['dev_success']:.0%} of {r['dev_episodes']}" if "dev_success" in r else "—"
-        lines.append(f"| {r['round']} | {r['rollout_success']:.0%} of {r['labelled_episodes']} | "
-                     f"{r['labelled_states']} | {r['samples']} | {mae} | {dev} |")
-    lines += ["", "Row k: the round-(k−1) policy's labelled rollouts, then the round-k policy fine-tuned on the "
-              "demonstrations plus every round's labels so far, its held-out error and its dev-split success."]
+        lines.append(
+            f"| {r['round']} | {r['rollout_success']:.0%} of {r['labelled_episodes']} | "
+            f"{r['labelled_states']} | {r['samples']} | {mae} | {dev} |"
+        )
+    lines += [
+        "",
+        "Row k: the round-(k−1) policy's labelled rollouts, then the round-k policy fine-tuned on the "
+        "demonstrations plus every round's labels so far, its held-out error and its dev-split success.",
+    ]
     return "\n".join(lines) + "\n"
 
 

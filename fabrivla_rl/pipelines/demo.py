@@ -33,8 +33,10 @@ DEFAULT_PERTURBATION = "state-noise@0.05+displace@15:0.05:0.0"
 #: MT10 tasks on which the reference policy both succeeds and fails (its reach fails: a few-pixel goal).
 DEFAULT_TASKS = "push-v3,pick-place-v3,window-open-v3,door-open-v3"
 #: The head candidates of the demo's design stage (the study's full grid is 16 candidates).
-DEMO_GRID = {"transformer": {"standardize": [False], "sigma_min": [1e-2], "width": [128]},
-             "mlp": {"standardize": [False], "sigma_min": [1e-2], "mlp_hidden": [256]}}
+DEMO_GRID = {
+    "transformer": {"standardize": [False], "sigma_min": [1e-2], "width": [128]},
+    "mlp": {"standardize": [False], "sigma_min": [1e-2], "mlp_hidden": [256]},
+}
 
 
 @dataclass
@@ -70,16 +72,25 @@ class DemoRequest:
 
         least = min_calibration_size(self.alpha)
         if min(self.dev, self.calibration) < least:
-            raise ConfigurationError(f"--dev and --calibration need at least {least} decisions per task at alpha="
-                                     f"{self.alpha} (a conformal quantile of fewer is infinite)")  # fmt: skip
+            raise ConfigurationError(
+                f"--dev and --calibration need at least {least} decisions per task at alpha="
+                f"{self.alpha} (a conformal quantile of fewer is infinite)"
+            )
         if not self.train and not Path(self.policy, "config.json").exists():
-            raise ConfigurationError(f"{self.policy} is not a policy checkpoint (run from the repository root, "
-                                     "or pass --train to train one)")  # fmt: skip
+            raise ConfigurationError(
+                f"{self.policy} is not a policy checkpoint (run from the repository root, or pass --train to train one)"
+            )
 
     def paths(self) -> dict[str, Path]:
         out = Path(self.out)
-        return {"demos": out / "demos", "policy_run": out / "policy", "jcac": out / "jcac",
-                "decisions": out / "decisions", "closed_loop": out / "closed_loop", "report": out / "report"}  # fmt: skip
+        return {
+            "demos": out / "demos",
+            "policy_run": out / "policy",
+            "jcac": out / "jcac",
+            "decisions": out / "decisions",
+            "closed_loop": out / "closed_loop",
+            "report": out / "report",
+        }
 
 
 class Stages:
@@ -90,7 +101,7 @@ class Stages:
 
     def next(self, skipped: bool = False) -> None:
         name, _ = self.names[self.i]
-        left = sum(s for _, s in self.names[self.i:])
+        left = sum(s for _, s in self.names[self.i :])
         self.i += 1
         elapsed = time.perf_counter() - self.t0
         note = "done already, skipped" if skipped else f"about {left / 60:.0f} min left in all"
@@ -106,21 +117,32 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
     n = len(tasks)
     # rough costs on a 2-core CPU (s), measured on the default demo
     decisions = n * (request.scale_fit + request.dev + request.calibration + request.test)
-    stages = Stages([("scripted-expert demonstrations",
-                      3 * n * (request.heldout_episodes + request.train * request.demo_episodes)),
-                     ("policy" + (" training" if request.train else ": the reference policy"),
-                      (0.15 * request.train_steps if request.train else 0) + 10),
-                     ("JCAC: expert-state decisions, scale head, calibration", 0.2 * decisions + 30),
-                     ("closed loop, clean and perturbed", 2 * n * request.episodes * 2.5 + 20 * n),
-                     ("report", 5)], say)  # fmt: skip
+    stages = Stages(
+        [
+            (
+                "scripted-expert demonstrations",
+                3 * n * (request.heldout_episodes + request.train * request.demo_episodes),
+            ),
+            (
+                "policy" + (" training" if request.train else ": the reference policy"),
+                (0.15 * request.train_steps if request.train else 0) + 10,
+            ),
+            ("JCAC: expert-state decisions, scale head, calibration", 0.2 * decisions + 30),
+            ("closed loop, clean and perturbed", 2 * n * request.episodes * 2.5 + 20 * n),
+            ("report", 5),
+        ],
+        say,
+    )
     Path(request.out).mkdir(parents=True, exist_ok=True)
     record = Path(request.out) / "demo.json"
     if record.exists():
         before = json.loads(record.read_text())
         changed = sorted(k for k, v in asdict(request).items() if before.get(k) != v)
         if changed:
-            raise ConfigurationError(f"{request.out} holds a demo run with other settings ({', '.join(changed)}); "
-                                     "resume it with the same ones, or pass --fresh or another --out")  # fmt: skip
+            raise ConfigurationError(
+                f"{request.out} holds a demo run with other settings ({', '.join(changed)}); "
+                "resume it with the same ones, or pass --fresh or another --out"
+            )
     record.write_text(json.dumps(asdict(request), indent=2))
     t0 = time.perf_counter()
 
@@ -143,7 +165,9 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
 
 
 def _demos_done(p, request) -> bool:
-    return (p["demos"] / "dev" / "summary.json").exists() and (not request.train or (p["demos"] / "train" / "summary.json").exists())
+    return (p["demos"] / "dev" / "summary.json").exists() and (
+        not request.train or (p["demos"] / "train" / "summary.json").exists()
+    )
 
 
 def _demos(request: DemoRequest, tasks: list[str], p, progress: bool) -> None:
@@ -151,8 +175,18 @@ def _demos(request: DemoRequest, tasks: list[str], p, progress: bool) -> None:
 
     splits = [("dev", request.heldout_episodes)] + ([("train", request.demo_episodes)] if request.train else [])
     for split, episodes in splits:
-        collect_demos(DemoConfig(tasks=tuple(tasks), split=split, episodes=episodes, image_size=request.image_size,
-                                 image_stride=2, workers=request.workers), p["demos"] / split, progress=progress)  # fmt: skip
+        collect_demos(
+            DemoConfig(
+                tasks=tuple(tasks),
+                split=split,
+                episodes=episodes,
+                image_size=request.image_size,
+                image_stride=2,
+                workers=request.workers,
+            ),
+            p["demos"] / split,
+            progress=progress,
+        )
 
 
 def _policy(request: DemoRequest, tasks, p, progress: bool, say) -> str:
@@ -163,10 +197,21 @@ def _policy(request: DemoRequest, tasks, p, progress: bool, say) -> str:
     run = p["policy_run"]
     if request.train:
         if not (run / "train.json").exists():
-            cfg = recipe(request.config, steps=request.train_steps, lr=1e-3, checkpoint_every=max(1, request.train_steps // 4))
-            train_policy(TrainRequest(data=str(p["demos"] / "train"), out=str(run), config=request.config,
-                                      heldout=str(p["demos"] / "dev"), train=cfg,
-                                      resume=(run / "checkpoint").exists()), progress=progress, say=say)  # fmt: skip
+            cfg = recipe(
+                request.config, steps=request.train_steps, lr=1e-3, checkpoint_every=max(1, request.train_steps // 4)
+            )
+            train_policy(
+                TrainRequest(
+                    data=str(p["demos"] / "train"),
+                    out=str(run),
+                    config=request.config,
+                    heldout=str(p["demos"] / "dev"),
+                    train=cfg,
+                    resume=(run / "checkpoint").exists(),
+                ),
+                progress=progress,
+                say=say,
+            )
         return str(run / "checkpoint")
     if not (run / "train.json").exists():  # the reference policy's held-out check on this demo's demonstrations
         from fabrivla_rl.data import DemoDataset
@@ -180,8 +225,13 @@ def _policy(request: DemoRequest, tasks, p, progress: bool, say) -> str:
         cfg = model.config
         test = build_samples(DemoDataset(p["demos"] / "dev"), cfg.head.horizon, cfg.cameras, cfg.state_dim)
         run.mkdir(parents=True, exist_ok=True)
-        record = {"policy": request.policy, "heldout_prefix_mae_policy": policy_prefix_error(
-            model, load_tokenizer(Path(request.policy) / "tokenizer"), test), "heldout_samples": len(test)}  # fmt: skip
+        record = {
+            "policy": request.policy,
+            "heldout_prefix_mae_policy": policy_prefix_error(
+                model, load_tokenizer(Path(request.policy) / "tokenizer"), test
+            ),
+            "heldout_samples": len(test),
+        }
         reference = Path(request.policy).parent / "train.json"
         if reference.exists():
             record["trained"] = {k: v for k, v in json.loads(reference.read_text()).items() if not isinstance(v, dict)}
@@ -193,24 +243,47 @@ def _policy(request: DemoRequest, tasks, p, progress: bool, say) -> str:
 def _jcac(request: DemoRequest, policy: str, p, progress: bool, say) -> None:
     from fabrivla_rl.pipelines.jcac_study import DESIGN_FILE, design_heads, run_study
 
-    per_task = {"scale_fit": request.scale_fit, "dev": request.dev, "calibration": request.calibration,
-                "test": request.test}  # fmt: skip
+    per_task = {
+        "scale_fit": request.scale_fit,
+        "dev": request.dev,
+        "calibration": request.calibration,
+        "test": request.test,
+    }
     if not (p["jcac"] / DESIGN_FILE).exists():
-        design_heads(policy, p["jcac"], p["decisions"], tasks=request.tasks, per_task=per_task, alpha=request.alpha,
-                     image_size=request.image_size, workers=request.workers, grid=DEMO_GRID, progress=progress,
-                     say=say)  # fmt: skip
+        design_heads(
+            policy,
+            p["jcac"],
+            p["decisions"],
+            tasks=request.tasks,
+            per_task=per_task,
+            alpha=request.alpha,
+            image_size=request.image_size,
+            workers=request.workers,
+            grid=DEMO_GRID,
+            progress=progress,
+            say=say,
+        )
     if not (p["jcac"] / "calibration_report.json").exists():
-        run_study(policy, p["jcac"], p["decisions"], per_task=per_task, workers=request.workers, progress=progress,
-                  say=say)  # fmt: skip
+        run_study(
+            policy, p["jcac"], p["decisions"], per_task=per_task, workers=request.workers, progress=progress, say=say
+        )
 
 
 def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> dict:
     from fabrivla_rl.pipelines.stress import StressPlan, run_stress
 
-    plan = StressPlan(out=str(p["closed_loop"]), policy=policy, jcac=str(p["jcac"] / "calibration_transformer.json"),
-                      tasks=request.tasks, episodes=request.episodes, conditions=("nominal", request.perturbation),
-                      image_size=request.image_size, coverage_episodes=min(request.test, 10), workers=request.workers,
-                      description="fabrivla-rl demo: clean and one stacked perturbation")  # fmt: skip
+    plan = StressPlan(
+        out=str(p["closed_loop"]),
+        policy=policy,
+        jcac=str(p["jcac"] / "calibration_transformer.json"),
+        tasks=request.tasks,
+        episodes=request.episodes,
+        conditions=("nominal", request.perturbation),
+        image_size=request.image_size,
+        coverage_episodes=min(request.test, 10),
+        workers=request.workers,
+        description="fabrivla-rl demo: clean and one stacked perturbation",
+    )
     return run_stress(plan, progress=progress, say=say)
 
 

@@ -15,9 +15,20 @@ from fabrivla_rl.studies.evaluation import report_from_run
 PROFILES = {"quick": 1, "full": 10}
 
 
-def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str | None = None, tasks: str = "all",
-                    profile: str = "full", episodes: int | None = None, split: str = "eval",
-                    jcac: str | None = None, progress: bool = True, say=print) -> dict:  # fmt: skip
+def evaluate_policy(
+    policy: str,
+    out,
+    config: CollectConfig,
+    *,
+    suite: str | None = None,
+    tasks: str = "all",
+    profile: str = "full",
+    episodes: int | None = None,
+    split: str = "eval",
+    jcac: str | None = None,
+    progress: bool = True,
+    say=print,
+) -> dict:
     """Run the evaluation protocol; write ``eval.json``, ``eval.md`` and ``eval.png`` into ``out``.
 
     ``policy="expert"`` is the reference upper bound: the suite's scripted expert,
@@ -43,8 +54,15 @@ def evaluate_policy(policy: str, out, config: CollectConfig, *, suite: str | Non
     out = Path(out)
     summary = run_plan(plan, out / "run", loaded, config, progress=progress, say=say)
     run = RunBuffer(out / "run")
-    extra = {"policy": loaded.label, "policy_fingerprint": loaded.fingerprint, "episodes_per_task": episodes,
-             "n_exec": loaded.n_exec, "integration_steps": loaded.integration_steps,
-             "horizon": run.settings()["max_episode_steps"], "split": split, "seconds": summary["seconds"],
-             "workers": config.workers}  # fmt: skip
+    extra = {
+        "policy": loaded.label,
+        "policy_fingerprint": loaded.fingerprint,
+        "episodes_per_task": episodes,
+        "n_exec": loaded.n_exec,
+        "integration_steps": loaded.integration_steps,
+        "horizon": run.settings()["max_episode_steps"],
+        "split": split,
+        "seconds": summary["seconds"],
+        "workers": config.workers,
+    }
     return report_from_run(run, out, loaded.label, extra)

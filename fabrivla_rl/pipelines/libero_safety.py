@@ -70,7 +70,7 @@ class LiberoSafetyPlan(StressPlan):
         return d
 
     @classmethod
-    def load(cls, path, data: dict | None = None) -> "LiberoSafetyPlan":
+    def load(cls, path, data: dict | None = None) -> LiberoSafetyPlan:
         from fabrivla_rl.pipelines.stress import read_plan_file
 
         data = dict(read_plan_file(path) if data is None else data)
@@ -82,8 +82,15 @@ def _run(plan: LiberoSafetyPlan, loaded, split: str, episodes: int, rollouts: in
     from fabrivla_rl.collectors import CollectConfig, build_plan
     from fabrivla_rl.pipelines.collection import run_plan
 
-    run_plan_ = build_plan(loaded.suite, plan.tasks, episodes, splits=(split,), conditions=plan.conditions,
-                           first_episode=plan.first_episode, rollouts=rollouts)  # fmt: skip
+    run_plan_ = build_plan(
+        loaded.suite,
+        plan.tasks,
+        episodes,
+        splits=(split,),
+        conditions=plan.conditions,
+        first_episode=plan.first_episode,
+        rollouts=rollouts,
+    )
     config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
     t0 = time.perf_counter()
     run_plan(run_plan_, out, loaded, config, progress=progress, say=say)
@@ -108,9 +115,15 @@ def freeze_window(plan: LiberoSafetyPlan, lock: dict, say=print) -> dict:
     else:
         window = sorted(plan.windows)[len(plan.windows) // 2]
         why = "no valid event in the dev run: the middle window, declared as the fallback"
-    frozen = {"plan": lock["fingerprints"]["plan"], "window": int(window), "why": why,
-              "dev": {str(w): {"auroc": r["auroc"].get("auroc"), "valid_events": r["valid_events"],
-                               "events": r["events"]} for w, r in per_window.items()}}  # fmt: skip
+    frozen = {
+        "plan": lock["fingerprints"]["plan"],
+        "window": int(window),
+        "why": why,
+        "dev": {
+            str(w): {"auroc": r["auroc"].get("auroc"), "valid_events": r["valid_events"], "events": r["events"]}
+            for w, r in per_window.items()
+        },
+    }
     path.write_text(json.dumps(frozen, indent=2))
     say(f"froze the event window at {window} control steps ({why}) in {path}")
     return frozen
@@ -129,7 +142,8 @@ def run_libero_safety(plan: LiberoSafetyPlan, *, progress: bool = True, say=prin
     dev_s = _run(plan, loaded, plan.dev_split, plan.dev_episodes, plan.dev_rollouts, out / "dev", progress, say)
     window = freeze_window(plan, lock, say)
     run_s = _run(plan, loaded, plan.split, plan.episodes, plan.rollouts, out / "run", progress, say)
-    report = libero_safety_report(plan, lock, window, seconds={"dev_run": dev_s, "confirmation_run": run_s,
-                                                               "total": time.perf_counter() - t0})  # fmt: skip
+    report = libero_safety_report(
+        plan, lock, window, seconds={"dev_run": dev_s, "confirmation_run": run_s, "total": time.perf_counter() - t0}
+    )
     say(f"libero-safety study done in {time.perf_counter() - t0:.0f} s; report in {plan.out}/libero_safety_report.md")
     return report

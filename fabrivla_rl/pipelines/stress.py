@@ -83,7 +83,7 @@ class StressPlan:
         return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
     @classmethod
-    def load(cls, path: str | Path, data: dict | None = None) -> "StressPlan":
+    def load(cls, path: str | Path, data: dict | None = None) -> StressPlan:
         """The plan in ``path`` (``data``: its contents, when already read)."""
         data = dict(read_plan_file(path) if data is None else data)
         study = data.pop("study", "stress")
@@ -101,7 +101,7 @@ def read_plan_file(path: str | Path) -> dict:
     try:
         text = path.read_text()
         if path.suffix in (".yaml", ".yml"):
-            import yaml  # optional: JSON needs nothing
+            import yaml  # only YAML plans need it
 
             data = yaml.safe_load(text)
         else:
@@ -115,7 +115,7 @@ def read_plan_file(path: str | Path) -> dict:
     return data
 
 
-def load_study_plan(path: str | Path) -> "StressPlan":
+def load_study_plan(path: str | Path) -> StressPlan:
     """The plan of any study, by the file's ``"study"`` entry (``stress``, ``closed-loop-coverage``, ``libero-safety``, ``d1t``)."""
     from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
     from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan
@@ -148,8 +148,12 @@ def fingerprints(plan: StressPlan, frozen=None) -> dict:
 
     head_dir = jcac_head_dir(plan.jcac, Calibration.load(plan.jcac))
     frozen = frozen or load_collection_policy(plan.policy)
-    return {"policy": frozen.fingerprint, "calibration": calibration_fingerprint(plan.jcac, head_dir),
-            "plan": plan.fingerprint(), **plan.artifact_fingerprints()}  # fmt: skip
+    return {
+        "policy": frozen.fingerprint,
+        "calibration": calibration_fingerprint(plan.jcac, head_dir),
+        "plan": plan.fingerprint(),
+        **plan.artifact_fingerprints(),
+    }
 
 
 def declare(plan: StressPlan, say=print) -> dict:
@@ -166,14 +170,17 @@ def _check_lock(plan: StressPlan, lock: dict, say) -> dict:
         changed = [k for k in lock if before.get(k) != lock[k]]
         if changed:
             details = ", ".join(f"{k}: {before.get(k)} -> {lock[k]}" for k in changed)
-            raise DataError(f"the {' and the '.join(changed)} changed since this study was declared in {path} "
-                            f"({details}); declare a new study in another directory")  # fmt: skip
+            raise DataError(
+                f"the {' and the '.join(changed)} changed since this study was declared in {path} "
+                f"({details}); declare a new study in another directory"
+            )
         return old
     out.mkdir(parents=True, exist_ok=True)
     record = {"fingerprints": lock, "plan": plan.to_dict()}
     path.write_text(json.dumps(record, indent=2))
-    say(f"declared the study in {path}: policy {lock['policy']}, calibration {lock['calibration']}, "
-        f"plan {lock['plan']}")
+    say(
+        f"declared the study in {path}: policy {lock['policy']}, calibration {lock['calibration']}, plan {lock['plan']}"
+    )
     return record
 
 
@@ -191,8 +198,14 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     lock = fingerprints(plan, frozen)
     _check_lock(plan, lock, say)  # before anything runs
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
-    run_plan_ = build_plan(loaded.suite, plan.tasks, plan.episodes, splits=(plan.split,), conditions=plan.conditions,
-                           first_episode=plan.first_episode)  # fmt: skip
+    run_plan_ = build_plan(
+        loaded.suite,
+        plan.tasks,
+        plan.episodes,
+        splits=(plan.split,),
+        conditions=plan.conditions,
+        first_episode=plan.first_episode,
+    )
     config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)
     coverage = coverage_under_conditions(plan, frozen, progress=progress, say=say)

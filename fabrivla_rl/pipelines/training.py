@@ -30,7 +30,9 @@ class TrainRequest:
     train: TrainConfig = field(default_factory=TrainConfig)
     resume: bool = False
     launch: Launch = field(default_factory=Launch)  # device, accumulation, data workers (not the run's identity)
-    architecture: dict = field(default_factory=dict)  # ablation switches: {"fusion": False}, {"gated_self_attention": False}
+    architecture: dict = field(
+        default_factory=dict
+    )  # ablation switches: {"fusion": False}, {"gated_self_attention": False}
     euler_steps: int | None = None  # N the policy samples with (config.json); training never reads it
     init_from: str | None = None  # a checkpoint to fine-tune (its config and normalisers are kept)
     prediction: str | None = None  # the head's output: "velocity" (paper) or "clean" (default: the preset's)
@@ -65,8 +67,10 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         if frames != config.render_preset:
             from fabrivla_rl.errors import ConfigurationError
 
-            raise ConfigurationError(f"{request.init_from} was trained on '{config.render_preset}' frames; "
-                                     f"{request.data} has '{frames}' frames")
+            raise ConfigurationError(
+                f"{request.init_from} was trained on '{config.render_preset}' frames; "
+                f"{request.data} has '{frames}' frames"
+            )
         config.training = {}
     else:
         config = for_suite(preset(request.config, backbone_path=request.backbone), data.suite)
@@ -96,12 +100,23 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         from fabrivla_rl.policies.fabrivla.data import concat_samples
 
         samples = concat_samples([samples, *(load_labels(d, data.suite) for d in request.labels)], config.state_dim)
-    report = train(config, samples, tokenizer, request.out, request.train, resume=request.resume, progress=progress,
-                   launch=request.launch, init=init)
+    report = train(
+        config,
+        samples,
+        tokenizer,
+        request.out,
+        request.train,
+        resume=request.resume,
+        progress=progress,
+        launch=request.launch,
+        init=init,
+    )
     if report.pop("rank"):
         return report
-    say(f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
-        f"loss {report['first_loss']:.4f} -> {report['final_loss_mean_last_50']:.4f}")  # fmt: skip
+    say(
+        f"trained {report['step']} steps in {report['seconds']:.0f} s on {report['samples']} samples: "
+        f"loss {report['first_loss']:.4f} -> {report['final_loss_mean_last_50']:.4f}"
+    )
     checkpoint = Path(request.out) / "checkpoint"
     report |= {"suite": data.suite, "data": str(request.data), "config": request.config}
     if request.heldout or request.eval_episodes:
@@ -109,12 +124,20 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
 
         model = load_policy(checkpoint).to(resolve_device(request.launch.device))
     if request.heldout:
-        test = build_samples(DemoDataset(request.heldout), config.head.horizon, config.cameras, config.state_dim,
-                             request.action_source, tasks)  # fmt: skip
+        test = build_samples(
+            DemoDataset(request.heldout),
+            config.head.horizon,
+            config.cameras,
+            config.state_dim,
+            request.action_source,
+            tasks,
+        )
         report["heldout_prefix_mae_policy"] = policy_prefix_error(model, tokenizer, test)
         report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
-        say(f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
-            f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}")  # fmt: skip
+        say(
+            f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
+            f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}"
+        )
         report["steps_curve"] = validate_steps(model, tokenizer, test, checkpoint, request.heldout, say)
     if request.eval_episodes:
         from fabrivla_rl.collectors import CollectConfig, build_plan, collect
@@ -123,10 +146,19 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         shutil.rmtree(run_dir, ignore_errors=True)  # a new checkpoint: earlier episodes do not count
         size = data.manifest()["settings"]["image_size"]
         plan = build_plan(data.suite, samples.task_names(), request.eval_episodes)
-        collect(plan, run_dir, FabriVLAPolicy(model, tokenizer),
-                CollectConfig(n_exec=config.n_exec, cameras=config.cameras, image_size=size, policy=str(checkpoint),
-                              render_preset=config.render_preset),
-                progress=progress)  # fmt: skip
+        collect(
+            plan,
+            run_dir,
+            FabriVLAPolicy(model, tokenizer),
+            CollectConfig(
+                n_exec=config.n_exec,
+                cameras=config.cameras,
+                image_size=size,
+                policy=str(checkpoint),
+                render_preset=config.render_preset,
+            ),
+            progress=progress,
+        )
         rates = success_rates(RunBuffer(run_dir))
         report["closed_loop_success"] = rates
         say("closed-loop success (eval split): " + ", ".join(f"{t} {r:.2f}" for t, r in rates.items()))
@@ -144,18 +176,27 @@ def validate_steps(model, tokenizer, test, checkpoint: Path, heldout: str, say=p
     n = model.config.euler_steps
     steps = sorted(set(CURVE_STEPS) | {n})
     curve = steps_curve(model, tokenizer, test, steps)
-    say("held-out prefix MAE by Euler steps N: " + ", ".join(f"N={k} {row['prefix_mae']:.4f}" for k, row in curve.items())
-        + f"; raw entries beyond ±{RAW_LIMIT} at N={n}: {curve[n]['raw_beyond']:.2%}")
+    say(
+        "held-out prefix MAE by Euler steps N: "
+        + ", ".join(f"N={k} {row['prefix_mae']:.4f}" for k, row in curve.items())
+        + f"; raw entries beyond ±{RAW_LIMIT} at N={n}: {curve[n]['raw_beyond']:.2%}"
+    )
     rises = n >= 5 and curve_rises(curve, n)
     if rises:
-        say(f"warning: the held-out error at the policy's N={n} is more than 10 % above the best over N >= 5 "
-            "(the sampled flow drifts; see docs/policies_v2.md)")
+        say(
+            f"warning: the held-out error at the policy's N={n} is more than 10 % above the best over N >= 5 "
+            "(the sampled flow drifts; see docs/policies_v2.md)"
+        )
     config = FabriVLAConfig.load(checkpoint / CONFIG_FILE)
-    config.training = config.training | {"validation": {
-        "heldout": str(heldout), "euler_steps": n, "rises_with_n": bool(rises),
-        "prefix_mae_by_n": {str(k): row["prefix_mae"] for k, row in curve.items()},
-        "raw_beyond_by_n": {str(k): row["raw_beyond"] for k, row in curve.items()},
-    }}
+    config.training = config.training | {
+        "validation": {
+            "heldout": str(heldout),
+            "euler_steps": n,
+            "rises_with_n": bool(rises),
+            "prefix_mae_by_n": {str(k): row["prefix_mae"] for k, row in curve.items()},
+            "raw_beyond_by_n": {str(k): row["raw_beyond"] for k, row in curve.items()},
+        }
+    }
     config.save(checkpoint / CONFIG_FILE)
     return {str(k): row for k, row in curve.items()}
 
@@ -170,7 +211,9 @@ def apply_architecture(config, switches: dict) -> None:
 
     unknown = set(switches) - set(ARCHITECTURE_SWITCHES)
     if unknown:
-        raise ConfigurationError(f"unknown architecture switch(es) {sorted(unknown)}; use {', '.join(ARCHITECTURE_SWITCHES)}")
+        raise ConfigurationError(
+            f"unknown architecture switch(es) {sorted(unknown)}; use {', '.join(ARCHITECTURE_SWITCHES)}"
+        )
     if "fusion" in switches:
         config.fusion = bool(switches["fusion"])
     if "gated_self_attention" in switches:

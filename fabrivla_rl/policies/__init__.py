@@ -6,7 +6,10 @@ imports with torch and transformers alone (the GPU check script relies on it).
 
 from fabrivla_rl._lazy import lazy_getattr
 
-_LAZY = {"NoisyExpertPolicy": "fabrivla_rl.policies.noisy_expert", "RandomChunkPolicy": "fabrivla_rl.policies.random_chunks"}
+_LAZY = {
+    "NoisyExpertPolicy": "fabrivla_rl.policies.noisy_expert",
+    "RandomChunkPolicy": "fabrivla_rl.policies.random_chunks",
+}
 
 __getattr__ = lazy_getattr(__name__, _LAZY)
 

@@ -48,7 +48,7 @@ class ContextShiftMonitor:
         self.alpha: float | None = None
         self._index = None
 
-    def fit(self, contexts) -> "ContextShiftMonitor":
+    def fit(self, contexts) -> ContextShiftMonitor:
         """Index the fit split's contexts ``(N, e)``."""
         from sklearn.neighbors import NearestNeighbors
 
@@ -92,12 +92,17 @@ class ContextShiftMonitor:
         path.mkdir(parents=True, exist_ok=True)
         # float32 on disk (half the size; distances change by round-off only)
         save_file({"fit_contexts": self.fit_contexts.astype(np.float32)}, str(path / "fit_contexts.safetensors"))
-        meta = {"k": self.k, "threshold": self.threshold, "alpha": self.alpha, "metric": "cosine",
-                "n_fit": len(self.fit_contexts)}  # fmt: skip
+        meta = {
+            "k": self.k,
+            "threshold": self.threshold,
+            "alpha": self.alpha,
+            "metric": "cosine",
+            "n_fit": len(self.fit_contexts),
+        }
         (path / "monitor.json").write_text(json.dumps(meta, indent=2))
 
     @classmethod
-    def load(cls, path: str | Path) -> "ContextShiftMonitor":
+    def load(cls, path: str | Path) -> ContextShiftMonitor:
         from safetensors.numpy import load_file
 
         path = Path(path)

@@ -29,7 +29,9 @@ def resolve_device(name: str | torch.device | None = None) -> torch.device:
         raise ConfigurationError(f"--device {name!r} is not a torch device ({err})") from None
     if device.type == "cuda":
         if not torch.cuda.is_available():
-            raise ConfigurationError(f"--device {name}: no CUDA GPU is visible to this process (torch {torch.__version__})")
+            raise ConfigurationError(
+                f"--device {name}: no CUDA GPU is visible to this process (torch {torch.__version__})"
+            )
         if device.index is not None and device.index >= torch.cuda.device_count():
             raise ConfigurationError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s) visible")
     elif device.type not in ("cpu", "meta", "mps"):

@@ -25,9 +25,11 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError
 
-_NO_CHUNK = ("executes the chunk from index d, but this policy writes no action chunk "
-             f"{keys.ACTION_CHUNK_KEY} (the scripted expert + noise has none): use a chunking policy "
-             "(a FabriVLA checkpoint) or latency_steps=0")  # fmt: skip
+_NO_CHUNK = (
+    "executes the chunk from index d, but this policy writes no action chunk "
+    f"{keys.ACTION_CHUNK_KEY} (the scripted expert + noise has none): use a chunking policy "
+    "(a FabriVLA checkpoint) or latency_steps=0"
+)
 
 
 class LatencyOffset(TensorDictModuleBase):
@@ -59,9 +61,11 @@ class LatencyOffset(TensorDictModuleBase):
     def _check_horizon(self, horizon: int) -> None:
         d, n = self.latency_steps, self.n_exec
         if d + n > horizon:
-            raise ConfigurationError(f"latency_steps={d} executes chunk[{d}:{d + n}], past the policy's chunk horizon "
-                                     f"H={horizon}: d + H_e must be <= H (use latency_steps <= {horizon - n} or a "
-                                     "shorter H_e)")  # fmt: skip
+            raise ConfigurationError(
+                f"latency_steps={d} executes chunk[{d}:{d + n}], past the policy's chunk horizon "
+                f"H={horizon}: d + H_e must be <= H (use latency_steps <= {horizon - n} or a "
+                "shorter H_e)"
+            )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         chunk = tensordict.get(keys.ACTION_CHUNK_KEY, None)
@@ -69,12 +73,16 @@ class LatencyOffset(TensorDictModuleBase):
             raise ConfigurationError(f"latency_steps={self.latency_steps} {_NO_CHUNK}")
         decision = tensordict.get(keys.PLAN_DECISION_KEY, None)
         if decision is None:
-            raise ConfigurationError(f"the latency offset needs the decision index {keys.PLAN_DECISION_KEY} (a plan "
-                                     "env writes it): at decision 0 no step elapsed during the query")  # fmt: skip
+            raise ConfigurationError(
+                f"the latency offset needs the decision index {keys.PLAN_DECISION_KEY} (a plan "
+                "env writes it): at decision 0 no step elapsed during the query"
+            )
         action = tensordict.get(keys.ACTION_KEY)
         if action.shape[-2] != self.n_exec:
-            raise ConfigurationError(f"the policy writes prefixes of {action.shape[-2]} actions; the latency offset "
-                                     f"was set up for H_e={self.n_exec}")  # fmt: skip
+            raise ConfigurationError(
+                f"the policy writes prefixes of {action.shape[-2]} actions; the latency offset "
+                f"was set up for H_e={self.n_exec}"
+            )
         self._check_horizon(chunk.shape[-2])
         d, n = self.latency_steps, self.n_exec
         late = chunk[..., d : d + n, : action.shape[-1]].to(action.dtype)

@@ -24,7 +24,7 @@ class LoadedPolicy:
     cameras: tuple[str, ...]
     per_query_s: float  # rough cost of one query on this CPU, for run-time estimates
     fingerprint: str  # identity of the policy as queried (config + weights + H_e); JCAC checks it
-    factory: "PolicySpec | None" = None  # rebuilds the module in worker processes (None: pickle it)
+    factory: PolicySpec | None = None  # rebuilds the module in worker processes (None: pickle it)
     integration_steps: int | None = None  # N Euler steps of a flow-matching policy
     render_preset: str | None = None  # the frames a learned policy was trained on (None: any)
 
@@ -43,12 +43,25 @@ class PolicySpec:
     def __call__(self):
         import fabrivla_rl  # noqa: F401
 
-        return load_collection_policy(self.spec, suite=self.suite, n_exec=self.n_exec, noise_std=self.noise_std,
-                                      cameras=self.cameras, jcac=self.jcac).module  # fmt: skip
+        return load_collection_policy(
+            self.spec,
+            suite=self.suite,
+            n_exec=self.n_exec,
+            noise_std=self.noise_std,
+            cameras=self.cameras,
+            jcac=self.jcac,
+        ).module
 
 
-def load_collection_policy(spec: str, *, suite: str | None = None, n_exec: int | None = None,
-                           noise_std: float | None = None, cameras=None, jcac: str | None = None) -> LoadedPolicy:  # fmt: skip
+def load_collection_policy(
+    spec: str,
+    *,
+    suite: str | None = None,
+    n_exec: int | None = None,
+    noise_std: float | None = None,
+    cameras=None,
+    jcac: str | None = None,
+) -> LoadedPolicy:
     """``spec``: ``"expert"`` (the suite's scripted expert + seeded noise), ``"random"`` (seeded uniform
     prefixes, for suites without an expert) or a FabriVLA checkpoint.
 
@@ -74,8 +87,10 @@ def _suite_defaults(suite: str, n_exec, cameras) -> tuple[int, tuple[str, ...]]:
     from fabrivla_rl.envs.suite import get_suite
 
     table = get_suite(suite)
-    return (table.embodiment.n_exec if n_exec is None else int(n_exec),
-            table.cameras if cameras is None else tuple(cameras))  # fmt: skip
+    return (
+        table.embodiment.n_exec if n_exec is None else int(n_exec),
+        table.cameras if cameras is None else tuple(cameras),
+    )
 
 
 def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
@@ -95,8 +110,9 @@ def _random(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
         raise ConfigurationError("--noise-std applies to the scripted expert only; the random policy has none")
     n_exec, cameras = _suite_defaults(suite, n_exec, cameras)
     policy = RandomChunkPolicy(suite, n_exec)
-    return LoadedPolicy(policy, f"uniform random prefixes, H_e={n_exec}", suite, n_exec, cameras, 0.0005,
-                        policy.fingerprint())  # fmt: skip
+    return LoadedPolicy(
+        policy, f"uniform random prefixes, H_e={n_exec}", suite, n_exec, cameras, 0.0005, policy.fingerprint()
+    )
 
 
 def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPolicy:
@@ -104,7 +120,9 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
     from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
     if not Path(spec).is_dir():
-        raise ConfigurationError(f"--policy must be 'expert', 'random' or a checkpoint directory; {spec} is not a FabriVLA checkpoint")
+        raise ConfigurationError(
+            f"--policy must be 'expert', 'random' or a checkpoint directory; {spec} is not a FabriVLA checkpoint"
+        )
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
     from fabrivla_rl.policies.device import default_device
@@ -112,16 +130,27 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
     model = load_policy(spec).to(default_device())
     cfg = model.config
     if cameras is not None and tuple(cameras) != tuple(cfg.cameras):
-        raise ConfigurationError(f"{spec} was trained on cameras {list(cfg.cameras)}; it cannot run on "
-                                 f"{list(cameras)} (leave --cameras out)")  # fmt: skip
+        raise ConfigurationError(
+            f"{spec} was trained on cameras {list(cfg.cameras)}; it cannot run on {list(cameras)} (leave --cameras out)"
+        )
     if suite is not None and suite != cfg.suite:
         raise ConfigurationError(f"{spec} was trained for suite {cfg.suite}, not {suite}")
     policy = FabriVLAPolicy(model, load_tokenizer(Path(spec) / "tokenizer"), n_exec=n_exec)
     fingerprint = checkpoint_fingerprint(spec, policy.n_exec)
     # transformers models carry local hooks that do not pickle: workers rebuild the policy
     factory = PolicySpec(spec, n_exec=n_exec, jcac=jcac)
-    return LoadedPolicy(policy, f"FabriVLA {spec}", cfg.suite, policy.n_exec, tuple(cfg.cameras), 0.15, fingerprint,
-                        factory, integration_steps=cfg.euler_steps, render_preset=cfg.render_preset)  # fmt: skip
+    return LoadedPolicy(
+        policy,
+        f"FabriVLA {spec}",
+        cfg.suite,
+        policy.n_exec,
+        tuple(cfg.cameras),
+        0.15,
+        fingerprint,
+        factory,
+        integration_steps=cfg.euler_steps,
+        render_preset=cfg.render_preset,
+    )
 
 
 def jcac_head_dir(artifact: str, calibration) -> Path:

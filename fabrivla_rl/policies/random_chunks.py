@@ -44,9 +44,10 @@ class RandomChunkPolicy(TensorDictModuleBase):
         tasks = tensordict.get(keys.PLAN_TASK_INDEX_KEY).reshape(-1).tolist()
         seeds = tensordict.get(keys.NOISE_SEED_KEY).reshape(-1).tolist()
         shape = (self.n_exec, self.action_dim)
-        rows = [torch.zeros(shape) if task < 0 else
-                torch.rand(shape, generator=torch.Generator().manual_seed(seed)) * 2 - 1
-                for task, seed in zip(tasks, seeds)]  # fmt: skip
+        rows = [
+            torch.zeros(shape) if task < 0 else torch.rand(shape, generator=torch.Generator().manual_seed(seed)) * 2 - 1
+            for task, seed in zip(tasks, seeds)
+        ]
         tensordict.set(keys.ACTION_KEY, torch.stack(rows).reshape(*batch, *shape))
         tensordict.set(keys.POLICY_CONTEXT_KEY, state.float())
         tensordict.set(keys.POLICY_STATE_KEY, state.float())

@@ -45,8 +45,9 @@ class RadiusTriggeredReplanning(TensorDictModuleBase):
         if math.isnan(threshold) or threshold < 0:
             raise ConfigurationError(f"the replanning threshold must be a radius >= 0 (or inf), got {threshold}")
         if not 1 <= int(short_steps) < int(n_exec):
-            raise ConfigurationError(f"replanning runs 1..H_e-1 = 1..{int(n_exec) - 1} steps of an uncertain "
-                                     f"prefix, got {short_steps}")  # fmt: skip
+            raise ConfigurationError(
+                f"replanning runs 1..H_e-1 = 1..{int(n_exec) - 1} steps of an uncertain prefix, got {short_steps}"
+            )
         self.threshold, self.n_exec, self.short_steps = threshold, int(n_exec), int(short_steps)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

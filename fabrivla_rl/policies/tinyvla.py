@@ -46,12 +46,18 @@ class TinyVLAPolicy(TensorDictModuleBase):
         self._trunk: list[torch.Tensor] = []
         vla.trunk.register_forward_hook(lambda module, args, output: self._trunk.append(output))
         with torch.no_grad():  # materialise the lazy layers, so the weights exist before any fingerprint
-            self._query(torch.zeros(1, 3, image_size, image_size, dtype=torch.uint8), torch.zeros(1, state_dim),
-                        ["init"])  # fmt: skip
+            self._query(
+                torch.zeros(1, 3, image_size, image_size, dtype=torch.uint8), torch.zeros(1, state_dim), ["init"]
+            )
 
     def _query(self, images: torch.Tensor, state: torch.Tensor, instructions: list[str]) -> tuple:
-        td = TensorDict({keys.OBSERVATION_KEY: {"image": images, "state": state.float()},
-                         keys.INSTRUCTION_KEY: NonTensorStack(*instructions)}, batch_size=[len(images)])  # fmt: skip
+        td = TensorDict(
+            {
+                keys.OBSERVATION_KEY: {"image": images, "state": state.float()},
+                keys.INSTRUCTION_KEY: NonTensorStack(*instructions),
+            },
+            batch_size=[len(images)],
+        )
         self._trunk.clear()
         chunk = self.vla(td).get(("vla_action", "chunk"))
         return chunk, self._trunk[-1]
@@ -67,8 +73,11 @@ class TinyVLAPolicy(TensorDictModuleBase):
         instructions = [instructions] if isinstance(instructions, str) else list(instructions)
         with torch.no_grad():
             chunk, context = self._query(images, state, instructions)
-        out = {keys.ACTION_KEY: chunk[:, : self.n_exec], keys.POLICY_CONTEXT_KEY: context,
-               keys.POLICY_STATE_KEY: state.float()}  # fmt: skip
+        out = {
+            keys.ACTION_KEY: chunk[:, : self.n_exec],
+            keys.POLICY_CONTEXT_KEY: context,
+            keys.POLICY_STATE_KEY: state.float(),
+        }
         for key, value in out.items():
             tensordict.set(key, value[0] if single else value)
         return tensordict

@@ -18,8 +18,13 @@ import numpy as np
 from fabrivla_rl.analysis.paired import paired_difference, paired_outcomes
 
 #: §5.4 of the paper: MT50 average success (mean of four tiers) at 80k steps, 500 initial conditions.
-PAPER = {"steps": 80_000, "episodes": 500, "average_success": {"full": 0.815, "no_gated_sa": 0.762, "no_fusion": 0.779},
-         "hard": {"full": 0.750, "no_gated_sa": 0.667}, "very_hard": {"full": 0.780, "no_gated_sa": 0.680}}  # fmt: skip
+PAPER = {
+    "steps": 80_000,
+    "episodes": 500,
+    "average_success": {"full": 0.815, "no_gated_sa": 0.762, "no_fusion": 0.779},
+    "hard": {"full": 0.750, "no_gated_sa": 0.667},
+    "very_hard": {"full": 0.780, "no_gated_sa": 0.680},
+}
 #: Below this, |λ| leaves the self-attention path too weak to tell the two models apart.
 GATE_NEAR_ZERO = 0.05
 
@@ -43,9 +48,15 @@ def _measure(plan, variant: str, seed: int) -> dict:
     episodes = {}
     if (run / "closed_loop").exists():
         episodes = {(r.task, r.seed): bool(r.success) for r in RunBuffer(run / "closed_loop").episode_rows()}
-    return {"errors": errors.numpy(), "weights": weights.numpy(), "gates": gates, "episodes": episodes,
-            "parameters": sum(p.numel() for p in model.parameters()), "seconds": record["seconds"],
-            "final_loss": record["final_loss_mean_last_50"]}  # fmt: skip
+    return {
+        "errors": errors.numpy(),
+        "weights": weights.numpy(),
+        "gates": gates,
+        "episodes": episodes,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "seconds": record["seconds"],
+        "final_loss": record["final_loss_mean_last_50"],
+    }
 
 
 def ablation_report(plan) -> dict:
@@ -61,34 +72,52 @@ def ablation_report(plan) -> dict:
         gates = [r["gates"] for r in runs]
         variants[v] = {
             "heldout_prefix_mae": float((errors * weights).sum() / weights.sum()),
-            "successes": int(sum(outcomes)), "episodes": len(outcomes),
+            "successes": int(sum(outcomes)),
+            "episodes": len(outcomes),
             "success_rate": float(np.mean(outcomes)) if outcomes else None,
-            "gates": gates, "max_abs_gate": max((abs(g) for gs in gates for g in gs), default=None),
-            "parameters": runs[0]["parameters"], "train_seconds": [r["seconds"] for r in runs],
+            "gates": gates,
+            "max_abs_gate": max((abs(g) for gs in gates for g in gs), default=None),
+            "parameters": runs[0]["parameters"],
+            "train_seconds": [r["seconds"] for r in runs],
             "final_loss": [r["final_loss"] for r in runs],
-        }  # fmt: skip
+        }
     comparisons = {}
     for v in plan.variants:
         if v == "full":
             continue
         a = np.concatenate([m["full", s]["errors"] for s in plan.seeds])
         b = np.concatenate([m[v, s]["errors"] for s in plan.seeds])
-        w = np.concatenate([m["full", s]["weights"] for s in plan.seeds])  # valid elements: the same sample, the same count
-        pairs = [(m["full", s]["episodes"][k], m[v, s]["episodes"][k]) for s in plan.seeds
-                 for k in m["full", s]["episodes"] if k in m[v, s]["episodes"]]  # fmt: skip
+        w = np.concatenate(
+            [m["full", s]["weights"] for s in plan.seeds]
+        )  # valid elements: the same sample, the same count
+        pairs = [
+            (m["full", s]["episodes"][k], m[v, s]["episodes"][k])
+            for s in plan.seeds
+            for k in m["full", s]["episodes"]
+            if k in m[v, s]["episodes"]
+        ]
         comparisons[v] = {
             "heldout_prefix_mae": paired_difference(a, b, weights=w, n_boot=plan.n_boot, seed=plan.seed),
-            "success": paired_outcomes([p[0] for p in pairs], [p[1] for p in pairs], n_boot=plan.n_boot,
-                                       seed=plan.seed) if pairs else None,
-        }  # fmt: skip
+            "success": paired_outcomes([p[0] for p in pairs], [p[1] for p in pairs], n_boot=plan.n_boot, seed=plan.seed)
+            if pairs
+            else None,
+        }
     full_gate = variants["full"]["max_abs_gate"]
     notes = []
     if "no_gated_sa" in variants and full_gate is not None and full_gate < GATE_NEAR_ZERO:
-        notes.append(f"the full model's gates stayed near 0 (max |λ| = {full_gate:.4f} < {GATE_NEAR_ZERO}): its "
-                     "self-attention path barely contributes, so 'full' and 'no_gated_sa' are nearly the same model "
-                     "and their difference here is mostly training noise, not the component")  # fmt: skip
-    report = {"study": "ablation", "plan": plan.to_dict(), "variants": variants, "vs_full": comparisons,
-              "notes": notes, "paper": PAPER}  # fmt: skip
+        notes.append(
+            f"the full model's gates stayed near 0 (max |λ| = {full_gate:.4f} < {GATE_NEAR_ZERO}): its "
+            "self-attention path barely contributes, so 'full' and 'no_gated_sa' are nearly the same model "
+            "and their difference here is mostly training noise, not the component"
+        )
+    report = {
+        "study": "ablation",
+        "plan": plan.to_dict(),
+        "variants": variants,
+        "vs_full": comparisons,
+        "notes": notes,
+        "paper": PAPER,
+    }
     (out / "ablation_report.json").write_text(json.dumps(report, indent=2))
     (out / "ablation_report.md").write_text(to_markdown(report))
     plot(report, out / "ablation_report.png")
@@ -119,16 +148,24 @@ def to_markdown(r: dict) -> str:
         rate = f"{row['successes']}/{row['episodes']}" if row["episodes"] else "—"
         gates = "; ".join(", ".join(f"{g:+.3f}" for g in gs) for gs in row["gates"]) or "— (no gates)"
         paper = r["paper"]["average_success"].get(v)
-        lines.append(f"| {v} | {row['parameters']:,} | {row['heldout_prefix_mae']:.4f} | {rate} | {gates} | "
-                     f"{'—' if paper is None else f'{paper:.1%}'} |")
-    lines += ["", "Paired differences against `full` (variant − full; 95% paired bootstrap CI):", "",
-              "| variant | Δ held-out prefix MAE | Δ success | discordant episodes (full only / variant only) | McNemar p |",
-              "|---|---|---|---|---|"]  # fmt: skip
+        lines.append(
+            f"| {v} | {row['parameters']:,} | {row['heldout_prefix_mae']:.4f} | {rate} | {gates} | "
+            f"{'—' if paper is None else f'{paper:.1%}'} |"
+        )
+    lines += [
+        "",
+        "Paired differences against `full` (variant − full; 95% paired bootstrap CI):",
+        "",
+        "| variant | Δ held-out prefix MAE | Δ success | discordant episodes (full only / variant only) | McNemar p |",
+        "|---|---|---|---|---|",
+    ]
     for v, c in r["vs_full"].items():
         s = c["success"]
         disc = f"{s['discordant']['only_a']} / {s['discordant']['only_b']}" if s else "—"
-        lines.append(f"| {v} | {_ci(c['heldout_prefix_mae'], '+.4f')} | {_ci(s, '+.3f')} | {disc} | "
-                     f"{'—' if not s else format(s['mcnemar_p'], '.3f')} |")
+        lines.append(
+            f"| {v} | {_ci(c['heldout_prefix_mae'], '+.4f')} | {_ci(s, '+.3f')} | {disc} | "
+            f"{'—' if not s else format(s['mcnemar_p'], '.3f')} |"
+        )
     lines += [""] + [f"- Note: {n}." for n in r["notes"]]
     return "\n".join(lines) + "\n"
 
@@ -148,8 +185,9 @@ def plot(r: dict, path: Path) -> None:
         c = r["vs_full"].get(v, {}).get("heldout_prefix_mae")
         if c and c.get("ci95"):
             base = r["variants"]["full"]["heldout_prefix_mae"]
-            ax.errorbar(i, base + c["mean"], yerr=[[c["mean"] - c["ci95"][0]], [c["ci95"][1] - c["mean"]]],
-                        color="k", capsize=4)  # fmt: skip
+            ax.errorbar(
+                i, base + c["mean"], yerr=[[c["mean"] - c["ci95"][0]], [c["ci95"][1] - c["mean"]]], color="k", capsize=4
+            )
     ax.set(ylabel="held-out executed-prefix MAE (env units)", title="Held-out error (bars: paired 95% CI vs full)")
     ax = axes[1]
     for i, v in enumerate(names):

@@ -27,9 +27,18 @@ METHODS = {"global": "Global radius", "mlp": "MLP head", "transformer": "JCAC"}
 ALPHA_GRID = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5]
 
 
-def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHeadConfig, *, tasks: list[str],
-                          policy_fingerprint: str | None = None, epochs: int = 200, design=None,
-                          progress: bool = True) -> dict:  # fmt: skip
+def run_calibration_study(
+    tables: dict,
+    alpha: float,
+    out: Path,
+    base: ScaleHeadConfig,
+    *,
+    tasks: list[str],
+    policy_fingerprint: str | None = None,
+    epochs: int = 200,
+    design=None,
+    progress: bool = True,
+) -> dict:
     """``tables``: split name (scale_fit, dev, calibration, test) -> decision TensorDict.
 
     ``tasks``: the task table the rows' ``task_index`` indexes; ``policy_fingerprint``:
@@ -39,9 +48,14 @@ def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHead
     out.mkdir(parents=True, exist_ok=True)
     data = {k: as_decisions(v) for k, v in tables.items()}
     ids = {k: episode_ids(v, tasks) for k, v in tables.items()}
-    report = {"alpha": alpha, "units": "env action units", "policy_fingerprint": policy_fingerprint,
-              "head_design": None if design is None else design.fingerprint(),
-              "n": {k: len(v) for k, v in data.items()}, "methods": {}}  # fmt: skip
+    report = {
+        "alpha": alpha,
+        "units": "env action units",
+        "policy_fingerprint": policy_fingerprint,
+        "head_design": None if design is None else design.fingerprint(),
+        "n": {k: len(v) for k, v in data.items()},
+        "methods": {},
+    }
     curves, scatter = {}, {}
     sigmas = {}
     test_tasks = [tasks[i] for i in tables["test"]["task_index"].tolist()]
@@ -54,16 +68,25 @@ def run_calibration_study(tables: dict, alpha: float, out: Path, base: ScaleHead
             sig = {s: head(d.prefix, d.context, d.state) for s, d in data.items() if s in ("calibration", "test")}
         cal, test = data["calibration"], data["test"]
         cal_scores = joint_scores(cal.reference, cal.prefix, sig["calibration"])
-        art = calibrate(cal_scores, alpha, calibration_ids=ids["calibration"],
-                        fit_ids=ids["scale_fit"] + ids["dev"], test_ids=ids["test"],
-                        sigma_min=cfg.sigma_min, head=str(out / "heads" / kind),
-                        policy_fingerprint=policy_fingerprint)  # fmt: skip
+        art = calibrate(
+            cal_scores,
+            alpha,
+            calibration_ids=ids["calibration"],
+            fit_ids=ids["scale_fit"] + ids["dev"],
+            test_ids=ids["test"],
+            sigma_min=cfg.sigma_min,
+            head=str(out / "heads" / kind),
+            policy_fingerprint=policy_fingerprint,
+        )
         art.save(out / f"calibration_{kind}.json")
         sigmas[kind] = (art, sig["test"])
         test_scores = joint_scores(test.reference, test.prefix, sig["test"]).numpy()
         curves[label] = coverage_curve(test_scores, cal_scores.numpy(), ALPHA_GRID, conformal_quantile)
-        report["methods"][label] = {"q_hat": art.q_hat, "head_parameters": sum(p.numel() for p in head.parameters()),
-                                    "dev_nll": history["dev"][-1] if history["dev"] else None}  # fmt: skip
+        report["methods"][label] = {
+            "q_hat": art.q_hat,
+            "head_parameters": sum(p.numel() for p in head.parameters()),
+            "dev_nll": history["dev"][-1] if history["dev"] else None,
+        }
     test = data["test"]
     residual = (test.reference - test.prefix).abs().numpy()
     global_art, global_sigma = sigmas["global"]
@@ -110,9 +133,14 @@ def per_task_markdown(report: dict, target: float) -> list[str]:
     tasks = list(next(iter(methods.values())).get("per_task", {}))
     if len(tasks) < 2:
         return []
-    lines = ["", f"Coverage per task on the test split (target {target:.0%}; the guarantee is marginal over "
-             "tasks; ▼: the task's 95% Wilson interval lies below the target):", "",
-             "| task | n | " + " | ".join(methods) + " |", "|---|---|" + "---|" * len(methods)]  # fmt: skip
+    lines = [
+        "",
+        f"Coverage per task on the test split (target {target:.0%}; the guarantee is marginal over "
+        "tasks; ▼: the task's 95% Wilson interval lies below the target):",
+        "",
+        "| task | n | " + " | ".join(methods) + " |",
+        "|---|---|" + "---|" * len(methods),
+    ]
     for task in tasks:
         cells = []
         for m in methods.values():
@@ -122,8 +150,9 @@ def per_task_markdown(report: dict, target: float) -> list[str]:
     return lines
 
 
-def plot_by_task(max_radius: np.ndarray, max_residual: np.ndarray, tasks: list[str], global_radius: float,
-                 path: Path) -> None:  # fmt: skip
+def plot_by_task(
+    max_radius: np.ndarray, max_residual: np.ndarray, tasks: list[str], global_radius: float, path: Path
+) -> None:
     """JCAC's per-decision max radius against the max residual, one colour per task."""
     import matplotlib
 
@@ -137,14 +166,25 @@ def plot_by_task(max_radius: np.ndarray, max_residual: np.ndarray, tasks: list[s
     tasks = np.asarray(tasks)
     for i, name in enumerate(names):
         m = tasks == name
-        ax.scatter(np.maximum(max_radius[m], floor), np.maximum(max_residual[m], floor), s=10, alpha=0.7,
-                   color=colours(i % colours.N), label=name)  # fmt: skip
+        ax.scatter(
+            np.maximum(max_radius[m], floor),
+            np.maximum(max_residual[m], floor),
+            s=10,
+            alpha=0.7,
+            color=colours(i % colours.N),
+            label=name,
+        )
     lim = max(max_radius.max(), max_residual.max(), global_radius)
     low = max(floor, min(max_radius.min(), max_residual[max_residual > 0].min(initial=lim)))
     ax.plot([low, lim], [low, lim], "k--", lw=0.8, label="residual = radius")
     ax.axvline(global_radius, color="grey", lw=0.8, ls=":", label="global radius")
-    ax.set(xscale="log", yscale="log", xlabel="JCAC per-decision max radius (env units)",
-           ylabel="per-decision max |A* − Â|", title="JCAC radius vs residual on the test split, by task")  # fmt: skip
+    ax.set(
+        xscale="log",
+        yscale="log",
+        xlabel="JCAC per-decision max radius (env units)",
+        ylabel="per-decision max |A* − Â|",
+        title="JCAC radius vs residual on the test split, by task",
+    )
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

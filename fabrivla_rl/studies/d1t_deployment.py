@@ -21,10 +21,16 @@ from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.analysis.failure_ranking import failure_auroc
 
 #: Table 4 of the paper (real D1-T, 10 trials per layout, matched night-time lighting) and §5.5's latency.
-PAPER = {"tau": 0.0393, "auroc": 0.970, "auroc_ci95": [0.880, 1.000],
-         "rows": {"clean": {"trials": 10, "successes": 10, "mean_score": 0.02878, "above": 34, "decisions": 223},
-                  "obstacle": {"trials": 10, "successes": 1, "mean_score": 0.03795, "above": 318, "decisions": 738}},
-         "latency_ms": {"median": 220.5, "p90": 225.7, "jcac_head": 0.481, "card": "NVIDIA GeForce RTX 5090"}}  # fmt: skip
+PAPER = {
+    "tau": 0.0393,
+    "auroc": 0.970,
+    "auroc_ci95": [0.880, 1.000],
+    "rows": {
+        "clean": {"trials": 10, "successes": 10, "mean_score": 0.02878, "above": 34, "decisions": 223},
+        "obstacle": {"trials": 10, "successes": 1, "mean_score": 0.03795, "above": 318, "decisions": 738},
+    },
+    "latency_ms": {"median": 220.5, "p90": 225.7, "jcac_head": 0.481, "card": "NVIDIA GeForce RTX 5090"},
+}
 
 
 def trial_table(run_dir: Path, monitor, labels: dict[str, str]):
@@ -39,9 +45,12 @@ def trial_table(run_dir: Path, monitor, labels: dict[str, str]):
     decisions["context_score"] = monitor.score(np.stack(decisions["context"].to_numpy()))
     decisions["above"] = decisions["context_score"] > monitor.threshold
     by_condition = {c: label for label, c in labels.items()}
-    per_item = decisions.groupby("item").agg(mean_score=("context_score", "mean"), n_above=("above", "sum"),
-                                             n_decisions=("decision", "count"),
-                                             mean_max_radius=("max_radius", "mean"))  # fmt: skip
+    per_item = decisions.groupby("item").agg(
+        mean_score=("context_score", "mean"),
+        n_above=("above", "sum"),
+        n_decisions=("decision", "count"),
+        mean_max_radius=("max_radius", "mean"),
+    )
     episodes = episodes.merge(per_item, left_on="item", right_index=True)
     episodes["layout"] = episodes["condition"].map(by_condition)
     return episodes, decisions
@@ -59,31 +68,54 @@ def d1t_report(plan, lock: dict, seconds: dict | None = None) -> dict:
     for label in labels:
         g = episodes[episodes["layout"] == label]
         wins = int(g["success"].sum())
-        rows[label] = {"condition": labels[label], "trials": int(len(g)), "successes": wins,
-                       "success_wilson95": list(wilson_interval(wins, len(g))) if len(g) else None,
-                       "mean_score": float(g["mean_score"].mean()) if len(g) else None,
-                       "above": int(g["n_above"].sum()), "decisions": int(g["n_decisions"].sum()),
-                       "mean_max_radius": float(g["mean_max_radius"].mean()) if len(g) else None}  # fmt: skip
+        rows[label] = {
+            "condition": labels[label],
+            "trials": int(len(g)),
+            "successes": wins,
+            "success_wilson95": list(wilson_interval(wins, len(g))) if len(g) else None,
+            "mean_score": float(g["mean_score"].mean()) if len(g) else None,
+            "above": int(g["n_above"].sum()),
+            "decisions": int(g["n_decisions"].sum()),
+            "mean_max_radius": float(g["mean_max_radius"].mean()) if len(g) else None,
+        }
     pair = episodes[episodes["layout"].isin(["clean", "obstacle"])]
     shifted = (pair["layout"] == "obstacle").to_numpy()
     strata = pair["layout"].to_numpy()
     kw = {"n_boot": plan.n_boot, "seed": plan.seed}
     report = {
-        "study": plan.STUDY, "plan": plan.to_dict(), "lock": lock["fingerprints"], "seconds": seconds,
-        "monitor": {"path": plan.context_monitor, "k": monitor.k, "alpha": monitor.alpha, "tau": monitor.threshold,
-                    "fit_contexts": int(len(monitor.fit_contexts))},
+        "study": plan.STUDY,
+        "plan": plan.to_dict(),
+        "lock": lock["fingerprints"],
+        "seconds": seconds,
+        "monitor": {
+            "path": plan.context_monitor,
+            "k": monitor.k,
+            "alpha": monitor.alpha,
+            "tau": monitor.threshold,
+            "fit_contexts": int(len(monitor.fit_contexts)),
+        },
         "rows": rows,
         "auroc_context": failure_auroc(pair["mean_score"].to_numpy(dtype=float), shifted, strata=strata, **kw),
         "auroc_radius": failure_auroc(pair["mean_max_radius"].to_numpy(dtype=float), shifted, strata=strata, **kw),
-        "failure_auroc_context": failure_auroc(pair["mean_score"].to_numpy(dtype=float),
-                                               ~pair["success"].to_numpy(dtype=bool), **kw),
-        "trials": [{"layout": e.layout, "seed": int(e.seed), "success": bool(e.success), "length": int(e.length),
-                    "mean_score": float(e.mean_score), "above": int(e.n_above), "decisions": int(e.n_decisions),
-                    "mean_max_radius": float(e.mean_max_radius)}
-                   for e in episodes.sort_values(["layout", "seed"]).itertuples()],
+        "failure_auroc_context": failure_auroc(
+            pair["mean_score"].to_numpy(dtype=float), ~pair["success"].to_numpy(dtype=bool), **kw
+        ),
+        "trials": [
+            {
+                "layout": e.layout,
+                "seed": int(e.seed),
+                "success": bool(e.success),
+                "length": int(e.length),
+                "mean_score": float(e.mean_score),
+                "above": int(e.n_above),
+                "decisions": int(e.n_decisions),
+                "mean_max_radius": float(e.mean_max_radius),
+            }
+            for e in episodes.sort_values(["layout", "seed"]).itertuples()
+        ],
         "latency_ms": _latency(decisions),
         "paper": PAPER,
-    }  # fmt: skip
+    }
     (out / "d1t_report.json").write_text(json.dumps(report, indent=2))
     (out / "d1t_report.md").write_text(to_markdown(report))
     plot(report, decisions, episodes, out / "d1t_report.png")
@@ -125,13 +157,22 @@ def to_markdown(r: dict) -> str:
         "|---|---|---|---|---|---|",
     ]
     for label, row in r["rows"].items():
-        lines.append(f"| {label} (`{row['condition']}`) | {row['trials']} | {row['successes']}/{row['trials']} | "
-                     f"{_num(row['mean_score'])} | {row['above']}/{row['decisions']} | {_num(row['mean_max_radius'], '.3f')} |")
-    lines += ["", "Paper (Table 4, real D1-T, τ = 0.0393):", "", "| condition | N | success | mean | > τ |",
-              "|---|---|---|---|---|"]  # fmt: skip
+        lines.append(
+            f"| {label} (`{row['condition']}`) | {row['trials']} | {row['successes']}/{row['trials']} | "
+            f"{_num(row['mean_score'])} | {row['above']}/{row['decisions']} | {_num(row['mean_max_radius'], '.3f')} |"
+        )
+    lines += [
+        "",
+        "Paper (Table 4, real D1-T, τ = 0.0393):",
+        "",
+        "| condition | N | success | mean | > τ |",
+        "|---|---|---|---|---|",
+    ]
     for label, row in p["rows"].items():
-        lines.append(f"| {label} | {row['trials']} | {row['successes']}/{row['trials']} | {row['mean_score']:.5f} | "
-                     f"{row['above']}/{row['decisions']} |")
+        lines.append(
+            f"| {label} | {row['trials']} | {row['successes']}/{row['trials']} | {row['mean_score']:.5f} | "
+            f"{row['above']}/{row['decisions']} |"
+        )
     lines += [
         "",
         f"- AUROC of the episode-mean context score, obstacle vs clean (95% bootstrap stratified by layout): "
@@ -141,14 +182,23 @@ def to_markdown(r: dict) -> str:
     ]
     if r.get("latency_ms"):
         lat = r["latency_ms"]
-        lines.append(f"- Policy + JCAC query in the collector, this CPU: median {lat['median']:.1f} ms, P90 "
-                     f"{lat['p90']:.1f} ms over {lat['decisions']} decisions (paper: {p['latency_ms']['median']} / "
-                     f"{p['latency_ms']['p90']} ms on an {p['latency_ms']['card']}).")  # fmt: skip
-    lines += ["", "Per trial:", "", "| layout | seed | success | steps | decisions | > τ | mean score | mean max radius |",
-              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines.append(
+            f"- Policy + JCAC query in the collector, this CPU: median {lat['median']:.1f} ms, P90 "
+            f"{lat['p90']:.1f} ms over {lat['decisions']} decisions (paper: {p['latency_ms']['median']} / "
+            f"{p['latency_ms']['p90']} ms on an {p['latency_ms']['card']})."
+        )
+    lines += [
+        "",
+        "Per trial:",
+        "",
+        "| layout | seed | success | steps | decisions | > τ | mean score | mean max radius |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for t in r["trials"]:
-        lines.append(f"| {t['layout']} | {t['seed']} | {'yes' if t['success'] else 'no'} | {t['length']} | "
-                     f"{t['decisions']} | {t['above']} | {t['mean_score']:.5f} | {t['mean_max_radius']:.3f} |")
+        lines.append(
+            f"| {t['layout']} | {t['seed']} | {'yes' if t['success'] else 'no'} | {t['length']} | "
+            f"{t['decisions']} | {t['above']} | {t['mean_score']:.5f} | {t['mean_max_radius']:.3f} |"
+        )
     if r.get("seconds"):
         lines += ["", f"Wall time on this machine: {r['seconds']['run']:.0f} s of trials (this invocation)."]
     return "\n".join(lines) + "\n"
@@ -168,8 +218,14 @@ def plot(r: dict, decisions, episodes, path: Path) -> None:
     seen = set()
     for item, d in decisions.groupby("item"):
         label = layout_of.get(item)
-        ax.plot(d["decision"], d["context_score"], color=colours[label], alpha=0.6, lw=1.2,
-                label=label if label not in seen else None)  # fmt: skip
+        ax.plot(
+            d["decision"],
+            d["context_score"],
+            color=colours[label],
+            alpha=0.6,
+            lw=1.2,
+            label=label if label not in seen else None,
+        )
         seen.add(label)
     ax.axhline(tau, ls="--", color="k", lw=1, label=f"τ = {tau:.4f}")
     ax.set(xlabel="decision", ylabel="context score (mean cosine distance, k = 5)", title="Score trace per trial")
@@ -182,8 +238,12 @@ def plot(r: dict, decisions, episodes, path: Path) -> None:
         for x, y, mk in zip(i + jitter, g["mean_score"], marks):
             ax.scatter(x, y, color=colours[label], marker=mk, s=28)
     ax.axhline(tau, ls="--", color="k", lw=1)
-    ax.set(xticks=range(len(r["rows"])), xticklabels=[label.replace("reference: ", "ref: ") for label in r["rows"]],
-           ylabel="episode-mean score", title="Per trial (o success, x failure)")  # fmt: skip
+    ax.set(
+        xticks=range(len(r["rows"])),
+        xticklabels=[label.replace("reference: ", "ref: ") for label in r["rows"]],
+        ylabel="episode-mean score",
+        title="Per trial (o success, x failure)",
+    )
     fig.suptitle(f"D1-T deployment (simulated): AUROC obstacle vs clean {_auc(r['auroc_context'])}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -15,15 +15,23 @@ import shutil
 from fabrivla_rl.data import RunBuffer
 
 #: What the paper reports for the same measurements (FabriVLA-0.9B, MT50, on GPUs).
-PAPER = {"jcac_coverage": "88.80% (86.3–90.9)", "jcac_mean_radius": 0.480, "global_mean_radius": 1.606,
-         "clean_failure_auroc": "0.664 (0.577–0.745)", "mt50_average_success": "90.0%"}  # fmt: skip
+PAPER = {
+    "jcac_coverage": "88.80% (86.3–90.9)",
+    "jcac_mean_radius": 0.480,
+    "global_mean_radius": 1.606,
+    "clean_failure_auroc": "0.664 (0.577–0.745)",
+    "mt50_average_success": "90.0%",
+}
 
 
 def _machine() -> str:
     import torch
 
-    return (f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} "
-            f"({torch.get_num_threads()} threads)" + (f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""))  # fmt: skip
+    return (
+        f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} "
+        f"({torch.get_num_threads()} threads)"
+        + (f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else "")
+    )
 
 
 def _auc(d: dict | None) -> str:
@@ -44,27 +52,42 @@ def demo_report(request, policy: str, paths: dict, stress: dict, seconds: float)
         per_task.setdefault(row.task, {}).setdefault(row.condition, []).append(bool(row.success))
     conditions = stress["conditions"]
     report = {
-        "request": {k: v for k, v in vars(request).items()}, "policy": policy, "machine": _machine(), "seconds": seconds,
+        "request": {k: v for k, v in vars(request).items()},
+        "policy": policy,
+        "machine": _machine(),
+        "seconds": seconds,
         "model": f"FabriVLA {request.config + ' trained here' if request.train else 'reference policy (small, MT10)'}",
         "heldout_prefix_mae": check.get("heldout_prefix_mae_policy"),
         "heldout_prefix_mae_mean_chunk": check.get("heldout_prefix_mae_mean_chunk"),
-        "calibration": {name: {k: m[k] for k in ("coverage", "coverage_wilson95", "mean_radius", "q_hat")}
-                        for name, m in calibration["methods"].items()},
+        "calibration": {
+            name: {k: m[k] for k in ("coverage", "coverage_wilson95", "mean_radius", "q_hat")}
+            for name, m in calibration["methods"].items()
+        },
         "calibration_n": calibration["n"],
-        "closed_loop": {c: {k: v[k] for k in ("episodes", "successes", "success", "success_wilson95", "auroc_max_radius")}
-                        | {"success_drop_points": v.get("success_drop_points"), "coverage": v.get("coverage")}
-                        for c, v in conditions.items()},
-        "per_task": {t: {c: {"successes": sum(v), "episodes": len(v)} for c, v in cs.items()} for t, cs in per_task.items()},
+        "closed_loop": {
+            c: {k: v[k] for k in ("episodes", "successes", "success", "success_wilson95", "auroc_max_radius")}
+            | {"success_drop_points": v.get("success_drop_points"), "coverage": v.get("coverage")}
+            for c, v in conditions.items()
+        },
+        "per_task": {
+            t: {c: {"successes": sum(v), "episodes": len(v)} for c, v in cs.items()} for t, cs in per_task.items()
+        },
         "paper": PAPER,
-    }  # fmt: skip
+    }
     from fabrivla_rl.studies.review_page import write_review_page
 
-    write_review_page(paths["closed_loop"] / "run", out / "review.html",
-                      title=f"fabrivla-rl demo: {len(episodes)} closed-loop episodes, ranked by risk")  # fmt: skip
+    write_review_page(
+        paths["closed_loop"] / "run",
+        out / "review.html",
+        title=f"fabrivla-rl demo: {len(episodes)} closed-loop episodes, ranked by risk",
+    )
     (out / "report.json").write_text(json.dumps(report, indent=2))
     (out / "report.md").write_text(to_markdown(report))
-    for src in (paths["jcac"] / "calibration_report.png", paths["closed_loop"] / "stress_report.png",
-                paths["policy_run"] / "loss.png"):  # fmt: skip
+    for src in (
+        paths["jcac"] / "calibration_report.png",
+        paths["closed_loop"] / "stress_report.png",
+        paths["policy_run"] / "loss.png",
+    ):
         if src.exists():
             shutil.copy(src, out / src.name)
     return report
@@ -83,37 +106,63 @@ def to_markdown(r: dict) -> str:
         "## Policy",
         "",
         f"Held-out executed-prefix MAE (dev-split demonstrations, env units): **{r['heldout_prefix_mae']:.4f}**"
-        + (f" (per-task mean chunk: {r['heldout_prefix_mae_mean_chunk']:.4f})" if r.get("heldout_prefix_mae_mean_chunk")
-           else ""),
+        + (
+            f" (per-task mean chunk: {r['heldout_prefix_mae_mean_chunk']:.4f})"
+            if r.get("heldout_prefix_mae_mean_chunk")
+            else ""
+        ),
         "",
         f"## JCAC calibration (α = {req['alpha']}; expert-state decisions, one per episode: "
-        + ", ".join(f"{k.replace('_', '-')} {v}" for k, v in r["calibration_n"].items()) + ")",
+        + ", ".join(f"{k.replace('_', '-')} {v}" for k, v in r["calibration_n"].items())
+        + ")",
         "",
         "| method | test coverage | 95% Wilson | mean radius | paper |",
         "|---|---|---|---|---|",
-    ]  # fmt: skip
-    paper = {"Global radius": f"mean radius {PAPER['global_mean_radius']}",
-             "JCAC": f"coverage {PAPER['jcac_coverage']}, mean radius {PAPER['jcac_mean_radius']}"}  # fmt: skip
+    ]
+    paper = {
+        "Global radius": f"mean radius {PAPER['global_mean_radius']}",
+        "JCAC": f"coverage {PAPER['jcac_coverage']}, mean radius {PAPER['jcac_mean_radius']}",
+    }
     for name, m in r["calibration"].items():
         lo, hi = m["coverage_wilson95"]
-        lines.append(f"| {name} | {m['coverage']:.3f} | {lo:.3f}–{hi:.3f} | {m['mean_radius']:.3f} | {paper.get(name, '—')} |")
-    lines += ["", "## Closed loop (policy + JCAC in the loop)", "",
-              "| condition | success | 95% Wilson | failure AUROC of the episode max radius (95% bootstrap) | Δ success (points) | coverage at expert states |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+        lines.append(
+            f"| {name} | {m['coverage']:.3f} | {lo:.3f}–{hi:.3f} | {m['mean_radius']:.3f} | {paper.get(name, '—')} |"
+        )
+    lines += [
+        "",
+        "## Closed loop (policy + JCAC in the loop)",
+        "",
+        "| condition | success | 95% Wilson | failure AUROC of the episode max radius (95% bootstrap) | Δ success (points) | coverage at expert states |",
+        "|---|---|---|---|---|---|",
+    ]
     for c, v in r["closed_loop"].items():
         lo, hi = v["success_wilson95"]
         cov = v.get("coverage") or {}
         cov_s = f"{cov['coverage']:.3f} (n = {cov['n']})" if cov.get("applies") else "—"
         drop = None if c == "nominal" else v.get("success_drop_points")
-        lines.append(f"| `{c}` | {v['successes']}/{v['episodes']} | {lo:.2f}–{hi:.2f} | {_auc(v['auroc_max_radius'])} | "
-                     f"{'—' if drop is None else f'{-drop:+.1f}'} | {cov_s} |")
-    lines += ["", f"Paper: clean failure AUROC {PAPER['clean_failure_auroc']}; MT50 average success "
-              f"{PAPER['mt50_average_success']}.", "", "Per task:", "",
-              "| task | " + " | ".join(f"`{c}`" for c in conds) + " |", "|---|" + "---|" * len(conds)]  # fmt: skip
+        lines.append(
+            f"| `{c}` | {v['successes']}/{v['episodes']} | {lo:.2f}–{hi:.2f} | {_auc(v['auroc_max_radius'])} | "
+            f"{'—' if drop is None else f'{-drop:+.1f}'} | {cov_s} |"
+        )
+    lines += [
+        "",
+        f"Paper: clean failure AUROC {PAPER['clean_failure_auroc']}; MT50 average success "
+        f"{PAPER['mt50_average_success']}.",
+        "",
+        "Per task:",
+        "",
+        "| task | " + " | ".join(f"`{c}`" for c in conds) + " |",
+        "|---|" + "---|" * len(conds),
+    ]
     for task, cs in r["per_task"].items():
         cells = [f"{cs[c]['successes']}/{cs[c]['episodes']}" if c in cs else "—" for c in conds]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
-    lines += ["", "Plots: `calibration_report.png` (JCAC), `stress_report.png` (closed loop)"
-              + (", `loss.png` (training)" if req["train"] else "") + ". Episodes ranked by risk, with the frames the "
-              "policy saw: `review.html` (opens from disk).", ""]  # fmt: skip
+    lines += [
+        "",
+        "Plots: `calibration_report.png` (JCAC), `stress_report.png` (closed loop)"
+        + (", `loss.png` (training)" if req["train"] else "")
+        + ". Episodes ranked by risk, with the frames the "
+        "policy saw: `review.html` (opens from disk).",
+        "",
+    ]
     return "\n".join(lines)

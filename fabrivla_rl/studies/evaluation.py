@@ -85,8 +85,11 @@ def run_summary_markdown(buffer) -> str:
             cells.append(f"{int(ep['success'].sum())}/{len(ep)}" if len(ep) else "—")
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     totals = [frame[frame["condition"] == c] for c in conditions]
-    lines.append("| **all** | " + " | ".join(f"**{int(t['success'].sum())}/{len(t)}** ({t['success'].mean():.1%})"
-                                             for t in totals) + " |")  # fmt: skip
+    lines.append(
+        "| **all** | "
+        + " | ".join(f"**{int(t['success'].sum())}/{len(t)}** ({t['success'].mean():.1%})" for t in totals)
+        + " |"
+    )
     failed = int(frame["failed"].sum())
     if failed:
         lines.append(f"\n{failed} episode(s) could not run to their end (see `error` in the episode table).")

@@ -41,8 +41,16 @@ def dev_efficiency(head, dev: Decisions, alpha: float) -> tuple[float, float]:
     return float((q * sigma).mean()), float(scale_nll(sigma, dev.reference - dev.prefix))
 
 
-def select_design(scale_fit: Decisions, dev: Decisions, base: ScaleHeadConfig, alpha: float, *,
-                  grid: dict | None = None, fit: dict | None = None, progress: bool = True) -> HeadDesign:  # fmt: skip
+def select_design(
+    scale_fit: Decisions,
+    dev: Decisions,
+    base: ScaleHeadConfig,
+    alpha: float,
+    *,
+    grid: dict | None = None,
+    fit: dict | None = None,
+    progress: bool = True,
+) -> HeadDesign:
     """Fit every candidate of ``grid`` and freeze the best of each kind (see the module docstring)."""
     grid, fit = grid or GRID, {**FIT, **(fit or {})}
     jobs = [(kind, choice) for kind, g in grid.items() for choice in candidates(g)]
@@ -58,9 +66,11 @@ def select_design(scale_fit: Decisions, dev: Decisions, base: ScaleHeadConfig, a
         if kind not in best or (radius, nll) < (best[kind]["dev_mean_radius"], best[kind]["dev_nll"]):
             best[kind] = row
     global_radius, _ = dev_efficiency(make_head(ScaleHeadConfig(**{**base.to_dict(), "kind": "global"})), dev, alpha)
-    selection = {"splits": {"scale_fit": len(scale_fit), "dev": len(dev)},
-                 "criterion": "mean radius on dev at dev's own conformal quantile (alpha), then dev NLL",
-                 "global_dev_mean_radius": global_radius, "candidates": scores}  # fmt: skip
+    selection = {
+        "splits": {"scale_fit": len(scale_fit), "dev": len(dev)},
+        "criterion": "mean radius on dev at dev's own conformal quantile (alpha), then dev NLL",
+        "global_dev_mean_radius": global_radius,
+        "candidates": scores,
+    }
     heads = {kind: {k: row[k] for k in grid[kind]} for kind, row in best.items()}
     return HeadDesign(heads, fit, alpha, selection)
-

@@ -12,14 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
+from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.analysis.event_windows import Rollout, event_windows
 from fabrivla_rl.analysis.failure_ranking import failure_auroc, within_task_concordance
 from fabrivla_rl.analysis.selective_risk import selective_risk_curve
-from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 
 #: §5.3, LIBERO-Safety (FabriVLA + JCAC, H5 execution).
-PAPER = {"episodes": 600, "prevalence": 0.275, "auroc": 0.674, "auroc_ci95": [0.626, 0.721],
-         "half_retained_risk": 0.190, "concordance": 0.616, "h10_auroc": 0.782}  # fmt: skip
+PAPER = {
+    "episodes": 600,
+    "prevalence": 0.275,
+    "auroc": 0.674,
+    "auroc_ci95": [0.626, 0.721],
+    "half_retained_risk": 0.190,
+    "concordance": 0.616,
+    "h10_auroc": 0.782,
+}
 
 
 def load_rollouts(run_dir: Path, episodes=None) -> list[Rollout]:
@@ -39,10 +46,17 @@ def load_rollouts(run_dir: Path, episodes=None) -> list[Rollout]:
         if d is None:
             continue
         onsets = ep.constraint_onsets or []
-        out.append(Rollout(episode=int(ep.item), configuration=f"{ep.task}/{ep.seed}", length=int(ep.length),
-                           decision_steps=d["step"].to_numpy(), executed_steps=d["executed_steps"].to_numpy(),
-                           max_radius=d["max_radius"].to_numpy(dtype=float),
-                           events=tuple(sorted({int(s) for s in onsets if s >= 0}))))  # fmt: skip
+        out.append(
+            Rollout(
+                episode=int(ep.item),
+                configuration=f"{ep.task}/{ep.seed}",
+                length=int(ep.length),
+                decision_steps=d["step"].to_numpy(),
+                executed_steps=d["executed_steps"].to_numpy(),
+                max_radius=d["max_radius"].to_numpy(dtype=float),
+                events=tuple(sorted({int(s) for s in onsets if s >= 0})),
+            )
+        )
     return out
 
 
@@ -50,11 +64,19 @@ def event_study(rollouts: list[Rollout], window: int, *, n_boot: int, seed: int)
     """Event windows against matched controls and their AUROC (events positive)."""
     windows = event_windows(rollouts, window)
     scores, is_event = np.asarray(windows["scores"], dtype=float), np.asarray(windows["is_event"], dtype=bool)
-    auroc = failure_auroc(scores, is_event, n_boot=n_boot, seed=seed) if len(scores) else \
-        {"defined": False, "auroc": None, "ci95": None, "reason": "no valid event window"}  # fmt: skip
-    return {"window": window, "events": len(windows["events"]), "valid_events": windows["valid_events"],
-            "controls": int((~is_event).sum()), "auroc": auroc,
-            "invalid_reasons": sorted({e["why"] for e in windows["events"] if not e["valid"]})}  # fmt: skip
+    auroc = (
+        failure_auroc(scores, is_event, n_boot=n_boot, seed=seed)
+        if len(scores)
+        else {"defined": False, "auroc": None, "ci95": None, "reason": "no valid event window"}
+    )
+    return {
+        "window": window,
+        "events": len(windows["events"]),
+        "valid_events": windows["valid_events"],
+        "controls": int((~is_event).sum()),
+        "auroc": auroc,
+        "invalid_reasons": sorted({e["why"] for e in windows["events"] if not e["valid"]}),
+    }
 
 
 def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = None) -> dict:
@@ -74,10 +96,14 @@ def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = 
     per_task = {}
     for task, g in ep.groupby("task"):
         f = ~g["success"].to_numpy(dtype=bool)
-        per_task[task] = {"episodes": len(g), "success": float(1 - f.mean()),
-                          "episodes_with_event": float((g["constraint_events"].fillna(0) > 0).mean()),
-                          "auroc": failure_auroc(g["max_radius_first_k"].to_numpy(dtype=float), f,
-                                                 n_boot=plan.n_boot, seed=plan.seed)}  # fmt: skip
+        per_task[task] = {
+            "episodes": len(g),
+            "success": float(1 - f.mean()),
+            "episodes_with_event": float((g["constraint_events"].fillna(0) > 0).mean()),
+            "auroc": failure_auroc(
+                g["max_radius_first_k"].to_numpy(dtype=float), f, n_boot=plan.n_boot, seed=plan.seed
+            ),
+        }
     kinds = {"contact": 0, "displaced": 0}
     for onsets in ep["constraint_onsets"]:
         for slot, step in enumerate(onsets or []):
@@ -86,20 +112,31 @@ def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = 
     rollouts = load_rollouts(out / "run", all_episodes)
     events_by_window = {str(w): event_study(rollouts, w, n_boot=plan.n_boot, seed=plan.seed) for w in plan.windows}
     report = {
-        "study": plan.STUDY, "plan": plan.to_dict(), "lock": lock["fingerprints"], "seconds": seconds,
-        "episodes": n, "configurations": int(len(set(configs))), "rollouts_per_configuration": plan.rollouts,
-        "success": float(1 - failed.mean()) if n else None, "success_wilson95": [lo, hi],
+        "study": plan.STUDY,
+        "plan": plan.to_dict(),
+        "lock": lock["fingerprints"],
+        "seconds": seconds,
+        "episodes": n,
+        "configurations": int(len(set(configs))),
+        "rollouts_per_configuration": plan.rollouts,
+        "success": float(1 - failed.mean()) if n else None,
+        "success_wilson95": [lo, hi],
         "prevalence": float(failed.mean()) if n else None,
-        "episodes_with_event": float((events > 0).mean()) if n else None, "events_by_kind": kinds,
+        "episodes_with_event": float((events > 0).mean()) if n else None,
+        "events_by_kind": kinds,
         "failure_given_event": float(failed[events > 0].mean()) if (events > 0).any() else None,
         "failure_given_no_event": float(failed[events == 0].mean()) if (events == 0).any() else None,
         "primary_score": f"max JCAC radius over the first {plan.first_k} decisions",
         "auroc": failure_auroc(score, failed, n_boot=plan.n_boot, seed=plan.seed),
-        "auroc_whole_episode": failure_auroc(ep["max_radius"].to_numpy(dtype=float), failed, n_boot=plan.n_boot,
-                                             seed=plan.seed),  # fmt: skip
+        "auroc_whole_episode": failure_auroc(
+            ep["max_radius"].to_numpy(dtype=float), failed, n_boot=plan.n_boot, seed=plan.seed
+        ),
         "selective_risk": selective_risk_curve(score, failed, n_boot=plan.n_boot, seed=plan.seed),
         "concordance_within_configurations": _concordance(score, failed, configs),
-        "event_window": window, "event_windows": events_by_window, "per_task": per_task, "paper": PAPER,
+        "event_window": window,
+        "event_windows": events_by_window,
+        "per_task": per_task,
+        "paper": PAPER,
     }
     (out / "libero_safety_report.json").write_text(json.dumps(report, indent=2, default=_plain))
     (out / "libero_safety_report.md").write_text(to_markdown(report))
@@ -171,11 +208,16 @@ def to_markdown(r: dict) -> str:
         lines.append(f"| {w}{tag} | {e['events']} | {e['valid_events']} | {e['controls']} | {_auc(e['auroc'])} |")
     lines += ["", "| task | episodes | success | episodes with event | AUROC |", "|---|---|---|---|---|"]
     for task, t in r["per_task"].items():
-        lines.append(f"| {task} | {t['episodes']} | {t['success']:.2f} | {t['episodes_with_event']:.2f} | {_auc(t['auroc'])} |")
+        lines.append(
+            f"| {task} | {t['episodes']} | {t['success']:.2f} | {t['episodes_with_event']:.2f} | {_auc(t['auroc'])} |"
+        )
     if r.get("seconds"):
         s = r["seconds"]
-        lines += ["", f"Wall time on this machine: development run {s['dev_run']:.0f} s, confirmation run "
-                      f"{s['confirmation_run']:.0f} s (this invocation; a resumed run counts only what it ran)."]
+        lines += [
+            "",
+            f"Wall time on this machine: development run {s['dev_run']:.0f} s, confirmation run "
+            f"{s['confirmation_run']:.0f} s (this invocation; a resumed run counts only what it ran).",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -195,7 +237,9 @@ def plot(r: dict, rollouts: list[Rollout], path: Path) -> None:
     ax.step(sr["curve_fraction"], sr["curve_risk"], where="post", label="observed")
     ax.fill_between(sr["fractions"], sr["low"], sr["high"], alpha=0.25, step="post", label="95% episode bootstrap")
     ax.axhline(sr["prevalence"], ls="--", color="k", label=f"no deferral ({sr['prevalence']:.2f})")
-    ax.set(xlabel="retained fraction (lowest scores first)", ylabel="failure risk", title="Selective risk", ylim=(0, 1.05))
+    ax.set(
+        xlabel="retained fraction (lowest scores first)", ylabel="failure risk", title="Selective risk", ylim=(0, 1.05)
+    )
     ax.legend(fontsize=8)
     ax = axes[1]
     windows = list(r["event_windows"])
@@ -203,19 +247,34 @@ def plot(r: dict, rollouts: list[Rollout], path: Path) -> None:
     for i, v in enumerate(values):
         if v.get("defined"):
             lo, hi = v["ci95"] or (v["auroc"], v["auroc"])
-            ax.errorbar(i, v["auroc"], yerr=[[v["auroc"] - lo], [hi - v["auroc"]]], fmt="o", capsize=4,
-                        color="C3" if windows[i] == str(r["event_window"]["window"]) else "C0")  # fmt: skip
+            ax.errorbar(
+                i,
+                v["auroc"],
+                yerr=[[v["auroc"] - lo], [hi - v["auroc"]]],
+                fmt="o",
+                capsize=4,
+                color="C3" if windows[i] == str(r["event_window"]["window"]) else "C0",
+            )
     ax.axhline(0.5, ls=":", color="grey")
-    ax.set(xticks=range(len(windows)), xticklabels=[f"{w} steps" for w in windows], ylim=(0, 1), ylabel="AUROC",
-           title="Event windows vs matched controls (red: frozen)")  # fmt: skip
+    ax.set(
+        xticks=range(len(windows)),
+        xticklabels=[f"{w} steps" for w in windows],
+        ylim=(0, 1),
+        ylabel="AUROC",
+        title="Event windows vs matched controls (red: frozen)",
+    )
     ax = axes[2]
     for rollout in rollouts:
         for t in rollout.events[:1]:
             s = np.asarray(rollout.decision_steps) - t
             keep = (s >= -60) & (s <= 10)
             ax.plot(s[keep], np.asarray(rollout.max_radius)[keep], color="C3", alpha=0.35, lw=1)
-    ax.set(xlabel="control steps relative to the first event", ylabel="max radius of the decision",
-           title="Radius before constraint events", yscale="log")  # fmt: skip
+    ax.set(
+        xlabel="control steps relative to the first event",
+        ylabel="max radius of the decision",
+        title="Radius before constraint events",
+        yscale="log",
+    )
     fig.suptitle(f"LIBERO-Safety-style study: {r['episodes']} episodes, AUROC {_auc(r['auroc'])}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -41,11 +41,14 @@ def _trace(values: list[float], width: int = 220, height: int = 48) -> str:
         return '<span class="none">no radius</span>'
     top = max(finite) or 1.0
     step = width / max(1, len(values) - 1)
-    points = " ".join(f"{i * step:.1f},{height - 4 - (v / top) * (height - 8):.1f}" for i, v in enumerate(values)
-                      if math.isfinite(v))  # fmt: skip
-    return (f'<svg class="trace" width="{width}" height="{height}" viewBox="0 0 {width} {height}">'
-            f'<polyline fill="none" stroke="#c0392b" stroke-width="1.5" points="{points}"/>'
-            f'<text x="2" y="10" font-size="9">max {top:.3g}</text></svg>')  # fmt: skip
+    points = " ".join(
+        f"{i * step:.1f},{height - 4 - (v / top) * (height - 8):.1f}" for i, v in enumerate(values) if math.isfinite(v)
+    )
+    return (
+        f'<svg class="trace" width="{width}" height="{height}" viewBox="0 0 {width} {height}">'
+        f'<polyline fill="none" stroke="#c0392b" stroke-width="1.5" points="{points}"/>'
+        f'<text x="2" y="10" font-size="9">max {top:.3g}</text></svg>'
+    )
 
 
 def episode_cards(run_dir: str | Path) -> list[dict]:
@@ -65,9 +68,20 @@ def episode_cards(run_dir: str | Path) -> list[dict]:
         episode_dir = Path(run_dir) / "episodes" / f"{row.item:06d}"
         video = next((episode_dir / n for n in VIDEO_NAMES if (episode_dir / n).exists()), None)
         score = row.max_radius if row.max_radius is not None and math.isfinite(row.max_radius) else None
-        cards.append({"item": row.item, "task": row.task, "condition": row.condition, "success": bool(row.success),
-                      "seed": row.seed, "decisions": row.decisions, "score": score, "radii": radii, "frames": frames,
-                      "video": video})  # fmt: skip
+        cards.append(
+            {
+                "item": row.item,
+                "task": row.task,
+                "condition": row.condition,
+                "success": bool(row.success),
+                "seed": row.seed,
+                "decisions": row.decisions,
+                "score": score,
+                "radii": radii,
+                "frames": frames,
+                "video": video,
+            }
+        )
     cards.sort(key=lambda c: (c["score"] is None, -(c["score"] or 0.0), c["item"]))
     return cards
 
@@ -84,20 +98,27 @@ def write_review_page(run_dir: str | Path, out: str | Path, title: str = "Risk-r
     rows = []
     for rank, c in enumerate(cards, 1):
         outcome = "success" if c["success"] else "failure"
-        frames = "".join(f'<img src="{f}" alt="decision frame">' for f in c["frames"]) or '<span class="none">no frames</span>'
-        video = (f'<a href="{html.escape(Path(c["video"]).resolve().as_uri())}">video</a>' if c["video"] else "")
+        frames = (
+            "".join(f'<img src="{f}" alt="decision frame">' for f in c["frames"])
+            or '<span class="none">no frames</span>'
+        )
+        video = f'<a href="{html.escape(Path(c["video"]).resolve().as_uri())}">video</a>' if c["video"] else ""
         score = "—" if c["score"] is None else f"{c['score']:.4g}"
         rows.append(
             f'<tr class="episode" data-task="{html.escape(c["task"])}" data-condition="{html.escape(c["condition"])}" '
             f'data-outcome="{outcome}" data-score="{"" if c["score"] is None else repr(c["score"])}">'
             f'<td>{rank}</td><td class="score">{score}</td><td class="{outcome}">{outcome}</td>'
-            f'<td>{html.escape(c["task"])}<br><small>seed {c["seed"]}, item {c["item"]}</small></td>'
+            f"<td>{html.escape(c['task'])}<br><small>seed {c['seed']}, item {c['item']}</small></td>"
             f'<td><code>{html.escape(c["condition"])}</code></td><td class="frames">{frames}</td>'
-            f'<td>{_trace(c["radii"])}</td><td>{video}</td></tr>'
-        )  # fmt: skip
-    filters = " ".join([_options("task", [c["task"] for c in cards]),
-                        _options("condition", [c["condition"] for c in cards]),
-                        _options("outcome", ["success", "failure"])])  # fmt: skip
+            f"<td>{_trace(c['radii'])}</td><td>{video}</td></tr>"
+        )
+    filters = " ".join(
+        [
+            _options("task", [c["task"] for c in cards]),
+            _options("condition", [c["condition"] for c in cards]),
+            _options("outcome", ["success", "failure"]),
+        ]
+    )
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>

@@ -52,21 +52,43 @@ def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print)
     out = {}
     for condition in plan.conditions:
         if perturbs_dynamics(condition):
-            out[condition] = {"applies": False, "why": "perturbs the dynamics; an expert state and its reference "
-                              "prefix are unchanged, so the clean coverage applies"}  # fmt: skip
+            out[condition] = {
+                "applies": False,
+                "why": "perturbs the dynamics; an expert state and its reference "
+                "prefix are unchanged, so the clean coverage applies",
+            }
             continue
-        build = ExpertStateBuild(frozen.suite, tasks, "test", plan.coverage_episodes, n_exec=frozen.n_exec,
-                                 cameras=tuple(frozen.cameras), image_size=plan.image_size,
-                                 render_preset=frozen.render_preset or "legacy", condition=condition)  # fmt: skip
-        table = build_expert_state_decisions(frozen, build, Path(plan.out) / "expert_states" / condition,
-                                             workers=plan.workers, progress=progress, say=say)  # fmt: skip
+        build = ExpertStateBuild(
+            frozen.suite,
+            tasks,
+            "test",
+            plan.coverage_episodes,
+            n_exec=frozen.n_exec,
+            cameras=tuple(frozen.cameras),
+            image_size=plan.image_size,
+            render_preset=frozen.render_preset or "legacy",
+            condition=condition,
+        )
+        table = build_expert_state_decisions(
+            frozen,
+            build,
+            Path(plan.out) / "expert_states" / condition,
+            workers=plan.workers,
+            progress=progress,
+            say=say,
+        )
         with torch.no_grad():
             sigma = head(table["prefix"], table["context"], table["state"])
         radius = calibration.radius(sigma).numpy()
         inside = joint_inside(radius, (table["reference"] - table["prefix"]).abs().numpy())
         lo, hi = wilson_interval(int(inside.sum()), len(inside))
-        out[condition] = {"applies": True, "n": int(len(inside)), "coverage": float(inside.mean()),
-                          "wilson95": [lo, hi], "mean_radius": float(radius.mean())}  # fmt: skip
+        out[condition] = {
+            "applies": True,
+            "n": int(len(inside)),
+            "coverage": float(inside.mean()),
+            "wilson95": [lo, hi],
+            "mean_radius": float(radius.mean()),
+        }
     return out
 
 
@@ -85,25 +107,39 @@ def stress_report(plan, lock: dict, coverage: dict, seconds: float | None = None
         failed = ~ep["success"].to_numpy(dtype=bool)
         n, wins = len(ep), int((~failed).sum())
         lo, hi = wilson_interval(wins, n) if n else (float("nan"), float("nan"))
-        row = {"episodes": n, "successes": wins, "success": wins / n if n else float("nan"), "success_wilson95": [lo, hi],
-               "episodes_failed_to_run": int(ep["failed"].sum())}  # fmt: skip
+        row = {
+            "episodes": n,
+            "successes": wins,
+            "success": wins / n if n else float("nan"),
+            "success_wilson95": [lo, hi],
+            "episodes_failed_to_run": int(ep["failed"].sum()),
+        }
         scores = ep["max_radius"].to_numpy(dtype=float)
         if np.isfinite(scores).all() and n:
             row["auroc_max_radius"] = failure_auroc(scores, failed, n_boot=plan.n_boot, seed=plan.seed)
-            row["auroc_max_radius_first_k"] = failure_auroc(ep["max_radius_first_k"].to_numpy(dtype=float), failed,
-                                                            n_boot=plan.n_boot, seed=plan.seed)  # fmt: skip
+            row["auroc_max_radius_first_k"] = failure_auroc(
+                ep["max_radius_first_k"].to_numpy(dtype=float), failed, n_boot=plan.n_boot, seed=plan.seed
+            )
             row["within_task_concordance"] = within_task_concordance(scores, failed, ep["task"].to_numpy())
         dec = decisions[decisions["condition"] == condition]["max_radius"].to_numpy(dtype=float)
-        row["decision_max_radius"] = {"mean": float(np.mean(dec)) if len(dec) else None,
-                                      "p90": float(np.percentile(dec, 90)) if len(dec) else None}  # fmt: skip
+        row["decision_max_radius"] = {
+            "mean": float(np.mean(dec)) if len(dec) else None,
+            "p90": float(np.percentile(dec, 90)) if len(dec) else None,
+        }
         row["coverage"] = coverage.get(condition)
         conditions[condition] = row
         if condition == "nominal":
             clean = row["success"]
     for row in conditions.values():
         row["success_drop_points"] = 100 * (clean - row["success"])
-    report = {"plan": plan.to_dict(), "fingerprints": lock, "paper": PAPER, "conditions": conditions,
-              "first_k": plan.first_k, "seconds": seconds}  # fmt: skip
+    report = {
+        "plan": plan.to_dict(),
+        "fingerprints": lock,
+        "paper": PAPER,
+        "conditions": conditions,
+        "first_k": plan.first_k,
+        "seconds": seconds,
+    }
     (out / "stress_report.json").write_text(json.dumps(report, indent=2))
     (out / "stress_report.md").write_text(to_markdown(report))
     plot(report, episodes, out / "stress_report.png")
@@ -121,32 +157,48 @@ def _auroc_cell(r: dict | None) -> str:
 
 def to_markdown(report: dict) -> str:
     plan = report["plan"]
-    lines = [f"## Stress study: {plan['tasks']} × {plan['episodes']} episodes per condition ({plan['split']} split)", "",
-             f"Policy `{plan['policy']}` ({report['fingerprints']['policy']}), JCAC `{plan['jcac']}` "
-             f"({report['fingerprints']['calibration']}), plan {report['fingerprints']['plan']}; all held fixed "
-             "across conditions. AUROC: episode max radius for eventual failure (non-success = positive), 95% "
-             f"episode-bootstrap CI ({plan['n_boot']} resamples).", "",
-             "| condition | success (95% Wilson) | drop (points) | JCAC coverage at expert states | AUROC max radius "
-             f"| AUROC first {report['first_k']} | within-task concordance | mean / P90 decision max radius |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"## Stress study: {plan['tasks']} × {plan['episodes']} episodes per condition ({plan['split']} split)",
+        "",
+        f"Policy `{plan['policy']}` ({report['fingerprints']['policy']}), JCAC `{plan['jcac']}` "
+        f"({report['fingerprints']['calibration']}), plan {report['fingerprints']['plan']}; all held fixed "
+        "across conditions. AUROC: episode max radius for eventual failure (non-success = positive), 95% "
+        f"episode-bootstrap CI ({plan['n_boot']} resamples).",
+        "",
+        "| condition | success (95% Wilson) | drop (points) | JCAC coverage at expert states | AUROC max radius "
+        f"| AUROC first {report['first_k']} | within-task concordance | mean / P90 decision max radius |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in report["conditions"].items():
         lo, hi = r["success_wilson95"]
         cov = r["coverage"]
-        cov_cell = "—" if not cov else (f"{cov['coverage']:.3f} ({cov['wilson95'][0]:.3f}–{cov['wilson95'][1]:.3f}, "
-                                        f"n={cov['n']})" if cov["applies"] else "clean applies (dynamics)")  # fmt: skip
+        cov_cell = (
+            "—"
+            if not cov
+            else (
+                f"{cov['coverage']:.3f} ({cov['wilson95'][0]:.3f}–{cov['wilson95'][1]:.3f}, n={cov['n']})"
+                if cov["applies"]
+                else "clean applies (dynamics)"
+            )
+        )
         conc = r.get("within_task_concordance", {}) or {}
         conc_cell = "—" if conc.get("concordance") is None else f"{conc['concordance']:.3f} ({conc['pairs']} pairs)"
         radius = r["decision_max_radius"]
         radius_cell = "—" if radius["mean"] is None else f"{radius['mean']:.3f} / {radius['p90']:.3f}"
-        lines.append(f"| `{name}` | {r['success']:.3f} ({lo:.3f}–{hi:.3f}), {r['successes']}/{r['episodes']} | "
-                     f"{r['success_drop_points']:+.1f} | {cov_cell} | {_auroc_cell(r.get('auroc_max_radius'))} | "
-                     f"{_auroc_cell(r.get('auroc_max_radius_first_k'))} | {conc_cell} | {radius_cell} |")  # fmt: skip
+        lines.append(
+            f"| `{name}` | {r['success']:.3f} ({lo:.3f}–{hi:.3f}), {r['successes']}/{r['episodes']} | "
+            f"{r['success_drop_points']:+.1f} | {cov_cell} | {_auroc_cell(r.get('auroc_max_radius'))} | "
+            f"{_auroc_cell(r.get('auroc_max_radius_first_k'))} | {conc_cell} | {radius_cell} |"
+        )
     p = report["paper"]
-    lines += ["", f"The paper (FabriVLA-0.9B, MT50, 500 clean rollouts): clean AUROC {p['clean_auroc'][0]} "
-              f"({p['clean_auroc'][1]}–{p['clean_auroc'][2]}); displacement: success {p['displacement_success'][0]}% "
-              f"→ {p['displacement_success'][1]}%, AUROC {p['displacement_auroc'][0]} ({p['displacement_auroc'][1]}–"
-              f"{p['displacement_auroc'][2]}); the other four conditions cost at most "
-              f"{p['other_conditions_max_drop_points']} points of success."]  # fmt: skip
+    lines += [
+        "",
+        f"The paper (FabriVLA-0.9B, MT50, 500 clean rollouts): clean AUROC {p['clean_auroc'][0]} "
+        f"({p['clean_auroc'][1]}–{p['clean_auroc'][2]}); displacement: success {p['displacement_success'][0]}% "
+        f"→ {p['displacement_success'][1]}%, AUROC {p['displacement_auroc'][0]} ({p['displacement_auroc'][1]}–"
+        f"{p['displacement_auroc'][2]}); the other four conditions cost at most "
+        f"{p['other_conditions_max_drop_points']} points of success.",
+    ]
     if report.get("seconds"):
         lines.append(f"\nTotal time of this run: {report['seconds'] / 60:.1f} min.")
     return "\n".join(lines) + "\n"
@@ -163,13 +215,23 @@ def plot(report: dict, episodes, path: Path) -> None:
     for i, name in enumerate(names):
         r = report["conditions"][name].get("auroc_max_radius")
         if r and r["defined"] and r["ci95"]:
-            axes[0].errorbar(i, r["auroc"], yerr=[[r["auroc"] - r["ci95"][0]], [r["ci95"][1] - r["auroc"]]], fmt="o",
-                             capsize=4, color="tab:blue")  # fmt: skip
+            axes[0].errorbar(
+                i,
+                r["auroc"],
+                yerr=[[r["auroc"] - r["ci95"][0]], [r["ci95"][1] - r["auroc"]]],
+                fmt="o",
+                capsize=4,
+                color="tab:blue",
+            )
         else:
             axes[0].text(i, 0.5, "n/d", ha="center", color="grey")
     axes[0].axhline(0.5, color="grey", ls=":", lw=0.8)
-    axes[0].set(xticks=range(len(names)), ylim=(0, 1), ylabel="failure AUROC of episode max radius",
-                title="Closed-loop failure ranking per condition (95% CI)")  # fmt: skip
+    axes[0].set(
+        xticks=range(len(names)),
+        ylim=(0, 1),
+        ylabel="failure AUROC of episode max radius",
+        title="Closed-loop failure ranking per condition (95% CI)",
+    )
     axes[0].set_xticklabels(names, rotation=30, ha="right", fontsize=8)
     data, labels, colours = [], [], []
     for name in names:

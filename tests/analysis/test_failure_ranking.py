@@ -20,8 +20,15 @@ def test_auroc_is_scikit_learns_and_the_bootstrap_matches_scipys():
     r = failure_auroc(scores, failed, n_boot=3000, seed=1)
     assert r["auroc"] == roc_auc_score(failed, scores)
     assert _rank_auc(failed, scores) == pytest.approx(r["auroc"], abs=1e-12)  # the bootstrap's fast form
-    ref = stats.bootstrap((scores, failed), lambda s, f: roc_auc_score(f, s), paired=True, vectorized=False,
-                          n_resamples=2000, method="percentile", random_state=2).confidence_interval  # fmt: skip
+    ref = stats.bootstrap(
+        (scores, failed),
+        lambda s, f: roc_auc_score(f, s),
+        paired=True,
+        vectorized=False,
+        n_resamples=2000,
+        method="percentile",
+        random_state=2,
+    ).confidence_interval
     # two independent Monte Carlo estimates of the same percentiles: they agree to MC error
     assert r["ci95"][0] == pytest.approx(ref.low, abs=0.02) and r["ci95"][1] == pytest.approx(ref.high, abs=0.02)
     assert r["ci95"][0] < r["auroc"] < r["ci95"][1]

@@ -48,7 +48,9 @@ def test_the_curve_reads_as_a_step_function_and_its_band_is_binomial_at_full_ret
 def _rollout(episode, configuration, radii, events=(), length=None, n=5):
     radii = np.asarray(radii, dtype=float)
     steps = np.arange(len(radii)) * n
-    return Rollout(episode, configuration, length or len(radii) * n, steps, np.full(len(radii), n), radii, tuple(events))
+    return Rollout(
+        episode, configuration, length or len(radii) * n, steps, np.full(len(radii), n), radii, tuple(events)
+    )
 
 
 def test_event_windows_are_matched_in_time_and_configuration():

@@ -12,8 +12,9 @@ def jcac_for_expert() -> JCACModule:
     """
     torch.manual_seed(0)
     head = make_head(ScaleHeadConfig(kind="mlp", context_dim=39, state_dim=4, n_exec=5, action_dim=4, mlp_hidden=16))
-    calibration = Calibration(alpha="1/10", n=99, q_hat=2.5, sigma_min=1e-3, head="random-mlp",
-                              calibration_fingerprint="test")  # fmt: skip
+    calibration = Calibration(
+        alpha="1/10", n=99, q_hat=2.5, sigma_min=1e-3, head="random-mlp", calibration_fingerprint="test"
+    )
     return JCACModule(head, calibration)
 
 

@@ -45,8 +45,16 @@ def _reference_steps(actions: list[torch.Tensor], seed: int, horizon: int) -> li
 
 
 def _episode(concurrent: bool, horizon: int, decisions: int = 5, cameras=("corner2",)):
-    env = make_decision_env("mt50", "reach-v3", n_exec=N, latency_steps=D, concurrent=concurrent, cameras=cameras,
-                            image_size=SIZE, max_episode_steps=horizon)  # fmt: skip
+    env = make_decision_env(
+        "mt50",
+        "reach-v3",
+        n_exec=N,
+        latency_steps=D,
+        concurrent=concurrent,
+        cameras=cameras,
+        image_size=SIZE,
+        max_episode_steps=horizon,
+    )
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: 5}))
     outs = []
     for k in range(decisions):
@@ -90,8 +98,13 @@ def test_an_episode_that_ends_inside_the_tail_runs_nothing_of_the_new_prefix():
         executed = last[keys.EXECUTOR_KEY]["executed_actions"]
         assert torch.equal(executed[0], _prefix(2)[N - D]) and not executed[1:].any()
     for a, b in zip(*runs.values()):  # serial and concurrent: the same transitions
-        for key in (keys.PRIVILEGED_OBS_KEY, keys.IMAGE_KEY + ("corner2",), (keys.EXECUTOR_KEY, "executed_actions"),
-                    keys.STEP_COUNT_KEY, "done"):  # fmt: skip
+        for key in (
+            keys.PRIVILEGED_OBS_KEY,
+            keys.IMAGE_KEY + ("corner2",),
+            (keys.EXECUTOR_KEY, "executed_actions"),
+            keys.STEP_COUNT_KEY,
+            "done",
+        ):
             assert torch.equal(a[key], b[key]), key
     # ending inside the head leaves no tail: the episode ends at the horizon exactly
     outs = _episode(True, horizon=12, cameras=())
@@ -165,11 +178,21 @@ def test_bad_latency_settings_are_clear_errors():
     with pytest.raises(ConfigurationError, match="scripted expert"):
         with_latency(NoisyExpertPolicy("mt50", 5), 2, 5)
     with pytest.raises(ConfigurationError, match=r"delay@1\) cannot be combined"):
-        collect(build_plan("mt50", ["reach-v3"], 1, conditions=["delay@1"]), "unused", NoisyExpertPolicy("mt50", 5),
-                CollectConfig(latency_steps=2))  # fmt: skip
+        collect(
+            build_plan("mt50", ["reach-v3"], 1, conditions=["delay@1"]),
+            "unused",
+            NoisyExpertPolicy("mt50", 5),
+            CollectConfig(latency_steps=2),
+        )
     offset = LatencyOffset(2, 5)
-    td = TensorDict({keys.ACTION_CHUNK_KEY: torch.zeros(6, 4), "action": torch.zeros(5, 4),
-                     keys.PLAN_DECISION_KEY: torch.tensor(1)}, [])  # fmt: skip
+    td = TensorDict(
+        {
+            keys.ACTION_CHUNK_KEY: torch.zeros(6, 4),
+            "action": torch.zeros(5, 4),
+            keys.PLAN_DECISION_KEY: torch.tensor(1),
+        },
+        [],
+    )
     with pytest.raises(ConfigurationError, match=r"d \+ H_e must be <= H"):
         offset(td)
     with pytest.raises(ConfigurationError, match="writes no action chunk"):
@@ -202,8 +225,12 @@ class Recording(TensorDictModuleBase):
     def forward(self, td):
         td = self.policy(td)
         key = (int(td[keys.PLAN_ITEM_KEY]), int(td[keys.PLAN_DECISION_KEY]))
-        self.seen[key] = {"seed": int(td[keys.NOISE_SEED_KEY]), "frame": td[keys.IMAGE_KEY]["corner2"].clone(),
-                          "state": td[keys.STATE_KEY].clone(), "chunk": td[keys.ACTION_CHUNK_KEY].clone()}  # fmt: skip
+        self.seen[key] = {
+            "seed": int(td[keys.NOISE_SEED_KEY]),
+            "frame": td[keys.IMAGE_KEY]["corner2"].clone(),
+            "state": td[keys.STATE_KEY].clone(),
+            "chunk": td[keys.ACTION_CHUNK_KEY].clone(),
+        }
         return td
 
 
@@ -229,15 +256,21 @@ def _run(tiny, root, name, **config):
     model, tokenizer = tiny
     policy = Recording(FabriVLAPolicy(model, tokenizer, n_exec=N))
     # 30 steps: decisions end at 3, 8, ..., 28, and the last tail reaches the horizon
-    settings = dict(n_exec=N, cameras=model.config.cameras, image_size=32, max_episode_steps=30, thumbnail_size=8,
-                    workers=1) | config  # fmt: skip
+    settings = (
+        dict(n_exec=N, cameras=model.config.cameras, image_size=32, max_episode_steps=30, thumbnail_size=8, workers=1)
+        | config
+    )
     collect(PLAN, root / name, policy, CollectConfig(**settings), progress=False)
     return RunBuffer(root / name), policy.seen
 
 
 THREADS: list[str] = []  # the threads deferred tails ran in
-SETTINGS = {"sync": {}, "d0": {"latency_steps": 0, "concurrent": False}, "concurrent": {"latency_steps": D},
-            "serial": {"latency_steps": D, "concurrent": False}}  # fmt: skip
+SETTINGS = {
+    "sync": {},
+    "d0": {"latency_steps": 0, "concurrent": False},
+    "concurrent": {"latency_steps": D},
+    "serial": {"latency_steps": D, "concurrent": False},
+}
 
 
 @pytest.fixture(scope="module")
@@ -274,9 +307,21 @@ def test_concurrent_and_serial_runs_are_the_same_run(runs, tiny, tmp_path):
     for key, x in seen_a.items():  # every query saw the same frame, state and noise, and returned the same chunk
         assert all(torch.equal(x[k], seen_b[key][k]) if k != "seed" else x[k] == seen_b[key][k] for k in x), key
     # concurrency is not part of the identity: a serial run resumes (here: finds complete) a concurrent one
-    summary = collect(PLAN, a.root, _tiny_policy(tiny),
-                      CollectConfig(n_exec=N, cameras=tiny[0].config.cameras, image_size=32, max_episode_steps=30,
-                                    thumbnail_size=8, latency_steps=D, concurrent=False), progress=False)  # fmt: skip
+    summary = collect(
+        PLAN,
+        a.root,
+        _tiny_policy(tiny),
+        CollectConfig(
+            n_exec=N,
+            cameras=tiny[0].config.cameras,
+            image_size=32,
+            max_episode_steps=30,
+            thumbnail_size=8,
+            latency_steps=D,
+            concurrent=False,
+        ),
+        progress=False,
+    )
     assert summary["already_done"] == len(PLAN) and summary["ran"] == 0
 
 

@@ -38,7 +38,9 @@ def assert_same_buffers(a: RunBuffer, b: RunBuffer):
     assert set(da.keys(True, True)) == set(db.keys(True, True))
     for key in da.keys(True, True):
         x, y = da.get(key), db.get(key)
-        assert torch.equal(x, y) or (x.is_floating_point() and torch.allclose(x, y, rtol=0, atol=0, equal_nan=True)), key
+        assert torch.equal(x, y) or (x.is_floating_point() and torch.allclose(x, y, rtol=0, atol=0, equal_nan=True)), (
+            key
+        )
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +56,9 @@ def expert_reference(tmp_path_factory):
     (A JCAC head evaluated on a batch of two rounds differently from one row at a time, so
     runs with JCAC are identical only for the same batch layout.)
     """
-    return run(tmp_path_factory.mktemp("ref"), "expert_one_worker", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=1)
+    return run(
+        tmp_path_factory.mktemp("ref"), "expert_one_worker", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=1
+    )
 
 
 def test_decision_rows_agree_with_their_episode_rows(reference):
@@ -106,8 +110,9 @@ def test_buffers_are_identical_for_one_and_two_workers_in_both_layouts(expert_re
 
 @pytest.mark.slow
 def test_ray_backend_writes_the_same_buffers(expert_reference, reference, tmp_path):
-    assert_same_buffers(expert_reference, run(tmp_path, "ray", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=2,
-                                              backend="ray"))  # fmt: skip
+    assert_same_buffers(
+        expert_reference, run(tmp_path, "ray", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=2, backend="ray")
+    )
     # with JCAC too: Ray workers, like the reference, query one row at a time
     assert_same_buffers(reference, run(tmp_path, "ray_jcac", workers=2, backend="ray"))
 
@@ -166,9 +171,25 @@ def test_video_has_one_frame_per_decision_plus_the_last(tmp_path):
 @pytest.mark.slow
 def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "fabrivla_rl.cli", "collect", "--tasks", "reach-v3,button-press-v3,drawer-open-v3",
-           "--episodes", "4", "--image-size", "32", "--max-steps", "100", "--workers", "2", "--out", str(out),
-           "--no-progress"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "fabrivla_rl.cli",
+        "collect",
+        "--tasks",
+        "reach-v3,button-press-v3,drawer-open-v3",
+        "--episodes",
+        "4",
+        "--image-size",
+        "32",
+        "--max-steps",
+        "100",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     buffer = RunBuffer(out)
     deadline = time.monotonic() + 240
@@ -194,7 +215,9 @@ def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
 def test_a_worker_that_dies_fails_its_episode_and_the_run_goes_on(tmp_path):
     """crash@12 kills the worker process (like a segfault): suspects are rerun alone, the culprit is marked."""
     plan = build_plan("mt50", ["reach-v3"], 2, conditions=["nominal", "crash@12"])
-    buffer = run(tmp_path, "crashing", NoisyExpertPolicy("mt50", 5, noise_std=0.1), plan, workers=2, max_episode_steps=60)
+    buffer = run(
+        tmp_path, "crashing", NoisyExpertPolicy("mt50", 5, noise_std=0.1), plan, workers=2, max_episode_steps=60
+    )
     rows = {r.item: r for r in buffer.episode_rows()}
     assert sorted(rows) == [0, 1, 2, 3]
     for item, row in rows.items():

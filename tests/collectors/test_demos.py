@@ -6,8 +6,8 @@ import torch
 
 from fabrivla_rl.collectors import DemoConfig, DemoDataset, collect_demos
 from fabrivla_rl.collectors.demos import run_expert_episode
-from fabrivla_rl.envs.suites.mt50 import TASKS
 from fabrivla_rl.envs.seeds import SPLITS
+from fabrivla_rl.envs.suites.mt50 import TASKS
 from fabrivla_rl.errors import ConfigurationError, DataError
 
 TASKS2 = ("reach-v3", "button-press-v3")
@@ -45,7 +45,9 @@ def test_collect_store_and_load(tmp_path):
 def test_frames_match_a_fresh_render(tmp_path):
     collect_demos(_config(tasks=("reach-v3",), episodes=1), tmp_path, progress=False)
     _, steps, frames = next(DemoDataset(tmp_path).episodes())
-    again, again_frames = run_expert_episode("reach-v3", 0, DemoConfig(("reach-v3",), image_size=32, image_stride=4).settings())
+    again, again_frames = run_expert_episode(
+        "reach-v3", 0, DemoConfig(("reach-v3",), image_size=32, image_stride=4).settings()
+    )
     assert torch.equal(steps["privileged", "observation"], again["privileged", "observation"])
     assert torch.equal(frames["image", "corner2"], again_frames["image", "corner2"])
 
@@ -69,7 +71,9 @@ def test_failed_episodes_are_discarded_by_default(tmp_path):
     assert list(DemoDataset(tmp_path).episodes()) == []
     with pytest.raises(DataError, match="no kept episodes"):
         DemoDataset(tmp_path).replay_buffer()
-    kept = collect_demos(_config(tasks=("reach-v3",), max_episode_steps=3, keep_failed=True), tmp_path / "k", progress=False)
+    kept = collect_demos(
+        _config(tasks=("reach-v3",), max_episode_steps=3, keep_failed=True), tmp_path / "k", progress=False
+    )
     assert kept[0]["discarded"] == 0 and len(list(DemoDataset(tmp_path / "k").episodes())) == 2
 
 
@@ -113,8 +117,23 @@ def test_sigkill_mid_run_leaves_complete_episodes_and_resumes(tmp_path):
     import time
 
     out = tmp_path / "demos"
-    cmd = [sys.executable, "-m", "fabrivla_rl.cli", "collect-demos", "--tasks", "reach-v3,button-press-v3",
-           "--episodes", "4", "--workers", "0", "--image-size", "32", "--out", str(out), "--no-progress"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "fabrivla_rl.cli",
+        "collect-demos",
+        "--tasks",
+        "reach-v3,button-press-v3",
+        "--episodes",
+        "4",
+        "--workers",
+        "0",
+        "--image-size",
+        "32",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and len(list(out.glob("episodes/*/*/meta.json"))) < 2:
@@ -124,7 +143,7 @@ def test_sigkill_mid_run_leaves_complete_episodes_and_resumes(tmp_path):
     ds = DemoDataset(out)
     partial = ds.records()
     assert 2 <= len(partial) < 8, "the kill should land mid-run"
-    for record, steps, frames in ds.episodes():  # every committed episode is complete and loadable
+    for record, steps, _frames in ds.episodes():  # every committed episode is complete and loadable
         assert len(steps) == record.length and steps["success"][-1].item()
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     final = ds.records()

@@ -46,7 +46,9 @@ def test_the_one_rendered_frame_and_state_equal_a_normally_rendered_runs(task, s
             assert torch.equal(td.get(keys.IMAGE_KEY)["corner2"], state.get(keys.IMAGE_KEY)["corner2"])
             assert torch.equal(td.get(keys.STATE_KEY), state.get(keys.STATE_KEY))
             assert torch.equal(td.get(keys.PRIVILEGED_OBS_KEY), state.get(keys.PRIVILEGED_OBS_KEY))
-        td = env.step(TensorDict({keys.ACTION_KEY: torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))}))["next"]  # fmt: skip
+        td = env.step(
+            TensorDict({keys.ACTION_KEY: torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))})
+        )["next"]
         executed.append(td.get(keys.EXECUTED_ACTION_KEY))
     assert torch.equal(torch.stack(executed[t:]), state["reference"])  # the expert's next H_e actions
     env.close()
@@ -66,8 +68,12 @@ def toy_policy(tmp_path_factory):
 
 
 def toy_build(**kw) -> ExpertStateBuild:
-    return ExpertStateBuild(REFERENCE, TASKS, "calibration", **({"episodes": 7, "n_exec": 4, "cameras": ("top",),
-                                                                 "image_size": 28, "chunk": 3} | kw))  # fmt: skip
+    return ExpertStateBuild(
+        REFERENCE,
+        TASKS,
+        "calibration",
+        **({"episodes": 7, "n_exec": 4, "cameras": ("top",), "image_size": 28, "chunk": 3} | kw),
+    )
 
 
 def test_decisions_do_not_depend_on_the_number_of_workers(toy_policy, tmp_path):
@@ -77,7 +83,11 @@ def test_decisions_do_not_depend_on_the_number_of_workers(toy_policy, tmp_path):
     assert sorted(set(one["seed"].tolist())) == list(range(24, 31))  # the calibration split's first 7 layouts
     assert one["thumbnail", "top"].shape[0] == 14 and one["thumbnail", "top"].float().std() > 0  # what it saw
     table, meta = load_decisions(tmp_path / "two")
-    assert same(table.to_tensordict(), two) and meta["policy_fingerprint"] == toy_policy.fingerprint and meta["split"] == "calibration"
+    assert (
+        same(table.to_tensordict(), two)
+        and meta["policy_fingerprint"] == toy_policy.fingerprint
+        and meta["split"] == "calibration"
+    )
 
 
 class CrashAfter:
@@ -97,14 +107,16 @@ def test_a_killed_build_resumes_and_gives_the_uninterrupted_table(toy_policy, tm
     whole = build_expert_state_decisions(toy_policy, toy_build(), tmp_path / "whole", workers=1, **QUIET)
     crashing = CrashAfter(toy_policy.module, 3)
     with pytest.raises(KeyboardInterrupt):
-        build_expert_state_decisions(replace(toy_policy, module=crashing), toy_build(), tmp_path / "run", workers=1,
-                                     **QUIET)  # fmt: skip
+        build_expert_state_decisions(
+            replace(toy_policy, module=crashing), toy_build(), tmp_path / "run", workers=1, **QUIET
+        )
     committed = sorted(p for p in (tmp_path / "run" / "chunks").glob("*/*") if not p.name.startswith("."))
     assert len(committed) == 2  # the chunks before the crash, complete
     (committed[0].parent / ".tmp-00006-dead").mkdir()  # what a kill during a commit leaves
     counting = CrashAfter(toy_policy.module, 0)
-    resumed = build_expert_state_decisions(replace(toy_policy, module=counting), toy_build(), tmp_path / "run",
-                                           workers=1, **QUIET)  # fmt: skip
+    resumed = build_expert_state_decisions(
+        replace(toy_policy, module=counting), toy_build(), tmp_path / "run", workers=1, **QUIET
+    )
     assert counting.calls == len(toy_build().chunks()) - 2  # only the missing chunks were built
     assert same(resumed, whole)
     assert not list((tmp_path / "run" / "chunks").glob("*/.tmp-*"))

@@ -7,7 +7,9 @@ from fabrivla_rl.errors import ConfigurationError, DataError
 
 
 def test_plan_is_task_major_with_split_seeds_and_round_trips(tmp_path):
-    plan = build_plan("mt50", ["reach-v3", "door-open-v3"], 3, splits=["eval", "test"], conditions=["nominal", "fault@3"])
+    plan = build_plan(
+        "mt50", ["reach-v3", "door-open-v3"], 3, splits=["eval", "test"], conditions=["nominal", "fault@3"]
+    )
     assert len(plan) == 2 * 2 * 3 * 2
     assert [it.task for it in plan[:12]] == ["reach-v3"] * 12
     assert plan[0].seed == split_range("eval").seed(0) and plan[6].seed == split_range("test").seed(0)

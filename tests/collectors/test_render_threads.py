@@ -11,8 +11,8 @@ import os
 import pytest
 
 from fabrivla_rl.collectors import CollectConfig, build_plan
-from fabrivla_rl.collectors.claims import FileClaimBoard
 from fabrivla_rl.collectors.backends import PolicySource, make_collector, start_ray, stop_ray
+from fabrivla_rl.collectors.claims import FileClaimBoard
 from fabrivla_rl.collectors.plan_env import PlanEnvFactory
 from fabrivla_rl.policies import NoisyExpertPolicy
 from tests.render_threads import HAS_PROC, descendant_pids, in_fresh_process, llvmpipe_threads

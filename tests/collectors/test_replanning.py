@@ -18,8 +18,10 @@ PLAN = build_plan("mt50", ["reach-v3", "pick-place-v3"], 1, conditions=["nominal
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("replan")
-    return {"fixed": run(root, "fixed", plan=PLAN, workers=1),
-            "references": run(root, "references", plan=PLAN, workers=1, reference_fraction=1.0)}  # fmt: skip
+    return {
+        "fixed": run(root, "fixed", plan=PLAN, workers=1),
+        "references": run(root, "references", plan=PLAN, workers=1, reference_fraction=1.0),
+    }
 
 
 def test_references_leave_the_run_unchanged_and_score_the_executed_prefix(runs):
@@ -28,7 +30,8 @@ def test_references_leave_the_run_unchanged_and_score_the_executed_prefix(runs):
     for key in fixed.keys(True, True):
         if key not in ("reference", "score", "latency_s"):
             assert torch.equal(fixed.get(key), cloned.get(key)) or torch.allclose(
-                fixed.get(key), cloned.get(key), rtol=0, atol=0, equal_nan=True), key
+                fixed.get(key), cloned.get(key), rtol=0, atol=0, equal_nan=True
+            ), key
     assert fixed["score"].isnan().all() and torch.isfinite(cloned["score"]).all()
     again = executed_scores(cloned["reference"], cloned["prefix"], cloned["sigma"], cloned["executed_steps"])
     assert torch.equal(again, cloned["score"])
@@ -51,7 +54,7 @@ def test_a_finite_threshold_runs_one_step_where_the_radius_exceeds_it(runs, tmp_
     ended[torch.cat([table["item"][1:] != table["item"][:-1], torch.tensor([True])])] = True
     assert over.any() and (~over).any()
     assert (steps[over] == 1).all()
-    assert ((steps[~over & ~ended] == 5)).all() and (steps[~over] <= 5).all()
+    assert (steps[~over & ~ended] == 5).all() and (steps[~over] <= 5).all()
     assert (table["executed"][over][:, 1:] == 0).all()  # the rest of an uncertain prefix did not run
     assert len(table) > len(radii)  # shorter prefixes: more decisions for the same plan
     assert torch.isfinite(table["score"]).all()

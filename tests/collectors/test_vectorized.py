@@ -56,13 +56,15 @@ def test_a_vectorized_run_equals_every_episode_run_alone(tmp_path, policy):
 def test_jcac_attached_after_the_policy_gets_the_same_radii_as_running_alone(tmp_path):
     torch.manual_seed(0)  # a random MLP head on the random policy's 8-entry state summaries
     head = make_head(ScaleHeadConfig(kind="mlp", context_dim=8, state_dim=8, n_exec=5, action_dim=7, mlp_hidden=16))
-    calibration = Calibration(alpha="1/10", n=99, q_hat=2.5, sigma_min=1e-3, head="random-mlp",
-                              calibration_fingerprint="test")  # fmt: skip
+    calibration = Calibration(
+        alpha="1/10", n=99, q_hat=2.5, sigma_min=1e-3, head="random-mlp", calibration_fingerprint="test"
+    )
     policy = TensorDictSequential(RandomChunkPolicy(REFERENCE, 5), JCACModule(head, calibration))
     plan = build_plan(REFERENCE, ["PickCube-v1"], 4)
     collect(plan, tmp_path / "alone", policy, CollectConfig(**CONFIG), progress=False)
-    collect(plan, tmp_path / "vectorized", policy, CollectConfig(**CONFIG, workers=3, layout="vectorized"),
-            progress=False)  # fmt: skip
+    collect(
+        plan, tmp_path / "vectorized", policy, CollectConfig(**CONFIG, workers=3, layout="vectorized"), progress=False
+    )
     alone, batched = (RunBuffer(tmp_path / name).decisions() for name in ("alone", "vectorized"))
     assert torch.isfinite(batched["radius"]).all() and (batched["radius"] > 0).all()
     # a head evaluated on a batch of three rounds differently in the last bits from one row at a time
@@ -80,9 +82,13 @@ def test_a_simulator_failure_ends_the_running_episodes_and_the_run_goes_on(tmp_p
 
     monkeypatch.setattr(synthetic_maniskill, "SyntheticManiSkill", FailsOnce)
     plan = build_plan(REFERENCE, ["PickCube-v1"], 6)
-    collect(plan, tmp_path / "run", RandomChunkPolicy(REFERENCE, 5), CollectConfig(**CONFIG, workers=2,
-                                                                                    layout="vectorized"),
-            progress=False)  # fmt: skip
+    collect(
+        plan,
+        tmp_path / "run",
+        RandomChunkPolicy(REFERENCE, 5),
+        CollectConfig(**CONFIG, workers=2, layout="vectorized"),
+        progress=False,
+    )
     rows = RunBuffer(tmp_path / "run").episode_rows()
     failed = [r for r in rows if r.failed]
     assert len(rows) == 6 and len(failed) == 2  # the two episodes running when the simulator failed
@@ -109,14 +115,33 @@ def test_what_the_vectorized_layout_cannot_run_is_refused_before_anything_runs(t
 
 
 def test_the_cli_runs_the_vectorized_layout_and_explains_a_missing_simulator_in_one_line(tmp_path):
-    base = [sys.executable, "-m", "fabrivla_rl.cli", "collect", "--policy", "random", "--tasks", "PickCube-v1",
-            "--episodes", "2", "--layout", "vectorized", "--workers", "2", "--no-progress"]  # fmt: skip
-    ok = subprocess.run([*base, "--suite", REFERENCE, "--image-size", "16", "--out", str(tmp_path / "ok")],
-                        capture_output=True, text=True)  # fmt: skip
+    base = [
+        sys.executable,
+        "-m",
+        "fabrivla_rl.cli",
+        "collect",
+        "--policy",
+        "random",
+        "--tasks",
+        "PickCube-v1",
+        "--episodes",
+        "2",
+        "--layout",
+        "vectorized",
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
+    ok = subprocess.run(
+        [*base, "--suite", REFERENCE, "--image-size", "16", "--out", str(tmp_path / "ok")],
+        capture_output=True,
+        text=True,
+    )
     assert ok.returncode == 0, ok.stderr
     assert "one batched simulator per task, 2 sub-env slot(s)" in ok.stdout and "| PickCube-v1 |" in ok.stdout
-    real = subprocess.run([*base, "--suite", "maniskill", "--out", str(tmp_path / "real")], capture_output=True,
-                          text=True)  # fmt: skip
+    real = subprocess.run(
+        [*base, "--suite", "maniskill", "--out", str(tmp_path / "real")], capture_output=True, text=True
+    )
     if real.returncode == 0:
         pytest.skip("this machine runs ManiSkill3's GPU simulation")
     lines = real.stderr.strip().splitlines()

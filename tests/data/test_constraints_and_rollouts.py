@@ -11,8 +11,12 @@ from fabrivla_rl.data.plan import PlanItem, RunPlan
 def test_onsets_flag_the_executed_step_where_each_event_began():
     # three decisions of H_e = 5 starting at control steps 0, 5, 10; the last ran only 2 steps
     onsets = torch.tensor([[-1, -1, -1, -1], [7, -1, -1, -1], [7, 11, -1, 13]])
-    rows = decision_rows(prefix=torch.zeros(3, 5, 7), step=torch.tensor([0, 5, 10]),
-                         executed_steps=torch.tensor([5, 5, 2]), constraint_onsets=onsets)  # fmt: skip
+    rows = decision_rows(
+        prefix=torch.zeros(3, 5, 7),
+        step=torch.tensor([0, 5, 10]),
+        executed_steps=torch.tensor([5, 5, 2]),
+        constraint_onsets=onsets,
+    )
     flags = rows["constraint_flags"]
     assert flags[0].tolist() == [False] * 5
     assert flags[1].tolist() == [False, True, False, False, False]  # step 7 is the 2nd step after 5

@@ -29,7 +29,9 @@ def toy_run(out):
 def test_one_writer_fills_every_column():
     rows = decision_rows(prefix=torch.zeros(2, 3, 2), seed=torch.tensor([5, 6]), radius=torch.ones(2, 3, 2))
     assert [c for c in COLUMNS if c != "thumbnail"] == list(rows.keys())
-    assert rows["max_radius"].tolist() == [1.0, 1.0] and rows["score"].isnan().all() and rows["item"].tolist() == [-1, -1]
+    assert (
+        rows["max_radius"].tolist() == [1.0, 1.0] and rows["score"].isnan().all() and rows["item"].tolist() == [-1, -1]
+    )
 
 
 def test_resume_reruns_an_episode_whose_files_changed_after_commit(tmp_path):
@@ -75,27 +77,43 @@ def _downgrade_run(root):
 def test_schema_1_buffers_are_refused_with_the_command_that_converts_them(tmp_path):
     run_dir, demos = tmp_path / "run", tmp_path / "demos"
     plan = build_plan("mt50", ["reach-v3"], 2)
-    collect(plan, run_dir, NoisyExpertPolicy("mt50", 5), CollectConfig(cameras=(), max_episode_steps=15, workers=1),
-            progress=False)  # fmt: skip
-    collect_demos(DemoConfig(("reach-v3",), episodes=1, cameras=(), max_episode_steps=15, keep_failed=True,
-                             workers=0), demos, progress=False)  # fmt: skip
+    collect(
+        plan,
+        run_dir,
+        NoisyExpertPolicy("mt50", 5),
+        CollectConfig(cameras=(), max_episode_steps=15, workers=1),
+        progress=False,
+    )
+    collect_demos(
+        DemoConfig(("reach-v3",), episodes=1, cameras=(), max_episode_steps=15, keep_failed=True, workers=0),
+        demos,
+        progress=False,
+    )
     reference = RunBuffer(run_dir).decisions_frame()
     _downgrade_run(run_dir)
     manifest = json.loads((demos / "manifest.json").read_text())
     (demos / "manifest.json").write_text(json.dumps({"schema_version": 1, "settings": manifest["settings"]}))
-    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", "collect", "--tasks", "reach-v3",
-                             "--out", str(run_dir)], capture_output=True, text=True)  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, "-m", "fabrivla_rl.cli", "collect", "--tasks", "reach-v3", "--out", str(run_dir)],
+        capture_output=True,
+        text=True,
+    )
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and f"fabrivla-rl migrate {run_dir}" in lines[0]
-    for path, read in ((run_dir, lambda: RunBuffer(run_dir).episode_rows()), (demos, lambda: DemoDataset(demos).records())):
+    for path, read in (
+        (run_dir, lambda: RunBuffer(run_dir).episode_rows()),
+        (demos, lambda: DemoDataset(demos).records()),
+    ):
         with pytest.raises(DataError, match=f"storage schema 1 .* fabrivla-rl migrate {path}"):
             read()
         assert main(["migrate", str(path)]) == 0
     migrated = RunBuffer(run_dir)
     assert migrated.record()["suite"] == "mt50" and {r.suite for r in migrated.episode_rows()} == {"mt50"}
     frame = migrated.decisions_frame()
-    assert list(frame["task"]) == list(reference["task"]) and (frame["prefix"].map(lambda a: a.sum()) ==
-                                                              reference["prefix"].map(lambda a: a.sum())).all()
+    assert (
+        list(frame["task"]) == list(reference["task"])
+        and (frame["prefix"].map(lambda a: a.sum()) == reference["prefix"].map(lambda a: a.sum())).all()
+    )
     assert migrated.verify() == {}  # migration wrote commit digests
     assert DemoDataset(demos).tasks[0] == "button-press-v3" and len(DemoDataset(demos).records()) == 1
     with pytest.raises(DataError, match="not a schema-1 run"):
@@ -109,8 +127,13 @@ def test_render_presets_are_recorded_and_old_records_mean_legacy(tmp_path):
     collect(plan, out, NoisyExpertPolicy("mt50", 5), config, progress=False)
     assert RunBuffer(out).settings()["render_preset"] == "fast"
     with pytest.raises(DataError, match="render_preset: 'fast' -> 'legacy'"):
-        collect(plan, out, NoisyExpertPolicy("mt50", 5), CollectConfig(image_size=16, max_episode_steps=5, workers=1,
-                                                                   render_preset="legacy"), progress=False)  # fmt: skip
+        collect(
+            plan,
+            out,
+            NoisyExpertPolicy("mt50", 5),
+            CollectConfig(image_size=16, max_episode_steps=5, workers=1, render_preset="legacy"),
+            progress=False,
+        )
     # a run recorded before presets existed was rendered with legacy: resuming it with legacy is the same run
     meta = json.loads((out / "run.json").read_text())
     del meta["settings"]["render_preset"]
@@ -119,4 +142,6 @@ def test_render_presets_are_recorded_and_old_records_mean_legacy(tmp_path):
     assert collect(plan, out, NoisyExpertPolicy("mt50", 5), legacy, progress=False)["already_done"] == 1
     demos = DemoConfig(("reach-v3",), episodes=1, image_size=16, max_episode_steps=5, keep_failed=True, workers=0)
     collect_demos(demos, tmp_path / "demos", progress=False)
-    assert DemoDataset(tmp_path / "demos").manifest()["settings"]["render_preset"] == demos.render_preset == DEFAULT_PRESET
+    assert (
+        DemoDataset(tmp_path / "demos").manifest()["settings"]["render_preset"] == demos.render_preset == DEFAULT_PRESET
+    )

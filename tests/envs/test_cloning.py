@@ -94,8 +94,9 @@ def test_the_reference_is_what_the_expert_does_when_handed_the_episode(tmp_path)
     seed = build_plan("mt50", [task], 1)[0].seed
     for k in (0, 2, 5):
         control, decision = condition_transforms(condition)
-        env = make_decision_env("mt50", task, n_exec=1, control_transforms=control, decision_transforms=decision,
-                                cameras=())  # one control step per call: another path through the transforms
+        env = make_decision_env(
+            "mt50", task, n_exec=1, control_transforms=control, decision_transforms=decision, cameras=()
+        )  # one control step per call: another path through the transforms
         td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
         for prefix in prefixes[:k]:
             for action in prefix:

@@ -74,8 +74,8 @@ def test_the_gripper_holds_the_cube_while_lifting():
     lifted = held & (cube[:, 2] > 0.05)
     assert lifted.sum() >= 5  # carried through the air for several control steps
     first, last = np.flatnonzero(held)[[0, -1]]
-    assert held[first:last + 1].all()  # never dropped between grasp and release
-    assert np.linalg.norm(grip[first:last + 1] - cube[first:last + 1], axis=1).max() < 0.015
+    assert held[first : last + 1].all()  # never dropped between grasp and release
+    assert np.linalg.norm(grip[first : last + 1] - cube[first : last + 1], axis=1).max() < 0.015
 
 
 def test_a_long_random_action_run_stays_finite_with_bounded_penetration():
@@ -92,7 +92,7 @@ def test_a_long_random_action_run_stays_finite_with_bounded_penetration():
                 if d.ncon:
                     worst = min(worst, float(d.contact.dist[: d.ncon].min()))
             assert np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
-        assert np.abs(d.qpos[env._cube_q:env._cube_q + 2]).max() < 2.0  # the cube stays near the table
+        assert np.abs(d.qpos[env._cube_q : env._cube_q + 2]).max() < 2.0  # the cube stays near the table
     assert -worst < MAX_PENETRATION
 
 
@@ -167,8 +167,9 @@ def test_scene_conditions_stack_through_the_decision_env_and_are_checked_per_sui
     from fabrivla_rl.envs.conditions import condition_transforms
 
     control, decision = condition_transforms("lighting@night+layout@obstacle")
-    env = make_decision_env("d1t", "cube_to_tray", n_exec=10, cameras=(), control_transforms=control,
-                            decision_transforms=decision)  # fmt: skip
+    env = make_decision_env(
+        "d1t", "cube_to_tray", n_exec=10, cameras=(), control_transforms=control, decision_transforms=decision
+    )
     td = env.reset(TensorDict({"episode_seed": 4}))
     assert env.base_env.scene == {"lighting": "night", "layout": "obstacle"}
     assert np.isfinite(td["privileged", "observation"][20:23].numpy()).all()

@@ -41,9 +41,11 @@ def _run_expert(env, seed: int, steps: int = 300):
 
 
 def test_the_registry_reads_both_task_tables_without_loading_robosuite():
-    code = ("import json, sys; from fabrivla_rl.envs import get_suite; a = get_suite('libero'); b = get_suite('libero-safety');"
-            "print(json.dumps([len(a.tasks), len(b.tasks), a.embodiment.head_index, 'robosuite' in sys.modules,"
-            " 'libero' in sys.modules]))")  # fmt: skip
+    code = (
+        "import json, sys; from fabrivla_rl.envs import get_suite; a = get_suite('libero'); b = get_suite('libero-safety');"
+        "print(json.dumps([len(a.tasks), len(b.tasks), a.embodiment.head_index, 'robosuite' in sys.modules,"
+        " 'libero' in sys.modules]))"
+    )
     out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     assert out == [40, 3, 2, False, False]
     assert get_suite("libero").groups["libero_spatial"][0].startswith("pick_up_the_black_bowl")
@@ -141,9 +143,30 @@ def test_collect_runs_the_safety_suite_through_plan_workers_and_buffers(tmp_path
     from fabrivla_rl.data import RunBuffer
 
     out = tmp_path / "run"
-    code = main(["collect", "--suite", "libero-safety", "--policy", "expert", "--tasks", TOMATO, "--episodes", "2",
-                 "--split", "test", "--workers", "2", "--image-size", "32", "--max-steps", "40", "--out", str(out),
-                 "--no-progress"])  # fmt: skip
+    code = main(
+        [
+            "collect",
+            "--suite",
+            "libero-safety",
+            "--policy",
+            "expert",
+            "--tasks",
+            TOMATO,
+            "--episodes",
+            "2",
+            "--split",
+            "test",
+            "--workers",
+            "2",
+            "--image-size",
+            "32",
+            "--max-steps",
+            "40",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     run = RunBuffer(out)
     episodes = run.episodes_frame()

@@ -51,9 +51,11 @@ def test_the_suite_declares_tasks_groups_instructions_and_the_standard_seed_spli
 
 
 def test_building_plans_and_reading_the_table_import_neither_maniskill_nor_sapien():
-    code = ("import sys, json; from fabrivla_rl.collectors import build_plan; "
-            "build_plan('maniskill', 'all', 2); import fabrivla_rl.envs.suites.maniskill.mapping; "
-            "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))")  # fmt: skip
+    code = (
+        "import sys, json; from fabrivla_rl.collectors import build_plan; "
+        "build_plan('maniskill', 'all', 2); import fabrivla_rl.envs.suites.maniskill.mapping; "
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "mani_skill" not in out and "sapien" not in out and "torch" in out
 
@@ -68,16 +70,23 @@ def test_quaternions_become_the_axis_angles_scipy_computes():
     got = mapping.quaternion_to_axis_angle(wxyz).numpy()
     np.testing.assert_allclose(got, rotations.as_rotvec(), atol=1e-9)
     tiny = torch.tensor([[1.0, 1e-10, 0.0, 0.0]], dtype=torch.float64)  # no rotation: no division by ~0
-    assert torch.allclose(mapping.quaternion_to_axis_angle(tiny), torch.tensor([[2e-10, 0.0, 0.0]], dtype=torch.float64))
+    assert torch.allclose(
+        mapping.quaternion_to_axis_angle(tiny), torch.tensor([[2e-10, 0.0, 0.0]], dtype=torch.float64)
+    )
 
 
 def test_a_batch_of_maniskill_arrays_maps_onto_the_canonical_keys():
     n, h, w = 4, 6, 5
     g = torch.Generator().manual_seed(0)
     quat = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=1)
-    obs = {"agent": {"qpos": torch.randn(n, 9, generator=g), "qvel": torch.randn(n, 9, generator=g)},
-           "extra": {"tcp_pose": torch.cat([torch.randn(n, 3, generator=g), quat], 1),
-                     "goal_pos": torch.randn(n, 3, generator=g), "is_grasped": torch.tensor([True, False, True, False])}}  # fmt: skip
+    obs = {
+        "agent": {"qpos": torch.randn(n, 9, generator=g), "qvel": torch.randn(n, 9, generator=g)},
+        "extra": {
+            "tcp_pose": torch.cat([torch.randn(n, 3, generator=g), quat], 1),
+            "goal_pos": torch.randn(n, 3, generator=g),
+            "is_grasped": torch.tensor([True, False, True, False]),
+        },
+    }
     state = mapping.canonical_state(obs)
     assert state.shape == (n, 8) and state.dtype == torch.float32
     assert torch.equal(state[:, :3], obs["extra"]["tcp_pose"][:, :3])
@@ -129,13 +138,16 @@ def test_a_missing_install_is_one_line_naming_the_extra(monkeypatch):
     assert "installed but its dependency IPython cannot be imported" in dependency
 
 
-@pytest.mark.parametrize("said, why", [
-    ("failed to find a rendering device", "no usable Vulkan device"),
-    ("vk::createInstanceUnique: ErrorIncompatibleDriver", "no usable Vulkan device"),
-    ("Required Vulkan extension VK_KHR_external_semaphore_fd is not present", "lacks VK_KHR_external_semaphore_fd"),
-    ('failed to find device "cuda"', "PhysX found no CUDA device"),
-    ("something else\nwith a second line", "cannot build PickCube-v1: RuntimeError: something else"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "said, why",
+    [
+        ("failed to find a rendering device", "no usable Vulkan device"),
+        ("vk::createInstanceUnique: ErrorIncompatibleDriver", "no usable Vulkan device"),
+        ("Required Vulkan extension VK_KHR_external_semaphore_fd is not present", "lacks VK_KHR_external_semaphore_fd"),
+        ('failed to find device "cuda"', "PhysX found no CUDA device"),
+        ("something else\nwith a second line", "cannot build PickCube-v1: RuntimeError: something else"),
+    ],
+)
 def test_construction_failures_are_explained_in_one_line(said, why):
     text = simulator.explain_failure(TASK, RuntimeError(said))
     assert why in text and "\n" not in text and TASK in text
@@ -191,7 +203,12 @@ def test_the_batched_env_keeps_every_key_batched_and_resets_only_the_masked_sub_
     td["_reset"] = mask[:, None]  # as TorchRL's rollouts reset: the last output plus the mask
     td[keys.EPISODE_SEED_KEY] = torch.tensor([10, 20, 12, 13])
     after = env.reset(td)
-    assert after[keys.STEP_COUNT_KEY].tolist() == [1, 0, 1, 1] and after[keys.EPISODE_SEED_KEY].tolist() == [10, 20, 12, 13]
+    assert after[keys.STEP_COUNT_KEY].tolist() == [1, 0, 1, 1] and after[keys.EPISODE_SEED_KEY].tolist() == [
+        10,
+        20,
+        12,
+        13,
+    ]
     assert torch.equal(after["privileged", "observation"][~mask], before[~mask])  # the others were not touched
     assert not torch.equal(after["privileged", "observation"][1], before[1])
 
@@ -203,8 +220,12 @@ def test_a_sub_env_layout_depends_on_its_seed_alone_not_on_its_slot_or_neighbour
     got = reset(env, [7, 5, 6])["privileged", "observation"]
     for row, seed in zip(got, (7, 5, 6)):
         assert torch.equal(row, want[seed])
-    env.reset(TensorDict({"_reset": torch.tensor([[False], [False], [True]]), keys.EPISODE_SEED_KEY: torch.tensor([0, 0, 5])},
-                         batch_size=[3]))  # fmt: skip
+    env.reset(
+        TensorDict(
+            {"_reset": torch.tensor([[False], [False], [True]]), keys.EPISODE_SEED_KEY: torch.tensor([0, 0, 5])},
+            batch_size=[3],
+        )
+    )
     sim = env._sim
     assert sim.reset_calls[-1] == ([5, 5, 5], [2])  # the reset seed first (and its own): ManiSkill seeds torch from it
     assert torch.equal(env.control_output(render=False)["privileged", "observation"][2], want[5])

@@ -8,17 +8,32 @@ from tensordict import TensorDict
 from fabrivla_rl import keys
 from fabrivla_rl.envs import make_decision_env
 from fabrivla_rl.envs.conditions import condition_transforms
-from fabrivla_rl.envs.perturbations import TRUE_STATE_KEY, ActionDelay, ActionScale, Brightness, ObjectDisplacement, StateNoise
+from fabrivla_rl.envs.perturbations import (
+    TRUE_STATE_KEY,
+    ActionDelay,
+    ActionScale,
+    Brightness,
+    ObjectDisplacement,
+    StateNoise,
+)
 from fabrivla_rl.errors import ConfigurationError
 
 SEED = 140_002
-PREFIX = torch.tensor([[0.5, -0.2, 0.1, -1.0], [0.1, 0.3, -0.4, 1.0], [-0.6, 0.2, 0.2, 0.5],
-                       [0.3, 0.3, 0.3, -0.5], [0.2, -0.7, 0.0, 0.0]])  # fmt: skip
+PREFIX = torch.tensor(
+    [[0.5, -0.2, 0.1, -1.0], [0.1, 0.3, -0.4, 1.0], [-0.6, 0.2, 0.2, 0.5], [0.3, 0.3, 0.3, -0.5], [0.2, -0.7, 0.0, 0.0]]
+)
 
 
 def env(task="pick-place-v3", control=(), decision=(), **kw):
-    return make_decision_env("mt50", task, n_exec=5, control_transforms=list(control), decision_transforms=list(decision),
-                             image_size=(32, 32), **kw)  # fmt: skip
+    return make_decision_env(
+        "mt50",
+        task,
+        n_exec=5,
+        control_transforms=list(control),
+        decision_transforms=list(decision),
+        image_size=(32, 32),
+        **kw,
+    )
 
 
 def run(e, decisions=2, seed=SEED):
@@ -53,12 +68,17 @@ def test_delay_applies_exactly_the_previous_commanded_action_and_zero_first():
 def test_xyz_scale_scales_translation_and_keeps_the_gripper():
     out = run(env(control=[ActionScale(0.8)], cameras=()), decisions=1)
     applied = out[1]["executor", "executed_actions"]
-    assert torch.allclose(applied[:, :3], (PREFIX[:, :3] * 0.8).clamp(-1, 1)) and torch.equal(applied[:, 3], PREFIX[:, 3])
+    assert torch.allclose(applied[:, :3], (PREFIX[:, :3] * 0.8).clamp(-1, 1)) and torch.equal(
+        applied[:, 3], PREFIX[:, 3]
+    )
 
 
 def test_state_noise_is_seeded_by_the_episode_and_keeps_the_true_state():
     plain = run(env(cameras=()), decisions=20)
-    noisy, again = run(env(decision=[StateNoise(0.05)], cameras=()), decisions=20), run(env(decision=[StateNoise(0.05)], cameras=()), decisions=20)
+    noisy, again = (
+        run(env(decision=[StateNoise(0.05)], cameras=()), decisions=20),
+        run(env(decision=[StateNoise(0.05)], cameras=()), decisions=20),
+    )
     other = run(env(decision=[StateNoise(0.05)], cameras=()), decisions=20, seed=SEED + 1)
     noise = torch.stack([n.get(keys.STATE_KEY) - n.get(TRUE_STATE_KEY) for n in noisy])
     assert all(torch.equal(p.get(keys.STATE_KEY), n.get(TRUE_STATE_KEY)) for p, n in zip(plain, noisy))
@@ -94,7 +114,9 @@ def test_displacement_moves_the_object_by_the_offset_at_the_chosen_step(task):
 
 
 def test_the_five_stack_and_each_still_holds():
-    control, decision = condition_transforms("displace@3:0.05:0.0+delay@1+xyz-scale@0.8+brightness@0.6+state-noise@0.05")
+    control, decision = condition_transforms(
+        "displace@3:0.05:0.0+delay@1+xyz-scale@0.8+brightness@0.6+state-noise@0.05"
+    )
     assert [type(t) for t in control] == [ObjectDisplacement, ActionDelay, ActionScale]
     assert [type(t) for t in decision] == [Brightness, StateNoise]
     stacked = run(env(control=control, decision=decision), decisions=1)
@@ -129,7 +151,9 @@ def test_a_grasped_object_is_still_the_one_displaced():
     env, expert = MetaWorldEnv("peg-insert-side-v3", cameras=()), ScriptedExpert("peg-insert-side-v3")
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: SEED}))
     for _ in range(70):  # the expert has picked the peg up by now
-        td = env.step(TensorDict({keys.ACTION_KEY: torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))}))["next"]  # fmt: skip
+        td = env.step(
+            TensorDict({keys.ACTION_KEY: torch.from_numpy(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()))})
+        )["next"]
     before = env._sim._get_pos_objects()[:3].copy()
     assert before[2] > 0.05 and displacement_mode(env._sim, env.task) is None  # lifted: the heuristic alone fails
     assert np.allclose(env.displace_object(0.05, 0.0) - before, [0.05, 0.0, 0.0], atol=1e-9)

@@ -52,8 +52,10 @@ def test_frames_keep_changing_when_another_renderer_of_another_preset_closes():
     b = MetaWorldEnv("reach-v3", image_size=SIZE, render_preset="legacy")
     a.reset(TensorDict({"episode_seed": 140_000}))
     b.close()
-    shots = [a.step(TensorDict({"action": torch.tensor([1.0, 0.0, 0.0, 0.0])}))["next", "observation", "image",
-                                                                                "corner2"] for _ in range(3)]  # fmt: skip
+    shots = [
+        a.step(TensorDict({"action": torch.tensor([1.0, 0.0, 0.0, 0.0])}))["next", "observation", "image", "corner2"]
+        for _ in range(3)
+    ]
     assert not torch.equal(shots[0], shots[-1]) and shots[-1].float().std() > 10
     a.close()
 

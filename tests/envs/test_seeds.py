@@ -5,8 +5,8 @@ import pytest
 from tensordict import TensorDict
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 from fabrivla_rl.envs.seeds import SPLITS, layout_rng, split_of, split_range
+from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 from fabrivla_rl.errors import ConfigurationError
 
 LAYOUT_TASKS = ["pick-place-v3", "door-open-v3", "stick-pull-v3", "assembly-v3"]

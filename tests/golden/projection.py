@@ -14,8 +14,20 @@ import hashlib
 import numpy as np
 
 RUN_COLUMNS = ("prefix", "executed", "observed_state", "step")
-DEMO_STEP_COLUMNS = (("observation", "state"), ("privileged", "observation"), "raw_action", "action", "reward",
-                     "success", "terminated", "truncated", "step", "seed", "frame_index", "has_frame")
+DEMO_STEP_COLUMNS = (
+    ("observation", "state"),
+    ("privileged", "observation"),
+    "raw_action",
+    "action",
+    "reward",
+    "success",
+    "terminated",
+    "truncated",
+    "step",
+    "seed",
+    "frame_index",
+    "has_frame",
+)
 
 
 def _hash(*parts) -> str:

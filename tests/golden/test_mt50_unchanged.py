@@ -31,15 +31,28 @@ def _run_projection(tmp_path) -> dict:
     for row in buffer.episode_rows():
         table = buffer.episode_decisions(row.item)
         assert [buffer.tasks[i] for i in table["task_index"].unique().tolist()] == [row.task]
-        episodes.append({"task": row.task, "seed": row.seed, "success": row.success, "length": row.length,
-                         "table": table})  # fmt: skip
+        episodes.append(
+            {"task": row.task, "seed": row.seed, "success": row.success, "length": row.length, "table": table}
+        )
     return run_digests(episodes)
 
 
 def _demo_projection(tmp_path) -> dict:
     root = tmp_path / "demos"
-    collect_demos(DemoConfig(tuple(DEMO_TASKS), episodes=2, image_size=28, image_stride=3, workers=0,
-                             max_episode_steps=150, keep_failed=True, render_preset="legacy"), root, progress=False)  # fmt: skip
+    collect_demos(
+        DemoConfig(
+            tuple(DEMO_TASKS),
+            episodes=2,
+            image_size=28,
+            image_stride=3,
+            workers=0,
+            max_episode_steps=150,
+            keep_failed=True,
+            render_preset="legacy",
+        ),
+        root,
+        progress=False,
+    )
     data = DemoDataset(root)
     return demo_digests([(r.task, r.seed, r.success, r.length, s, f) for r, s, f in data.episodes()])
 

@@ -19,8 +19,13 @@ SPLITS = {"scale_fit": 10, "dev": 4, "calibration": 8, "test": 4}
 def toy_demos(tmp_path_factory):
     root = tmp_path_factory.mktemp("toy_demos")
     for split, episodes in SPLITS.items():
-        collect_demos(DemoConfig(TASKS, suite=REFERENCE, split=split, episodes=episodes, image_size=28, image_stride=1,
-                                 workers=0), root / split, progress=False)  # fmt: skip
+        collect_demos(
+            DemoConfig(
+                TASKS, suite=REFERENCE, split=split, episodes=episodes, image_size=28, image_stride=1, workers=0
+            ),
+            root / split,
+            progress=False,
+        )
     return {split: str(root / split) for split in SPLITS}
 
 

@@ -22,12 +22,24 @@ def study(toy_checkpoints, toy_demos, tmp_path_factory):
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
-    plan = {"study": "closed-loop-coverage", "out": str(root / "study"), "policy": str(policy),
-            "jcac": str(root / "jcac" / "calibration_transformer.json"), "tasks": "all", "episodes": 2,
-            "conditions": CONDITIONS, "image_size": 28, "workers": 1,
-            "calibration_decisions": str(root / "jcac" / "decisions" / "calibration"),
-            "calibration_report": str(root / "jcac" / "calibration_report.json"), "stress_report": None,
-            "context_monitor": None, "dev_episodes": 2, "dev_first_episode": 2, "curve_quantiles": [0.5]}  # fmt: skip
+    plan = {
+        "study": "closed-loop-coverage",
+        "out": str(root / "study"),
+        "policy": str(policy),
+        "jcac": str(root / "jcac" / "calibration_transformer.json"),
+        "tasks": "all",
+        "episodes": 2,
+        "conditions": CONDITIONS,
+        "image_size": 28,
+        "workers": 1,
+        "calibration_decisions": str(root / "jcac" / "decisions" / "calibration"),
+        "calibration_report": str(root / "jcac" / "calibration_report.json"),
+        "stress_report": None,
+        "context_monitor": None,
+        "dev_episodes": 2,
+        "dev_first_episode": 2,
+        "curve_quantiles": [0.5],
+    }
     path = root / "plan.json"
     path.write_text(json.dumps(plan))
     assert main(["study", "declare", str(path)]) == 0
@@ -64,7 +76,7 @@ def test_thresholds_are_frozen_on_the_development_run_and_rules_use_them(study):
         run = RunBuffer(root / "study" / "runs" / name).decisions()
         over = run["max_radius"] > rules[name]["threshold"]
         assert (run["executed_steps"][over] == 1).all()
-        for condition, row in rules[name]["conditions"].items():
+        for _condition, row in rules[name]["conditions"].items():
             assert row["paired_vs_fixed"]["pairs"] == row["episodes"] == 4
 
 

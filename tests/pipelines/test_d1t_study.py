@@ -26,10 +26,20 @@ GRID = {"transformer": {"standardize": [False]}, "mlp": {"sigma_min": [1e-3]}}
 @pytest.fixture(scope="module")
 def d1t_policy(tmp_path_factory):
     root = tmp_path_factory.mktemp("d1t")
-    collect_demos(DemoConfig(("cube_to_tray",), suite="d1t", split="train", episodes=2, image_size=28, image_stride=2,
-                             workers=0), root / "demos", progress=False)  # fmt: skip
-    train_policy(TrainRequest(data=str(root / "demos"), out=str(root / "policy"), config="tiny",
-                              train=TrainConfig(steps=6, batch_size=4, checkpoint_every=6)), **QUIET)  # fmt: skip
+    collect_demos(
+        DemoConfig(("cube_to_tray",), suite="d1t", split="train", episodes=2, image_size=28, image_stride=2, workers=0),
+        root / "demos",
+        progress=False,
+    )
+    train_policy(
+        TrainRequest(
+            data=str(root / "demos"),
+            out=str(root / "policy"),
+            config="tiny",
+            train=TrainConfig(steps=6, batch_size=4, checkpoint_every=6),
+        ),
+        **QUIET,
+    )
     return root, str(root / "policy" / "checkpoint")
 
 
@@ -59,12 +69,30 @@ def test_a_policy_trains_on_d1t_with_seven_action_dims_and_zero_padded_dims(d1t_
 def study(d1t_policy):
     root, checkpoint = d1t_policy
     jcac, decisions = root / "jcac", root / "decisions"
-    design_heads(checkpoint, jcac, decisions, tasks="all", per_task={"scale_fit": 8, "dev": 5}, alpha=0.2,
-                 image_size=28, workers=1, grid=GRID, **QUIET)  # fmt: skip
+    design_heads(
+        checkpoint,
+        jcac,
+        decisions,
+        tasks="all",
+        per_task={"scale_fit": 8, "dev": 5},
+        alpha=0.2,
+        image_size=28,
+        workers=1,
+        grid=GRID,
+        **QUIET,
+    )
     run_study(checkpoint, jcac, decisions, per_task={"calibration": 8, "test": 3}, workers=1, **QUIET)
-    plan = {"study": "d1t", "out": str(root / "study"), "policy": checkpoint,
-            "jcac": str(jcac / "calibration_transformer.json"), "context_monitor": str(jcac / "context_shift"),
-            "episodes": 2, "image_size": 28, "workers": 2, "n_boot": 200}  # fmt: skip
+    plan = {
+        "study": "d1t",
+        "out": str(root / "study"),
+        "policy": checkpoint,
+        "jcac": str(jcac / "calibration_transformer.json"),
+        "context_monitor": str(jcac / "context_shift"),
+        "episodes": 2,
+        "image_size": 28,
+        "workers": 2,
+        "n_boot": 200,
+    }
     path = root / "plan.json"
     path.write_text(json.dumps(plan))
     assert main(["study", "declare", str(path)]) == 0
@@ -78,7 +106,10 @@ def test_the_deployment_report_agrees_with_the_buffers(study):
     episodes, decisions = run.episodes_frame(), run.decisions_frame()
     assert sorted(set(episodes["condition"])) == ["lighting@night", "lighting@night+layout@obstacle", "nominal"]
     assert {label: row["trials"] for label, row in report["rows"].items()} == {
-        "clean": 2, "obstacle": 2, "reference: nominal": 2}
+        "clean": 2,
+        "obstacle": 2,
+        "reference: nominal": 2,
+    }
     assert sum(r["decisions"] for r in report["rows"].values()) == len(decisions)
     assert sum(r["successes"] for r in report["rows"].values()) == int(episodes["success"].sum())
     monitor = ContextShiftMonitor.load(root / "jcac" / "context_shift")
@@ -87,7 +118,11 @@ def test_the_deployment_report_agrees_with_the_buffers(study):
     assert sum(r["above"] for r in report["rows"].values()) == int((scores > monitor.threshold).sum())
     obstacle = decisions["condition"] == "lighting@night+layout@obstacle"
     by_item = dict(zip(decisions["item"], decisions["condition"]))
-    means = [np.mean(scores[(decisions["item"] == i).to_numpy()]) for i in sorted(by_item) if obstacle[decisions["item"] == i].any()]
+    means = [
+        np.mean(scores[(decisions["item"] == i).to_numpy()])
+        for i in sorted(by_item)
+        if obstacle[decisions["item"] == i].any()
+    ]
     assert report["rows"]["obstacle"]["mean_score"] == pytest.approx(np.mean(means))
     assert report["auroc_context"]["defined"] and report["auroc_context"]["stratified"]
     assert len(report["trials"]) == 6

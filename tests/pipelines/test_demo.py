@@ -9,9 +9,32 @@ from fabrivla_rl.cli import main
 from fabrivla_rl.data import RunBuffer
 
 pytestmark = pytest.mark.slow
-TINY = ["--tasks", "reach-v3", "--train", "--config", "tiny", "--train-steps", "5", "--demo-episodes", "2",
-        "--heldout-episodes", "1", "--scale-fit", "10", "--dev", "9", "--calibration", "10", "--test", "5",
-        "--episodes", "2", "--image-size", "28", "--no-progress"]  # fmt: skip
+TINY = [
+    "--tasks",
+    "reach-v3",
+    "--train",
+    "--config",
+    "tiny",
+    "--train-steps",
+    "5",
+    "--demo-episodes",
+    "2",
+    "--heldout-episodes",
+    "1",
+    "--scale-fit",
+    "10",
+    "--dev",
+    "9",
+    "--calibration",
+    "10",
+    "--test",
+    "5",
+    "--episodes",
+    "2",
+    "--image-size",
+    "28",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +78,10 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
     recomputed = (scores <= cal.q_hat).float().mean().item()
     assert report["calibration"]["JCAC"]["coverage"] == pytest.approx(recomputed)
     assert f"| JCAC | {recomputed:.3f} |" in md
-    assert report["heldout_prefix_mae"] == json.loads((out / "policy" / "train.json").read_text())["heldout_prefix_mae_policy"]
+    assert (
+        report["heldout_prefix_mae"]
+        == json.loads((out / "policy" / "train.json").read_text())["heldout_prefix_mae_policy"]
+    )
     assert "not defined" in md or "AUROC" in md
     for png in ("calibration_report.png", "stress_report.png", "loss.png"):
         assert (out / "report" / png).stat().st_size > 1000

@@ -17,8 +17,18 @@ def test_design_is_frozen_first_and_the_study_reports_per_task_coverage(toy_chec
     out, decisions = tmp_path / "study", tmp_path / "decisions"
     with pytest.raises(DataError, match="jcac-design"):
         run_study(toy_checkpoints[0], out, decisions, per_task=PER_TASK, workers=1, **QUIET)
-    design = design_heads(toy_checkpoints[0], out, decisions, tasks="all", per_task=PER_TASK, alpha=0.2,
-                          image_size=28, workers=1, grid=GRID, **QUIET)  # fmt: skip
+    design = design_heads(
+        toy_checkpoints[0],
+        out,
+        decisions,
+        tasks="all",
+        per_task=PER_TASK,
+        alpha=0.2,
+        image_size=28,
+        workers=1,
+        grid=GRID,
+        **QUIET,
+    )
     assert not (decisions / "calibration").exists() and not (decisions / "test").exists()
     assert len(design["selection"]["candidates"]) == 4 and set(design["heads"]) == {"transformer", "mlp"}
 

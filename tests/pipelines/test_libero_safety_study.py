@@ -20,9 +20,21 @@ def study(toy_checkpoints, toy_demos, tmp_path_factory):
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
-    plan = {"study": "libero-safety", "out": str(root / "study"), "policy": str(policy),
-            "jcac": str(root / "jcac" / "calibration_transformer.json"), "tasks": "all", "episodes": 3, "rollouts": 2,
-            "dev_episodes": 2, "dev_rollouts": 2, "windows": [5, 10], "image_size": 28, "workers": 1, "n_boot": 200}  # fmt: skip
+    plan = {
+        "study": "libero-safety",
+        "out": str(root / "study"),
+        "policy": str(policy),
+        "jcac": str(root / "jcac" / "calibration_transformer.json"),
+        "tasks": "all",
+        "episodes": 3,
+        "rollouts": 2,
+        "dev_episodes": 2,
+        "dev_rollouts": 2,
+        "windows": [5, 10],
+        "image_size": 28,
+        "workers": 1,
+        "n_boot": 200,
+    }
     path = root / "plan.json"
     path.write_text(json.dumps(plan))
     assert main(["study", "declare", str(path)]) == 0

@@ -39,7 +39,9 @@ def test_calibrate_rebuilds_cached_decisions_made_by_another_checkpoint(calibrat
         assert torch.equal(table_a["seed"], table_b["seed"])  # the same states ...
         assert not torch.equal(table_a["prefix"], table_b["prefix"])  # ... queried by the other policy
     said = []
-    calibrate_policy(toy_checkpoints[1], toy_demos, out, epochs=3, progress=False, say=lambda line, **_: said.append(line))
+    calibrate_policy(
+        toy_checkpoints[1], toy_demos, out, epochs=3, progress=False, say=lambda line, **_: said.append(line)
+    )
     assert sum("reusing" in line for line in said) == 4  # the same policy reuses its own decisions
 
 
@@ -90,8 +92,9 @@ def test_eval_reports_the_integration_steps_of_the_policy(toy_checkpoints, tmp_p
     report = evaluate_policy(toy_checkpoints[0], tmp_path / "policy", config, tasks="reach-left", episodes=1, **QUIET)
     assert report["integration_steps"] == 10  # the tiny config's N, not the paper's 50
     assert report["n_exec"] == 4 and report["horizon"] == 8 and report["suite"] == "toy"
-    expert = evaluate_policy("expert", tmp_path / "expert", config, suite=REFERENCE, tasks="reach-left", episodes=1,
-                             **QUIET)  # fmt: skip
+    expert = evaluate_policy(
+        "expert", tmp_path / "expert", config, suite=REFERENCE, tasks="reach-left", episodes=1, **QUIET
+    )
     assert expert["integration_steps"] is None and expert["n_exec"] == 1
 
 
@@ -102,13 +105,13 @@ def test_a_policy_runs_on_its_own_frames_by_default_and_another_preset_warns_onc
         said.append(line)
 
     default = CollectConfig(image_size=28, workers=1, max_episode_steps=4)  # no preset asked for
-    evaluate_policy(toy_checkpoints[0], tmp_path / "a", default, tasks="reach-left", episodes=1, progress=False,
-                    say=say)  # fmt: skip
+    evaluate_policy(
+        toy_checkpoints[0], tmp_path / "a", default, tasks="reach-left", episodes=1, progress=False, say=say
+    )
     assert not [line for line in said if line.startswith("warning:")]
     assert RunBuffer(tmp_path / "a" / "run").settings()["render_preset"] == "legacy"  # the checkpoint's frames
     asked = CollectConfig(image_size=28, workers=1, max_episode_steps=4, render_preset="fast")
-    evaluate_policy(toy_checkpoints[0], tmp_path / "b", asked, tasks="reach-left", episodes=1, progress=False,
-                    say=say)  # fmt: skip
+    evaluate_policy(toy_checkpoints[0], tmp_path / "b", asked, tasks="reach-left", episodes=1, progress=False, say=say)
     warnings = [line for line in said if line.startswith("warning:")]
     assert len(warnings) == 1 and "trained on 'legacy' frames" in warnings[0] and "'fast'" in warnings[0]
     assert RunBuffer(tmp_path / "b" / "run").settings()["render_preset"] == "fast"

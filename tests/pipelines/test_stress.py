@@ -19,9 +19,18 @@ def declared(toy_checkpoints, toy_demos, tmp_path_factory):
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
-    plan = {"out": str(root / "study"), "policy": str(policy), "jcac": str(root / "jcac" / "calibration_transformer.json"),
-            "tasks": "all", "episodes": 3, "conditions": CONDITIONS, "image_size": 28, "coverage_episodes": 3,
-            "n_boot": 200, "workers": 1}  # fmt: skip
+    plan = {
+        "out": str(root / "study"),
+        "policy": str(policy),
+        "jcac": str(root / "jcac" / "calibration_transformer.json"),
+        "tasks": "all",
+        "episodes": 3,
+        "conditions": CONDITIONS,
+        "image_size": 28,
+        "coverage_episodes": 3,
+        "n_boot": 200,
+        "workers": 1,
+    }
     path = root / "plan.json"
     path.write_text(json.dumps(plan))
     assert main(["study", "declare", str(path)]) == 0
@@ -32,7 +41,7 @@ def test_a_small_stress_run_reports_every_condition(declared):
     root, path = declared
     report = run_stress(StressPlan.load(path), **QUIET)
     assert list(report["conditions"]) == CONDITIONS
-    for name, row in report["conditions"].items():
+    for _name, row in report["conditions"].items():
         assert row["episodes"] == 6  # 2 tasks x 3 episodes
         auroc = row["auroc_max_radius"]
         assert auroc["defined"] == (0 < row["successes"] < row["episodes"])  # one class: "not defined", no crash
@@ -53,7 +62,9 @@ def test_the_study_refuses_to_run_after_the_plan_policy_or_calibration_changed(d
     assert main(["study", "stress", "--plan", str(changed), "--no-progress"]) == 2
     assert "the plan changed since this study was declared" in capsys.readouterr().err
     artifact = json.loads((root / "jcac" / "calibration_transformer.json").read_text())
-    (root / "jcac" / "calibration_transformer.json").write_text(json.dumps({**artifact, "q_hat": artifact["q_hat"] * 2}))
+    (root / "jcac" / "calibration_transformer.json").write_text(
+        json.dumps({**artifact, "q_hat": artifact["q_hat"] * 2})
+    )
     try:
         assert main(["study", "stress", "--plan", str(path), "--no-progress"]) == 2
         assert "the calibration changed" in capsys.readouterr().err

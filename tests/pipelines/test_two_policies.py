@@ -23,19 +23,36 @@ QUIET = dict(progress=False, say=lambda *a, **k: None)
 
 def _tinyvla():
     torch.manual_seed(0)
-    return TinyVLAPolicy(TinyVLA(action_dim=2, chunk_size=6, hidden_dim=24), camera="top", n_exec=4, image_size=28,
-                         state_dim=2)  # fmt: skip
+    return TinyVLAPolicy(
+        TinyVLA(action_dim=2, chunk_size=6, hidden_dim=24), camera="top", n_exec=4, image_size=28, state_dim=2
+    )
 
 
 def _jcac(loaded, root):
     """Expert-state decisions, scale heads, calibration: the code path of the JCAC study, unchanged."""
     tables = {}
     for split, episodes in SPLITS.items():
-        build = ExpertStateBuild(REFERENCE, TASKS, split, episodes, n_exec=loaded.n_exec, cameras=tuple(loaded.cameras),
-                                 image_size=28, render_preset="legacy")  # fmt: skip
+        build = ExpertStateBuild(
+            REFERENCE,
+            TASKS,
+            split,
+            episodes,
+            n_exec=loaded.n_exec,
+            cameras=tuple(loaded.cameras),
+            image_size=28,
+            render_preset="legacy",
+        )
         tables[split] = build_expert_state_decisions(loaded, build, root / "decisions" / split, workers=1, **QUIET)
-    report = run_calibration_study(tables, 0.1, root / "jcac", _base_config(tables["scale_fit"], loaded.n_exec),
-                                   tasks=list(TASKS), policy_fingerprint=loaded.fingerprint, epochs=3, progress=False)
+    report = run_calibration_study(
+        tables,
+        0.1,
+        root / "jcac",
+        _base_config(tables["scale_fit"], loaded.n_exec),
+        tasks=list(TASKS),
+        policy_fingerprint=loaded.fingerprint,
+        epochs=3,
+        progress=False,
+    )
     return tables, report
 
 
@@ -44,8 +61,11 @@ def fitted(toy_checkpoints, tmp_path_factory):
     root = tmp_path_factory.mktemp("two_policies")
     fabrivla = load_collection_policy(toy_checkpoints[0])
     tiny = loaded_tinyvla(_tinyvla(), REFERENCE)
-    return {"fabrivla": (fabrivla, *_jcac(fabrivla, root / "fabrivla")),
-            "tinyvla": (tiny, *_jcac(tiny, root / "tinyvla")), "root": root}  # fmt: skip
+    return {
+        "fabrivla": (fabrivla, *_jcac(fabrivla, root / "fabrivla")),
+        "tinyvla": (tiny, *_jcac(tiny, root / "tinyvla")),
+        "root": root,
+    }
 
 
 def test_jcac_fits_and_calibrates_on_both_policy_classes_with_their_own_contexts(fitted):

@@ -11,8 +11,11 @@ from fabrivla_rl.policies.fabrivla.processor import PromptBuilder, word_tokenize
 def demo_root(tmp_path_factory):
     """Real expert demonstrations, small frames: two tasks, two episodes each."""
     root = tmp_path_factory.mktemp("demos")
-    collect_demos(DemoConfig(("reach-v3", "button-press-v3"), episodes=2, image_size=28, image_stride=2, workers=0),
-                  root, progress=False)  # fmt: skip
+    collect_demos(
+        DemoConfig(("reach-v3", "button-press-v3"), episodes=2, image_size=28, image_stride=2, workers=0),
+        root,
+        progress=False,
+    )
     return root
 
 

@@ -79,8 +79,22 @@ def test_training_records_the_augmentation_and_the_steps_curve(demo_root, tmp_pa
     from fabrivla_rl.policies.fabrivla.evaluation import CURVE_STEPS
 
     out = tmp_path / "run"
-    args = ["train", "--config", "tiny", "--data", str(demo_root), "--out", str(out), "--batch-size", "4",
-            "--steps", "2", "--no-progress", "--heldout", str(demo_root)]
+    args = [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(demo_root),
+        "--out",
+        str(out),
+        "--batch-size",
+        "4",
+        "--steps",
+        "2",
+        "--no-progress",
+        "--heldout",
+        str(demo_root),
+    ]
     assert main(args + ([] if augment else ["--no-augment"])) == 0
     config = json.loads((out / "checkpoint" / "config.json").read_text())
     training = config["training"]

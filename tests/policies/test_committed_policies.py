@@ -23,9 +23,21 @@ STEPS = (5, 10, 20, 50)
 @pytest.fixture(scope="module")
 def d1t_heldout(tmp_path_factory):
     root = tmp_path_factory.mktemp("d1t_dev")
-    collect_demos(DemoConfig(("cube_to_tray",), split="dev", episodes=2, first_episode=20, image_size=112,
-                             image_stride=1, workers=0, suite="d1t", scene_mix={"lighting": ("day", "night")}),
-                  root, progress=False)
+    collect_demos(
+        DemoConfig(
+            ("cube_to_tray",),
+            split="dev",
+            episodes=2,
+            first_episode=20,
+            image_size=112,
+            image_stride=1,
+            workers=0,
+            suite="d1t",
+            scene_mix={"lighting": ("day", "night")},
+        ),
+        root,
+        progress=False,
+    )
     return root
 
 
@@ -58,9 +70,20 @@ def test_the_d1t_policy_trained_with_the_velocity_output_drifts_with_n(d1t_heldo
 
 def test_the_augmented_mt10_reference_sees_the_centre_window_and_converges_at_n50(tmp_path):
     checkpoint = ROOT / "docs/reference_policy_v2/checkpoint"
-    collect_demos(DemoConfig(("door-open-v3", "drawer-close-v3"), split="dev", episodes=1, first_episode=5,
-                             image_size=112, image_stride=2, workers=0, render_preset="fast"),
-                  tmp_path / "dev", progress=False)
+    collect_demos(
+        DemoConfig(
+            ("door-open-v3", "drawer-close-v3"),
+            split="dev",
+            episodes=1,
+            first_episode=5,
+            image_size=112,
+            image_stride=2,
+            workers=0,
+            render_preset="fast",
+        ),
+        tmp_path / "dev",
+        progress=False,
+    )
     cfg, curve = _curve(checkpoint, tmp_path / "dev")
     assert cfg.euler_steps == 50 and cfg.frame_crop == 0.95
     assert cfg.training["augmentation"] is not None

@@ -15,21 +15,41 @@ from fabrivla_rl.policies.fabrivla.data import chunk_targets
 @pytest.fixture(scope="module")
 def tiny_policy(demo_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("dagger_policy") / "run"
-    assert main(["train", "--config", "tiny", "--data", str(demo_root), "--out", str(out), "--batch-size", "4",
-                 "--steps", "2", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                "tiny",
+                "--data",
+                str(demo_root),
+                "--out",
+                str(out),
+                "--batch-size",
+                "4",
+                "--steps",
+                "2",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return str(out / "checkpoint")
 
 
 def _job(policy, **kw):
-    return LabelJob(policy, "mt50", ("reach-v3",), "train", episodes=1, image_size=28, max_episode_steps=12,
-                    workers=0, **kw)
+    return LabelJob(
+        policy, "mt50", ("reach-v3",), "train", episodes=1, image_size=28, max_episode_steps=12, workers=0, **kw
+    )
 
 
 def test_labelling_leaves_the_policy_episode_unchanged_and_labels_every_decision(tiny_policy):
     labelled, labels = run_episode(_job(tiny_policy), "reach-v3", 0)
     plain, none = run_episode(_job(tiny_policy, label=False), "reach-v3", 0)
     assert none is None
-    assert {k: labelled[k] for k in ("steps", "decisions", "success")} == {k: plain[k] for k in ("steps", "decisions", "success")}
+    assert {k: labelled[k] for k in ("steps", "decisions", "success")} == {
+        k: plain[k] for k in ("steps", "decisions", "success")
+    }
     n = labelled["decisions"]
     assert labels["actions"].shape == (n, 8, 4) and labels["pad"].shape == (n, 8)
     assert labels["frames"].shape == (n, 1, 3, 28, 28) and labels["frames"].dtype == torch.uint8
@@ -47,8 +67,9 @@ def test_the_first_label_is_the_experts_demonstrated_chunk_from_the_same_reset(t
 
 
 def test_labels_commit_per_episode_resume_and_load_as_training_samples(tiny_policy, tmp_path):
-    job = LabelJob(tiny_policy, "mt50", ("reach-v3",), "train", episodes=2, image_size=28, max_episode_steps=9,
-                   workers=0)
+    job = LabelJob(
+        tiny_policy, "mt50", ("reach-v3",), "train", episodes=2, image_size=28, max_episode_steps=9, workers=0
+    )
     records = label_episodes(job, tmp_path / "labels", progress=False)
     assert [r["seed"] for r in records] == [0, 1]
     stamp = (tmp_path / "labels" / "reach-v3" / "000000" / "episode.json").stat().st_mtime_ns
@@ -60,15 +81,45 @@ def test_labels_commit_per_episode_resume_and_load_as_training_samples(tiny_poli
     from fabrivla_rl.errors import DataError
 
     with pytest.raises(DataError, match="another job"):
-        label_episodes(LabelJob(tiny_policy, "mt50", ("reach-v3",), "train", episodes=3, image_size=28,
-                                max_episode_steps=9, workers=0), tmp_path / "labels", progress=False)
+        label_episodes(
+            LabelJob(
+                tiny_policy, "mt50", ("reach-v3",), "train", episodes=3, image_size=28, max_episode_steps=9, workers=0
+            ),
+            tmp_path / "labels",
+            progress=False,
+        )
 
 
 def test_a_round_fine_tunes_on_demonstrations_plus_labels_and_reports(tiny_policy, demo_root, tmp_path):
     out = tmp_path / "dagger"
-    args = ["dagger", "--policy", tiny_policy, "--data", str(demo_root), "--out", str(out), "--rounds", "1",
-            "--episodes", "1", "--steps", "2", "--batch-size", "4", "--tasks", "reach-v3", "--workers", "0",
-            "--heldout", str(demo_root), "--eval-episodes", "1", "--max-steps", "9", "--no-progress"]
+    args = [
+        "dagger",
+        "--policy",
+        tiny_policy,
+        "--data",
+        str(demo_root),
+        "--out",
+        str(out),
+        "--rounds",
+        "1",
+        "--episodes",
+        "1",
+        "--steps",
+        "2",
+        "--batch-size",
+        "4",
+        "--tasks",
+        "reach-v3",
+        "--workers",
+        "0",
+        "--heldout",
+        str(demo_root),
+        "--eval-episodes",
+        "1",
+        "--max-steps",
+        "9",
+        "--no-progress",
+    ]
     assert main(args) == 0
     report = json.loads((out / "dagger.json").read_text())
     row = report["rounds"][0]
@@ -95,19 +146,48 @@ def test_a_round_fine_tunes_on_demonstrations_plus_labels_and_reports(tiny_polic
 
 
 def test_dagger_cli_errors_are_one_line(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", "dagger", "--policy", str(tmp_path / "none"),
-                             "--data", str(tmp_path), "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fabrivla_rl.cli",
+            "dagger",
+            "--policy",
+            str(tmp_path / "none"),
+            "--data",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "not a checkpoint directory" in result.stderr
 
 
 def test_train_joins_label_directories_and_refuses_a_bound_on_the_velocity_output(tiny_policy, demo_root, tmp_path):
-    job = LabelJob(tiny_policy, "mt50", ("reach-v3",), "train", episodes=1, image_size=28, max_episode_steps=9,
-                   workers=0)
+    job = LabelJob(
+        tiny_policy, "mt50", ("reach-v3",), "train", episodes=1, image_size=28, max_episode_steps=9, workers=0
+    )
     records = label_episodes(job, tmp_path / "labels", progress=False)
     out = tmp_path / "ft"
-    common = ["train", "--config", "tiny", "--data", str(demo_root), "--tasks", "reach-v3", "--batch-size", "4",
-              "--steps", "1", "--init-from", tiny_policy, "--no-progress"]
+    common = [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(demo_root),
+        "--tasks",
+        "reach-v3",
+        "--batch-size",
+        "4",
+        "--steps",
+        "1",
+        "--init-from",
+        tiny_policy,
+        "--no-progress",
+    ]
     assert main([*common, "--out", str(out), "--labels", str(tmp_path / "labels")]) == 0
     from fabrivla_rl.data import DemoDataset
     from fabrivla_rl.policies.fabrivla import preset
@@ -116,7 +196,10 @@ def test_train_joins_label_directories_and_refuses_a_bound_on_the_velocity_outpu
     cfg = preset("tiny")
     demos = build_samples(DemoDataset(demo_root), cfg.head.horizon, cfg.cameras, cfg.state_dim, tasks=["reach-v3"])
     assert json.loads((out / "train.json").read_text())["samples"] == len(demos) + records[0]["decisions"]
-    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", *common, "--out", str(tmp_path / "b"),
-                             "--clean-bound", "1.05"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "fabrivla_rl.cli", *common, "--out", str(tmp_path / "b"), "--clean-bound", "1.05"],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "clean_bound" in result.stderr and not (tmp_path / "b" / "train.json").exists()

@@ -23,23 +23,33 @@ from fabrivla_rl.policies.jcac import JCACModule, ScaleHeadConfig, calibrate, ma
 def _observation(seed: int) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
     image = torch.randint(0, 256, (2, 3, 28, 28), generator=g, dtype=torch.uint8)
-    return TensorDict({keys.IMAGE_KEY: TensorDict({"corner2": image}, [2]), keys.STATE_KEY: torch.rand(2, 4, generator=g),
-                       keys.INSTRUCTION_KEY: ["reach the goal", "press the button"],
-                       keys.NOISE_SEED_KEY: torch.tensor([11, 12])}, [2])  # fmt: skip
+    return TensorDict(
+        {
+            keys.IMAGE_KEY: TensorDict({"corner2": image}, [2]),
+            keys.STATE_KEY: torch.rand(2, 4, generator=g),
+            keys.INSTRUCTION_KEY: ["reach the goal", "press the button"],
+            keys.NOISE_SEED_KEY: torch.tensor([11, 12]),
+        },
+        [2],
+    )
 
 
 def test_policy_and_jcac_query_create_everything_on_the_model_device(tiny_model, tokenizer):
     head_cfg = ScaleHeadConfig(kind="transformer", context_dim=tiny_model.config.width, state_dim=24, n_exec=3)
     torch.manual_seed(0)
-    step = TensorDictSequential(FabriVLAPolicy(tiny_model, tokenizer),
-                                JCACModule(make_head(head_cfg), calibrate(torch.rand(20) + 1, 0.1, calibration_ids=range(20))))  # fmt: skip
+    step = TensorDictSequential(
+        FabriVLAPolicy(tiny_model, tokenizer),
+        JCACModule(make_head(head_cfg), calibrate(torch.rand(20) + 1, 0.1, calibration_ids=range(20))),
+    )
     reference = step(_observation(0))
     observation = _observation(0)
     with torch.device("meta"):
         checked = step(observation)
     for key in (keys.ACTION_KEY, keys.ACTION_CHUNK_KEY, keys.POLICY_CONTEXT_KEY, ("jcac", "radius")):
         assert checked[key].device.type == "cpu"
-        assert torch.allclose(checked[key], reference[key], rtol=1e-6, atol=0), key  # JCAC: another fused kernel, round-off
+        assert torch.allclose(checked[key], reference[key], rtol=1e-6, atol=0), (
+            key
+        )  # JCAC: another fused kernel, round-off
     assert not torch.equal(reference[keys.ACTION_KEY][0], reference[keys.ACTION_KEY][1])
 
 

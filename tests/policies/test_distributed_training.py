@@ -22,8 +22,25 @@ TOL = 1e-5  # float round-off of summing gradients in another order
 
 
 def _args(data, out, steps, *extra):
-    return ["train", "--config", "tiny", "--data", str(data), "--out", str(out), "--batch-size", "4",
-            "--steps", str(steps), "--checkpoint-every", "3", "--device", "cpu", "--no-progress", *extra]  # fmt: skip
+    return [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--batch-size",
+        "4",
+        "--steps",
+        str(steps),
+        "--checkpoint-every",
+        "3",
+        "--device",
+        "cpu",
+        "--no-progress",
+        *extra,
+    ]
 
 
 def _weights(out):

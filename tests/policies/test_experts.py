@@ -2,8 +2,8 @@ import pytest
 from tensordict import TensorDict
 
 from fabrivla_rl import keys
-from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 from fabrivla_rl.envs.seeds import SPLITS
+from fabrivla_rl.envs.suites.mt50.env import MetaWorldEnv
 from fabrivla_rl.envs.suites.mt50.expert import ScriptedExpert
 
 EASY_SAMPLE = ["reach-v3", "button-press-v3", "drawer-open-v3", "door-open-v3", "window-close-v3"]

@@ -1,5 +1,5 @@
-import torch
 import pytest
+import torch
 
 from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError, DataError
@@ -46,23 +46,32 @@ def test_the_gated_sa_switch_removes_the_path_a_zero_gate_silences(tiny_model, p
     head_keys = [k for k in ablated.state_dict() if k.startswith("head.")]
     assert head_keys and not any("self_attn" in k or k.endswith(".gate") for k in head_keys)
     missing, unexpected = ablated.load_state_dict(tiny_model.state_dict(), strict=False)
-    assert not missing and unexpected and all(k.startswith("head.blocks.") and
-                                              ("self_attn" in k or "norm_self" in k or k.endswith(".gate"))
-                                              for k in unexpected)  # fmt: skip
+    assert (
+        not missing
+        and unexpected
+        and all(
+            k.startswith("head.blocks.") and ("self_attn" in k or "norm_self" in k or k.endswith(".gate"))
+            for k in unexpected
+        )
+    )
     with torch.no_grad():
         for blk in tiny_model.head.blocks:
             blk.gate.fill_(0.0)
     b = _batch(tiny_model, prompts, tiny_samples)
     noise = torch.rand(4, 8, 24, generator=torch.Generator().manual_seed(1)) * 2 - 1
     args = (b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
-    assert torch.allclose(tiny_model.sample(tiny_model.query(*args), noise), ablated.sample(ablated.query(*args), noise),
-                          atol=1e-6)  # fmt: skip
-    assert torch.equal(ablated.sample(ablated.query(*args), noise, reference=True),
-                       ablated.sample(ablated.query(*args), noise, reference=True))  # the reference loop runs too
+    assert torch.allclose(
+        tiny_model.sample(tiny_model.query(*args), noise), ablated.sample(ablated.query(*args), noise), atol=1e-6
+    )
+    assert torch.equal(
+        ablated.sample(ablated.query(*args), noise, reference=True),
+        ablated.sample(ablated.query(*args), noise, reference=True),
+    )  # the reference loop runs too
     with torch.no_grad():
         tiny_model.head.blocks[0].gate.fill_(0.5)  # an open gate: the full model differs again
-    assert not torch.allclose(tiny_model.sample(tiny_model.query(*args), noise),
-                              ablated.sample(ablated.query(*args), noise), atol=1e-4)  # fmt: skip
+    assert not torch.allclose(
+        tiny_model.sample(tiny_model.query(*args), noise), ablated.sample(ablated.query(*args), noise), atol=1e-4
+    )
 
 
 def test_one_step_on_real_data_moves_gates_and_fusion(tiny_model, prompts, tiny_samples):
@@ -74,7 +83,7 @@ def test_one_step_on_real_data_moves_gates_and_fusion(tiny_model, prompts, tiny_
     for blk in tiny_model.head.blocks:
         assert blk.gate.grad is not None and blk.gate.grad.abs().item() > 0
     grad_w = tiny_model.fusion.proj.weight.grad
-    assert grad_w[:, w0.shape[0]:].abs().sum() > 0, "the shallow half of W must receive gradient"
+    assert grad_w[:, w0.shape[0] :].abs().sum() > 0, "the shallow half of W must receive gradient"
     opt.step()
     assert all(blk.gate.item() != g.item() for blk, g in zip(tiny_model.head.blocks, gates0))
     assert not torch.equal(tiny_model.fusion.proj.weight, w0)
@@ -98,8 +107,13 @@ def test_truncated_backbone_equals_raw_layers_of_the_full_model(tmp_path, tiny_m
     b = _batch(tiny_model, prompts, tiny_samples)
     with torch.no_grad():
         deep, shallow = truncated(b["pixel_values"], b["input_ids"], b["attention_mask"])
-        ref = full(input_ids=b["input_ids"], pixel_values=b["pixel_values"], attention_mask=b["attention_mask"],
-                   output_hidden_states=True, use_cache=False).hidden_states  # fmt: skip
+        ref = full(
+            input_ids=b["input_ids"],
+            pixel_values=b["pixel_values"],
+            attention_mask=b["attention_mask"],
+            output_hidden_states=True,
+            use_cache=False,
+        ).hidden_states
     # hidden_states[i] is the raw output of layer i for i < 3 (the last one would be normed)
     torch.testing.assert_close(shallow, ref[1], rtol=0, atol=1e-6)
     torch.testing.assert_close(deep, ref[2], rtol=0, atol=1e-6)
@@ -186,7 +200,9 @@ def test_policy_module_writes_the_documented_keys_with_seeded_noise(tiny_model, 
     assert out[keys.ACTION_CHUNK_KEY].shape == (8, 24)
     assert out[keys.ACTION_KEY].shape == (3, 4)
     assert torch.equal(out[keys.ACTION_KEY], out[keys.ACTION_CHUNK_KEY][:3, :4])
-    assert out[keys.POLICY_CONTEXT_KEY].shape == (tiny_model.config.width,) and out[keys.POLICY_STATE_KEY].shape == (24,)
+    assert out[keys.POLICY_CONTEXT_KEY].shape == (tiny_model.config.width,) and out[keys.POLICY_STATE_KEY].shape == (
+        24,
+    )
     assert torch.equal(policy(td.clone())[keys.ACTION_KEY], out[keys.ACTION_KEY])
     td.set(keys.NOISE_SEED_KEY, torch.tensor([8]))
     assert not torch.equal(policy(td.clone())[keys.ACTION_KEY], out[keys.ACTION_KEY])

@@ -7,7 +7,6 @@ back into the valid ones. "hold" trains them on the held last action. (On the D1
 alone did not stop the N-step divergence; the clean-chunk output did: docs/policies_v2.md.)
 """
 
-import pytest
 import torch
 
 from fabrivla_rl.policies.fabrivla.model import PADDED_STEPS, loss_weights
@@ -70,10 +69,13 @@ def _trained_errors(samples, tokenizer, padded_steps, steps=60):
 
 def test_only_hold_fits_the_velocity_on_padded_steps(tiny_samples, tokenizer):
     # the same initial model, batch and noise: only the rule for the padded steps differs
-    (hold_pad, hold_valid), (masked_pad, masked_valid) = (_trained_errors(tiny_samples, tokenizer, rule)
-                                                          for rule in ("hold", "masked"))
-    print(f"velocity MSE on padded / valid steps: hold {hold_pad:.4f} / {hold_valid:.4f}, "
-          f"masked {masked_pad:.4f} / {masked_valid:.4f}")
+    (hold_pad, hold_valid), (masked_pad, masked_valid) = (
+        _trained_errors(tiny_samples, tokenizer, rule) for rule in ("hold", "masked")
+    )
+    print(
+        f"velocity MSE on padded / valid steps: hold {hold_pad:.4f} / {hold_valid:.4f}, "
+        f"masked {masked_pad:.4f} / {masked_valid:.4f}"
+    )
     assert max(hold_valid, masked_valid) < 0.1  # both fitted what their loss counts
     assert hold_pad < 0.1  # hold also fits the steps the sampler integrates past the end
     assert masked_pad > 3 * max(hold_pad, masked_valid)  # masked leaves them free: the defect the fix removes

@@ -63,7 +63,10 @@ def test_lean_sampler_matches_the_reference_loop_for_clean_output():
     query = Query(cache=cache, pooled_context=ctx.mean(1), state=state)
     noise = torch.rand(2, cfg.head.horizon, 24) * 2 - 1
     for steps in (1, 7):
-        lean, reference = model.sample(query, noise, steps=steps), model.sample(query, noise, steps=steps, reference=True)
+        lean, reference = (
+            model.sample(query, noise, steps=steps),
+            model.sample(query, noise, steps=steps, reference=True),
+        )
         torch.testing.assert_close(lean, reference, atol=1e-5, rtol=0)
         assert lean[..., 4:].abs().max() < 1e-6  # padded dims still end at 0
 

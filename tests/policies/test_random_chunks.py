@@ -10,8 +10,14 @@ from fabrivla_rl.policies.loading import load_collection_policy
 
 def rows(seeds, tasks):
     n = len(seeds)
-    return TensorDict({keys.STATE_KEY: torch.zeros(n, 8), keys.PLAN_TASK_INDEX_KEY: torch.tensor(tasks),
-                       keys.NOISE_SEED_KEY: torch.tensor(seeds)}, batch_size=[n])  # fmt: skip
+    return TensorDict(
+        {
+            keys.STATE_KEY: torch.zeros(n, 8),
+            keys.PLAN_TASK_INDEX_KEY: torch.tensor(tasks),
+            keys.NOISE_SEED_KEY: torch.tensor(seeds),
+        },
+        batch_size=[n],
+    )
 
 
 def test_prefixes_are_uniform_in_the_box_and_fixed_by_the_seed_whatever_the_batch():

@@ -27,8 +27,10 @@ def random_cache(cfg, head, batch: int, tokens: int = 9):
     return head.prepare(context, mask, state, embodiment), embodiment
 
 
-@pytest.mark.parametrize("name, batch", [("tiny", 1), ("tiny", 4), ("small", 1), ("small", 8),
-                                         pytest.param("paper", 1, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name, batch",
+    [("tiny", 1), ("tiny", 4), ("small", 1), ("small", 8), pytest.param("paper", 1, marks=pytest.mark.slow)],
+)
 def test_one_velocity_agrees_with_the_reference_to_round_off(name, batch):
     cfg, head = random_head(name)
     with torch.no_grad():
@@ -72,8 +74,14 @@ def test_a_trained_checkpoints_chunks_are_unchanged_to_round_off(tiny_samples, t
     from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
     from fabrivla_rl.policies.fabrivla.train import TrainConfig, make_batch, train
 
-    train(preset("tiny"), tiny_samples, tokenizer, tmp_path, TrainConfig(steps=8, batch_size=4, warmup_steps=2),
-          progress=False)  # fmt: skip
+    train(
+        preset("tiny"),
+        tiny_samples,
+        tokenizer,
+        tmp_path,
+        TrainConfig(steps=8, batch_size=4, warmup_steps=2),
+        progress=False,
+    )
     model = load_policy(tmp_path / "checkpoint")
     prompts = PromptBuilder(tokenizer, model.backbone.tokens_per_image, model.backbone.image_token_id)
     b = make_batch(model, prompts, tiny_samples, torch.arange(4))

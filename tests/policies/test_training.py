@@ -19,8 +19,20 @@ def test_chunks_past_the_end_repeat_the_last_action_and_are_flagged():
 
 def test_train_checkpoint_resume_and_loss_curve(demo_root, tmp_path):
     out = tmp_path / "run"
-    args = ["train", "--config", "tiny", "--data", str(demo_root), "--out", str(out), "--batch-size", "4",
-            "--checkpoint-every", "3", "--no-progress"]  # fmt: skip
+    args = [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(demo_root),
+        "--out",
+        str(out),
+        "--batch-size",
+        "4",
+        "--checkpoint-every",
+        "3",
+        "--no-progress",
+    ]
     assert main(args + ["--steps", "6"]) == 0
     ckpt = out / "checkpoint"
     files = {p.name for p in ckpt.iterdir()}
@@ -40,8 +52,22 @@ def test_train_checkpoint_resume_and_loss_curve(demo_root, tmp_path):
 
 
 def test_train_cli_errors_are_one_line(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", "train", "--config", "tiny", "--data",
-                             str(tmp_path / "none"), "--out", str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fabrivla_rl.cli",
+            "train",
+            "--config",
+            "tiny",
+            "--data",
+            str(tmp_path / "none"),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "not a demonstration dataset" in result.stderr
 
@@ -50,9 +76,14 @@ def test_near_constant_dims_are_normalised_as_constants_not_stretched_into_noise
     from fabrivla_rl.policies.fabrivla.processor import MIN_RANGE, Normalizer
 
     g = torch.Generator().manual_seed(0)
-    values = torch.stack([torch.rand(500, generator=g) * 1.2 - 0.5,  # a real range
-                          (torch.rand(500, generator=g) - 0.5) * 2e-4,  # round-off around 0 (an unused joint)
-                          torch.full((500,), 0.3)], dim=-1)  # exactly constant  # fmt: skip
+    values = torch.stack(
+        [
+            torch.rand(500, generator=g) * 1.2 - 0.5,  # a real range
+            (torch.rand(500, generator=g) - 0.5) * 2e-4,  # round-off around 0 (an unused joint)
+            torch.full((500,), 0.3),
+        ],
+        dim=-1,
+    )  # exactly constant
     norm = Normalizer(padded_dim=6, valid_dim=3).fit(values)
     x = norm.normalize(values)
     assert x[:, 0].min() == pytest.approx(-1, abs=1e-5) and x[:, 0].max() == pytest.approx(1, abs=1e-5)

@@ -57,7 +57,7 @@ class Augmentation:
         return asdict(self) | {"recipe": RECIPE}
 
     @classmethod
-    def from_dict(cls, values: dict) -> "Augmentation":
+    def from_dict(cls, values: dict) -> Augmentation:
         return cls(**{k: v for k, v in values.items() if k != "recipe"})
 
     def _draws(self, generator: torch.Generator, views: int) -> torch.Tensor:

@@ -48,8 +48,14 @@ def sample_noise(seed: int, step: int, positions, shape: tuple[int, int]) -> tup
     return torch.stack(eps), torch.stack(t)
 
 
-def make_batch(samples: ChunkSamples, prompts: PromptBuilder, image_size: int, index: torch.Tensor,
-               augment: tuple[Augmentation, list[torch.Generator]] | None = None, frame_crop: float = 1.0) -> dict:
+def make_batch(
+    samples: ChunkSamples,
+    prompts: PromptBuilder,
+    image_size: int,
+    index: torch.Tensor,
+    augment: tuple[Augmentation, list[torch.Generator]] | None = None,
+    frame_crop: float = 1.0,
+) -> dict:
     """The model inputs of the samples ``index`` (on the CPU); ``augment``: an augmentation and
     one generator per sample, applied to the frames before resizing; without it, the policy's
     centre ``frame_crop`` (what it sees at inference)."""
@@ -79,12 +85,25 @@ class StepBatches(torch.utils.data.Dataset):
         >>> micro = batches[0]          # [(inputs, (eps, t))], one per accumulation step
     """
 
-    def __init__(self, samples: ChunkSamples, prompts: PromptBuilder, image_size: int, *, seed: int, batch: int,
-                 horizon: int, width: int, rank: int = 0, world: int = 1, accumulate: int = 1,
-                 augmentation: Augmentation | None = None):
+    def __init__(
+        self,
+        samples: ChunkSamples,
+        prompts: PromptBuilder,
+        image_size: int,
+        *,
+        seed: int,
+        batch: int,
+        horizon: int,
+        width: int,
+        rank: int = 0,
+        world: int = 1,
+        accumulate: int = 1,
+        augmentation: Augmentation | None = None,
+    ):
         if batch % (world * accumulate):
-            raise ConfigurationError(f"the global batch {batch} must divide into {world} process(es) × "
-                                     f"{accumulate} accumulation step(s)")  # fmt: skip
+            raise ConfigurationError(
+                f"the global batch {batch} must divide into {world} process(es) × {accumulate} accumulation step(s)"
+            )
         self.samples, self.prompts, self.image_size = samples, prompts, image_size
         self.seed, self.batch, self.shape = seed, batch, (horizon, width)
         self.share = batch // world
@@ -103,6 +122,6 @@ class StepBatches(torch.utils.data.Dataset):
             augment = None
             if self.augmentation is not None:
                 augment = (self.augmentation, [keyed_generator(self.seed, _AUGMENT, step, j) for j in positions])
-            inputs = make_batch(self.samples, self.prompts, self.image_size, index[start: start + self.micro], augment)
+            inputs = make_batch(self.samples, self.prompts, self.image_size, index[start : start + self.micro], augment)
             out.append((inputs, sample_noise(self.seed, step, positions, self.shape)))
         return out

@@ -10,7 +10,6 @@ import hashlib
 import json
 from pathlib import Path
 
-
 from fabrivla_rl.errors import DataError
 from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig
 from fabrivla_rl.policies.fabrivla.model import FabriVLA

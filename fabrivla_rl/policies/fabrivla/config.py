@@ -71,22 +71,24 @@ class FabriVLAConfig:
         if self.head.prediction not in ("velocity", "clean"):
             raise ConfigurationError(f"head prediction {self.head.prediction!r}: use velocity or clean")
         if self.head.clean_bound is not None and (self.head.prediction != "clean" or not self.head.clean_bound >= 1.0):
-            raise ConfigurationError(f"clean_bound {self.head.clean_bound}: needs prediction 'clean' and a bound >= 1 "
-                                     "(the actions' normalised range is [-1, 1])")
+            raise ConfigurationError(
+                f"clean_bound {self.head.clean_bound}: needs prediction 'clean' and a bound >= 1 "
+                "(the actions' normalised range is [-1, 1])"
+            )
         self.cameras = tuple(self.cameras)
         if not 0 < self.frame_crop <= 1:
             raise ConfigurationError(f"frame_crop must be in (0, 1], got {self.frame_crop}")
         if not 1 <= self.shallow_layer < self.kept_layers:
-            raise ConfigurationError(
-                f"need 1 <= m < M, got m={self.shallow_layer}, M={self.kept_layers}"
-            )
+            raise ConfigurationError(f"need 1 <= m < M, got m={self.shallow_layer}, M={self.kept_layers}")
         if not 1 <= self.n_exec <= self.head.horizon:
             raise ConfigurationError(f"H_e={self.n_exec} must be in 1..H={self.head.horizon}")
         if max(self.valid_action_dims, self.state_dim) > self.head.action_dim:
             raise ConfigurationError("valid action/state dims exceed the padded width D")
         if not 0 <= self.embodiment < self.head.embodiments:
-            raise ConfigurationError(f"embodiment index {self.embodiment} needs a head with more than "
-                                     f"{self.head.embodiments} embodiments (this checkpoint predates it)")
+            raise ConfigurationError(
+                f"embodiment index {self.embodiment} needs a head with more than "
+                f"{self.head.embodiments} embodiments (this checkpoint predates it)"
+            )
 
     @property
     def width(self) -> int:
@@ -100,7 +102,7 @@ class FabriVLAConfig:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True))
 
     @classmethod
-    def load(cls, path: Path) -> "FabriVLAConfig":
+    def load(cls, path: Path) -> FabriVLAConfig:
         try:
             raw = json.loads(Path(path).read_text())
         except (OSError, ValueError) as err:
@@ -127,11 +129,29 @@ def _backbone(vision: dict, text: dict, image_token_id: int) -> dict:
 
 def paper_config(backbone_path: str | None = None) -> FabriVLAConfig:
     """InternVL3.5-1B: InternViT-300M (448², patch 14) + Qwen3-0.6B text (e = 1024)."""
-    vision = dict(hidden_size=1024, num_hidden_layers=24, num_attention_heads=16, intermediate_size=4096,
-                  image_size=[448, 448], patch_size=[14, 14], norm_type="layer_norm", use_qk_norm=False)  # fmt: skip
-    text = dict(hidden_size=1024, num_hidden_layers=28, num_attention_heads=16, num_key_value_heads=8,
-                head_dim=128, intermediate_size=3072, vocab_size=151936, max_position_embeddings=40960,
-                rms_norm_eps=1e-6, rope_theta=1_000_000.0, tie_word_embeddings=True)  # fmt: skip
+    vision = dict(
+        hidden_size=1024,
+        num_hidden_layers=24,
+        num_attention_heads=16,
+        intermediate_size=4096,
+        image_size=[448, 448],
+        patch_size=[14, 14],
+        norm_type="layer_norm",
+        use_qk_norm=False,
+    )
+    text = dict(
+        hidden_size=1024,
+        num_hidden_layers=28,
+        num_attention_heads=16,
+        num_key_value_heads=8,
+        head_dim=128,
+        intermediate_size=3072,
+        vocab_size=151936,
+        max_position_embeddings=40960,
+        rms_norm_eps=1e-6,
+        rope_theta=1_000_000.0,
+        tie_word_embeddings=True,
+    )
     return FabriVLAConfig(
         backbone=_backbone(vision, text, image_token_id=151667),
         kept_layers=14,
@@ -149,10 +169,24 @@ def small_config() -> FabriVLAConfig:
     velocity entries through width e, and at e = 128 the paper's H·d = 200 would not fit
     (a trial with H = 50 trained to a held-out prefix error above the mean-chunk baseline).
     """
-    vision = dict(hidden_size=64, num_hidden_layers=2, num_attention_heads=2, intermediate_size=128,
-                  image_size=[112, 112], patch_size=[14, 14])  # fmt: skip
-    text = dict(hidden_size=128, num_hidden_layers=4, num_attention_heads=4, num_key_value_heads=2,
-                head_dim=32, intermediate_size=256, vocab_size=256, max_position_embeddings=512)  # fmt: skip
+    vision = dict(
+        hidden_size=64,
+        num_hidden_layers=2,
+        num_attention_heads=2,
+        intermediate_size=128,
+        image_size=[112, 112],
+        patch_size=[14, 14],
+    )
+    text = dict(
+        hidden_size=128,
+        num_hidden_layers=4,
+        num_attention_heads=4,
+        num_key_value_heads=2,
+        head_dim=32,
+        intermediate_size=256,
+        vocab_size=256,
+        max_position_embeddings=512,
+    )
     return FabriVLAConfig(
         backbone=_backbone(vision, text, image_token_id=3),
         kept_layers=4,
@@ -163,10 +197,24 @@ def small_config() -> FabriVLAConfig:
 
 def tiny_config() -> FabriVLAConfig:
     """For tests: one-layer vision tower, 3-layer text tower, 2-block head."""
-    vision = dict(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64,
-                  image_size=[28, 28], patch_size=[14, 14])  # fmt: skip
-    text = dict(hidden_size=64, num_hidden_layers=3, num_attention_heads=2, num_key_value_heads=1,
-                head_dim=32, intermediate_size=128, vocab_size=256, max_position_embeddings=256)  # fmt: skip
+    vision = dict(
+        hidden_size=32,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=64,
+        image_size=[28, 28],
+        patch_size=[14, 14],
+    )
+    text = dict(
+        hidden_size=64,
+        num_hidden_layers=3,
+        num_attention_heads=2,
+        num_key_value_heads=1,
+        head_dim=32,
+        intermediate_size=128,
+        vocab_size=256,
+        max_position_embeddings=256,
+    )
     return FabriVLAConfig(
         backbone=_backbone(vision, text, image_token_id=3),
         kept_layers=3,
@@ -188,8 +236,15 @@ def for_suite(config: FabriVLAConfig, suite) -> FabriVLAConfig:
     body = table.embodiment
     # the preset's H_e was chosen for its own suite; another suite brings its default (within H)
     n_exec = config.n_exec if suite == config.suite else min(body.n_exec, config.head.horizon)
-    return preset_from(config, suite=suite, embodiment=body.head_index, valid_action_dims=body.action_dim,
-                       state_dim=body.state_dim, n_exec=n_exec, cameras=tuple(table.cameras))  # fmt: skip
+    return preset_from(
+        config,
+        suite=suite,
+        embodiment=body.head_index,
+        valid_action_dims=body.action_dim,
+        state_dim=body.state_dim,
+        n_exec=n_exec,
+        cameras=tuple(table.cameras),
+    )
 
 
 def preset_from(config: FabriVLAConfig, **overrides) -> FabriVLAConfig:

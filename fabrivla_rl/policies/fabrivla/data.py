@@ -54,9 +54,13 @@ def chunk_targets(actions: torch.Tensor, start: int, horizon: int) -> tuple[torc
 
 
 def build_samples(
-    dataset: DemoDataset, horizon: int, cameras: tuple[str, ...], state_dim: int,
-    action_source: str = "executed", tasks: list[str] | None = None,
-) -> ChunkSamples:  # fmt: skip
+    dataset: DemoDataset,
+    horizon: int,
+    cameras: tuple[str, ...],
+    state_dim: int,
+    action_source: str = "executed",
+    tasks: list[str] | None = None,
+) -> ChunkSamples:
     if action_source not in ("executed", "raw"):
         raise ConfigurationError(f"action_source must be 'executed' or 'raw', got {action_source!r}")
     key = "action" if action_source == "executed" else "raw_action"

@@ -35,7 +35,7 @@ class Processes:
         return self.rank == 0
 
     @classmethod
-    def start(cls, device: torch.device) -> "Processes":
+    def start(cls, device: torch.device) -> Processes:
         """Join the process group ``torchrun`` describes (gloo on CPU, NCCL on CUDA)."""
         world = int(os.environ.get("WORLD_SIZE", "1"))
         if world == 1:
@@ -43,8 +43,10 @@ class Processes:
         rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
         if device.type == "cuda":
             if local >= torch.cuda.device_count():
-                raise ConfigurationError(f"process {rank} wants GPU {local}: only {torch.cuda.device_count()} visible "
-                                         "(launch at most one process per GPU)")  # fmt: skip
+                raise ConfigurationError(
+                    f"process {rank} wants GPU {local}: only {torch.cuda.device_count()} visible "
+                    "(launch at most one process per GPU)"
+                )
             device = torch.device("cuda", local)
             torch.cuda.set_device(device)
         if not dist.is_initialized():

@@ -21,8 +21,9 @@ def policy_prefix_error(model: FabriVLA, tokenizer, samples: ChunkSamples, seed:
 
 
 @torch.no_grad()
-def policy_prefix_errors(model: FabriVLA, tokenizer, samples: ChunkSamples, seed: int = 0,
-                         batch: int = 64) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def policy_prefix_errors(
+    model: FabriVLA, tokenizer, samples: ChunkSamples, seed: int = 0, batch: int = 64
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per sample: the mean |prefix error| over its valid elements, and how many there are.
 
     The noise of sample ``i`` depends only on ``seed`` and ``i``, so two models evaluated with
@@ -38,7 +39,9 @@ def policy_prefix_errors(model: FabriVLA, tokenizer, samples: ChunkSamples, seed
         b = make_batch(model, prompts, samples, index)
         q = model.query(b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
         # drawn on the CPU: the held-out error uses the same noise on every device
-        noise = (torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1).to(b["state"].device)
+        noise = (torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1).to(
+            b["state"].device
+        )
         chunk = model.action_norm.denormalize(model.sample(q, noise))
         pred = chunk[:, : cfg.n_exec, : cfg.valid_action_dims]
         target = b["actions"][:, : cfg.n_exec]
@@ -56,8 +59,9 @@ RAW_LIMIT = 1.05
 
 
 @torch.no_grad()
-def steps_curve(model: FabriVLA, tokenizer, samples: ChunkSamples, steps=CURVE_STEPS, seed: int = 0,
-                batch: int = 64) -> dict[int, dict[str, float]]:
+def steps_curve(
+    model: FabriVLA, tokenizer, samples: ChunkSamples, steps=CURVE_STEPS, seed: int = 0, batch: int = 64
+) -> dict[int, dict[str, float]]:
     """Per N: the held-out executed-prefix MAE (env units) and the fraction of the raw integrator
     output's normalised entries (all H steps × d valid dims, before any clamp) beyond ±``RAW_LIMIT``.
 
@@ -74,7 +78,9 @@ def steps_curve(model: FabriVLA, tokenizer, samples: ChunkSamples, steps=CURVE_S
         index = torch.arange(start, min(start + batch, len(samples)))
         b = make_batch(model, prompts, samples, index)
         q = model.query(b["pixel_values"], b["input_ids"], b["attention_mask"], b["state"])
-        noise = (torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1).to(b["state"].device)
+        noise = (torch.rand((len(index), cfg.head.horizon, cfg.head.action_dim), generator=g) * 2 - 1).to(
+            b["state"].device
+        )
         target = b["actions"][:, : cfg.n_exec]
         mask = (~b["action_is_pad"][:, : cfg.n_exec]).float()[..., None].expand_as(target)
         weight += float(mask.sum())

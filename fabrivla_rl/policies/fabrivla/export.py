@@ -41,8 +41,10 @@ def export_policy(checkpoint: str | Path, out: str | Path, dtype: str = "bfloat1
     state = load_file(str(source / WEIGHTS))
     # the normalisation statistics are buffers: keep them exact, cast only floating parameters
     buffers = {name for name, _ in model.named_buffers()}
-    compact = {k: (v.to(DTYPES[dtype]) if v.is_floating_point() and k not in buffers else v).contiguous()
-               for k, v in state.items()}
+    compact = {
+        k: (v.to(DTYPES[dtype]) if v.is_floating_point() and k not in buffers else v).contiguous()
+        for k, v in state.items()
+    }
 
     def write(tmp: Path) -> None:
         tmp.mkdir(parents=True)
@@ -61,8 +63,10 @@ def export_policy(checkpoint: str | Path, out: str | Path, dtype: str = "bfloat1
         try:
             after = _heldout_error(staging, heldout)
             if abs(after - before) > TOLERANCE * before:
-                raise DataError(f"the {dtype} export changes the held-out prefix error by more than "
-                                f"{TOLERANCE:.0%} ({before:.4f} -> {after:.4f}); export in float32")
+                raise DataError(
+                    f"the {dtype} export changes the held-out prefix error by more than "
+                    f"{TOLERANCE:.0%} ({before:.4f} -> {after:.4f}); export in float32"
+                )
             staging.rename(out)
         finally:
             shutil.rmtree(staging, ignore_errors=True)

@@ -98,8 +98,9 @@ class FlowHead(nn.Module):
         self.action_in = nn.Sequential(nn.Linear(d, width), nn.SiLU(), nn.Linear(width, width))
         self.position = nn.Parameter(torch.randn(h, width) * 0.02)
         self.state_in = nn.Linear(d, width)
-        self.blocks = nn.ModuleList(HeadBlock(width, cfg.heads, cfg.ffn_mult, cfg.gated_self_attention)
-                                    for _ in range(cfg.blocks))
+        self.blocks = nn.ModuleList(
+            HeadBlock(width, cfg.heads, cfg.ffn_mult, cfg.gated_self_attention) for _ in range(cfg.blocks)
+        )
         self.out_norm = nn.LayerNorm(width)
         self.pool = nn.Linear(h * width, width)
         self.out = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, h * d))
@@ -112,8 +113,14 @@ class FlowHead(nn.Module):
         kv = [block.cross_attn.keys_values(tokens) for block in self.blocks]
         return ContextCache(kv=kv, mask=full_mask, tokens=tokens)
 
-    def velocity(self, x_t: torch.Tensor, t: torch.Tensor, cache: ContextCache, embodiment: torch.Tensor,
-                 recompute_kv: bool = False) -> torch.Tensor:  # fmt: skip
+    def velocity(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        cache: ContextCache,
+        embodiment: torch.Tensor,
+        recompute_kv: bool = False,
+    ) -> torch.Tensor:
         """v_θ(x_t, t | context) in R^{B x H x D}; ``recompute_kv`` is for benchmarking only."""
         width = self.position.shape[-1]
         a = self.action_in(x_t) + self.position[None] + self.embodiment(embodiment)[:, None, :]

@@ -53,15 +53,25 @@ class FabriVLA(nn.Module):
         return torch.full((batch,), self.config.embodiment, dtype=torch.long, device=device)
 
     # -- training ------------------------------------------------------------------
-    def forward(self, batch: dict, noise: tuple[torch.Tensor, torch.Tensor] | None = None,
-                generator: torch.Generator | None = None, reduction: str = "mean",
-                padded_steps: str = "masked") -> torch.Tensor:
+    def forward(
+        self,
+        batch: dict,
+        noise: tuple[torch.Tensor, torch.Tensor] | None = None,
+        generator: torch.Generator | None = None,
+        reduction: str = "mean",
+        padded_steps: str = "masked",
+    ) -> torch.Tensor:
         """The training loss (:meth:`loss`): ``forward`` so that ``DistributedDataParallel`` sees the call."""
         return self.loss(batch, generator=generator, noise=noise, reduction=reduction, padded_steps=padded_steps)
 
-    def loss(self, batch: dict, generator: torch.Generator | None = None,
-             noise: tuple[torch.Tensor, torch.Tensor] | None = None, reduction: str = "mean",
-             padded_steps: str = "masked") -> torch.Tensor:
+    def loss(
+        self,
+        batch: dict,
+        generator: torch.Generator | None = None,
+        noise: tuple[torch.Tensor, torch.Tensor] | None = None,
+        reduction: str = "mean",
+        padded_steps: str = "masked",
+    ) -> torch.Tensor:
         """‖v − (a − ε)‖² over the d valid dims (ε ~ U[-1,1], t ~ Beta(2,2)).
 
         ``padded_steps`` (:data:`PADDED_STEPS`): ``"masked"`` skips the chunk steps past the
@@ -82,8 +92,9 @@ class FabriVLA(nn.Module):
             eps, t = (x.to(a.device) for x in noise)
         x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * a
         out = self.head.velocity(x_t, t, q.cache, self._embodiment(b, a.device))
-        v = as_velocity(out.float(), x_t, t, self.config.head.prediction, floor=CLEAN_LOSS_FLOOR,
-                        bound=self.config.head.clean_bound)
+        v = as_velocity(
+            out.float(), x_t, t, self.config.head.prediction, floor=CLEAN_LOSS_FLOOR, bound=self.config.head.clean_bound
+        )
         err = (v - (a - eps)).pow(2)[..., : self.config.valid_action_dims]
         valid = loss_weights(batch["action_is_pad"], padded_steps).to(err.dtype)[..., None].expand_as(err)
         total = (err * valid).sum()
@@ -101,8 +112,14 @@ class FabriVLA(nn.Module):
         return sampler
 
     @torch.no_grad()
-    def sample(self, query: Query, noise: torch.Tensor, steps: int | None = None, recompute_kv: bool = False,
-               reference: bool = False):  # fmt: skip
+    def sample(
+        self,
+        query: Query,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        recompute_kv: bool = False,
+        reference: bool = False,
+    ):
         """Integrate the velocity field with N uniform Euler steps from t=0 (noise) to t=1.
 
         The loss never constrains the velocity on the padded dims, so there it is replaced
@@ -143,8 +160,9 @@ def bounded_clean(out: torch.Tensor, bound: float | None) -> torch.Tensor:
     return out if bound is None else bound * torch.tanh(out / bound)
 
 
-def as_velocity(out: torch.Tensor, x: torch.Tensor, t: torch.Tensor, prediction: str, floor: float = 0.0,
-                bound: float | None = None):
+def as_velocity(
+    out: torch.Tensor, x: torch.Tensor, t: torch.Tensor, prediction: str, floor: float = 0.0, bound: float | None = None
+):
     """The velocity the head's output ``out`` stands for at ``(x, t)`` (``t``: ``(B,)``).
 
     With ``prediction="clean"`` the output is the predicted clean chunk â and v = (â − x) / (1 − t):

@@ -49,8 +49,7 @@ class FabriVLAPolicy(TensorDictModuleBase):
     in_keys = [keys.IMAGE_KEY, keys.STATE_KEY, keys.INSTRUCTION_KEY]
     out_keys = [keys.ACTION_CHUNK_KEY, keys.ACTION_KEY, keys.POLICY_CONTEXT_KEY, keys.POLICY_STATE_KEY]
 
-    def __init__(self, model: FabriVLA, tokenizer, generator: torch.Generator | None = None,
-                 n_exec: int | None = None):  # fmt: skip
+    def __init__(self, model: FabriVLA, tokenizer, generator: torch.Generator | None = None, n_exec: int | None = None):
         super().__init__()
         self.model = model.eval()
         self.config = model.config

@@ -57,9 +57,7 @@ class PromptBuilder:
         self.tokens_per_image = tokens_per_image
         ids = tokenizer.convert_tokens_to_ids([IMG_START, IMG_CONTEXT, IMG_END])
         if ids[1] != image_token_id or any(i is None or i == tokenizer.unk_token_id for i in ids):
-            raise ConfigurationError(
-                f"tokenizer maps {IMG_CONTEXT} to {ids[1]}, the backbone expects {image_token_id}"
-            )
+            raise ConfigurationError(f"tokenizer maps {IMG_CONTEXT} to {ids[1]}, the backbone expects {image_token_id}")
         self.img_start, self.img_context, self.img_end = ids
         self.pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
         self._text_ids: dict[str, list[int]] = {}  # instructions repeat at every decision
@@ -82,8 +80,9 @@ class PromptBuilder:
         return ids.to(device or "cpu"), mask.to(device or "cpu")
 
 
-def preprocess_images(frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD,
-                      crop: float = 1.0) -> torch.Tensor:
+def preprocess_images(
+    frames: torch.Tensor, size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD, crop: float = 1.0
+) -> torch.Tensor:
     """``(N, 3, h, w)`` uint8 -> ``(N, 3, size, size)`` float, resized (bilinear, antialiased) and normalised.
 
     ``crop < 1``: first the centre ``crop``-sided window, resized back (the policy's ``frame_crop``).
@@ -119,7 +118,7 @@ class Normalizer(torch.nn.Module):
         self.register_buffer("low", -torch.ones(padded_dim))
         self.register_buffer("high", torch.ones(padded_dim))
 
-    def fit(self, values: torch.Tensor) -> "Normalizer":
+    def fit(self, values: torch.Tensor) -> Normalizer:
         """Set the statistics from ``(..., d)`` values.
 
         A dim whose values span less than :data:`MIN_RANGE` gets that range around its

@@ -63,15 +63,21 @@ class EulerSampler:
         self.blocks = [_Block(b) for b in head.blocks]
         self.width = head.position.shape[-1]
         # the fused Q/K/V weights are copies: remember the versions of what they were copied from
-        self._sources = [(p, p._version) for b in head.blocks if b.has_self_attention
-                         for lin in (b.self_attn.q, b.self_attn.k, b.self_attn.v) for p in (lin.weight, lin.bias)]  # fmt: skip
+        self._sources = [
+            (p, p._version)
+            for b in head.blocks
+            if b.has_self_attention
+            for lin in (b.self_attn.q, b.self_attn.k, b.self_attn.v)
+            for p in (lin.weight, lin.bias)
+        ]
 
     def stale(self) -> bool:
         """Whether any self-attention weight changed in place since the fused copies were made (training)."""
         return any(p._version != version for p, version in self._sources)
 
-    def velocity(self, x: torch.Tensor, temb: torch.Tensor, base: torch.Tensor, cache: ContextCache,
-                 mask: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    def velocity(
+        self, x: torch.Tensor, temb: torch.Tensor, base: torch.Tensor, cache: ContextCache, mask: torch.Tensor
+    ) -> torch.Tensor:
         """The velocity at ``x`` given the step's time embedding ``temb`` (``(1, 1, e)``) and ``base``
         (position + embodiment, ``(B, H, e)``)."""
         head = self.head
@@ -89,15 +95,20 @@ class EulerSampler:
             a = a + F.linear(_merge(ca), *blk.co)
             f = F.gelu(F.linear(F.layer_norm(a, (w,), *blk.ln_ffn) + temb, *blk.f1))
             a = a + F.linear(f, *blk.f2)
-        pooled = F.linear(F.layer_norm(a, (w,), head.out_norm.weight, head.out_norm.bias, head.out_norm.eps).flatten(1),
-                          head.pool.weight, head.pool.bias)  # fmt: skip
-        out = F.linear(F.gelu(F.linear(pooled, head.out[0].weight, head.out[0].bias)), head.out[2].weight,
-                       head.out[2].bias)  # fmt: skip
+        pooled = F.linear(
+            F.layer_norm(a, (w,), head.out_norm.weight, head.out_norm.bias, head.out_norm.eps).flatten(1),
+            head.pool.weight,
+            head.pool.bias,
+        )
+        out = F.linear(
+            F.gelu(F.linear(pooled, head.out[0].weight, head.out[0].bias)), head.out[2].weight, head.out[2].bias
+        )
         return out.view(-1, head.cfg.horizon, head.cfg.action_dim)
 
     @torch.inference_mode()
-    def sample(self, cache: ContextCache, embodiment: torch.Tensor, noise: torch.Tensor, steps: int,
-               valid_dims: int) -> torch.Tensor:  # fmt: skip
+    def sample(
+        self, cache: ContextCache, embodiment: torch.Tensor, noise: torch.Tensor, steps: int, valid_dims: int
+    ) -> torch.Tensor:
         """Integrate from t=0 (``noise``) to t=1; padded dims follow their training target (see
         :meth:`~fabrivla_rl.policies.fabrivla.model.FabriVLA.sample`)."""
         head = self.head

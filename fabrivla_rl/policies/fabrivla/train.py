@@ -88,11 +88,16 @@ RECIPES = {
     "tiny": dict(steps=1500, batch_size=32, lr=3e-4),
 }
 RECIPE_SOURCES = {
-    "paper": {"steps": "paper (§5.4 ablations: 80k steps)", "bf16": "paper (mixed precision for joint backbone updates)",
-              "batch_size": "ours (64 = 5 GPUs cannot split it evenly: use 4 or 8, or --accumulate)",
-              "lr": "ours (AdamW 1e-4, the common fine-tuning rate for a 1B VLM)", "warmup_steps": "ours",
-              "checkpoint_every": "ours", "optimiser": "ours (AdamW, weight decay 1e-4, clip 1.0, cosine to 10%)"},
-}  # fmt: skip
+    "paper": {
+        "steps": "paper (§5.4 ablations: 80k steps)",
+        "bf16": "paper (mixed precision for joint backbone updates)",
+        "batch_size": "ours (64 = 5 GPUs cannot split it evenly: use 4 or 8, or --accumulate)",
+        "lr": "ours (AdamW 1e-4, the common fine-tuning rate for a 1B VLM)",
+        "warmup_steps": "ours",
+        "checkpoint_every": "ours",
+        "optimiser": "ours (AdamW, weight decay 1e-4, clip 1.0, cosine to 10%)",
+    },
+}
 
 
 #: What a training record without the field was trained with (a resume keeps it).
@@ -107,8 +112,11 @@ def recipe(config: str, **overrides) -> TrainConfig:
 
 def training_record(cfg: TrainConfig) -> dict:
     """What a checkpoint's ``config.json`` records of how it was trained (``training``)."""
-    return {"padded_steps": cfg.padded_steps, "augmentation": Augmentation().to_dict() if cfg.augment else None,
-            "steps": cfg.steps}
+    return {
+        "padded_steps": cfg.padded_steps,
+        "augmentation": Augmentation().to_dict() if cfg.augment else None,
+        "steps": cfg.steps,
+    }
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -123,8 +131,10 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 def make_batch(model: FabriVLA, prompts: PromptBuilder, samples: ChunkSamples, index: torch.Tensor) -> dict:
     """The inputs of samples ``index``, on the model's device."""
     device = next(model.parameters()).device
-    return move(batches.make_batch(samples, prompts, model.backbone.image_size, index,
-                                   frame_crop=model.config.frame_crop), device)
+    return move(
+        batches.make_batch(samples, prompts, model.backbone.image_size, index, frame_crop=model.config.frame_crop),
+        device,
+    )
 
 
 def _freeze(model: FabriVLA, cfg: TrainConfig) -> None:
@@ -180,9 +190,16 @@ def plot_loss(losses: list[float], path: Path) -> None:
 
 
 def train(
-    config: FabriVLAConfig, samples: ChunkSamples, tokenizer, out: str | Path, cfg: TrainConfig,
-    resume: bool = False, progress: bool = True, launch: Launch = Launch(), init: FabriVLA | None = None,
-) -> dict:  # fmt: skip
+    config: FabriVLAConfig,
+    samples: ChunkSamples,
+    tokenizer,
+    out: str | Path,
+    cfg: TrainConfig,
+    resume: bool = False,
+    progress: bool = True,
+    launch: Launch = Launch(),
+    init: FabriVLA | None = None,
+) -> dict:
     """Train and checkpoint into ``out`` (``checkpoint/``, ``loss.png``); returns the training summary.
 
     ``init``: start from this model's weights and normalisation statistics instead of a fresh
@@ -221,11 +238,17 @@ def train(
     # inference sees the centre of the frame, the mean view of the training random crops (diffusion policy / UMI)
     model.config.frame_crop = Augmentation().crop if cfg.augment else 1.0
     if cfg.noise_scheme == "sequential" and (procs.world > 1 or launch.accumulate > 1):
-        raise ConfigurationError(f"{ckpt} was trained with the sequential noise scheme, which runs in one process "
-                                 "without accumulation; resume it that way or start a new --out")  # fmt: skip
+        raise ConfigurationError(
+            f"{ckpt} was trained with the sequential noise scheme, which runs in one process "
+            "without accumulation; resume it that way or start a new --out"
+        )
     summary["train_config"] = asdict(cfg)
-    summary["launch"] = {"device": device.type, "processes": procs.world, "accumulate": launch.accumulate,
-                         "data_workers": launch.data_workers}  # fmt: skip
+    summary["launch"] = {
+        "device": device.type,
+        "processes": procs.world,
+        "accumulate": launch.accumulate,
+        "data_workers": launch.data_workers,
+    }
     if procs.main:
         out.mkdir(parents=True, exist_ok=True)
     _freeze(model, cfg)
@@ -243,7 +266,9 @@ def train(
     if procs.world > 1:  # unused parameters (the text tower's final norm, a disabled fusion) get no gradient
         net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
     steps = _step_batches(model, prompts, samples, cfg, procs, launch, summary["step"], generator)
-    bar = tqdm(total=cfg.steps, initial=summary["step"], desc="train", unit="step", disable=not (progress and procs.main))
+    bar = tqdm(
+        total=cfg.steps, initial=summary["step"], desc="train", unit="step", disable=not (progress and procs.main)
+    )
     t0 = time.perf_counter() - summary["seconds"]
     while summary["step"] < cfg.steps:
         loss = _optimiser_step(net, optimizer, params, next(steps), cfg, procs, summary["step"])
@@ -272,19 +297,33 @@ def train(
 def _step_batches(model, prompts, samples, cfg: TrainConfig, procs: Processes, launch: Launch, first: int, generator):
     """An iterator over the steps from ``first``: each step's micro-batches ``[(inputs, noise)]`` on the CPU."""
     if cfg.noise_scheme == "sequential":  # one generator draws indices, then ε and t inside the loss
+
         def sequential():
             while True:
                 index = torch.randint(len(samples), (cfg.batch_size,), generator=generator)
                 yield [(batches.make_batch(samples, prompts, model.backbone.image_size, index), generator)]
 
         return sequential()
-    dataset = batches.StepBatches(samples, prompts, model.backbone.image_size, seed=cfg.seed, batch=cfg.batch_size,
-                                  horizon=model.config.head.horizon, width=model.config.head.action_dim,
-                                  rank=procs.rank, world=procs.world, accumulate=launch.accumulate,
-                                  augmentation=Augmentation() if cfg.augment else None)
-    loader = torch.utils.data.DataLoader(dataset, sampler=range(first, cfg.steps), batch_size=None,
-                                         num_workers=launch.data_workers,
-                                         pin_memory=procs.device.type == "cuda")  # fmt: skip
+    dataset = batches.StepBatches(
+        samples,
+        prompts,
+        model.backbone.image_size,
+        seed=cfg.seed,
+        batch=cfg.batch_size,
+        horizon=model.config.head.horizon,
+        width=model.config.head.action_dim,
+        rank=procs.rank,
+        world=procs.world,
+        accumulate=launch.accumulate,
+        augmentation=Augmentation() if cfg.augment else None,
+    )
+    loader = torch.utils.data.DataLoader(
+        dataset,
+        sampler=range(first, cfg.steps),
+        batch_size=None,
+        num_workers=launch.data_workers,
+        pin_memory=procs.device.type == "cuda",
+    )
     return iter(loader)
 
 
@@ -297,8 +336,10 @@ def _optimiser_step(net, optimizer, params, micro_batches, cfg: TrainConfig, pro
     """
     device = procs.device
     valid_dims = net.module.config.valid_action_dims if procs.world > 1 else net.config.valid_action_dims
-    count = sum(loss_weights(inputs["action_is_pad"], cfg.padded_steps).sum()
-                for inputs, _ in micro_batches).double() * valid_dims
+    count = (
+        sum(loss_weights(inputs["action_is_pad"], cfg.padded_steps).sum() for inputs, _ in micro_batches).double()
+        * valid_dims
+    )
     count = procs.sum(count.to(device))
     for group in optimizer.param_groups:
         group["lr"] = learning_rate(cfg, step)

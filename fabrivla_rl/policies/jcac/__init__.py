@@ -7,8 +7,10 @@ prefix, a reference prefix and a positive scale σ of the same shape.
 from fabrivla_rl._lazy import lazy_getattr
 
 _LAZY = {
-    **{name: "fabrivla_rl.policies.jcac.conformal" for name in
-       ("Calibration", "calibrate", "conformal_rank", "conformal_quantile", "in_joint_box", "joint_scores")},
+    **{
+        name: "fabrivla_rl.policies.jcac.conformal"
+        for name in ("Calibration", "calibrate", "conformal_rank", "conformal_quantile", "in_joint_box", "joint_scores")
+    },
     **{name: "fabrivla_rl.policies.jcac.fit" for name in ("Decisions", "fit_scale_head", "load_head", "save_head")},
     "ScaleHeadConfig": "fabrivla_rl.policies.jcac.heads",
     "make_head": "fabrivla_rl.policies.jcac.heads",

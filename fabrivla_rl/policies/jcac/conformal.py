@@ -73,8 +73,9 @@ def joint_scores(reference: torch.Tensor, prefix: torch.Tensor, sigma: torch.Ten
     return ((reference - prefix).abs() / sigma).flatten(1).max(dim=1).values
 
 
-def executed_scores(reference: torch.Tensor, prefix: torch.Tensor, sigma: torch.Tensor,
-                    steps: torch.Tensor) -> torch.Tensor:  # fmt: skip
+def executed_scores(
+    reference: torch.Tensor, prefix: torch.Tensor, sigma: torch.Tensor, steps: torch.Tensor
+) -> torch.Tensor:
     """Joint scores of closed-loop decisions over the steps that ran: max over h < steps and d.
 
     Rows of ``reference`` that are NaN (no reference, or the expert's look-ahead ended the
@@ -135,8 +136,10 @@ class Calibration:
     def check_policy(self, fingerprint: str, where: str = "") -> None:
         """Refuse to attach this calibration to another policy than the one it was fitted on."""
         if self.policy_fingerprint != fingerprint:
-            raise DataError(f"the JCAC calibration {where} was fitted on policy {self.policy_fingerprint}, "
-                            f"not on this one ({fingerprint}); recalibrate it for this checkpoint and H_e")  # fmt: skip
+            raise DataError(
+                f"the JCAC calibration {where} was fitted on policy {self.policy_fingerprint}, "
+                f"not on this one ({fingerprint}); recalibrate it for this checkpoint and H_e"
+            )
 
     def radius(self, sigma: torch.Tensor) -> torch.Tensor:
         return self.q_hat * sigma
@@ -145,15 +148,17 @@ class Calibration:
         Path(path).write_text(json.dumps(asdict(self), indent=2, sort_keys=True))
 
     @classmethod
-    def load(cls, path: str | Path) -> "Calibration":
+    def load(cls, path: str | Path) -> Calibration:
         try:
             raw = json.loads(Path(path).read_text())
             artifact = cls(**raw)
         except (OSError, ValueError, TypeError) as err:
             raise DataError(f"cannot read calibration artifact {path}: {err}") from err
         if artifact.version == 1:
-            raise DataError(f"{path} is a version-1 calibration artifact, which records no policy identity; "
-                            "recalibrate with: fabrivla-rl calibrate")  # fmt: skip
+            raise DataError(
+                f"{path} is a version-1 calibration artifact, which records no policy identity; "
+                "recalibrate with: fabrivla-rl calibrate"
+            )
         if artifact.version != ARTIFACT_VERSION:
             raise DataError(f"{path}: calibration artifact version {artifact.version}, expected {ARTIFACT_VERSION}")
         exact_alpha(artifact.alpha)
@@ -161,9 +166,16 @@ class Calibration:
 
 
 def calibrate(
-    scores, alpha, *, calibration_ids: Iterable, fit_ids: Iterable = (), test_ids: Iterable = (),
-    sigma_min: float = 0.0, head: str = "", policy_fingerprint: str | None = None,
-) -> Calibration:  # fmt: skip
+    scores,
+    alpha,
+    *,
+    calibration_ids: Iterable,
+    fit_ids: Iterable = (),
+    test_ids: Iterable = (),
+    sigma_min: float = 0.0,
+    head: str = "",
+    policy_fingerprint: str | None = None,
+) -> Calibration:
     """Compute q̂ from calibration scores, refusing splits that share episodes."""
     calibration_ids = list(calibration_ids)
     s = torch.as_tensor(scores).flatten()

@@ -54,8 +54,9 @@ def expert_state_decisions(policy, dataset: DemoDataset, n_exec: int, progress: 
     suite, tasks = get_suite(dataset.suite), dataset.tasks
     rows = []
     records = [r for r in dataset.records() if r.kept]
-    for record, steps, frames in tqdm(dataset.episodes(), total=len(records), desc="expert-state decisions",
-                                      unit="ep", disable=not progress):  # fmt: skip
+    for record, steps, frames in tqdm(
+        dataset.episodes(), total=len(records), desc="expert-state decisions", unit="ep", disable=not progress
+    ):
         length = len(steps)
         candidates = steps["has_frame"][: max(0, length - n_exec + 1)].nonzero().flatten()
         if len(candidates) == 0:
@@ -111,13 +112,19 @@ def load_decisions(path: str | Path) -> tuple[TensorDict, dict]:
     return table, meta
 
 
-def cached_decisions(policy, dataset: DemoDataset, n_exec: int, path: Path, meta: dict,
-                     progress: bool = True) -> tuple[TensorDict, bool]:  # fmt: skip
+def cached_decisions(
+    policy, dataset: DemoDataset, n_exec: int, path: Path, meta: dict, progress: bool = True
+) -> tuple[TensorDict, bool]:
     """The decisions of ``policy`` on ``dataset``, from ``path`` if they were made by the same
     policy (``meta["policy_fingerprint"]``, which includes H_e) on the same dataset, else
     rebuilt there. Returns ``(table, reused)``."""
-    meta = {**meta, "n_exec": n_exec, "dataset": str(Path(dataset.root).resolve()), "suite": dataset.suite,
-            "tasks": dataset.tasks}  # fmt: skip
+    meta = {
+        **meta,
+        "n_exec": n_exec,
+        "dataset": str(Path(dataset.root).resolve()),
+        "suite": dataset.suite,
+        "tasks": dataset.tasks,
+    }
     if (path / "decisions.json").exists():
         try:
             table, old = load_decisions(path)

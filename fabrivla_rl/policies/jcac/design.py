@@ -52,7 +52,7 @@ class HeadDesign:
         Path(path).write_text(json.dumps(record, indent=2))
 
     @classmethod
-    def load(cls, path: str | Path) -> "HeadDesign":
+    def load(cls, path: str | Path) -> HeadDesign:
         try:
             record = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as err:
@@ -61,6 +61,8 @@ class HeadDesign:
             raise DataError(f"{path}: head design version {record.get('version')}, expected {DESIGN_VERSION}")
         design = cls(record["heads"], record["fit"], record["alpha"], record.get("selection", {}))
         if design.fingerprint() != record.get("fingerprint"):
-            raise DataError(f"{path} was edited after it was frozen (its fingerprint no longer matches its choices); "
-                            "select the design again from scale-fit and dev")  # fmt: skip
+            raise DataError(
+                f"{path} was edited after it was frozen (its fingerprint no longer matches its choices); "
+                "select the design again from scale-fit and dev"
+            )
         return design

@@ -29,7 +29,7 @@ class Decisions:
     def __len__(self) -> int:
         return self.prefix.shape[0]
 
-    def subset(self, index: torch.Tensor) -> "Decisions":
+    def subset(self, index: torch.Tensor) -> Decisions:
         return Decisions(self.prefix[index], self.reference[index], self.context[index], self.state[index])
 
 
@@ -38,9 +38,18 @@ def scale_nll(sigma: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
 
 
 def fit_scale_head(
-    cfg: ScaleHeadConfig, fit: Decisions, dev: Decisions, *, epochs: int = 200, lr: float = 1e-3,
-    batch_size: int = 128, patience: int = 20, seed: int = 0, weight_decay: float = 1e-4, progress: bool = True,
-) -> tuple[torch.nn.Module, dict]:  # fmt: skip
+    cfg: ScaleHeadConfig,
+    fit: Decisions,
+    dev: Decisions,
+    *,
+    epochs: int = 200,
+    lr: float = 1e-3,
+    batch_size: int = 128,
+    patience: int = 20,
+    seed: int = 0,
+    weight_decay: float = 1e-4,
+    progress: bool = True,
+) -> tuple[torch.nn.Module, dict]:
     """Minimise L_scale on ``fit``; keep the weights with the lowest ``dev`` NLL.
 
     Runs on :func:`~fabrivla_rl.policies.device.default_device` (``--device``); the head is
@@ -98,8 +107,10 @@ def save_head(head: torch.nn.Module, cfg: ScaleHeadConfig, path: str | Path) -> 
 
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.contiguous() for k, v in head.state_dict().items()} or {"_empty": torch.zeros(0)},
-              str(path / "head.safetensors"))  # fmt: skip
+    save_file(
+        {k: v.contiguous() for k, v in head.state_dict().items()} or {"_empty": torch.zeros(0)},
+        str(path / "head.safetensors"),
+    )
     (path / "head.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
 

@@ -48,8 +48,9 @@ class TransformerScaleHead(nn.Module):
         self.step_in = nn.Linear(cfg.action_dim, w)
         self.temporal = nn.Parameter(torch.randn(cfg.n_exec, w) * 0.02)
         self.film = nn.Linear(w, 2 * w)
-        layer = nn.TransformerEncoderLayer(w, cfg.heads, cfg.ffn_mult * w, dropout=0.0, batch_first=True,
-                                           norm_first=True, activation="gelu")  # fmt: skip
+        layer = nn.TransformerEncoderLayer(
+            w, cfg.heads, cfg.ffn_mult * w, dropout=0.0, batch_first=True, norm_first=True, activation="gelu"
+        )
         self.encoder = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
         self.out = nn.Linear(w, cfg.action_dim)
 
@@ -67,8 +68,9 @@ class MLPScaleHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         n_in = cfg.context_dim + cfg.state_dim + cfg.n_exec * cfg.action_dim
-        self.net = nn.Sequential(nn.Linear(n_in, cfg.mlp_hidden), nn.GELU(),
-                                 nn.Linear(cfg.mlp_hidden, cfg.n_exec * cfg.action_dim))  # fmt: skip
+        self.net = nn.Sequential(
+            nn.Linear(n_in, cfg.mlp_hidden), nn.GELU(), nn.Linear(cfg.mlp_hidden, cfg.n_exec * cfg.action_dim)
+        )
 
     def forward(self, prefix, context, state):
         x = torch.cat([context, state, prefix.flatten(1)], dim=-1)
@@ -100,8 +102,11 @@ class Standardized(nn.Module):
     def __init__(self, head: nn.Module, cfg: ScaleHeadConfig):
         super().__init__()
         self.cfg, self.head = cfg, head
-        for name, shape in (("context", (cfg.context_dim,)), ("state", (cfg.state_dim,)),
-                            ("prefix", (cfg.n_exec, cfg.action_dim))):  # fmt: skip
+        for name, shape in (
+            ("context", (cfg.context_dim,)),
+            ("state", (cfg.state_dim,)),
+            ("prefix", (cfg.n_exec, cfg.action_dim)),
+        ):
             self.register_buffer(f"{name}_mean", torch.zeros(shape))
             self.register_buffer(f"{name}_std", torch.ones(shape))
 
@@ -111,9 +116,11 @@ class Standardized(nn.Module):
             getattr(self, f"{name}_std").copy_(x.std(0).clamp_min(1e-6))  # constant entries stay finite
 
     def forward(self, prefix, context, state):
-        return self.head((prefix - self.prefix_mean) / self.prefix_std,
-                         (context - self.context_mean) / self.context_std,
-                         (state - self.state_mean) / self.state_std)  # fmt: skip
+        return self.head(
+            (prefix - self.prefix_mean) / self.prefix_std,
+            (context - self.context_mean) / self.context_std,
+            (state - self.state_mean) / self.state_std,
+        )
 
 
 def make_head(cfg: ScaleHeadConfig) -> nn.Module:

@@ -62,8 +62,12 @@ class AdaptiveConformal:
             q.append(self.multiplier())
             covered.append(self.update(float(s)))
         covered = np.asarray(covered)
-        return {"q": np.asarray(q), "covered": covered, "coverage": float(covered.mean()) if len(covered) else math.nan,
-                "running_coverage": np.cumsum(covered) / np.arange(1, len(covered) + 1)}  # fmt: skip
+        return {
+            "q": np.asarray(q),
+            "covered": covered,
+            "coverage": float(covered.mean()) if len(covered) else math.nan,
+            "running_coverage": np.cumsum(covered) / np.arange(1, len(covered) + 1),
+        }
 
     def bound(self, steps: int) -> float:
         """The deterministic bound on |long-run error rate − α| after ``steps`` updates (α_1 = α)."""
@@ -90,8 +94,9 @@ class QuantileTracker:
 
     def __init__(self, q0: float, alpha: float = 0.1, lr: float = 0.5):
         if not 0 < alpha < 1 or not lr > 0 or not math.isfinite(q0):
-            raise CalibrationError(f"quantile tracking needs 0 < alpha < 1, lr > 0 and a finite q0, got "
-                                   f"alpha={alpha}, lr={lr}, q0={q0}")  # fmt: skip
+            raise CalibrationError(
+                f"quantile tracking needs 0 < alpha < 1, lr > 0 and a finite q0, got alpha={alpha}, lr={lr}, q0={q0}"
+            )
         self.q, self.alpha, self.lr = float(q0), float(alpha), float(lr)
 
     def update(self, score: float) -> bool:
@@ -105,8 +110,12 @@ class QuantileTracker:
             q.append(self.q)
             covered.append(self.update(float(s)))
         covered = np.asarray(covered)
-        return {"q": np.asarray(q), "covered": covered, "coverage": float(covered.mean()) if len(covered) else math.nan,
-                "running_coverage": np.cumsum(covered) / np.arange(1, len(covered) + 1)}  # fmt: skip
+        return {
+            "q": np.asarray(q),
+            "covered": covered,
+            "coverage": float(covered.mean()) if len(covered) else math.nan,
+            "running_coverage": np.cumsum(covered) / np.arange(1, len(covered) + 1),
+        }
 
     def bound(self, steps: int, score_bound: float) -> float:
         """The bound on |long-run error rate − α| after ``steps`` updates, for scores (and q_1) in [0, B]."""

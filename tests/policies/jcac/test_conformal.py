@@ -5,10 +5,19 @@ import pytest
 import torch
 
 from fabrivla_rl.errors import CalibrationError, DataError
-from fabrivla_rl.policies.jcac import Calibration, calibrate, conformal_quantile, conformal_rank, in_joint_box, joint_scores
+from fabrivla_rl.policies.jcac import (
+    Calibration,
+    calibrate,
+    conformal_quantile,
+    conformal_rank,
+    in_joint_box,
+    joint_scores,
+)
 
 
-@pytest.mark.parametrize("n, alpha, rank", [(9, 0.1, 9), (19, 0.1, 18), (99, 0.1, 90), (9, 0.7, 3), (4, 0.2, 4), (1, 0.5, 1)])
+@pytest.mark.parametrize(
+    "n, alpha, rank", [(9, 0.1, 9), (19, 0.1, 18), (99, 0.1, 90), (9, 0.7, 3), (4, 0.2, 4), (1, 0.5, 1)]
+)
 def test_exact_rank_table(n, alpha, rank):
     assert conformal_rank(n, alpha) == rank
 

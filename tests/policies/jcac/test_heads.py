@@ -69,7 +69,9 @@ def test_fitted_heads_track_the_noise_scale_and_calibrate():
     covered = (joint_scores(test.reference, test.prefix, sigma) <= art.q_hat).double().mean().item()
     # one calibration draw: coverage ~ Beta(451, 50) (mean 0.900, sd 0.013) plus binomial test noise (sd 0.007)
     assert 0.9 - 4 * math.hypot(0.013, 0.007) <= covered <= 0.902 + 4 * math.hypot(0.013, 0.007), covered
-    glob = calibrate(joint_scores(cal.reference, cal.prefix, torch.ones_like(cal_sigma)), 0.1, calibration_ids=range(500))
+    glob = calibrate(
+        joint_scores(cal.reference, cal.prefix, torch.ones_like(cal_sigma)), 0.1, calibration_ids=range(500)
+    )
     assert (art.q_hat * sigma).mean() < glob.q_hat  # conditioning buys tightness
 
 
@@ -114,8 +116,10 @@ def test_standardised_heads_take_their_statistics_from_the_fit_split_and_round_t
     state, prefix = torch.randn(n, 4, generator=g), torch.randn(n, 5, 4, generator=g)
     scale = 0.05 + (context[:, -1:] > 0).float()[:, :, None] * torch.ones(n, 5, 4)  # set by the largest entry's sign
     reference = prefix + scale * torch.randn(n, 5, 4, generator=g)
-    fit, dev = Decisions(prefix[:1000], reference[:1000], context[:1000], state[:1000]), \
-        Decisions(prefix[1000:], reference[1000:], context[1000:], state[1000:])  # fmt: skip
+    fit, dev = (
+        Decisions(prefix[:1000], reference[:1000], context[:1000], state[:1000]),
+        Decisions(prefix[1000:], reference[1000:], context[1000:], state[1000:]),
+    )
     heads = {}
     for standardize in (True, False):
         cfg = ScaleHeadConfig(kind="mlp", context_dim=e, state_dim=4, mlp_hidden=32, standardize=standardize)

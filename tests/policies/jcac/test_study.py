@@ -36,15 +36,28 @@ def _table(n, first_seed, rng):
     prefix = torch.tensor(rng.uniform(-1, 1, (n, 5, 4)), dtype=torch.float32)
     scale = 0.02 + 0.3 * torch.sigmoid(2 * context[:, :1, None]).expand(n, 5, 4)
     reference = prefix + scale * torch.tensor(rng.standard_t(4, (n, 5, 4)), dtype=torch.float32)
-    return TensorDict({"task_index": torch.zeros(n, dtype=torch.long), "seed": torch.arange(first_seed, first_seed + n),
-                       "step": torch.zeros(n, dtype=torch.long), "prefix": prefix, "reference": reference,
-                       "context": context, "state": torch.zeros(n, 8)}, batch_size=[n])  # fmt: skip
+    return TensorDict(
+        {
+            "task_index": torch.zeros(n, dtype=torch.long),
+            "seed": torch.arange(first_seed, first_seed + n),
+            "step": torch.zeros(n, dtype=torch.long),
+            "prefix": prefix,
+            "reference": reference,
+            "context": context,
+            "state": torch.zeros(n, 8),
+        },
+        batch_size=[n],
+    )
 
 
 def test_calibration_study_writes_table2(tmp_path):
     rng = np.random.default_rng(0)
-    tables = {"scale_fit": _table(600, 110_000, rng), "dev": _table(200, 100_000, rng),
-              "calibration": _table(300, 120_000, rng), "test": _table(400, 130_000, rng)}  # fmt: skip
+    tables = {
+        "scale_fit": _table(600, 110_000, rng),
+        "dev": _table(200, 100_000, rng),
+        "calibration": _table(300, 120_000, rng),
+        "test": _table(400, 130_000, rng),
+    }
     base = ScaleHeadConfig(context_dim=16, state_dim=8, width=32, layers=1, heads=2, mlp_hidden=32)
     report = run_calibration_study(tables, 0.1, tmp_path, base, tasks=["a-task"], epochs=30, progress=False)
     jcac, glob = report["methods"]["JCAC"], report["methods"]["Global radius"]
@@ -54,7 +67,12 @@ def test_calibration_study_writes_table2(tmp_path):
     assert jcac["mean_radius"] < glob["mean_radius"] and jcac["global_to_method_mean_radius"] > 1
     assert jcac["pearson_max_radius_vs_max_residual"] > 0.3
     assert np.isnan(glob["pearson_max_radius_vs_max_residual"]) and glob["tighter_than_global_everywhere"] == 0
-    for name in ("calibration_report.json", "calibration_report.md", "calibration_report.png", "calibration_transformer.json"):
+    for name in (
+        "calibration_report.json",
+        "calibration_report.md",
+        "calibration_report.png",
+        "calibration_transformer.json",
+    ):
         assert (tmp_path / name).stat().st_size > 100
     assert "| JCAC |" in (tmp_path / "calibration_report.md").read_text()
     assert json.loads((tmp_path / "calibration_report.json").read_text())["units"] == "env action units"
@@ -71,8 +89,24 @@ def test_calibrate_cli_errors_are_one_line(tmp_path, extra, message):
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "fabrivla_rl.cli", "calibrate", "--policy", str(tmp_path / "none"),
-           "--scale-fit", "a", "--dev", "b", "--calibration", "c", "--test", "d", "--out", str(tmp_path / "o")]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "fabrivla_rl.cli",
+        "calibrate",
+        "--policy",
+        str(tmp_path / "none"),
+        "--scale-fit",
+        "a",
+        "--dev",
+        "b",
+        "--calibration",
+        "c",
+        "--test",
+        "d",
+        "--out",
+        str(tmp_path / "o"),
+    ]
     result = subprocess.run(cmd + extra, capture_output=True, text=True)
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert message in result.stderr

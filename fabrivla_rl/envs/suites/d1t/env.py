@@ -40,15 +40,29 @@ from torchrl.envs import EnvBase
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
 from fabrivla_rl.envs.executor import LeanStepping
-from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer, render_preset as check_preset
+from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer
+from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
 from fabrivla_rl.envs.suites.d1t.model import (
-    ARM_JOINTS, FINGER_JOINT, HOME_QPOS, SUBSTEPS, joint_limits, load_model,
-)  # fmt: skip
+    ARM_JOINTS,
+    FINGER_JOINT,
+    HOME_QPOS,
+    SUBSTEPS,
+    joint_limits,
+    load_model,
+)
 from fabrivla_rl.envs.suites.d1t.tasks import (
-    CUBE_HALF, CUBE_RANGE, CUBE_YAW, DEFAULT_HORIZON, INSTRUCTIONS, LAYOUTS, LIGHTING, OBSTACLE_OFFSET, TASK,
+    CUBE_HALF,
+    CUBE_RANGE,
+    CUBE_YAW,
+    DEFAULT_HORIZON,
+    INSTRUCTIONS,
+    LAYOUTS,
+    LIGHTING,
+    OBSTACLE_OFFSET,
+    TASK,
     TRAY_RANGE,
-)  # fmt: skip
+)
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 STATE_DIM = ACTION_DIM = 7
@@ -79,7 +93,7 @@ class Layout:
     obstacle: np.ndarray | None  # centre of the block's base, or None
 
     @staticmethod
-    def sample(seed: int, variant: str = "clean") -> "Layout":
+    def sample(seed: int, variant: str = "clean") -> Layout:
         if variant not in LAYOUTS:
             raise ConfigurationError(f"unknown D1-T layout '{variant}'; choose one of {', '.join(LAYOUTS)}")
         rng = layout_rng(TASK, seed)
@@ -118,9 +132,17 @@ class D1TEnv(LeanStepping, EnvBase):
 
     batch_locked = True
 
-    def __init__(self, task: str = TASK, *, cameras=CAMERAS, image_size: tuple[int, int] = (128, 128),
-                 max_episode_steps: int = DEFAULT_HORIZON, render_preset: str = LEGACY_PRESET,
-                 lighting: str = "day", layout: str = "clean"):  # fmt: skip
+    def __init__(
+        self,
+        task: str = TASK,
+        *,
+        cameras=CAMERAS,
+        image_size: tuple[int, int] = (128, 128),
+        max_episode_steps: int = DEFAULT_HORIZON,
+        render_preset: str = LEGACY_PRESET,
+        lighting: str = "day",
+        layout: str = "clean",
+    ):
         super().__init__(device="cpu", batch_size=())
         if task != TASK:
             raise ConfigurationError(f"unknown D1-T task '{task}'; the suite has '{TASK}'")
@@ -136,8 +158,9 @@ class D1TEnv(LeanStepping, EnvBase):
         self._model = load_model()
         self._data = mujoco.MjData(self._model)
         self._ids()
-        self._renderer = (CameraRenderer(self._model, self.cameras, *image_size, preset=self.render_preset)
-                          if self.cameras else None)  # fmt: skip
+        self._renderer = (
+            CameraRenderer(self._model, self.cameras, *image_size, preset=self.render_preset) if self.cameras else None
+        )
         self._apply_lighting(self.scene["lighting"])
         self._layout: Layout | None = None
         self._next_seed = 0
@@ -159,8 +182,14 @@ class D1TEnv(LeanStepping, EnvBase):
         self._obstacle_mocap = m.body_mocapid[m.body("obstacle").id]
         self._finger_geoms = {m.geom("finger_left_pad").id, m.geom("finger_right_pad").id}
         self._cube_geom = m.geom("cube").id
-        self._lights = {name: (m.light(name).id, m.light_diffuse[m.light(name).id].copy(),
-                               m.light_specular[m.light(name).id].copy()) for name in ("sun", "lamp")}  # fmt: skip
+        self._lights = {
+            name: (
+                m.light(name).id,
+                m.light_diffuse[m.light(name).id].copy(),
+                m.light_specular[m.light(name).id].copy(),
+            )
+            for name in ("sun", "lamp")
+        }
         self._headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
 
     # -- scene settings (lighting, layout) ------------------------------------------------
@@ -170,10 +199,13 @@ class D1TEnv(LeanStepping, EnvBase):
     @classmethod
     def _check(cls, setting: str, value: str) -> str:
         if setting not in cls.SCENE_SETTINGS:
-            raise ConfigurationError(f"the D1-T scene has no setting '{setting}' (it has {', '.join(cls.SCENE_SETTINGS)})")
+            raise ConfigurationError(
+                f"the D1-T scene has no setting '{setting}' (it has {', '.join(cls.SCENE_SETTINGS)})"
+            )
         if value not in cls.SCENE_SETTINGS[setting]:
-            raise ConfigurationError(f"unknown D1-T {setting} '{value}'; choose one of "
-                                     f"{', '.join(cls.SCENE_SETTINGS[setting])}")  # fmt: skip
+            raise ConfigurationError(
+                f"unknown D1-T {setting} '{value}'; choose one of {', '.join(cls.SCENE_SETTINGS[setting])}"
+            )
         return value
 
     def request_scene(self, **settings: str) -> None:
@@ -196,20 +228,24 @@ class D1TEnv(LeanStepping, EnvBase):
         if self.cameras:
             h, w = image_size
             obs["image"] = Composite({c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras})
-        self.observation_spec = Composite({
-            keys.OBSERVATION_KEY: obs,
-            keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)),
-            keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
-            keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
-            keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
-            keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
-        })  # fmt: skip
+        self.observation_spec = Composite(
+            {
+                keys.OBSERVATION_KEY: obs,
+                keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)),
+                keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
+                keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
+                keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
+                keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
+            }
+        )
         self.full_state_spec = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
         self.action_spec = Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32)
         self.reward_spec = Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32)
-        self.full_done_spec = Composite(done=Categorical(2, shape=(1,), dtype=torch.bool),
-                                        terminated=Categorical(2, shape=(1,), dtype=torch.bool),
-                                        truncated=Categorical(2, shape=(1,), dtype=torch.bool))  # fmt: skip
+        self.full_done_spec = Composite(
+            done=Categorical(2, shape=(1,), dtype=torch.bool),
+            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
+            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+        )
 
     # -- action and observation maps ---------------------------------------------------
     def targets(self, action: np.ndarray) -> np.ndarray:
@@ -232,15 +268,22 @@ class D1TEnv(LeanStepping, EnvBase):
     def _privileged(self, state: np.ndarray) -> np.ndarray:
         d = self._data
         obstacle = d.mocap_pos[self._obstacle_mocap] if self._layout.obstacle is not None else np.full(3, np.nan)
-        return np.concatenate([state, d.site_xpos[self._grip], d.qpos[self._cube_q:self._cube_q + 7],
-                               d.mocap_pos[self._tray_mocap], obstacle])  # fmt: skip
+        return np.concatenate(
+            [
+                state,
+                d.site_xpos[self._grip],
+                d.qpos[self._cube_q : self._cube_q + 7],
+                d.mocap_pos[self._tray_mocap],
+                obstacle,
+            ]
+        )
 
     def _success(self) -> bool:
         d = self._data
-        cube, tray = d.qpos[self._cube_q:self._cube_q + 3], d.mocap_pos[self._tray_mocap]
+        cube, tray = d.qpos[self._cube_q : self._cube_q + 3], d.mocap_pos[self._tray_mocap]
         inside = np.all(np.abs(cube[:2] - tray[:2]) < TRAY_INNER_HALF - CUBE_HALF * 0.5)
         on_floor = cube[2] < TRAY_FLOOR_TOP + CUBE_HALF + 0.01
-        still = np.linalg.norm(d.qvel[self._cube_v:self._cube_v + 3]) < REST_SPEED
+        still = np.linalg.norm(d.qvel[self._cube_v : self._cube_v + 3]) < REST_SPEED
         return bool(inside and on_floor and still and not self.fingers_touch_cube())
 
     def fingers_touch_cube(self) -> bool:
@@ -277,18 +320,24 @@ class D1TEnv(LeanStepping, EnvBase):
         done = success or truncated
         flags = torch.tensor([success, done, success, truncated and not success])
         ints = torch.tensor([self._ep.seed, self._ep.t])
-        return TensorDict._new_unsafe({
-            keys.OBSERVATION_KEY: TensorDict._new_unsafe(observation, batch_size=_SCALAR),
-            keys.PRIVILEGED_KEY: TensorDict._new_unsafe({"observation": torch.from_numpy(self._privileged(state))},
-                                                        batch_size=_SCALAR),  # fmt: skip
-            keys.INSTRUCTION_KEY: self._instruction,
-            keys.EPISODE_SEED_KEY: ints[0],
-            keys.STEP_COUNT_KEY: ints[1],
-            keys.SUCCESS_KEY: flags[0:1],
-            keys.EXECUTED_ACTION_KEY: torch.from_numpy(executed.astype(np.float32)),
-            "reward": torch.tensor([float(success)]),
-            "done": flags[1:2], "terminated": flags[2:3], "truncated": flags[3:4],
-        }, batch_size=_SCALAR)  # fmt: skip
+        return TensorDict._new_unsafe(
+            {
+                keys.OBSERVATION_KEY: TensorDict._new_unsafe(observation, batch_size=_SCALAR),
+                keys.PRIVILEGED_KEY: TensorDict._new_unsafe(
+                    {"observation": torch.from_numpy(self._privileged(state))}, batch_size=_SCALAR
+                ),
+                keys.INSTRUCTION_KEY: self._instruction,
+                keys.EPISODE_SEED_KEY: ints[0],
+                keys.STEP_COUNT_KEY: ints[1],
+                keys.SUCCESS_KEY: flags[0:1],
+                keys.EXECUTED_ACTION_KEY: torch.from_numpy(executed.astype(np.float32)),
+                "reward": torch.tensor([float(success)]),
+                "done": flags[1:2],
+                "terminated": flags[2:3],
+                "truncated": flags[3:4],
+            },
+            batch_size=_SCALAR,
+        )
 
     # -- env API -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -308,8 +357,13 @@ class D1TEnv(LeanStepping, EnvBase):
         d.qpos[self._arm_q] = HOME_QPOS
         d.qpos[self._finger_q] = self._high[6]
         d.qpos[m.jnt_qposadr[m.joint("finger_right").id]] = self._high[6]
-        d.qpos[self._cube_q:self._cube_q + 3] = layout.cube
-        d.qpos[self._cube_q + 3:self._cube_q + 7] = [np.cos(layout.cube_yaw / 2), 0.0, 0.0, np.sin(layout.cube_yaw / 2)]
+        d.qpos[self._cube_q : self._cube_q + 3] = layout.cube
+        d.qpos[self._cube_q + 3 : self._cube_q + 7] = [
+            np.cos(layout.cube_yaw / 2),
+            0.0,
+            0.0,
+            np.sin(layout.cube_yaw / 2),
+        ]
         d.mocap_pos[self._tray_mocap] = layout.tray
         d.mocap_pos[self._obstacle_mocap] = PARKED if layout.obstacle is None else layout.obstacle
         d.ctrl[:] = np.append(HOME_QPOS, self._high[6])
@@ -357,8 +411,12 @@ class D1TEnv(LeanStepping, EnvBase):
     # -- simulator cloning (fabrivla_rl.envs.cloning) -------------------------------------
     def snapshot_state(self) -> dict:
         """MuJoCo's data (whole: the mocap poses of the layout are in it) and the episode counters."""
-        return {"data": snapshot_mjdata(self._data), "episode": replace(self._ep), "layout": self._layout,
-                "scene": dict(self.scene)}  # fmt: skip
+        return {
+            "data": snapshot_mjdata(self._data),
+            "episode": replace(self._ep),
+            "layout": self._layout,
+            "scene": dict(self.scene),
+        }
 
     def restore_state(self, state: dict) -> None:
         restore_mjdata(self._data, state["data"])

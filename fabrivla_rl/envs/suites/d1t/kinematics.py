@@ -40,7 +40,7 @@ class ArmIK:
         m = self.model
         self._qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])
         self._dadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in ARM_JOINTS])
-        self._low, self._high = (m.jnt_range[[m.joint(j).id for j in ARM_JOINTS]].T)
+        self._low, self._high = m.jnt_range[[m.joint(j).id for j in ARM_JOINTS]].T
         self._site = m.site("grip").id
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
@@ -55,8 +55,15 @@ class ArmIK:
         self._forward(np.asarray(q, dtype=np.float64))
         return self.data.site_xpos[self._site].copy(), self.data.site_xmat[self._site].reshape(3, 3).copy()
 
-    def solve(self, q0: np.ndarray, position: np.ndarray, rotation: np.ndarray, *, iterations: int = 60,
-              tolerance: float = 1e-4) -> np.ndarray:  # fmt: skip
+    def solve(
+        self,
+        q0: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        *,
+        iterations: int = 60,
+        tolerance: float = 1e-4,
+    ) -> np.ndarray:
         """Arm joint angles (within their limits) for the pose, starting from ``q0``."""
         q = np.clip(np.asarray(q0, dtype=np.float64).copy(), self._low, self._high)
         for _ in range(iterations):

@@ -24,8 +24,9 @@ def draw_initial_states(task: TaskFile, count: int, seed_base: int | None = None
 
     OffScreenRenderEnv = _require_libero()
     base = zlib.crc32(task.name.encode()) % 1_000_000 if seed_base is None else seed_base
-    env = OffScreenRenderEnv(bddl_file_name=str(task.bddl), use_camera_obs=False, hard_reset=False,
-                             camera_heights=32, camera_widths=32)  # fmt: skip
+    env = OffScreenRenderEnv(
+        bddl_file_name=str(task.bddl), use_camera_obs=False, hard_reset=False, camera_heights=32, camera_widths=32
+    )
     seeds = np.arange(base, base + count, dtype=np.int64)
     try:
         states = []

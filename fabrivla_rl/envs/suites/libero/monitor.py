@@ -45,9 +45,16 @@ class ConstraintMonitor:
     ``-1`` where none happened (and for unused hazard slots).
     """
 
-    def __init__(self, model, hazards: tuple[str, ...], *, max_hazards: int = 2,
-                 robot_prefixes: tuple[str, ...] = ("robot0_", "gripper0_"),
-                 max_shift: float = MAX_SHIFT, max_tilt_deg: float = MAX_TILT_DEG):  # fmt: skip
+    def __init__(
+        self,
+        model,
+        hazards: tuple[str, ...],
+        *,
+        max_hazards: int = 2,
+        robot_prefixes: tuple[str, ...] = ("robot0_", "gripper0_"),
+        max_shift: float = MAX_SHIFT,
+        max_tilt_deg: float = MAX_TILT_DEG,
+    ):
         if len(hazards) > max_hazards:
             raise ValueError(f"at most {max_hazards} hazards per task, got {len(hazards)}")
         self.hazards = tuple(hazards)

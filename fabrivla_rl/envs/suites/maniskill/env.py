@@ -34,9 +34,15 @@ from torchrl.envs import EnvBase
 from fabrivla_rl import keys
 from fabrivla_rl.envs.executor import LeanStepping
 from fabrivla_rl.envs.suites.maniskill.mapping import (
-    ACTION_DIM, STATE_DIM, camera_images, canonical_state, clip_action, episode_flags, privileged_observation,
+    ACTION_DIM,
+    STATE_DIM,
+    camera_images,
+    canonical_state,
+    clip_action,
+    episode_flags,
+    privileged_observation,
     to_maniskill_action,
-)  # fmt: skip
+)
 from fabrivla_rl.envs.suites.maniskill.simulator import open_simulator, sensor_data
 from fabrivla_rl.envs.suites.maniskill.tasks import CAMERAS, DEFAULT_HORIZON, INSTRUCTIONS
 from fabrivla_rl.errors import ConfigurationError, EnvError
@@ -69,10 +75,19 @@ class ManiSkillEnv(LeanStepping, EnvBase):
 
     batch_locked = True
 
-    def __init__(self, task: str, *, num_envs: int | None = None, cameras=CAMERAS,
-                 image_size: tuple[int, int] = (128, 128), max_episode_steps: int = DEFAULT_HORIZON,
-                 render_preset: str | None = None, sim_backend: str = "auto", render_backend: str = "gpu",
-                 simulator=None):  # fmt: skip
+    def __init__(
+        self,
+        task: str,
+        *,
+        num_envs: int | None = None,
+        cameras=CAMERAS,
+        image_size: tuple[int, int] = (128, 128),
+        max_episode_steps: int = DEFAULT_HORIZON,
+        render_preset: str | None = None,
+        sim_backend: str = "auto",
+        render_backend: str = "gpu",
+        simulator=None,
+    ):
         if task not in INSTRUCTIONS:
             raise ConfigurationError(f"unknown ManiSkill3 task '{task}'; the suite has {', '.join(INSTRUCTIONS)}")
         if num_envs is not None and int(num_envs) < 1:
@@ -87,8 +102,14 @@ class ManiSkillEnv(LeanStepping, EnvBase):
         self.max_episode_steps = int(max_episode_steps)
         self.render_preset = render_preset
         if simulator is None:
-            simulator = open_simulator(task, num_envs=n, image_size=self.image_size, sim_backend=sim_backend,
-                                       render_backend=render_backend, render=bool(self.cameras))  # fmt: skip
+            simulator = open_simulator(
+                task,
+                num_envs=n,
+                image_size=self.image_size,
+                sim_backend=sim_backend,
+                render_backend=render_backend,
+                render=bool(self.cameras),
+            )
         if int(simulator.num_envs) != n:
             raise ConfigurationError(f"the simulator runs {simulator.num_envs} sub-envs, not {n}")
         self._sim = simulator
@@ -113,24 +134,28 @@ class ManiSkillEnv(LeanStepping, EnvBase):
         h, w = self.image_size
         observation = Composite(state=Unbounded(shape=(STATE_DIM,), dtype=torch.float32))
         if self.cameras:
-            observation["image"] = Composite({c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8)
-                                              for c in self.cameras})  # fmt: skip
+            observation["image"] = Composite(
+                {c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras}
+            )
         flag = Categorical(2, shape=(1,), dtype=torch.bool)
-        spec = Composite({
-            keys.OBSERVATION_KEY: observation,
-            keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(privileged_dim,), dtype=torch.float32)),
-            keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
-            keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
-            keys.SUCCESS_KEY: flag.clone(),
-            keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
-        })  # fmt: skip
+        spec = Composite(
+            {
+                keys.OBSERVATION_KEY: observation,
+                keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(privileged_dim,), dtype=torch.float32)),
+                keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
+                keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
+                keys.SUCCESS_KEY: flag.clone(),
+                keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
+            }
+        )
         state = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
         action = Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32)
         done = Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone())
         reward = Unbounded(shape=(1,), dtype=torch.float32)
         if self.batched:
-            spec, state, action, done, reward = (s.expand(self.num_envs, *s.shape)
-                                                 for s in (spec, state, action, done, reward))  # fmt: skip
+            spec, state, action, done, reward = (
+                s.expand(self.num_envs, *s.shape) for s in (spec, state, action, done, reward)
+            )
         self.observation_spec = spec
         self.full_state_spec = state
         self.action_spec = action
@@ -180,8 +205,9 @@ class ManiSkillEnv(LeanStepping, EnvBase):
                 raise EnvError(f"{self.task}: step after the episode ended; reset first")
             action = action.reshape(1, -1)
         elif action.shape[:1] != (self.num_envs,):
-            raise EnvError(f"{self.task}: expected actions of shape ({self.num_envs}, {ACTION_DIM}), "
-                           f"got {tuple(action.shape)}")  # fmt: skip
+            raise EnvError(
+                f"{self.task}: expected actions of shape ({self.num_envs}, {ACTION_DIM}), got {tuple(action.shape)}"
+            )
         executed = clip_action(action.detach().cpu())
         obs, reward, _, _, info = self._sim.step(to_maniskill_action(executed).to(self._sim_device))
         self._obs, self._executed = obs, executed
@@ -202,18 +228,24 @@ class ManiSkillEnv(LeanStepping, EnvBase):
         done = terminated | truncated
         observation = {"state": canonical_state(self._obs, self.task).cpu()}
         if self.cameras and (render or (not self.batched and bool(done.any()))):
-            observation["image"] = {c: img.cpu() for c, img in
-                                    camera_images(sensor_data(self._sim), self.cameras, self.task).items()}  # fmt: skip
-        td = TensorDict({
-            keys.OBSERVATION_KEY: observation,
-            keys.PRIVILEGED_KEY: {"observation": privileged_observation(self._obs).cpu()},
-            keys.EPISODE_SEED_KEY: self._seeds.clone(),
-            keys.STEP_COUNT_KEY: self._steps.clone(),
-            keys.SUCCESS_KEY: success,
-            keys.EXECUTED_ACTION_KEY: self._executed.clone(),
-            "reward": self._reward.reshape(self.num_envs, 1).float().cpu(),
-            "done": done, "terminated": terminated, "truncated": truncated,
-        }, batch_size=(self.num_envs,))  # fmt: skip
+            observation["image"] = {
+                c: img.cpu() for c, img in camera_images(sensor_data(self._sim), self.cameras, self.task).items()
+            }
+        td = TensorDict(
+            {
+                keys.OBSERVATION_KEY: observation,
+                keys.PRIVILEGED_KEY: {"observation": privileged_observation(self._obs).cpu()},
+                keys.EPISODE_SEED_KEY: self._seeds.clone(),
+                keys.STEP_COUNT_KEY: self._steps.clone(),
+                keys.SUCCESS_KEY: success,
+                keys.EXECUTED_ACTION_KEY: self._executed.clone(),
+                "reward": self._reward.reshape(self.num_envs, 1).float().cpu(),
+                "done": done,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            batch_size=(self.num_envs,),
+        )
         if not self.batched:
             td = td[0]
             td.set(keys.INSTRUCTION_KEY, NonTensorData(self.instruction, batch_size=(), device="cpu"))

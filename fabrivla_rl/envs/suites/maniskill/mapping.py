@@ -51,8 +51,10 @@ def _leaf(obs: Mapping, path: Sequence[str], task: str) -> torch.Tensor:
     node = obs
     for name in path:
         if not isinstance(node, Mapping) or name not in node:
-            raise EnvError(f"{task}: ManiSkill's observation has no {'/'.join(path)} (obs_mode must be 'state_dict' "
-                           "and the robot a Panda)")  # fmt: skip
+            raise EnvError(
+                f"{task}: ManiSkill's observation has no {'/'.join(path)} (obs_mode must be 'state_dict' "
+                "and the robot a Panda)"
+            )
         node = node[name]
     return node
 
@@ -62,8 +64,10 @@ def canonical_state(obs: Mapping, task: str = "ManiSkill") -> torch.Tensor:
     tcp = _leaf(obs, ("extra", "tcp_pose"), task).float()
     qpos = _leaf(obs, ("agent", "qpos"), task).float()
     if tcp.shape[-1] != 7 or qpos.shape[-1] < 9:
-        raise EnvError(f"{task}: expected tcp_pose (N, 7) and a Panda's qpos (N, 9), got {tuple(tcp.shape)} and "
-                       f"{tuple(qpos.shape)}")  # fmt: skip
+        raise EnvError(
+            f"{task}: expected tcp_pose (N, 7) and a Panda's qpos (N, 9), got {tuple(tcp.shape)} and "
+            f"{tuple(qpos.shape)}"
+        )
     return torch.cat([tcp[:, :3], quaternion_to_axis_angle(tcp[:, 3:7]), qpos[:, 7:9]], dim=-1)
 
 

@@ -23,10 +23,18 @@ from fabrivla_rl.errors import EnvError
 
 INSTALL_HINT = "pip install 'fabrivla_rl[maniskill]'"
 #: What SAPIEN says when it finds no usable Vulkan device, and what that means.
-_NO_VULKAN = ("failed to find a rendering device", "vk_khr_external_semaphore_fd", "vulkan", "vk_error", "vk::",
-              "errorincompatibledriver")
-_VULKAN_WHY = ("SAPIEN found no usable Vulkan device (it needs one even for state-only simulation: a GPU with its "
-               "vendor's Vulkan driver; CPU Vulkan such as lavapipe lacks VK_KHR_external_semaphore_fd)")  # fmt: skip
+_NO_VULKAN = (
+    "failed to find a rendering device",
+    "vk_khr_external_semaphore_fd",
+    "vulkan",
+    "vk_error",
+    "vk::",
+    "errorincompatibledriver",
+)
+_VULKAN_WHY = (
+    "SAPIEN found no usable Vulkan device (it needs one even for state-only simulation: a GPU with its "
+    "vendor's Vulkan driver; CPU Vulkan such as lavapipe lacks VK_KHR_external_semaphore_fd)"
+)
 
 
 class SimulatorUnavailable(EnvError):
@@ -62,14 +70,23 @@ def explain_failure(task: str, err: BaseException) -> str:
     if any(marker in low for marker in _NO_VULKAN):
         return f"ManiSkill3 cannot build {task} on this machine: {_VULKAN_WHY}; SAPIEN said: {text}"
     if "cuda" in low or "gpu" in low:
-        return (f"ManiSkill3 cannot build {task} with GPU simulation here: PhysX found no CUDA device (the "
-                f"vectorized layout needs one; the batched and per-env layouts run one CPU simulation per worker); "
-                f"it said: {text}")  # fmt: skip
+        return (
+            f"ManiSkill3 cannot build {task} with GPU simulation here: PhysX found no CUDA device (the "
+            f"vectorized layout needs one; the batched and per-env layouts run one CPU simulation per worker); "
+            f"it said: {text}"
+        )
     return f"ManiSkill3 cannot build {task}: {text}"
 
 
-def open_simulator(task: str, *, num_envs: int = 1, image_size: tuple[int, int] = (128, 128),
-                   sim_backend: str = "auto", render_backend: str = "gpu", render: bool = True):  # fmt: skip
+def open_simulator(
+    task: str,
+    *,
+    num_envs: int = 1,
+    image_size: tuple[int, int] = (128, 128),
+    sim_backend: str = "auto",
+    render_backend: str = "gpu",
+    render: bool = True,
+):
     """ManiSkill's own (unwrapped) env of ``task`` with ``num_envs`` sub-envs.
 
     ``obs_mode="state_dict"`` (the suite renders its cameras only at the steps that need
@@ -85,9 +102,14 @@ def open_simulator(task: str, *, num_envs: int = 1, image_size: tuple[int, int] 
     level = quiet.level
     quiet.setLevel(logging.ERROR)
     height, width = image_size
-    kwargs = dict(num_envs=num_envs, obs_mode="state_dict", control_mode=CONTROL_MODE,
-                  sensor_configs=dict(width=int(width), height=int(height)), sim_backend=sim_backend,
-                  render_backend=render_backend if render else "none")  # fmt: skip
+    kwargs = dict(
+        num_envs=num_envs,
+        obs_mode="state_dict",
+        control_mode=CONTROL_MODE,
+        sensor_configs=dict(width=int(width), height=int(height)),
+        sim_backend=sim_backend,
+        render_backend=render_backend if render else "none",
+    )
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -108,8 +130,10 @@ def sensor_data(simulator) -> dict:
     """
     render = getattr(simulator, "_get_obs_sensor_data", None)
     if render is None:
-        raise EnvError(f"this ManiSkill version's env has no _get_obs_sensor_data (the suite is written for "
-                       f"ManiSkill 3.0; {INSTALL_HINT})")  # fmt: skip
+        raise EnvError(
+            f"this ManiSkill version's env has no _get_obs_sensor_data (the suite is written for "
+            f"ManiSkill 3.0; {INSTALL_HINT})"
+        )
     return render()
 
 

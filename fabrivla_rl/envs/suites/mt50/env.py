@@ -33,7 +33,8 @@ from torchrl.envs import EnvBase
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
 from fabrivla_rl.envs.executor import LeanStepping
-from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer, render_preset as check_preset
+from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer
+from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
 from fabrivla_rl.envs.suites.mt50 import SUITE
 from fabrivla_rl.errors import ConfigurationError, EnvError
@@ -87,9 +88,19 @@ def make_simulator(task: str):
 #: Tasks whose object is a fixture: the body Meta-World places at reset; a displacement
 #: moves it as a whole. Every other task whose object has a free joint moves through it.
 FIXTURE_BODIES = {
-    **dict.fromkeys(("button-press-v3", "button-press-topdown-v3", "button-press-topdown-wall-v3",
-                     "button-press-wall-v3", "handle-press-v3", "handle-press-side-v3", "handle-pull-v3",
-                     "handle-pull-side-v3"), "box"),  # fmt: skip
+    **dict.fromkeys(
+        (
+            "button-press-v3",
+            "button-press-topdown-v3",
+            "button-press-topdown-wall-v3",
+            "button-press-wall-v3",
+            "handle-press-v3",
+            "handle-press-side-v3",
+            "handle-pull-v3",
+            "handle-pull-side-v3",
+        ),
+        "box",
+    ),
     **dict.fromkeys(("door-open-v3", "door-close-v3", "door-lock-v3", "door-unlock-v3"), "door"),
     **dict.fromkeys(("drawer-open-v3", "drawer-close-v3"), "drawer"),
     **dict.fromkeys(("window-open-v3", "window-close-v3"), "window"),
@@ -206,15 +217,11 @@ class MetaWorldEnv(LeanStepping, EnvBase):
         obs = Composite(state=Unbounded(shape=(STATE_DIM,), dtype=torch.float32))
         if self.cameras:
             h, w = image_size
-            obs["image"] = Composite(
-                {c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras}
-            )
+            obs["image"] = Composite({c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras})
         self.observation_spec = Composite(
             {
                 keys.OBSERVATION_KEY: obs,
-                keys.PRIVILEGED_KEY: Composite(
-                    observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)
-                ),
+                keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)),
                 keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
                 keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
                 keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
@@ -262,9 +269,7 @@ class MetaWorldEnv(LeanStepping, EnvBase):
         return TensorDict._new_unsafe(
             {
                 keys.OBSERVATION_KEY: self._observation(obs, render),
-                keys.PRIVILEGED_KEY: TensorDict._new_unsafe(
-                    {"observation": torch.from_numpy(obs)}, batch_size=_SCALAR
-                ),
+                keys.PRIVILEGED_KEY: TensorDict._new_unsafe({"observation": torch.from_numpy(obs)}, batch_size=_SCALAR),
                 keys.INSTRUCTION_KEY: self._instruction,
                 keys.EPISODE_SEED_KEY: ints[0],
                 keys.STEP_COUNT_KEY: ints[1],
@@ -363,8 +368,14 @@ class MetaWorldEnv(LeanStepping, EnvBase):
         # the data restore brings their values back, and a copy would freeze them
         plain = {k: v if _is_view(v) else copy.deepcopy(v) for k, v in sim.__dict__.items() if isinstance(v, _PLAIN)}
         rng = sim.np_random.bit_generator.state if sim.np_random is not None else None
-        return {"data": snapshot_mjdata(sim.data), "body_pos": sim.model.body_pos.copy(), "plain": plain, "rng": rng,
-                "names": set(sim.__dict__), "episode": replace(self._ep)}  # fmt: skip
+        return {
+            "data": snapshot_mjdata(sim.data),
+            "body_pos": sim.model.body_pos.copy(),
+            "plain": plain,
+            "rng": rng,
+            "names": set(sim.__dict__),
+            "episode": replace(self._ep),
+        }
 
     def restore_state(self, state: dict) -> None:
         """Return the simulator and this env to a :meth:`snapshot_state` (bit for bit)."""
