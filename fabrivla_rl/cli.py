@@ -280,53 +280,27 @@ def _study(args: argparse.Namespace) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from fabrivla_rl.pipelines.ablation import AblationPlan, run_ablation
-    from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan, run_closed_loop
-    from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan, run_d1t_deployment
-    from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan, run_libero_safety
-    from fabrivla_rl.pipelines.stress import StressPlan, declare, load_study_plan, run_stress
+    from fabrivla_rl.errors import ConfigurationError
+    from fabrivla_rl.pipelines.declared import STUDY_KINDS, declare, load_study_plan
 
     if (args.plan or args.plan_arg) is None:
-        from fabrivla_rl.errors import ConfigurationError
-
         raise ConfigurationError(
             f"give the study plan: fabrivla-rl study declare PLAN, or study {args.study} --plan PLAN"
         )
     path = args.plan or args.plan_arg
-    if args.study == "declare":
-        plan = load_study_plan(path)
-    else:
-        kinds = {
-            "stress": StressPlan,
-            "closed-loop-coverage": ClosedLoopPlan,
-            "libero-safety": LiberoSafetyPlan,
-            "d1t": D1TDeploymentPlan,
-            "ablation": AblationPlan,
-        }
-        plan = kinds[args.study].load(path)
-    if args.study == "ablation":
-        run_ablation(plan, progress=not args.no_progress)
-        print((Path(plan.out) / "ablation_report.md").read_text())
-        return 0
-    if args.workers is not None:
+    plan = load_study_plan(path, kind=None if args.study == "declare" else args.study)
+    kind = STUDY_KINDS[plan.STUDY]
+    if args.workers is not None and hasattr(plan, "workers"):
         plan = replace(plan, workers=args.workers)
     if args.study == "declare":
+        if not kind.lockable:
+            raise ConfigurationError(
+                f"{path}: a '{plan.STUDY}' study has no lock to declare; run it with study {plan.STUDY}"
+            )
         declare(plan)
         return 0
-    if args.study == "stress":
-        run_stress(plan, progress=not args.no_progress)
-        print((Path(plan.out) / "stress_report.md").read_text())
-        return 0
-    if args.study == "libero-safety":
-        run_libero_safety(plan, progress=not args.no_progress)
-        print((Path(plan.out) / "libero_safety_report.md").read_text())
-        return 0
-    if args.study == "d1t":
-        run_d1t_deployment(plan, progress=not args.no_progress)
-        print((Path(plan.out) / "d1t_report.md").read_text())
-        return 0
-    run_closed_loop(plan, progress=not args.no_progress)
-    print((Path(plan.out) / "closed_loop_report.md").read_text())
+    kind.run_function()(plan, progress=not args.no_progress)
+    print((Path(plan.out) / kind.report).read_text())
     return 0
 
 
@@ -535,6 +509,8 @@ def _add_suite(p: argparse.ArgumentParser, from_checkpoint: bool = False) -> Non
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from fabrivla_rl.pipelines.declared import STUDY_KINDS
+
     parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -687,12 +663,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_device(p)
     p.set_defaults(run=_jcac_study)
 
+    kinds = list(STUDY_KINDS)
     p = sub.add_parser(
         "study",
-        help="predeclared studies: 'declare PLAN' locks one; 'stress --plan PLAN', "
-        "'closed-loop-coverage', 'libero-safety', 'd1t' or 'ablation' --plan PLAN runs it",
+        help=f"predeclared studies: 'declare PLAN' locks one; {', '.join(kinds)} --plan PLAN runs it",
     )
-    p.add_argument("study", choices=["declare", "stress", "closed-loop-coverage", "libero-safety", "d1t", "ablation"])
+    p.add_argument("study", choices=["declare", *kinds])
     p.add_argument("plan_arg", nargs="?", default=None, metavar="PLAN", help="the study plan (JSON or YAML)")
     p.add_argument("--plan", default=None, help="the study plan (JSON or YAML)")
     p.add_argument("--workers", type=int, default=None, help="override the plan's worker count (not part of it)")

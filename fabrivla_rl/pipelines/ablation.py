@@ -56,7 +56,7 @@ class AblationPlan:
 
     @classmethod
     def load(cls, path: str | Path, data: dict | None = None) -> AblationPlan:
-        from fabrivla_rl.pipelines.stress import read_plan_file
+        from fabrivla_rl.pipelines.declared import read_plan_file
 
         data = dict(read_plan_file(path) if data is None else data)
         study = data.pop("study", cls.STUDY)

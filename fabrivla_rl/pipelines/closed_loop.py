@@ -30,7 +30,8 @@ from typing import ClassVar
 import numpy as np
 
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.stress import StressPlan, _check_lock, fingerprints
+from fabrivla_rl.pipelines.declared import check_lock, fingerprints
+from fabrivla_rl.pipelines.stress import StressPlan
 
 THRESHOLDS_FILE = "thresholds.json"
 SCORES_FILE = "calibration_scores.json"
@@ -202,7 +203,7 @@ def run_closed_loop(plan: ClosedLoopPlan, *, progress: bool = True, say=print) -
     t0 = time.perf_counter()
     frozen = load_collection_policy(plan.policy)
     lock = fingerprints(plan, frozen)
-    _check_lock(plan, lock, say)  # before anything runs
+    check_lock(plan, lock, say)  # before anything runs
     scores = calibration_scores(plan, frozen.fingerprint)
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
     thresholds = freeze_thresholds(plan, loaded, progress=progress, say=say)

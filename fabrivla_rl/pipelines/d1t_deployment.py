@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import ClassVar
 
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.stress import StressPlan, _check_lock, fingerprints
+from fabrivla_rl.pipelines.declared import check_lock, fingerprints
+from fabrivla_rl.pipelines.stress import StressPlan
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,7 @@ class D1TDeploymentPlan(StressPlan):
 
     @classmethod
     def load(cls, path, data: dict | None = None) -> D1TDeploymentPlan:
-        from fabrivla_rl.pipelines.stress import read_plan_file
+        from fabrivla_rl.pipelines.declared import read_plan_file
 
         data = dict(read_plan_file(path) if data is None else data)
         data.pop("conditions", None)  # derived from clean / obstacle / reference
@@ -113,7 +114,7 @@ def run_d1t_deployment(plan: D1TDeploymentPlan, *, progress: bool = True, say=pr
     frozen = load_collection_policy(plan.policy)
     if frozen.suite != "d1t":
         raise ConfigurationError(f"{plan.policy} is a policy for suite '{frozen.suite}', not 'd1t'")
-    record = _check_lock(plan, fingerprints(plan, frozen), say)  # before anything runs (the monitor is locked too)
+    record = check_lock(plan, fingerprints(plan, frozen), say)  # before anything runs (the monitor is locked too)
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
     run_plan_ = build_plan(
         loaded.suite,

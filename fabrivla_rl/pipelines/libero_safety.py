@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import ClassVar
 
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.stress import StressPlan, _check_lock, fingerprints
+from fabrivla_rl.pipelines.declared import check_lock, fingerprints
+from fabrivla_rl.pipelines.stress import StressPlan
 
 WINDOW_FILE = "window.json"
 
@@ -71,7 +72,7 @@ class LiberoSafetyPlan(StressPlan):
 
     @classmethod
     def load(cls, path, data: dict | None = None) -> LiberoSafetyPlan:
-        from fabrivla_rl.pipelines.stress import read_plan_file
+        from fabrivla_rl.pipelines.declared import read_plan_file
 
         data = dict(read_plan_file(path) if data is None else data)
         data["windows"] = tuple(data.get("windows", cls.windows))
@@ -136,7 +137,7 @@ def run_libero_safety(plan: LiberoSafetyPlan, *, progress: bool = True, say=prin
 
     t0 = time.perf_counter()
     frozen_policy = load_collection_policy(plan.policy)
-    lock = _check_lock(plan, fingerprints(plan, frozen_policy), say)  # before anything runs
+    lock = check_lock(plan, fingerprints(plan, frozen_policy), say)  # before anything runs
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)  # any suite; events need a constraint monitor
     out = Path(plan.out)
     dev_s = _run(plan, loaded, plan.dev_split, plan.dev_episodes, plan.dev_rollouts, out / "dev", progress, say)

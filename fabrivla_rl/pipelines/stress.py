@@ -19,9 +19,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
-from fabrivla_rl.errors import ConfigurationError, DataError
-
-LOCK_FILE = "lock.json"
+from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.pipelines.declared import check_lock, fingerprints, read_plan_file
 
 
 @dataclass(frozen=True)
@@ -95,95 +94,6 @@ class StressPlan:
             raise ConfigurationError(f"{path}: {err}") from err
 
 
-def read_plan_file(path: str | Path) -> dict:
-    """A study plan file's contents (JSON, or YAML when PyYAML is installed)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-        if path.suffix in (".yaml", ".yml"):
-            import yaml  # only YAML plans need it
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
-    except ImportError:
-        raise ConfigurationError(f"{path}: YAML plans need PyYAML (pip install pyyaml); or write it as JSON") from None
-    except (OSError, ValueError) as err:
-        raise ConfigurationError(f"cannot read the study plan {path}: {err}") from err
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{path}: a study plan is a mapping of settings")
-    return data
-
-
-def load_study_plan(path: str | Path) -> StressPlan:
-    """The plan of any study, by the file's ``"study"`` entry (``stress``, ``closed-loop-coverage``, ``libero-safety``, ``d1t``)."""
-    from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
-    from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan
-    from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan
-
-    kinds = {cls.STUDY: cls for cls in (StressPlan, ClosedLoopPlan, LiberoSafetyPlan, D1TDeploymentPlan)}
-    data = read_plan_file(path)
-    study = data.get("study", "stress")
-    if study not in kinds:
-        raise ConfigurationError(f"{path}: unknown study '{study}'; choose {' or '.join(kinds)}")
-    return kinds[study].load(path, data)
-
-
-def calibration_fingerprint(artifact: str, head_dir: Path) -> str:
-    """A digest of the JCAC artifact and its scale head's files."""
-    from fabrivla_rl.data.atomic import directory_digest
-
-    h = hashlib.sha256(Path(artifact).read_bytes())
-    h.update(directory_digest(head_dir).encode())
-    return h.hexdigest()[:16]
-
-
-def fingerprints(plan: StressPlan, frozen=None) -> dict:
-    """What the lock holds: the digests of the policy checkpoint, the JCAC artifact + head, and the plan.
-
-    ``frozen``: the plan's policy, already loaded without JCAC (else it is loaded here).
-    """
-    from fabrivla_rl.policies.jcac import Calibration
-    from fabrivla_rl.policies.loading import jcac_head_dir, load_collection_policy
-
-    head_dir = jcac_head_dir(plan.jcac, Calibration.load(plan.jcac))
-    frozen = frozen or load_collection_policy(plan.policy)
-    return {
-        "policy": frozen.fingerprint,
-        "calibration": calibration_fingerprint(plan.jcac, head_dir),
-        "plan": plan.fingerprint(),
-        **plan.artifact_fingerprints(),
-    }
-
-
-def declare(plan: StressPlan, say=print) -> dict:
-    """Write ``<out>/lock.json`` (or check it): the fingerprints of policy, calibration and plan."""
-    return _check_lock(plan, fingerprints(plan), say)
-
-
-def _check_lock(plan: StressPlan, lock: dict, say) -> dict:
-    out = Path(plan.out)
-    path = out / LOCK_FILE
-    if path.exists():
-        old = json.loads(path.read_text())
-        before = old["fingerprints"]
-        changed = [k for k in lock if before.get(k) != lock[k]]
-        if changed:
-            details = ", ".join(f"{k}: {before.get(k)} -> {lock[k]}" for k in changed)
-            raise DataError(
-                f"the {' and the '.join(changed)} changed since this study was declared in {path} "
-                f"({details}); declare a new study in another directory"
-            )
-        return old
-    out.mkdir(parents=True, exist_ok=True)
-    record = {"fingerprints": lock, "plan": plan.to_dict()}
-    path.write_text(json.dumps(record, indent=2))
-    say(
-        f"declared the study in {path}: policy {lock['policy']}, calibration {lock['calibration']}, plan {lock['plan']}"
-    )
-    return record
-
-
 def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     """Declare (or check) the study, collect every condition (resumable), write the report."""
     import time
@@ -196,7 +106,7 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     t0 = time.perf_counter()
     frozen = load_collection_policy(plan.policy)  # without JCAC: the lock's identity, the expert-state queries
     lock = fingerprints(plan, frozen)
-    _check_lock(plan, lock, say)  # before anything runs
+    check_lock(plan, lock, say)  # before anything runs
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
     run_plan_ = build_plan(
         loaded.suite,

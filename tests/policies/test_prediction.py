@@ -8,7 +8,7 @@ error in the network's output is multiplied by (λ − 1) / (1 − t) per unit t
 
 import torch
 
-from fabrivla_rl.policies.fabrivla.model import CLEAN_LOSS_FLOOR, as_velocity
+from fabrivla_rl.policies.fabrivla.parameterisation import CLEAN_LOSS_FLOOR, as_velocity
 
 
 def _integrate(network, prediction: str, steps: int, x0: torch.Tensor) -> torch.Tensor:

@@ -29,7 +29,7 @@ class HeadConfig:
     embodiments: int = 3  # 0: Meta-World (d=4), 1: Unitree D1-T (d=7), 2: Franka Panda / LIBERO (d=7)
     time_scale: float = 1000.0  # t in [0, 1] is scaled before the sinusoidal encoding
     gated_self_attention: bool = True  # False: blocks without the λ-gated self-attention path (§5.4 ablation)
-    #: What the head's output means (:data:`~fabrivla_rl.policies.fabrivla.model.PREDICTIONS`): "velocity"
+    #: What the head's output means (:data:`~fabrivla_rl.policies.fabrivla.parameterisation.PREDICTIONS`): "velocity"
     #: (the paper: v directly) or "clean" (the clean chunk â, with v = (â − x) / (1 − t): an exact
     #: per-entry restoring term, the fix of the diverging N-step integration; see docs/policies_v2.md)
     prediction: str = "velocity"

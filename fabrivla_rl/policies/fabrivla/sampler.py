@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from fabrivla_rl.policies.fabrivla.head import ContextCache, FlowHead, time_embedding
-from fabrivla_rl.policies.fabrivla.model import bounded_clean
+from fabrivla_rl.policies.fabrivla.parameterisation import bounded_clean
 
 
 class _Block:
