@@ -624,7 +624,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_train)
 
     p = sub.add_parser("calibrate", help="JCAC calibration study (Table 2) on expert-state decisions")
-    p.add_argument("--policy", required=True, help="a trained policy checkpoint directory (frozen), or 'expert'")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="a trained policy checkpoint directory (frozen), 'expert' or a 'package.module:factory'",
+    )
     p.add_argument("--n-exec", type=int, default=None, help="executed horizon H_e (default: the policy's)")
     p.add_argument("--scale-fit", required=True, help="demonstrations of the scale-fit split")
     p.add_argument("--dev", required=True, help="demonstrations of the dev split (early stopping)")
@@ -681,7 +685,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         default="expert",
-        help="'expert' (scripted expert + seeded noise), 'random' (seeded uniform prefixes) or a checkpoint",
+        help="'expert' (scripted expert + seeded noise), 'random' (seeded uniform prefixes), a checkpoint "
+        "or a 'package.module:factory' returning a LoadedPolicy",
     )
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact (JSON) to attach after the policy")
     p.add_argument("--tasks", default="easy", help="comma list of tasks and/or tiers (default easy)")
@@ -705,7 +710,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         default="expert",
-        help="'expert' (scripted reference), 'random' (seeded uniform prefixes) or a checkpoint directory",
+        help="'expert' (scripted reference), 'random' (seeded uniform prefixes), a checkpoint directory "
+        "or a 'package.module:factory'",
     )
     p.add_argument("--jcac", default=None, help="a JCAC calibration artifact to attach (radii in the buffers)")
     p.add_argument("--tasks", default="all")

@@ -32,12 +32,12 @@ def calibrate_policy(
     from fabrivla_rl.policies.jcac.conformal import exact_alpha
     from fabrivla_rl.policies.jcac.decisions import cached_decisions
     from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
-    from fabrivla_rl.policies.loading import load_collection_policy
+    from fabrivla_rl.policies.loading import load_collection_policy, policy_factory
     from fabrivla_rl.studies.calibration import run_calibration_study
 
     exact_alpha(alpha)
     out = Path(out)
-    suite = DemoDataset(datasets["scale_fit"]).suite if policy == "expert" else None
+    suite = None if policy_factory(policy) is None else DemoDataset(datasets["scale_fit"]).suite  # not a checkpoint
     loaded = load_collection_policy(policy, suite=suite, n_exec=n_exec)
     tables, task_tables = {}, set()
     for split in SPLITS:

@@ -9,7 +9,7 @@ from fabrivla_rl.collectors.closed_loop_collector import estimate_seconds
 from fabrivla_rl.data import RunPlan
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.policies.loading import LoadedPolicy, load_collection_policy
+from fabrivla_rl.policies.loading import BUILT_IN_POLICIES, LoadedPolicy, load_collection_policy, policy_factory
 
 
 @dataclass
@@ -101,14 +101,12 @@ def run_collection(
 
     ``request.suite=None``: a checkpoint's own suite (the scripted expert's default: MT50).
     """
-    if policy in ("expert", "random"):
-        plan = replace(request, suite=request.suite or DEFAULT_SUITE).build()
-        loaded = load_collection_policy(
-            policy, suite=plan.suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras, jcac=jcac
-        )
-        return run_plan(plan, out, loaded, config, progress=progress, say=say)
-    loaded = load_collection_policy(policy, n_exec=n_exec, noise_std=noise_std, cameras=cameras, jcac=jcac)
-    plan = replace(request, suite=request.suite or loaded.suite).build()
+    checkpoint = policy_factory(policy) is None  # a checkpoint knows its suite; a factory may be told it
+    suite = request.suite or (DEFAULT_SUITE if policy in BUILT_IN_POLICIES else None)
+    loaded = load_collection_policy(
+        policy, suite=None if checkpoint else suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras, jcac=jcac
+    )
+    plan = replace(request, suite=suite or loaded.suite).build()
     if plan.suite != loaded.suite:
         raise ConfigurationError(f"{policy} is a policy for suite '{loaded.suite}'; this plan is for '{plan.suite}'")
     return run_plan(plan, out, loaded, config, progress=progress, say=say)

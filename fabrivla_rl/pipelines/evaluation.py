@@ -9,7 +9,7 @@ from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.pipelines.collection import run_plan
-from fabrivla_rl.policies.loading import load_collection_policy
+from fabrivla_rl.policies.loading import load_collection_policy, policy_factory
 from fabrivla_rl.studies.evaluation import report_from_run
 
 PROFILES = {"quick": 1, "full": 10}
@@ -46,7 +46,7 @@ def evaluate_policy(
         suite = suite or DEFAULT_SUITE
         loaded = load_collection_policy("random", suite=suite, jcac=jcac)
     else:
-        loaded = load_collection_policy(policy, jcac=jcac)
+        loaded = load_collection_policy(policy, suite=None if policy_factory(policy) is None else suite, jcac=jcac)
         if suite is not None and suite != loaded.suite:
             raise ConfigurationError(f"{policy} is a policy for suite '{loaded.suite}', not '{suite}'")
         suite = loaded.suite

@@ -1,4 +1,19 @@
-"""Build the policy a collection runs from its description (``"expert"``, ``"random"`` or a checkpoint).
+"""Build the policy a collection runs from its description: a built-in name, a checkpoint or a factory.
+
+A policy is named (``--policy``, a plan's ``policy``) by one of
+
+- a built-in name in :data:`BUILT_IN_POLICIES` (``expert``, ``random``);
+- a FabriVLA checkpoint directory (``fabrivla-rl train`` writes one);
+- ``package.module:factory``: any callable ``factory(*, suite, n_exec, noise_std, cameras)``
+  returning a :class:`LoadedPolicy` (``None`` arguments: the policy's own values; options that
+  do not apply are refused with a :class:`~fabrivla_rl.errors.ConfigurationError`). Workers
+  rebuild it by importing the same name, so the module must be importable there.
+
+The :class:`LoadedPolicy` contract: ``module`` is a TensorDict module that reads the canonical
+observation keys (one row per environment, or one observation) and writes ``action`` (the
+executed prefix, ``(H_e, d)``) and, for JCAC, ``("policy_query", "context")`` and
+``("policy_query", "state")``; ``fingerprint`` changes whenever the weights, H_e or anything
+else that changes the queried output does (JCAC refuses a calibration fitted under another).
 
 Options that do not apply to a policy are refused, never ignored: a checkpoint samples its
 own noise (``noise_std``) and sees the cameras it was trained on (``cameras``); its H_e
@@ -8,15 +23,31 @@ a JCAC calibration made at another H_e is refused.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from fabrivla_rl.envs.suite import DEFAULT_SUITE
+from fabrivla_rl.envs.suite import DEFAULT_SUITE, load_reference
 from fabrivla_rl.errors import ConfigurationError, DataError
+
+#: The policies named by a word; the values are ``module:factory`` references like any other.
+BUILT_IN_POLICIES = {
+    "expert": "fabrivla_rl.policies.loading:expert_policy",
+    "random": "fabrivla_rl.policies.loading:random_policy",
+}
+_FACTORY = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
 
 
 @dataclass
 class LoadedPolicy:
+    """A policy ready for the collectors, with what they and JCAC need to know about it.
+
+    Examples:
+        >>> loaded = load_collection_policy("expert", suite="mt50")
+        >>> loaded.n_exec, loaded.fingerprint.startswith("expert")
+        (5, True)
+    """
+
     module: object  # a TensorDict module: reads one observation per row, writes the prefix
     label: str
     suite: str
@@ -62,24 +93,37 @@ def load_collection_policy(
     cameras=None,
     jcac: str | None = None,
 ) -> LoadedPolicy:
-    """``spec``: ``"expert"`` (the suite's scripted expert + seeded noise), ``"random"`` (seeded uniform
-    prefixes, for suites without an expert) or a FabriVLA checkpoint.
+    """The policy ``spec`` names (see the module docstring), optionally with a JCAC set attached.
 
     ``None`` options take the policy's own values (the suite's H_e and cameras and noise
     0.1 for the expert; the checkpoint's config otherwise). ``jcac``: a calibration artifact
     (JSON) whose ``head`` names the scale head directory; it must have been fitted on this
     policy (same fingerprint); the JCAC module is appended after the policy.
     """
-    if spec == "expert":
-        loaded = _expert(suite or DEFAULT_SUITE, n_exec, noise_std, cameras)
-    elif spec == "random":
-        loaded = _random(suite or DEFAULT_SUITE, n_exec, noise_std, cameras)
-    else:
+    factory = policy_factory(spec)
+    if factory is None:
         loaded = _checkpoint(spec, suite, n_exec, noise_std, cameras, jcac)
+    else:
+        loaded = factory(suite=suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras)
+        if not isinstance(loaded, LoadedPolicy):
+            raise ConfigurationError(f"the policy factory {spec} returned {type(loaded).__name__}, not a LoadedPolicy")
+        if loaded.factory is None and spec not in BUILT_IN_POLICIES:  # workers import it again
+            loaded.factory = PolicySpec(
+                spec, suite=suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras, jcac=jcac
+            )
     if jcac:
         loaded.module = _with_jcac(loaded.module, jcac, loaded.fingerprint)
         loaded.label += f" + JCAC {jcac}"
     return loaded
+
+
+def policy_factory(spec: str):
+    """The factory a built-in name or a ``package.module:factory`` spec names; ``None`` for a checkpoint path."""
+    if spec in BUILT_IN_POLICIES:
+        return load_reference(BUILT_IN_POLICIES[spec], "policy factory")
+    if _FACTORY.fullmatch(spec) and not Path(spec).exists():
+        return load_reference(spec, "policy factory")
+    return None
 
 
 def _suite_defaults(suite: str, n_exec, cameras) -> tuple[int, tuple[str, ...]]:
@@ -93,9 +137,11 @@ def _suite_defaults(suite: str, n_exec, cameras) -> tuple[int, tuple[str, ...]]:
     )
 
 
-def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
+def expert_policy(*, suite=None, n_exec=None, noise_std=None, cameras=None) -> LoadedPolicy:
+    """The suite's scripted expert with seeded Gaussian noise (0.1 unless given)."""
     from fabrivla_rl.policies.noisy_expert import NoisyExpertPolicy
 
+    suite = suite or DEFAULT_SUITE
     n_exec, cameras = _suite_defaults(suite, n_exec, cameras)
     noise_std = 0.1 if noise_std is None else float(noise_std)
     policy = NoisyExpertPolicy(suite, n_exec, noise_std)
@@ -103,9 +149,11 @@ def _expert(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
     return LoadedPolicy(policy, label, suite, n_exec, cameras, 0.001, policy.fingerprint())
 
 
-def _random(suite: str, n_exec, noise_std, cameras) -> LoadedPolicy:
+def random_policy(*, suite=None, n_exec=None, noise_std=None, cameras=None) -> LoadedPolicy:
+    """Seeded uniform prefixes (for suites without an expert, and scale-head plumbing)."""
     from fabrivla_rl.policies.random_chunks import RandomChunkPolicy
 
+    suite = suite or DEFAULT_SUITE
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; the random policy has none")
     n_exec, cameras = _suite_defaults(suite, n_exec, cameras)
@@ -121,7 +169,8 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
 
     if not Path(spec).is_dir():
         raise ConfigurationError(
-            f"--policy must be 'expert', 'random' or a checkpoint directory; {spec} is not a FabriVLA checkpoint"
+            f"--policy must be one of {', '.join(repr(k) for k in BUILT_IN_POLICIES)}, a FabriVLA checkpoint "
+            f"directory or a 'package.module:factory'; {spec} is none of them"
         )
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
