@@ -30,6 +30,7 @@ each prefix are deferred to the next step, or run in a thread while the policy i
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -101,6 +102,34 @@ class ControlStepEnv(Protocol):
     def last_executed_action(self) -> np.ndarray: ...
 
     def control_output(self, render: bool) -> TensorDictBase: ...
+
+
+@dataclass(slots=True)
+class EpisodeCounters:
+    """Per-episode counters of a suite env, kept off the env object (``EnvBase.__setattr__`` is slow)."""
+
+    seed: int = -1
+    t: int = 0
+    done: bool = True
+    last: tuple | None = None  # what the last control step produced, for control_output
+
+
+def checked_action(task: str, action, action_dim: int, episode: EpisodeCounters) -> np.ndarray:
+    """The action one control step applies: float64, clipped to [-1, 1].
+
+    Refused with an :class:`EnvError` instead of reaching the simulator: a step after the
+    episode ended, a wrong shape, a non-finite entry (a simulator would take NaN silently).
+    """
+    if episode.done:
+        raise EnvError(f"{task}: step after the episode ended; reset first")
+    if isinstance(action, torch.Tensor):
+        action = action.detach().cpu().numpy()
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != (action_dim,):
+        raise EnvError(f"{task}: expected an action of shape ({action_dim},), got {action.shape}")
+    if not np.isfinite(action).all():
+        raise EnvError(f"{task}: non-finite action {action.tolist()} at step {episode.t}")
+    return np.clip(action, -1.0, 1.0)
 
 
 class LeanStepping:

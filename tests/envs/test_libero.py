@@ -36,8 +36,8 @@ def _run_expert(env, seed: int, steps: int = 300):
         done, success = env.control_step(expert.act(p))
         p = env.control_output(False)[keys.PRIVILEGED_OBS_KEY].numpy()
         if done:
-            return success, env._t
-    return False, env._t
+            return success, env._ep.t
+    return False, env._ep.t
 
 
 def test_the_registry_reads_both_task_tables_without_loading_robosuite():
@@ -119,7 +119,7 @@ def test_driving_the_arm_into_a_hazard_records_a_contact_event_with_its_step(tom
     events = env.events
     assert events and events[0][1] in ("contact", "displaced") and events[0][2] == "wine_bottle_1"
     onsets = env.control_output(False)[keys.CONSTRAINT_ONSETS_KEY].tolist()
-    assert 1 <= onsets[0] <= env._t and onsets[2:] == [-1, -1]  # the first slot is the bottle's contact
+    assert 1 <= onsets[0] <= env._ep.t and onsets[2:] == [-1, -1]  # the first slot is the bottle's contact
 
 
 def test_snapshot_and_restore_return_to_the_same_trajectory(tomato_env):

@@ -39,7 +39,7 @@ from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
-from fabrivla_rl.envs.executor import LeanStepping
+from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer
 from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
@@ -73,14 +73,6 @@ TRAY_INNER_HALF = 0.057  # m, inside the walls
 REST_SPEED = 0.02  # m/s
 PARKED = np.array([0.40, 0.0, -0.5])  # where the obstacle waits when the layout has none (under the table top)
 _SCALAR = torch.Size([])
-
-
-@dataclass(slots=True)
-class _Episode:
-    seed: int = -1
-    t: int = 0
-    done: bool = True
-    last: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -164,7 +156,7 @@ class D1TEnv(LeanStepping, EnvBase):
         self._apply_lighting(self.scene["lighting"])
         self._layout: Layout | None = None
         self._next_seed = 0
-        self._ep = _Episode()
+        self._ep = EpisodeCounters()
         self._instruction = NonTensorData(self.instruction, batch_size=_SCALAR, device="cpu")
         self._make_specs(image_size)
 
@@ -368,7 +360,7 @@ class D1TEnv(LeanStepping, EnvBase):
         d.mocap_pos[self._obstacle_mocap] = PARKED if layout.obstacle is None else layout.obstacle
         d.ctrl[:] = np.append(HOME_QPOS, self._high[6])
         mujoco.mj_forward(m, d)
-        self._ep = _Episode(seed=seed, t=0, done=False)
+        self._ep = EpisodeCounters(seed=seed, t=0, done=False)
         self._ep.last = (np.zeros(ACTION_DIM), False, False)
         render = True if tensordict is None else bool(tensordict.get(keys.RENDER_REQUEST_KEY, True))
         out = self._output(np.zeros(ACTION_DIM), False, False, render)
@@ -379,16 +371,7 @@ class D1TEnv(LeanStepping, EnvBase):
     def control_step(self, action) -> tuple[bool, bool]:
         """Apply one action for one control step (50 physics steps); return ``(done, success)``."""
         ep = self._ep
-        if ep.done:
-            raise EnvError(f"{self.task}: step after the episode ended; reset first")
-        if isinstance(action, torch.Tensor):
-            action = action.detach().cpu().numpy()
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (ACTION_DIM,):
-            raise EnvError(f"{self.task}: expected an action of shape ({ACTION_DIM},), got {action.shape}")
-        if not np.isfinite(action).all():
-            raise EnvError(f"{self.task}: non-finite action {action.tolist()} at step {ep.t}")
-        executed = np.clip(action, -1.0, 1.0)
+        executed = checked_action(self.task, action, ACTION_DIM, ep)
         self._data.ctrl[:] = self.targets(executed)
         mujoco.mj_step(self._model, self._data, nstep=SUBSTEPS)
         if not np.isfinite(self._data.qpos).all():

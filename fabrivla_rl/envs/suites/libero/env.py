@@ -30,6 +30,7 @@ Examples:
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +41,7 @@ from torchrl.envs.libs.libero import LiberoWrapper
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
-from fabrivla_rl.envs.executor import LeanStepping
+from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action
 from fabrivla_rl.envs.rendering import LEGACY_PRESET
 from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.suites.libero.monitor import ConstraintMonitor
@@ -167,7 +168,7 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
             if self.spec.hazards
             else None
         )
-        self._seed, self._t, self._done, self._last = -1, 0, True, None
+        self._ep = EpisodeCounters()
         self._renders = 0
         self._next_seed = 0
 
@@ -299,8 +300,8 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
                 {"observation": torch.from_numpy(self._privileged(obs, state))}, batch_size=_SCALAR
             ),
             keys.INSTRUCTION_KEY: self._instruction,
-            keys.EPISODE_SEED_KEY: torch.tensor(self._seed),
-            keys.STEP_COUNT_KEY: torch.tensor(self._t),
+            keys.EPISODE_SEED_KEY: torch.tensor(self._ep.seed),
+            keys.STEP_COUNT_KEY: torch.tensor(self._ep.t),
             keys.SUCCESS_KEY: flags[0:1],
             keys.EXECUTED_ACTION_KEY: torch.from_numpy(executed.astype(np.float32)),
             "reward": torch.tensor([float(success)]),
@@ -326,10 +327,10 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
         if not 0 <= seed < len(self.init_states):
             raise EnvError(f"{self.task}: initial state {seed} out of range 0..{len(self.init_states) - 1}")
         obs = self._settle(seed)
-        self._seed, self._t, self._done = seed, 0, False
+        self._ep = EpisodeCounters(seed=seed, t=0, done=False)
         if self._monitor is not None:
             self._monitor.reset(self._sim.data)
-        self._last = (obs, np.zeros(ACTION_DIM), False, False)
+        self._ep.last = (obs, np.zeros(ACTION_DIM), False, False)
         render = True if tensordict is None else bool(tensordict.get(keys.RENDER_REQUEST_KEY, True))
         out = self._output(obs, np.zeros(ACTION_DIM), False, False, render)
         del out["reward"]
@@ -338,34 +339,26 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
     # -- the lean control-step protocol (fabrivla_rl.envs.executor.ControlStepEnv) --------
     def control_step(self, action) -> tuple[bool, bool]:
         """Apply one action; return ``(done, success)`` without building a TensorDict."""
-        if self._done:
-            raise EnvError(f"{self.task}: step after the episode ended; reset first")
-        if isinstance(action, torch.Tensor):
-            action = action.detach().cpu().numpy()
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (ACTION_DIM,):
-            raise EnvError(f"{self.task}: expected an action of shape ({ACTION_DIM},), got {action.shape}")
-        if not np.isfinite(action).all():
-            raise EnvError(f"{self.task}: non-finite action {action.tolist()} at step {self._t}")
-        executed = np.clip(action, -1.0, 1.0)  # robosuite's controllers clip to their input range
+        ep = self._ep
+        executed = checked_action(self.task, action, ACTION_DIM, ep)  # robosuite's controllers clip to [-1, 1] too
         obs, _, _, _ = self._env.step(executed)
-        self._t += 1
+        ep.t += 1
         if self._monitor is not None:
-            self._monitor.update(self._sim.data, self._t)
+            self._monitor.update(self._sim.data, ep.t)
         success = bool(self._env.check_success())
-        truncated = self._t >= self.max_episode_steps
-        self._done = success or truncated
-        self._last = (obs, executed, success, truncated)
-        return self._done, success
+        truncated = ep.t >= self.max_episode_steps
+        ep.done = success or truncated
+        ep.last = (obs, executed, success, truncated)
+        return ep.done, success
 
     @property
     def last_executed_action(self) -> np.ndarray:
-        return self._last[1]
+        return self._ep.last[1]
 
     def control_output(self, render: bool) -> TensorDictBase:
         """The TensorDict of the last control step (rendering if asked or if it ended the episode)."""
-        obs, executed, success, truncated = self._last
-        return self._output(obs, executed, success, truncated, render or self._done)
+        obs, executed, success, truncated = self._ep.last
+        return self._output(obs, executed, success, truncated, render or self._ep.done)
 
     # -- simulator cloning (fabrivla_rl.envs.cloning) --------------------------------------
     def snapshot_state(self) -> dict:
@@ -379,7 +372,7 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
             "cur_time": robosuite.cur_time,
             "goal": (controller.goal_pos.copy(), controller.goal_ori.copy()),
             "gripper": [r.gripper.current_action.copy() for r in robosuite.robots],
-            "episode": (self._seed, self._t, self._done, self._last),
+            "episode": replace(self._ep),
             "monitor": None if self._monitor is None else self._monitor.onsets.copy(),
         }
 
@@ -391,7 +384,7 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
         controller.goal_pos, controller.goal_ori = (v.copy() for v in state["goal"])
         for robot, command in zip(robosuite.robots, state["gripper"]):
             robot.gripper.current_action = command.copy()
-        self._seed, self._t, self._done, self._last = state["episode"]
+        self._ep = replace(state["episode"])
         if self._monitor is not None:
             self._monitor.onsets[:] = state["monitor"]
 

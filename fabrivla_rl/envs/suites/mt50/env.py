@@ -22,7 +22,7 @@ from __future__ import annotations
 import copy
 import importlib.util
 import pickle
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -32,7 +32,7 @@ from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
-from fabrivla_rl.envs.executor import LeanStepping
+from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer
 from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
@@ -141,16 +141,6 @@ def _is_view(value) -> bool:
     return isinstance(value, np.ndarray) and value.base is not None
 
 
-@dataclass(slots=True)
-class _Episode:
-    """Per-episode counters, kept off the env object (EnvBase.__setattr__ is slow)."""
-
-    seed: int = -1
-    t: int = 0
-    done: bool = True
-    last: tuple | None = None
-
-
 class MetaWorldEnv(LeanStepping, EnvBase):
     """One Meta-World MT50 task (``*-v3``) as a TorchRL env.
 
@@ -205,7 +195,7 @@ class MetaWorldEnv(LeanStepping, EnvBase):
             else None
         )
         self._next_seed = 0
-        self._ep = _Episode()
+        self._ep = EpisodeCounters()
         self._displacement_mode = _UNKNOWN
         self._instruction = NonTensorData(self.instruction, batch_size=_SCALAR, device="cpu")
         self._make_specs(image_size)
@@ -287,7 +277,7 @@ class MetaWorldEnv(LeanStepping, EnvBase):
         seed = None if tensordict is None else tensordict.get(keys.EPISODE_SEED_KEY, None)
         if seed is None:
             seed, self._next_seed = self._next_seed, self._next_seed + 1
-        self._ep = _Episode(seed=int(seed), t=0, done=False)
+        self._ep = EpisodeCounters(seed=int(seed), t=0, done=False)
         self._sim.np_random = layout_rng(self.task, self._ep.seed)
         self._sim._did_see_sim_exception = False
         obs, _ = self._sim.reset()
@@ -306,15 +296,7 @@ class MetaWorldEnv(LeanStepping, EnvBase):
         calls ``control_output`` only after the last step of a prefix.
         """
         ep = self._ep
-        if ep.done:
-            raise EnvError(f"{self.task}: step after the episode ended; reset first")
-        if isinstance(action, torch.Tensor):
-            action = action.detach().cpu().numpy()
-        if action.shape != (ACTION_DIM,):
-            raise EnvError(f"{self.task}: expected an action of shape ({ACTION_DIM},), got {action.shape}")
-        if not np.isfinite(action).all():
-            raise EnvError(f"{self.task}: non-finite action {action.tolist()} at step {ep.t}")
-        executed = np.clip(action.astype(np.float64), -1.0, 1.0)
+        executed = checked_action(self.task, action, ACTION_DIM, ep)
         obs, reward, _, _, info = self._sim.step(executed)
         ep.t += 1
         success = bool(info["success"])
