@@ -15,6 +15,7 @@ from pathlib import Path
 import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
+from fabrivla_rl.options import add_options, flag_message, request_from
 
 
 def _tasks(args: argparse.Namespace) -> int:
@@ -133,23 +134,7 @@ def _train(args: argparse.Namespace) -> int:
 def _dagger(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.dagger import DaggerRequest, run_dagger
 
-    request = DaggerRequest(
-        policy=args.policy,
-        data=args.data,
-        out=args.out,
-        rounds=args.rounds,
-        episodes=args.episodes,
-        steps=args.steps,
-        lr=args.lr,
-        batch_size=args.batch_size,
-        heldout=args.heldout,
-        eval_episodes=args.eval_episodes,
-        tasks=tuple(args.tasks.split(",")) if args.tasks else None,
-        workers=args.workers,
-        seed=args.seed,
-        max_episode_steps=args.max_steps,
-        clean_bound=args.clean_bound,
-    )
+    request = request_from(DaggerRequest, args)
     run_dagger(request, progress=not args.no_progress)
     print(f"wrote {args.out}/dagger.md and dagger.json")
     return 0
@@ -211,24 +196,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     if args.fresh:
         clear(args.out)
-    request = DemoRequest(
-        out=args.out,
-        tasks=args.tasks,
-        train=args.train,
-        policy=args.policy,
-        config=args.config,
-        train_steps=args.train_steps,
-        demo_episodes=args.demo_episodes,
-        heldout_episodes=args.heldout_episodes,
-        scale_fit=args.scale_fit,
-        dev=args.dev,
-        calibration=args.calibration,
-        test=args.test,
-        episodes=args.episodes,
-        perturbation=args.perturbation,
-        image_size=args.image_size,
-        workers=args.workers,
-    )
+    request = request_from(DemoRequest, args)
     run_demo(request, progress=not args.no_progress)
     print((Path(args.out) / "report" / "report.md").read_text())
     return 0
@@ -723,68 +691,28 @@ def build_parser() -> argparse.ArgumentParser:
     _add_device(p)
     p.set_defaults(run=_eval)
 
-    from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION, DEFAULT_TASKS, REFERENCE_POLICY
+    from fabrivla_rl.pipelines.dagger import DaggerRequest
+    from fabrivla_rl.pipelines.demo import DemoRequest
 
     p = sub.add_parser(
         "demo",
         help="the main job end to end at small scale: demonstrations, policy, JCAC, closed "
         "loop clean and perturbed, report (resumable)",
     )
-    p.add_argument("--out", default="runs/demo", help="demo directory (created, or resumed; default runs/demo)")
-    p.add_argument("--tasks", default=DEFAULT_TASKS, help=f"MT50 tasks (default {DEFAULT_TASKS})")
-    p.add_argument(
-        "--train",
-        action="store_true",
-        help="train a short policy on the demonstrations instead of using the committed reference policy",
-    )
-    p.add_argument("--policy", default=REFERENCE_POLICY, help="the checkpoint to use without --train")
-    p.add_argument("--config", default="small", help="with --train: paper, small or tiny")
-    p.add_argument("--train-steps", type=int, default=1500)
-    p.add_argument("--demo-episodes", type=int, default=10, help="train-split demonstrations per task (--train)")
-    p.add_argument("--heldout-episodes", type=int, default=2, help="dev-split demonstrations per task")
-    p.add_argument("--scale-fit", type=int, default=100, help="expert-state decisions per task for the scale head")
-    p.add_argument("--dev", type=int, default=25)
-    p.add_argument("--calibration", type=int, default=60)
-    p.add_argument("--test", type=int, default=25)
-    p.add_argument("--episodes", type=int, default=10, help="closed-loop episodes per task and condition")
-    p.add_argument("--perturbation", default=DEFAULT_PERTURBATION, help="the stacked perturbation of the closed loop")
-    p.add_argument("--image-size", type=int, default=112)
-    p.add_argument("--workers", type=int, default=2)
+    add_options(p, DemoRequest)
     p.add_argument("--fresh", action="store_true", help="delete OUT first instead of resuming")
     p.add_argument("--no-progress", action="store_true")
     _add_device(p)
-    p.set_defaults(run=_demo)
+    p.set_defaults(run=_demo, request=DemoRequest)
 
     p = sub.add_parser(
         "dagger",
         help="DAgger by simulator cloning: closed-loop rollouts labelled by the expert, "
         "aggregated with the demonstrations, fine-tuned, for K rounds (resumable)",
     )
-    p.add_argument("--policy", required=True, help="the round-0 policy checkpoint")
-    p.add_argument("--data", required=True, help="its demonstration dataset (train split)")
-    p.add_argument("--out", required=True, help="DAgger directory (created, or resumed)")
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--episodes", type=int, default=10, help="labelled train-split episodes per task and round")
-    p.add_argument("--steps", type=int, default=1500, help="fine-tuning steps per round")
-    p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--heldout", default=None, help="held-out demonstrations: prefix error by Euler steps per round")
-    p.add_argument("--eval-episodes", type=int, default=0, help="dev-split closed-loop episodes per task and round")
-    p.add_argument("--tasks", default=None, help="comma list (default: the demonstrations' tasks)")
-    p.add_argument(
-        "--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)"
-    )
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--clean-bound",
-        type=float,
-        default=None,
-        metavar="B",
-        help="bound the clean output by B from round 1 on (see train --clean-bound)",
-    )
+    add_options(p, DaggerRequest)
     p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(run=_dagger)
+    p.set_defaults(run=_dagger, request=DaggerRequest)
 
     p = sub.add_parser(
         "steps-curve",
@@ -836,7 +764,10 @@ def main(argv: list[str] | None = None) -> int:
             use_device(args.device)  # this process and the workers it starts
         return args.run(args)
     except FabriVLAError as err:
-        print(f"fabrivla-rl {args.command}: error: {err}", file=sys.stderr)
+        message = str(err)
+        if getattr(err, "settings", ()) and getattr(args, "request", None) is not None:
+            message = flag_message(message, err.settings, args.request)
+        print(f"fabrivla-rl {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"fabrivla-rl {args.command}: interrupted; complete episodes are kept, rerun to resume", file=sys.stderr)

@@ -9,7 +9,15 @@ class FabriVLAError(Exception):
 
 
 class ConfigurationError(FabriVLAError, ValueError):
-    """A bad option: unknown task name, wrong split, impossible size, ..."""
+    """A bad option: unknown task name, wrong split, impossible size, ...
+
+    ``settings``: the names of the settings the message is about, as the library calls them;
+    the CLI writes them as its flags (:func:`fabrivla_rl.options.flag_message`).
+    """
+
+    def __init__(self, message: str, *, settings: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.settings = tuple(settings)
 
 
 class DataError(FabriVLAError):

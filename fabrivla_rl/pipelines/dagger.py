@@ -19,10 +19,11 @@ skipped. On disk::
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from fabrivla_rl.errors import ConfigurationError, DataError
+from fabrivla_rl.options import setting
 
 
 @dataclass(frozen=True)
@@ -34,29 +35,38 @@ class DaggerRequest:
         ...                          out="runs/dagger", rounds=3, episodes=10, steps=1500, heldout="runs/libero_dev"))
     """
 
-    policy: str
-    data: str
-    out: str
-    rounds: int = 3
-    episodes: int = 10  # labelled closed-loop episodes per task and round (train split)
-    steps: int = 1500  # fine-tuning steps per round
-    lr: float = 3e-4
-    batch_size: int = 32
-    heldout: str | None = None  # held-out demonstrations (dev split): prefix error by N
-    eval_episodes: int = 0  # dev-split closed-loop episodes per task and round
-    tasks: tuple[str, ...] | None = None  # default: the demonstrations' tasks
-    workers: int = 2
-    seed: int = 0
-    max_episode_steps: int | None = None  # default: the suite's horizon
-    clean_bound: float | None = None  # bound the clean output from round 1 on (HeadConfig.clean_bound)
+    policy: str = field(metadata=setting("the round-0 policy checkpoint"))
+    data: str = field(metadata=setting("its demonstration dataset (train split)"))
+    out: str = field(metadata=setting("DAgger directory (created, or resumed)"))
+    rounds: int = field(default=3, metadata=setting("DAgger rounds"))
+    episodes: int = field(default=10, metadata=setting("labelled train-split episodes per task and round"))
+    steps: int = field(default=1500, metadata=setting("fine-tuning steps per round"))
+    lr: float = field(default=3e-4, metadata=setting("peak learning rate of each fine-tune"))
+    batch_size: int = field(default=32, metadata=setting("global batch"))
+    heldout: str | None = field(
+        default=None, metadata=setting("held-out demonstrations (dev split): prefix error by Euler steps per round")
+    )
+    eval_episodes: int = field(default=0, metadata=setting("dev-split closed-loop episodes per task and round"))
+    tasks: tuple[str, ...] | None = field(default=None, metadata=setting("comma list (default: the demonstrations')"))
+    workers: int = field(default=2, metadata=setting("parallel worker processes"))
+    seed: int = field(default=0, metadata=setting("seed of the fine-tunes (round k: seed + k)"))
+    max_episode_steps: int | None = field(
+        default=None, metadata=setting("episode horizon in control steps (default: the suite's)", flag="--max-steps")
+    )
+    clean_bound: float | None = field(
+        default=None,
+        metadata=setting("bound the clean output by B from round 1 on (see train --clean-bound)", metavar="B"),
+    )
 
     def __post_init__(self):
         if self.rounds < 1 or self.episodes < 1 or self.steps < 1:
-            raise ConfigurationError("--rounds, --episodes and --steps must be >= 1")
+            raise ConfigurationError(
+                "rounds, episodes and steps must be >= 1", settings=("rounds", "episodes", "steps")
+            )
         if self.eval_episodes < 0:
-            raise ConfigurationError("--eval-episodes must be >= 0")
+            raise ConfigurationError("eval_episodes must be >= 0", settings=("eval_episodes",))
         if not Path(self.policy).is_dir():
-            raise ConfigurationError(f"--policy {self.policy} is not a checkpoint directory")
+            raise ConfigurationError(f"policy {self.policy} is not a checkpoint directory", settings=("policy",))
 
     def identity(self) -> dict:
         d = asdict(self)

@@ -21,10 +21,11 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.options import setting
 
 REFERENCE_POLICY = "docs/reference_policy/checkpoint"
 #: The closed-loop perturbation of the default demo: two stacked conditions of the stress study, mild
@@ -41,44 +42,60 @@ DEMO_GRID = {
 
 @dataclass
 class DemoRequest:
-    out: str = "runs/demo"
-    tasks: str = DEFAULT_TASKS
-    train: bool = False  # train a short policy on the demonstrations instead of using the reference policy
-    policy: str = REFERENCE_POLICY
-    config: str = "small"  # with train
-    train_steps: int = 1500
-    demo_episodes: int = 10  # train-split demonstrations per task (with train)
-    heldout_episodes: int = 2  # dev-split demonstrations per task: the held-out prefix error
-    scale_fit: int = 100  # expert-state decisions per task, per JCAC split
-    dev: int = 25
-    calibration: int = 60
-    test: int = 25
-    alpha: float = 0.1
-    episodes: int = 10  # closed-loop episodes per task and condition
-    perturbation: str = DEFAULT_PERTURBATION
-    image_size: int = 112
-    workers: int = 2
+    """What the demo runs; every field is also a ``fabrivla-rl demo`` option (:mod:`fabrivla_rl.options`).
+
+    Examples:
+        >>> DemoRequest(out="runs/demo", episodes=4).workers
+        2
+    """
+
+    out: str = field(default="runs/demo", metadata=setting("demo directory (created, or resumed)"))
+    tasks: str = field(default=DEFAULT_TASKS, metadata=setting("MT50 tasks"))
+    train: bool = field(
+        default=False,
+        metadata=setting("train a short policy on the demonstrations instead of using the committed reference policy"),
+    )
+    policy: str = field(default=REFERENCE_POLICY, metadata=setting("the checkpoint to use without --train"))
+    config: str = field(default="small", metadata=setting("with --train: paper, small or tiny"))
+    train_steps: int = field(default=1500, metadata=setting("with --train: optimiser steps"))
+    demo_episodes: int = field(default=10, metadata=setting("train-split demonstrations per task (with --train)"))
+    heldout_episodes: int = field(default=2, metadata=setting("dev-split demonstrations per task: the held-out error"))
+    scale_fit: int = field(default=100, metadata=setting("expert-state decisions per task for the scale head"))
+    dev: int = field(default=25, metadata=setting("expert-state decisions per task for the head design"))
+    calibration: int = field(default=60, metadata=setting("expert-state decisions per task for the calibration"))
+    test: int = field(default=25, metadata=setting("expert-state decisions per task for the coverage test"))
+    alpha: float = field(default=0.1, metadata=setting("target miscoverage"))
+    episodes: int = field(default=10, metadata=setting("closed-loop episodes per task and condition"))
+    perturbation: str = field(
+        default=DEFAULT_PERTURBATION, metadata=setting("the stacked perturbation of the closed loop")
+    )
+    image_size: int = field(default=112, metadata=setting("camera frame size"))
+    workers: int = field(default=2, metadata=setting("parallel worker processes"))
 
     def __post_init__(self):
         from fabrivla_rl.envs.conditions import check_condition
 
         check_condition(self.perturbation)
         if self.perturbation == "nominal":
-            raise ConfigurationError("--perturbation must be a perturbation (e.g. brightness@0.6), not 'nominal'")
+            raise ConfigurationError(
+                "perturbation must be a perturbation (e.g. brightness@0.6), not 'nominal'", settings=("perturbation",)
+            )
         for name in ("demo_episodes", "heldout_episodes", "scale_fit", "dev", "calibration", "test", "episodes"):
             if getattr(self, name) < 1:
-                raise ConfigurationError(f"--{name.replace('_', '-')} must be >= 1")
+                raise ConfigurationError(f"{name} must be >= 1", settings=(name,))
         from fabrivla_rl.policies.jcac.conformal import min_calibration_size
 
         least = min_calibration_size(self.alpha)
         if min(self.dev, self.calibration) < least:
             raise ConfigurationError(
-                f"--dev and --calibration need at least {least} decisions per task at alpha="
-                f"{self.alpha} (a conformal quantile of fewer is infinite)"
+                f"dev and calibration need at least {least} decisions per task at alpha="
+                f"{self.alpha} (a conformal quantile of fewer is infinite)",
+                settings=("dev", "calibration"),
             )
         if not self.train and not Path(self.policy, "config.json").exists():
             raise ConfigurationError(
-                f"{self.policy} is not a policy checkpoint (run from the repository root, or pass --train to train one)"
+                f"{self.policy} is not a policy checkpoint (run from the repository root, or set train to have one trained)",
+                settings=("train",),
             )
 
     def paths(self) -> dict[str, Path]:

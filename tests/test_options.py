@@ -1,0 +1,56 @@
+"""CLI options generated from the request dataclasses: one declaration per option, errors by setting."""
+
+import argparse
+from dataclasses import MISSING, dataclass, field, fields
+
+import pytest
+
+from fabrivla_rl.cli import build_parser, main
+from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.options import add_options, flag_message, request_from, setting
+from fabrivla_rl.pipelines.dagger import DaggerRequest
+from fabrivla_rl.pipelines.demo import DemoRequest
+
+
+@dataclass
+class Request:
+    out: str = field(metadata=setting("where"))
+    steps: int = field(default=5, metadata=setting("how many"))
+    lr: float = 1e-3
+    fast: bool = False
+    shuffle: bool = True
+    tasks: tuple[str, ...] | None = None
+    limit: int | None = field(default=None, metadata=setting("horizon", flag="--max-steps"))
+
+
+def test_types_defaults_required_and_renamed_flags_come_from_the_dataclass():
+    parser = argparse.ArgumentParser()
+    add_options(parser, Request)
+    args = parser.parse_args(["--out", "o", "--fast", "--no-shuffle", "--tasks", "a,b", "--max-steps", "7"])
+    assert request_from(Request, args) == Request("o", 5, 1e-3, True, False, ("a", "b"), 7)
+    assert request_from(Request, parser.parse_args(["--out", "o"])) == Request("o")
+    with pytest.raises(SystemExit):
+        parser.parse_args([])  # out has no default: a required option
+    assert "how many (default 5)" in parser.format_help()
+
+
+@pytest.mark.parametrize("command,cls", [("demo", DemoRequest), ("dagger", DaggerRequest)])
+def test_the_cli_defaults_are_the_requests(command, cls):
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    defaults = {a.dest: a.default for a in sub._actions}
+    for f in fields(cls):
+        if f.default is not MISSING:
+            assert defaults[f.name] == f.default, f.name
+
+
+def test_library_errors_name_the_setting_and_the_cli_writes_the_flag(capsys):
+    with pytest.raises(ConfigurationError) as err:
+        DemoRequest(dev=3)
+    assert "dev and calibration need" in str(err.value) and "--" not in str(err.value)
+    assert flag_message(str(err.value), err.value.settings, DemoRequest).startswith("--dev and --calibration need")
+    assert main(["dagger", "--policy", "docs", "--data", "x", "--out", "y", "--max-steps", "5", "--rounds", "0"]) == 2
+    assert "--rounds, --episodes and --steps must be >= 1" in capsys.readouterr().err
+    assert (
+        flag_message("limit must be > 0, and limit too", ("limit",), Request)
+        == "--max-steps must be > 0, and limit too"
+    )
