@@ -14,7 +14,7 @@ from fabrivla_rl.envs.suites.d1t.model import HOME_QPOS, SUBSTEPS, load_model
 from fabrivla_rl.envs.suites.d1t.tasks import CUBE_RANGE, CUBE_YAW, TRAY_RANGE
 from fabrivla_rl.errors import ConfigurationError
 
-#: Stated bounds (docs/guide.md): joint targets within TRACK_TOL rad after 1 s; penetration under
+#: Stated bounds (docs/environments.md): joint targets within TRACK_TOL rad after 1 s; penetration under
 #: 10,000 control steps of uniformly random full-range joint targets at most MAX_PENETRATION m.
 TRACK_TOL = 0.01
 MAX_PENETRATION = 0.012
