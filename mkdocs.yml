@@ -3,6 +3,8 @@ site_description: TorchRL environments and rollout collectors for lightweight VL
 docs_dir: docs
 site_dir: site
 strict: true
+validation:
+  anchors: warn
 theme:
   name: material
   features: [navigation.sections, content.code.copy]
@@ -79,6 +81,7 @@ nav:
       - MT10 reference v2 evaluation: reference_policy_v2/eval/eval.md
       - MT10 reference v2 under brightness: reference_policy_v2/brightness/summary.md
       - LIBERO policy JCAC: libero_policy/jcac/calibration_report.md
+      - LIBERO-safety DAgger rounds: libero_policy_v2/dagger.md
       - LIBERO policy JCAC head design: libero_policy/jcac/head_design.md
       - D1-T policy JCAC: d1t_policy/jcac/calibration_report.md
       - D1-T policy JCAC head design: d1t_policy/jcac/head_design.md
