@@ -7,9 +7,9 @@ on the demonstrations joined with every round's labels so far; its held-out erro
 step count and (optionally) its closed-loop success on dev-split layouts are measured. The
 report (``dagger.json`` / ``dagger.md``) has one row per round. Every stage resumes: labels
 per episode, training from its checkpoints, evaluations per episode; a finished round is
-skipped. On disk::
+skipped, so a resume with a larger ``rounds`` adds rounds. On disk::
 
-    <out>/dagger_plan.json           the request (a resume with other settings is refused)
+    <out>/dagger_plan.json           the request (a resume with other settings than ``rounds`` is refused)
     <out>/round_<k>/labels/          the round's labelled closed-loop episodes (train split)
     <out>/round_<k>/policy/          the fine-tuned policy (train.json, checkpoint/)
     <out>/round_<k>/eval/            dev-split closed-loop episodes of the new policy (no labels)
@@ -87,8 +87,8 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
     out = Path(request.out)
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "dagger_plan.json"
-    if plan.exists() and json.loads(plan.read_text()) != request.identity():
-        raise DataError(f"{out} holds a DAgger run with other settings; use a new --out")
+    if plan.exists() and _without_rounds(json.loads(plan.read_text())) != _without_rounds(request.identity()):
+        raise DataError(f"{out} holds a DAgger run with other settings; use a new --out")  # more rounds: resumed
     plan.write_text(json.dumps(request.identity(), indent=2))
     data = DemoDataset(request.data)
     manifest = data.manifest()
@@ -178,6 +178,11 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
     (out / "dagger.json").write_text(json.dumps(result, indent=2))
     (out / "dagger.md").write_text(to_markdown(result))
     return result
+
+
+def _without_rounds(identity: dict) -> dict:
+    """A run's settings but its round count: a resume may add rounds (finished ones are skipped)."""
+    return {k: v for k, v in identity.items() if k != "rounds"}
 
 
 def _n_mae(row: dict, n: str) -> float | None:

@@ -143,6 +143,13 @@ def test_a_round_fine_tunes_on_demonstrations_plus_labels_and_reports(tiny_polic
     stamp = (out / "round_1" / "policy" / "train.json").stat().st_mtime_ns
     assert main(args) == 0  # resumed: the finished round is not trained again
     assert (out / "round_1" / "policy" / "train.json").stat().st_mtime_ns == stamp
+    more = [a if a != "1" or args[i - 1] != "--rounds" else "2" for i, a in enumerate(args)]
+    assert main(more) == 0  # more rounds: round 1 kept, round 2 added from the round-1 policy
+    assert (out / "round_1" / "policy" / "train.json").stat().st_mtime_ns == stamp
+    rows = json.loads((out / "dagger.json").read_text())["rounds"]
+    assert [r["round"] for r in rows] == [1, 2] and rows[1]["labelled_policy"] == row["policy"]
+    changed = [a if a != "2" or args[i - 1] != "--steps" else "3" for i, a in enumerate(more)]
+    assert main(changed) == 2  # any other setting changed: refused
 
 
 def test_dagger_cli_errors_are_one_line(tmp_path):
