@@ -36,7 +36,7 @@ from typing import Protocol
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, TensorSpec
+from torchrl.data import Bounded, Categorical, Composite, NonTensor, TensorSpec, Unbounded
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 
 from fabrivla_rl import keys
@@ -130,6 +130,45 @@ def checked_action(task: str, action, action_dim: int, episode: EpisodeCounters)
     if not np.isfinite(action).all():
         raise EnvError(f"{task}: non-finite action {action.tolist()} at step {episode.t}")
     return np.clip(action, -1.0, 1.0)
+
+
+def set_suite_specs(
+    env: EnvBase,
+    *,
+    state_dim: int,
+    action_dim: int,
+    privileged_dim: int,
+    image_size: tuple[int, int],
+    action_spec: TensorSpec | None = None,
+    reward_spec: TensorSpec | None = None,
+) -> None:
+    """The specs every suite env declares: the canonical observation (state, one frame per camera
+    of ``env.cameras``, the privileged observation, instruction, step count, success, the executed
+    action), the episode seed as a state, the action in [-1, 1] (or ``action_spec``), done flags."""
+    observation = Composite(state=Unbounded(shape=(state_dim,), dtype=torch.float32))
+    if env.cameras:
+        h, w = image_size
+        observation["image"] = Composite({c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in env.cameras})
+    env.observation_spec = Composite(
+        {
+            keys.OBSERVATION_KEY: observation,
+            keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(privileged_dim,), dtype=torch.float64)),
+            keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=env.instruction),
+            keys.STEP_COUNT_KEY: Bounded(0, env.max_episode_steps, shape=(), dtype=torch.int64),
+            keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
+            keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(action_dim,), dtype=torch.float32),
+        }
+    )
+    # the seed is a state (an input of reset as well as an output): TransformedEnv
+    # forwards to the base env's reset only the state keys of its input
+    env.full_state_spec = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
+    env.action_spec = action_spec or Bounded(-1.0, 1.0, shape=(action_dim,), dtype=torch.float32)
+    env.reward_spec = reward_spec or Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32)
+    env.full_done_spec = Composite(
+        done=Categorical(2, shape=(1,), dtype=torch.bool),
+        terminated=Categorical(2, shape=(1,), dtype=torch.bool),
+        truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+    )
 
 
 class LeanStepping:

@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import NonTensorData, TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
+from torchrl.data import Bounded, Unbounded
 from torchrl.envs.libs.libero import LiberoWrapper
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
-from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action
+from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action, set_suite_specs
 from fabrivla_rl.envs.rendering import LEGACY_PRESET
 from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.suites.libero.monitor import ConstraintMonitor
@@ -216,39 +216,21 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
     def _make_specs(self, env) -> None:
         low, high = env.env.action_spec
         self._action_dim = len(low)
-        observation = Composite(state=Unbounded(shape=(STATE_DIM,), dtype=torch.float32))
-        if self.cameras:
-            h, w = self.image_size
-            observation["image"] = Composite(
-                {c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras}
-            )
-        self.observation_spec = Composite(
-            {
-                keys.OBSERVATION_KEY: observation,
-                keys.PRIVILEGED_KEY: Composite(
-                    observation=Unbounded(shape=(self._privileged_dim(),), dtype=torch.float64)
-                ),
-                keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
-                keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
-                keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
-                keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
-            }
+        set_suite_specs(
+            self,
+            state_dim=STATE_DIM,
+            action_dim=ACTION_DIM,
+            privileged_dim=self._privileged_dim(),
+            image_size=self.image_size,
+            action_spec=Bounded(
+                torch.as_tensor(low, dtype=torch.float32),
+                torch.as_tensor(high, dtype=torch.float32),
+                shape=(self._action_dim,),
+                dtype=torch.float32,
+            ),
         )
         if self.spec.hazards:
             self.observation_spec[keys.CONSTRAINT_ONSETS_KEY] = Unbounded(shape=(2 * MAX_HAZARDS,), dtype=torch.int64)
-        self.full_state_spec = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
-        self.action_spec = Bounded(
-            torch.as_tensor(low, dtype=torch.float32),
-            torch.as_tensor(high, dtype=torch.float32),
-            shape=(self._action_dim,),
-            dtype=torch.float32,
-        )
-        self.reward_spec = Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32)
-        self.full_done_spec = Composite(
-            done=Categorical(2, shape=(1,), dtype=torch.bool),
-            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
-            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
-        )
 
     def _privileged_dim(self) -> int:
         return STATE_DIM + 2 + (3 * (2 + MAX_HAZARDS) if self.spec.target else 0)

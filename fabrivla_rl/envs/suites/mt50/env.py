@@ -27,12 +27,12 @@ from dataclasses import replace
 import numpy as np
 import torch
 from tensordict import NonTensorData, TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
+from torchrl.data import Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
-from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action
+from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action, set_suite_specs
 from fabrivla_rl.envs.rendering import LEGACY_PRESET, CameraRenderer
 from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.seeds import layout_rng
@@ -204,29 +204,13 @@ class MetaWorldEnv(LeanStepping, EnvBase):
     def _make_specs(self, image_size: tuple[int, int]) -> None:
         # Meta-World's own Box bounds are violated by its observations: declare the
         # continuous entries unbounded and bound only what is bounded by construction.
-        obs = Composite(state=Unbounded(shape=(STATE_DIM,), dtype=torch.float32))
-        if self.cameras:
-            h, w = image_size
-            obs["image"] = Composite({c: Bounded(0, 255, shape=(3, h, w), dtype=torch.uint8) for c in self.cameras})
-        self.observation_spec = Composite(
-            {
-                keys.OBSERVATION_KEY: obs,
-                keys.PRIVILEGED_KEY: Composite(observation=Unbounded(shape=(PRIVILEGED_DIM,), dtype=torch.float64)),
-                keys.INSTRUCTION_KEY: NonTensor(shape=(), example_data=self.instruction),
-                keys.STEP_COUNT_KEY: Bounded(0, self.max_episode_steps, shape=(), dtype=torch.int64),
-                keys.SUCCESS_KEY: Categorical(2, shape=(1,), dtype=torch.bool),
-                keys.EXECUTED_ACTION_KEY: Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32),
-            }
-        )
-        # the seed is a state (an input of reset as well as an output): TransformedEnv
-        # forwards to the base env's reset only the state keys of its input
-        self.full_state_spec = Composite({keys.EPISODE_SEED_KEY: Unbounded(shape=(), dtype=torch.int64)})
-        self.action_spec = Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32)
-        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
-        self.full_done_spec = Composite(
-            done=Categorical(2, shape=(1,), dtype=torch.bool),
-            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
-            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+        set_suite_specs(
+            self,
+            state_dim=STATE_DIM,
+            action_dim=ACTION_DIM,
+            privileged_dim=PRIVILEGED_DIM,
+            image_size=image_size,
+            reward_spec=Unbounded(shape=(1,), dtype=torch.float32),
         )
 
     # -- env API ---------------------------------------------------------------
