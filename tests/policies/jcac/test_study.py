@@ -83,7 +83,7 @@ def test_calibration_study_writes_table2(tmp_path):
 
 @pytest.mark.parametrize(
     "extra, message",
-    [(["--alpha", "1.5"], "alpha must lie strictly between 0 and 1"), ([], "not a FabriVLA checkpoint")],
+    [(["--alpha", "1.5"], "alpha must lie strictly between 0 and 1"), ([], "--policy must be one of")],
 )
 def test_calibrate_cli_errors_are_one_line(tmp_path, extra, message):
     import subprocess
