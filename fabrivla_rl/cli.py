@@ -558,7 +558,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         choices=["velocity", "clean"],
         help="what the head outputs: the velocity (the paper, the presets' default) or the clean chunk "
-        "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md)",
+        "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md); a fine-tune "
+        "(--init-from) may switch a velocity head to it",
     )
     p.add_argument(
         "--clean-bound",

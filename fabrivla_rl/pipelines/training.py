@@ -77,10 +77,8 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         config.render_preset = (SETTING_DEFAULTS | data.manifest()["settings"])["render_preset"]
     apply_architecture(config, request.architecture)
     if request.prediction is not None:
-        if init is not None and request.prediction != config.head.prediction:
-            from fabrivla_rl.errors import ConfigurationError
-
-            raise ConfigurationError(f"{request.init_from} predicts '{config.head.prediction}'; a fine-tune keeps it")
+        # A fine-tune may re-parameterise the head (velocity -> clean chunk): the backbone and the head's
+        # features carry over and its last layers relearn what the output means (docs/policies_v2.md §9).
         config.head.prediction = request.prediction
         config.__post_init__()
     if request.clean_bound is not None:

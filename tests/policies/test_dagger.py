@@ -210,3 +210,21 @@ def test_train_joins_label_directories_and_refuses_a_bound_on_the_velocity_outpu
     )
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "clean_bound" in result.stderr and not (tmp_path / "b" / "train.json").exists()
+
+
+def test_a_fine_tune_can_switch_a_velocity_head_to_the_bounded_clean_output(tiny_policy, demo_root, tmp_path):
+    from fabrivla_rl.policies.fabrivla import load_policy
+
+    assert load_policy(tiny_policy).config.head.prediction == "velocity"  # the premise
+    out = tmp_path / "clean"
+    args = ["train", "--config", "tiny", "--data", str(demo_root), "--tasks", "reach-v3", "--batch-size", "4"]
+    args += ["--steps", "1", "--init-from", tiny_policy, "--prediction", "clean", "--clean-bound", "1.05"]
+    assert main([*args, "--out", str(out), "--no-progress"]) == 0
+    model = load_policy(out / "checkpoint")
+    assert (model.config.head.prediction, model.config.head.clean_bound) == ("clean", 1.05)
+    assert model.head.cfg.prediction == "clean"  # the sampler reads the head's own copy
+    velocity, clean = load_policy(tiny_policy), model
+    # the backbone carries over from the velocity checkpoint (one step at a small lr moves it little)
+    name = next(n for n, _ in velocity.named_parameters() if not n.startswith("head."))
+    before, after = dict(velocity.named_parameters())[name], dict(clean.named_parameters())[name]
+    assert torch.allclose(before, after, atol=1e-2) and not torch.equal(before, after)
