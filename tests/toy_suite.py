@@ -19,6 +19,7 @@ from fabrivla_rl import keys
 from fabrivla_rl.envs import Embodiment, Layouts, Suite
 from fabrivla_rl.envs.cloning import Stateless
 from fabrivla_rl.envs.seeds import SeedRange
+from fabrivla_rl.policies.fabrivla.config import register_embodiment
 
 REFERENCE = "tests.toy_suite:SUITE"
 TASKS = ("reach-left", "reach-right")
@@ -172,13 +173,16 @@ def scaled(argument: str | None):
     return [ScaleAction(float(argument))], []
 
 
+# the toy robot borrows the D1-T's slot of the FabriVLA head (any new robot registers one)
+register_embodiment("point mass", 1)
+
 SUITE = Suite(
     name="toy",
     description="toy point mass",
     tasks=TASKS,
     groups={"left": ("reach-left",), "right": ("reach-right",)},
     instructions={"reach-left": "reach the goal on the left", "reach-right": "reach the goal on the right"},
-    embodiment=Embodiment("point mass", action_dim=2, state_dim=2, n_exec=4, horizon=40, head_index=1),
+    embodiment=Embodiment("point mass", action_dim=2, state_dim=2, n_exec=4, horizon=40),
     layouts=Layouts(
         "fixed",
         {

@@ -74,7 +74,6 @@ class Embodiment:
     state_dim: int  # proprioceptive state entries
     n_exec: int  # default executed horizon H_e
     horizon: int  # default episode horizon (control steps)
-    head_index: int  # the policy head's embodiment embedding (0 Meta-World arm, 1 D1-T, ...)
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.declared import check_lock, fingerprints
+from fabrivla_rl.pipelines.declared import lock_and_load
 from fabrivla_rl.pipelines.stress import StressPlan
 
 THRESHOLDS_FILE = "thresholds.json"
@@ -197,15 +197,12 @@ def run_closed_loop(plan: ClosedLoopPlan, *, progress: bool = True, say=print) -
     """Declare (or check) the study, freeze the thresholds, run every rule (resumable), write the report."""
     from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.pipelines.collection import run_plan
-    from fabrivla_rl.policies.loading import load_collection_policy
     from fabrivla_rl.studies.closed_loop import closed_loop_report
 
     t0 = time.perf_counter()
-    frozen = load_collection_policy(plan.policy)
-    lock = fingerprints(plan, frozen)
-    check_lock(plan, lock, say)  # before anything runs
-    scores = calibration_scores(plan, frozen.fingerprint)
-    loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
+    study = lock_and_load(plan, say)
+    scores = calibration_scores(plan, study.frozen.fingerprint)
+    loaded, lock = study.policy, study.fingerprints
     thresholds = freeze_thresholds(plan, loaded, progress=progress, say=say)
     timing_path = Path(plan.out) / "runs" / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}

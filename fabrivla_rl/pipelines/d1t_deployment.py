@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.declared import check_lock, fingerprints
+from fabrivla_rl.pipelines.declared import lock_and_load
 from fabrivla_rl.pipelines.stress import StressPlan
 
 
@@ -107,15 +107,11 @@ def run_d1t_deployment(plan: D1TDeploymentPlan, *, progress: bool = True, say=pr
     """Declare (or check) the study, run every layout's trials (resumable), write the report."""
     from fabrivla_rl.collectors import CollectConfig, build_plan
     from fabrivla_rl.pipelines.collection import run_plan
-    from fabrivla_rl.policies.loading import load_collection_policy
     from fabrivla_rl.studies.d1t_deployment import d1t_report
 
     t0 = time.perf_counter()
-    frozen = load_collection_policy(plan.policy)
-    if frozen.suite != "d1t":
-        raise ConfigurationError(f"{plan.policy} is a policy for suite '{frozen.suite}', not 'd1t'")
-    record = check_lock(plan, fingerprints(plan, frozen), say)  # before anything runs (the monitor is locked too)
-    loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
+    study = lock_and_load(plan, say, suite="d1t")  # the monitor is locked too
+    loaded, record = study.policy, study.record
     run_plan_ = build_plan(
         loaded.suite,
         plan.tasks,

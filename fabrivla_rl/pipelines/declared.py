@@ -151,6 +151,39 @@ def check_lock(plan, lock: dict, say=print) -> dict:
     return record
 
 
+@dataclass(frozen=True)
+class LockedStudy:
+    """A declared study's policy, loaded once it has passed its lock (see :func:`lock_and_load`).
+
+    Examples:
+        >>> study = lock_and_load(plan)  # doctest: +SKIP
+        >>> study.fingerprints["policy"] == study.frozen.fingerprint  # doctest: +SKIP
+        True
+    """
+
+    frozen: object  # the policy without JCAC: the lock's identity and the expert-state queries
+    policy: object  # the same policy with the plan's JCAC set in the loop: what the closed loop runs
+    record: dict  # the lock file's contents: fingerprints and plan
+
+    @property
+    def fingerprints(self) -> dict:
+        return self.record["fingerprints"]
+
+
+def lock_and_load(plan, say=print, *, suite: str | None = None) -> LockedStudy:
+    """Check (or write) the plan's lock before anything runs, then load its policy with JCAC.
+
+    ``suite``: the suite the plan's policy must be for (a study written for one suite refuses others).
+    """
+    from fabrivla_rl.policies.loading import load_collection_policy
+
+    frozen = load_collection_policy(plan.policy)
+    if suite is not None and frozen.suite != suite:
+        raise ConfigurationError(f"{plan.policy} is a policy for suite '{frozen.suite}', not '{suite}'")
+    record = check_lock(plan, fingerprints(plan, frozen), say)
+    return LockedStudy(frozen, load_collection_policy(plan.policy, jcac=plan.jcac), record)
+
+
 def load_study_plan(path: str | Path, kind: str | None = None):
     """The plan in ``path``, of the kind its ``"study"`` entry names (absent: ``stress``), or of ``kind``."""
     data = read_plan_file(path)

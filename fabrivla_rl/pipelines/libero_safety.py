@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.declared import check_lock, fingerprints
+from fabrivla_rl.pipelines.declared import lock_and_load
 from fabrivla_rl.pipelines.stress import StressPlan
 
 WINDOW_FILE = "window.json"
@@ -132,13 +132,11 @@ def freeze_window(plan: LiberoSafetyPlan, lock: dict, say=print) -> dict:
 
 def run_libero_safety(plan: LiberoSafetyPlan, *, progress: bool = True, say=print) -> dict:
     """Declare (or check) the study, run dev → freeze the window → confirmation, write the report."""
-    from fabrivla_rl.policies.loading import load_collection_policy
     from fabrivla_rl.studies.libero_safety import libero_safety_report
 
     t0 = time.perf_counter()
-    frozen_policy = load_collection_policy(plan.policy)
-    lock = check_lock(plan, fingerprints(plan, frozen_policy), say)  # before anything runs
-    loaded = load_collection_policy(plan.policy, jcac=plan.jcac)  # any suite; events need a constraint monitor
+    study = lock_and_load(plan, say)  # any suite; events need a constraint monitor
+    loaded, lock = study.policy, study.record
     out = Path(plan.out)
     dev_s = _run(plan, loaded, plan.dev_split, plan.dev_episodes, plan.dev_rollouts, out / "dev", progress, say)
     window = freeze_window(plan, lock, say)

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.pipelines.declared import check_lock, fingerprints, read_plan_file
+from fabrivla_rl.pipelines.declared import lock_and_load, read_plan_file
 
 
 @dataclass(frozen=True)
@@ -100,14 +100,11 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
 
     from fabrivla_rl.collectors import CollectConfig, build_plan
     from fabrivla_rl.pipelines.collection import run_plan
-    from fabrivla_rl.policies.loading import load_collection_policy
     from fabrivla_rl.studies.stress import coverage_under_conditions, stress_report
 
     t0 = time.perf_counter()
-    frozen = load_collection_policy(plan.policy)  # without JCAC: the lock's identity, the expert-state queries
-    lock = fingerprints(plan, frozen)
-    check_lock(plan, lock, say)  # before anything runs
-    loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
+    study = lock_and_load(plan, say)
+    loaded = study.policy
     run_plan_ = build_plan(
         loaded.suite,
         plan.tasks,
@@ -118,7 +115,7 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     )
     config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)
-    coverage = coverage_under_conditions(plan, frozen, progress=progress, say=say)
-    report = stress_report(plan, lock, coverage, seconds=time.perf_counter() - t0)
+    coverage = coverage_under_conditions(plan, study.frozen, progress=progress, say=say)
+    report = stress_report(plan, study.fingerprints, coverage, seconds=time.perf_counter() - t0)
     say(f"stress study done in {time.perf_counter() - t0:.0f} s; report in {plan.out}/stress_report.md")
     return report

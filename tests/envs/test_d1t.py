@@ -41,7 +41,7 @@ def _run_expert(env, seed, *, trace=None):
 def test_suite_table_and_embodiment_load_without_a_simulator():
     suite = get_suite("d1t")
     body = suite.embodiment
-    assert (body.action_dim, body.state_dim, body.n_exec, body.head_index) == (7, 7, 10, 1)
+    assert (body.action_dim, body.state_dim, body.n_exec) == (7, 7, 10)
     assert suite.cameras == ("third_person", "wrist") and suite.tasks == ("cube_to_tray",)
     assert suite.scene_settings == {"lighting": ("day", "night"), "layout": ("clean", "obstacle")}
     model = load_model()  # package data

@@ -43,11 +43,11 @@ def _run_expert(env, seed: int, steps: int = 300):
 def test_the_registry_reads_both_task_tables_without_loading_robosuite():
     code = (
         "import json, sys; from fabrivla_rl.envs import get_suite; a = get_suite('libero'); b = get_suite('libero-safety');"
-        "print(json.dumps([len(a.tasks), len(b.tasks), a.embodiment.head_index, 'robosuite' in sys.modules,"
+        "print(json.dumps([len(a.tasks), len(b.tasks), a.embodiment.action_dim, 'robosuite' in sys.modules,"
         " 'libero' in sys.modules]))"
     )
     out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
-    assert out == [40, 3, 2, False, False]
+    assert out == [40, 3, 7, False, False]
     assert get_suite("libero").groups["libero_spatial"][0].startswith("pick_up_the_black_bowl")
 
 

@@ -41,7 +41,10 @@ def test_the_suite_declares_tasks_groups_instructions_and_the_standard_seed_spli
     assert sorted(t for g in suite.groups.values() for t in g) == sorted(suite.tasks)
     assert len(set(suite.instructions.values())) == len(suite.tasks)  # one distinct sentence per task
     body = suite.embodiment
-    assert (body.action_dim, body.state_dim, body.head_index) == (7, 8, 2)  # LIBERO's Franka conventions
+    assert (body.action_dim, body.state_dim) == (7, 8)  # LIBERO's Franka conventions
+    from fabrivla_rl.policies.fabrivla.config import EMBODIMENT_SLOTS
+
+    assert EMBODIMENT_SLOTS[body.name] == EMBODIMENT_SLOTS["franka-panda"]  # the FabriVLA head's Franka slot
     assert suite.layouts.kind == "sampled" and suite.layouts.seed("eval", 3) == SPLITS["eval"].start + 3
     assert suite.vector_env is not None and suite.resolve_tasks("insertion") == ["PegInsertionSide-v1"]
     plan = build_plan("maniskill", ["PickCube-v1", "push_pull"], 2, splits=["calibration", "test"])

@@ -221,3 +221,16 @@ def test_configs_and_parameter_count(capsys):
     out = capsys.readouterr().out
     total = int(out.strip().splitlines()[-1].split()[1].replace(",", ""))
     assert 0.86e9 < total < 0.90e9  # the paper reports 0.88B
+
+
+def test_every_shipped_robot_has_a_head_slot_and_an_unknown_one_is_refused_by_name():
+    from fabrivla_rl.envs.suite import SUITES, get_suite
+    from fabrivla_rl.policies.fabrivla.config import embodiment_slot, for_suite, register_embodiment
+
+    slots = {name: embodiment_slot(get_suite(name).embodiment.name) for name in SUITES}
+    assert slots["mt50"] == 0 and slots["d1t"] == 1 and slots["libero"] == slots["maniskill"] == 2
+    assert for_suite(preset("tiny"), "d1t").embodiment == 1
+    with pytest.raises(ConfigurationError, match="no embodiment slot for the robot 'hexapod'.*register_embodiment"):
+        embodiment_slot("hexapod")
+    with pytest.raises(ConfigurationError, match="slots 0..2"):
+        register_embodiment("hexapod", 3)

@@ -228,6 +228,30 @@ def tiny_config() -> FabriVLAConfig:
 PRESETS = {"paper": paper_config, "small": small_config, "tiny": tiny_config}
 
 
+#: The head's embodiment-embedding slot of each robot (by :class:`~fabrivla_rl.envs.suite.Embodiment` name).
+#: A FabriVLA detail, so it lives here rather than in the suites; a new robot registers its slot
+#: (:func:`register_embodiment`): a free one below ``HeadConfig.embodiments``, or that of a robot
+#: with the same action layout.
+EMBODIMENT_SLOTS: dict[str, int] = {"sawyer": 0, "unitree-d1t": 1, "franka-panda": 2, "franka-panda (ManiSkill3)": 2}
+
+
+def register_embodiment(robot: str, slot: int) -> None:
+    """Give the robot ``robot`` (an ``Embodiment.name``) the head's embodiment slot ``slot``."""
+    if not 0 <= slot < HeadConfig.embodiments:
+        raise ConfigurationError(f"embodiment slot {slot}: the head has slots 0..{HeadConfig.embodiments - 1}")
+    EMBODIMENT_SLOTS[robot] = slot
+
+
+def embodiment_slot(robot: str) -> int:
+    """The head's embodiment slot of the robot ``robot``."""
+    if robot not in EMBODIMENT_SLOTS:
+        raise ConfigurationError(
+            f"FabriVLA has no embodiment slot for the robot '{robot}'; give it one with "
+            "fabrivla_rl.policies.fabrivla.config.register_embodiment(robot, slot)"
+        )
+    return EMBODIMENT_SLOTS[robot]
+
+
 def for_suite(config: FabriVLAConfig, suite) -> FabriVLAConfig:
     """``config`` adapted to a suite: its embodiment index, action and state widths, H_e and cameras."""
     from fabrivla_rl.envs.suite import get_suite
@@ -239,7 +263,7 @@ def for_suite(config: FabriVLAConfig, suite) -> FabriVLAConfig:
     return preset_from(
         config,
         suite=suite,
-        embodiment=body.head_index,
+        embodiment=embodiment_slot(body.name),
         valid_action_dims=body.action_dim,
         state_dim=body.state_dim,
         n_exec=n_exec,

@@ -26,9 +26,7 @@ from fabrivla_rl.envs.suites.libero.tasks import (
 #: The Franka Panda with robosuite's operational-space controller: 7 action entries (a
 #: delta position and a delta axis-angle, each in [-1, 1] of 5 cm / 0.5 rad, and the
 #: gripper, -1 open, +1 closed); head embodiment 2 (0: Meta-World's Sawyer, 1: the D1-T).
-FRANKA = Embodiment(
-    "franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_10"], head_index=2
-)
+FRANKA = Embodiment("franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_10"])
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 
 LIBERO = Suite(
@@ -57,9 +55,7 @@ LIBERO_SAFETY = Suite(
     tasks=tuple(SAFETY_TASKS),
     groups={"safety": tuple(SAFETY_TASKS)},
     instructions={t.name: t.instruction for t in SAFETY_TASKS.values()},
-    embodiment=Embodiment(
-        "franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_safety"], head_index=2
-    ),
+    embodiment=Embodiment("franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_safety"]),
     layouts=Layouts("fixed", SAFETY_SPLITS, count=SAFETY_STATES),
     cameras=CAMERAS,
     env="fabrivla_rl.envs.suites.libero.env:LiberoSuiteEnv",
