@@ -294,29 +294,19 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0 if report else 1
 
 
+#: CollectConfig fields that are not collection options: set by the command from the policy (or its own
+#: options of another meaning: --n-exec, --cameras), or left at the library's defaults.
+_NOT_COLLECTION_OPTIONS = ("n_exec", "cameras", "policy", "thumbnail_size", "first_k", "video_fps", "concurrent")
+
+
 def _collection_config(args: argparse.Namespace):
-    from fabrivla_rl.collectors import CollectConfig
+    from fabrivla_rl.collectors.config import CollectConfig
 
     if args.replan_threshold is not None and not getattr(args, "jcac", None):
         from fabrivla_rl.errors import ConfigurationError
 
         raise ConfigurationError("--replan-threshold needs JCAC's radius: give the calibration with --jcac")
-
-    return CollectConfig(
-        image_size=args.image_size,
-        max_episode_steps=args.max_steps,
-        workers=args.workers,
-        layout=args.layout,
-        backend=args.backend,
-        ray_address=args.ray_address,
-        video=args.video,
-        render_preset=args.render_preset,
-        reference_fraction=args.references,
-        replan_threshold=args.replan_threshold,
-        replan_steps=args.replan_steps,
-        latency_steps=args.latency_steps,
-        concurrent=not args.serial,
-    )
+    return request_from(CollectConfig, args, skip=_NOT_COLLECTION_OPTIONS, concurrent=not args.serial)
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -392,48 +382,12 @@ def _migrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_collection_options(p: argparse.ArgumentParser, workers: int) -> None:
-    p.add_argument("--workers", type=int, default=workers, help=f"parallel env workers (default {workers})")
-    p.add_argument(
-        "--layout",
-        default="batched",
-        choices=["batched", "per-env", "vectorized"],
-        help="batched: one policy call per step over all workers; per-env: a policy copy per worker; "
-        "vectorized: one batched simulator (ManiSkill's GPU simulation) with --workers sub-envs",
-    )
-    p.add_argument("--backend", default="local", choices=["local", "ray"])
-    p.add_argument("--ray-address", default=None, help="address of an existing Ray cluster (default: start one)")
-    p.add_argument("--image-size", type=int, default=112, help="camera frame size (default 112)")
+def _add_collection_options(p: argparse.ArgumentParser) -> None:
+    """The options of :class:`~fabrivla_rl.collectors.config.CollectConfig` a user sets (declared there)."""
+    from fabrivla_rl.collectors.config import CollectConfig
+
+    add_options(p, CollectConfig, skip=(*_NOT_COLLECTION_OPTIONS, "render_preset"))
     _add_render_preset(p, policy_default=True)
-    p.add_argument(
-        "--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)"
-    )
-    p.add_argument("--video", action="store_true", help="write one video per episode under OUT/videos")
-    p.add_argument(
-        "--references",
-        type=float,
-        default=0.0,
-        metavar="FRACTION",
-        help="share of decisions that get the scripted expert's prefix by simulator cloning (default 0)",
-    )
-    p.add_argument(
-        "--replan-threshold",
-        type=float,
-        default=None,
-        metavar="RADIUS",
-        help="radius-triggered replanning: run only --replan-steps actions of a prefix whose largest JCAC "
-        "radius exceeds RADIUS (needs --jcac; 'inf' is fixed H_e; default: off)",
-    )
-    p.add_argument("--replan-steps", type=int, default=1, help="actions run when the radius exceeds it (default 1)")
-    p.add_argument(
-        "--latency-steps",
-        type=int,
-        default=0,
-        metavar="D",
-        help="asynchronous execution: the next decision is computed from the observation D steps before a "
-        "prefix ends, while those steps run, and its chunk is executed from index D (needs a "
-        "checkpoint; 0..H_e-1; default 0: synchronous)",
-    )
     p.add_argument(
         "--serial",
         action="store_true",
@@ -670,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--noise-std", type=float, default=None, help="noise of the expert policy, per action entry (0.1)")
     p.add_argument("--out", required=True, help="run directory (created, or resumed)")
-    _add_collection_options(p, workers=2)
+    _add_collection_options(p)
     _add_device(p)
     p.set_defaults(run=_collect)
 
@@ -688,7 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=None, help="episodes per task (overrides the profile)")
     p.add_argument("--split", default="eval")
     p.add_argument("--out", required=True, help="report directory; the run buffers go to OUT/run")
-    _add_collection_options(p, workers=2)
+    _add_collection_options(p)
     _add_device(p)
     p.set_defaults(run=_eval)
 

@@ -32,9 +32,15 @@ from dataclasses import MISSING, fields
 __all__ = ["add_options", "flag_message", "request_from", "setting"]
 
 
-def setting(help: str = "", *, flag: str | None = None, metavar: str | None = None, choices=None) -> dict:
-    """Field metadata for :func:`add_options`: the help text and, where needed, the flag's own name."""
-    return {"help": help, "flag": flag, "metavar": metavar, "choices": choices}
+def setting(
+    help: str = "", *, flag: str | None = None, metavar: str | None = None, choices=None, command_default=MISSING
+) -> dict:
+    """Field metadata for :func:`add_options`: the help text and, where needed, the flag's own name.
+
+    ``command_default``: the option's default where it differs, on purpose, from the field's (a
+    library caller's ``workers=1`` runs in-process; the commands use both cores).
+    """
+    return {"help": help, "flag": flag, "metavar": metavar, "choices": choices, "command_default": command_default}
 
 
 def flag_of(cls, name: str) -> str:
@@ -73,19 +79,23 @@ def add_options(parser: argparse.ArgumentParser, cls, *, skip: tuple[str, ...] =
             kwargs["required"] = True
         else:
             default = f.default if f.default is not MISSING else f.default_factory()
+            if meta.get("command_default", MISSING) is not MISSING:
+                default = meta["command_default"]
             kwargs["default"] = default
             if default not in (None, False, True, "") and "default" not in help_text:
                 shown = ",".join(default) if isinstance(default, tuple) else default
                 help_text = f"{help_text} (default {shown})" if help_text else f"default {shown}"
         for key in ("metavar", "choices"):
             if meta.get(key) is not None:
-                kwargs[key] = meta[key]
+                kwargs[key] = list(meta[key]) if key == "choices" else meta[key]
         parser.add_argument(flag_of(cls, f.name), dest=f.name, help=help_text or None, **kwargs)
 
 
-def request_from(cls, args: argparse.Namespace, **overrides):
-    """The dataclass ``cls`` built from the parsed ``args`` (its own fields only) and ``overrides``."""
-    values = {f.name: getattr(args, f.name) for f in fields(cls) if f.init and hasattr(args, f.name)}
+def request_from(cls, args: argparse.Namespace, *, skip: tuple[str, ...] = (), **overrides):
+    """The dataclass ``cls`` built from the parsed ``args`` (its own fields, except ``skip``) and ``overrides``."""
+    values = {
+        f.name: getattr(args, f.name) for f in fields(cls) if f.init and f.name not in skip and hasattr(args, f.name)
+    }
     return cls(**{**values, **overrides})
 
 

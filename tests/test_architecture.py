@@ -20,6 +20,8 @@ LIGHT = (
     "fabrivla_rl.data",
     "fabrivla_rl.analysis",
     "fabrivla_rl.envs",
+    "fabrivla_rl.collectors",
+    "fabrivla_rl.collectors.config",
     "fabrivla_rl.policies",
     "fabrivla_rl.policies.jcac",
     "fabrivla_rl.pipelines",

@@ -54,3 +54,18 @@ def test_library_errors_name_the_setting_and_the_cli_writes_the_flag(capsys):
         flag_message("limit must be > 0, and limit too", ("limit",), Request)
         == "--max-steps must be > 0, and limit too"
     )
+
+
+@pytest.mark.parametrize("command", ["collect", "eval"])
+def test_the_collection_options_are_collect_config_fields_with_the_commands_own_worker_default(command):
+    from fabrivla_rl.cli import _collection_config
+    from fabrivla_rl.collectors.config import CollectConfig
+
+    args = build_parser().parse_args([command, "--out", "o"])
+    config = _collection_config(args)
+    assert CollectConfig().workers == 1 and config.workers == 2  # declared once, with the command's default
+    assert config == CollectConfig(workers=2)  # every other option at the library's default
+    args = build_parser().parse_args([command, "--out", "o", "--max-steps", "9", "--references", "0.5", "--serial"])
+    config = _collection_config(args)
+    assert (config.max_episode_steps, config.reference_fraction, config.concurrent) == (9, 0.5, False)
+    assert config.policy == CollectConfig().policy  # --policy is the policy, not the run's label

@@ -1,20 +1,29 @@
-"""Collection: expert demonstrations, and closed-loop runs of a plan into decision/episode buffers."""
+"""Collection: expert demonstrations, and closed-loop runs of a plan into decision/episode buffers.
 
-from fabrivla_rl.collectors.closed_loop_collector import CollectConfig, collect
-from fabrivla_rl.collectors.demos import DemoConfig, collect_demos
-from fabrivla_rl.collectors.plan import PlanItem, RunPlan, build_plan, check_plan
-from fabrivla_rl.data import DemoDataset, EpisodeRow, RunBuffer
+The names load lazily (PEP 562): ``fabrivla_rl.collectors.config`` and the plan types stay light
+for the command line; the collectors load torch and the simulators when first used.
+"""
 
-__all__ = [
-    "CollectConfig",
-    "DemoConfig",
-    "DemoDataset",
-    "EpisodeRow",
-    "PlanItem",
-    "RunBuffer",
-    "RunPlan",
-    "build_plan",
-    "check_plan",
-    "collect",
-    "collect_demos",
-]
+import importlib
+
+_WHERE = {
+    "CollectConfig": "fabrivla_rl.collectors.config",
+    "collect": "fabrivla_rl.collectors.closed_loop_collector",
+    "DemoConfig": "fabrivla_rl.collectors.demos",
+    "collect_demos": "fabrivla_rl.collectors.demos",
+    "PlanItem": "fabrivla_rl.collectors.plan",
+    "RunPlan": "fabrivla_rl.collectors.plan",
+    "build_plan": "fabrivla_rl.collectors.plan",
+    "check_plan": "fabrivla_rl.collectors.plan",
+    "DemoDataset": "fabrivla_rl.data",
+    "EpisodeRow": "fabrivla_rl.data",
+    "RunBuffer": "fabrivla_rl.data",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'fabrivla_rl.collectors' has no attribute {name!r}")
+    return getattr(importlib.import_module(_WHERE[name]), name)

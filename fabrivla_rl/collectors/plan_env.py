@@ -43,6 +43,7 @@ from torchrl.data import Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from fabrivla_rl import keys
+from fabrivla_rl.collectors.config import REFERENCE_AND_LATENCY
 from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
 from fabrivla_rl.envs.cloning import cloned, expert_lookahead, reference_selected
@@ -282,13 +283,6 @@ class PlanEnv(EnvBase):
             _close(env)
         self._envs.clear()
         super().close(raise_if_closed=raise_if_closed)
-
-
-REFERENCE_AND_LATENCY = (
-    "expert references (reference_fraction > 0) clone the simulator at the decision's "
-    "rendered state, which a deferred tail (latency_steps > 0) has moved on from; use one "
-    "or the other"
-)
 
 
 def _close(env: EnvBase) -> None:
