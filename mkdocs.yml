@@ -49,6 +49,7 @@ nav:
       - FabriVLA: policy.md
       - The retrained policies: policies_v2.md
       - Adding a policy: adding_a_policy.md
+      - Committed artifacts: artifacts.md
   - JCAC: jcac.md
   - Collection: collection.md
   - Evaluation: evaluation.md

@@ -157,7 +157,9 @@ def _steps_curve(args: argparse.Namespace) -> int:
     model = load_policy(args.policy)
     cfg = model.config
     samples = build_samples(DemoDataset(args.heldout), cfg.head.horizon, cfg.cameras, cfg.state_dim)
-    curve = steps_curve(model, load_tokenizer(Path(args.policy) / "tokenizer"), samples, steps)
+    from fabrivla_rl.artifacts import resolve
+
+    curve = steps_curve(model, load_tokenizer(resolve(args.policy) / "tokenizer"), samples, steps)
     print(f"| N | held-out prefix MAE | raw entries beyond ±{RAW_LIMIT} |\n|---|---|---|")
     for n, row in curve.items():
         print(

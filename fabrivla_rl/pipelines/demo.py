@@ -24,10 +24,10 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from fabrivla_rl.artifacts import REFERENCE_POLICY, resolve
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.options import setting
 
-REFERENCE_POLICY = "docs/reference_policy/checkpoint"
 #: The closed-loop perturbation of the default demo: two stacked conditions of the stress study, mild
 #: enough that some episodes still succeed (brightness@0.6 fails every episode of the reference policy).
 DEFAULT_PERTURBATION = "state-noise@0.05+displace@15:0.05:0.0"
@@ -92,10 +92,10 @@ class DemoRequest:
                 f"{self.alpha} (a conformal quantile of fewer is infinite)",
                 settings=("dev", "calibration"),
             )
-        if not self.train and not Path(self.policy, "config.json").exists():
+        if not self.train and not Path(resolve(self.policy), "config.json").exists():
             raise ConfigurationError(
-                f"{self.policy} is not a policy checkpoint (run from the repository root, or set train to have one trained)",
-                settings=("train",),
+                f"{self.policy} is not a policy checkpoint (give one with policy, or set train to have one trained)",
+                settings=("policy", "train"),
             )
 
     def paths(self) -> dict[str, Path]:
@@ -238,18 +238,17 @@ def _policy(request: DemoRequest, tasks, p, progress: bool, say) -> str:
         from fabrivla_rl.policies.fabrivla.evaluation import policy_prefix_error
         from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
-        model = load_policy(request.policy).to(default_device())
+        checkpoint = resolve(request.policy)
+        model = load_policy(checkpoint).to(default_device())
         cfg = model.config
         test = build_samples(DemoDataset(p["demos"] / "dev"), cfg.head.horizon, cfg.cameras, cfg.state_dim)
         run.mkdir(parents=True, exist_ok=True)
         record = {
             "policy": request.policy,
-            "heldout_prefix_mae_policy": policy_prefix_error(
-                model, load_tokenizer(Path(request.policy) / "tokenizer"), test
-            ),
+            "heldout_prefix_mae_policy": policy_prefix_error(model, load_tokenizer(checkpoint / "tokenizer"), test),
             "heldout_samples": len(test),
         }
-        reference = Path(request.policy).parent / "train.json"
+        reference = checkpoint.parent / "train.json"
         if reference.exists():
             record["trained"] = {k: v for k, v in json.loads(reference.read_text()).items() if not isinstance(v, dict)}
         (run / "train.json").write_text(json.dumps(record, indent=2))

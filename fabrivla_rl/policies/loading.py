@@ -3,7 +3,8 @@
 A policy is named (``--policy``, a plan's ``policy``) by one of
 
 - a built-in name in :data:`BUILT_IN_POLICIES` (``expert``, ``random``);
-- a FabriVLA checkpoint directory (``fabrivla-rl train`` writes one);
+- a FabriVLA checkpoint directory (``fabrivla-rl train`` writes one), or a committed one named
+  ``artifact:NAME`` (:mod:`fabrivla_rl.artifacts`; e.g. ``artifact:reference_policy_v3/checkpoint``);
 - ``package.module:factory``: any callable ``factory(*, suite, n_exec, noise_std, cameras)``
   returning a :class:`LoadedPolicy` (``None`` arguments: the policy's own values; options that
   do not apply are refused with a :class:`~fabrivla_rl.errors.ConfigurationError`). Workers
@@ -27,6 +28,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from fabrivla_rl.artifacts import is_artifact, resolve
 from fabrivla_rl.envs.suite import DEFAULT_SUITE, load_reference
 from fabrivla_rl.errors import ConfigurationError, DataError
 
@@ -121,6 +123,8 @@ def policy_factory(spec: str):
     """The factory a built-in name or a ``package.module:factory`` spec names; ``None`` for a checkpoint path."""
     if spec in BUILT_IN_POLICIES:
         return load_reference(BUILT_IN_POLICIES[spec], "policy factory")
+    if is_artifact(spec):  # a committed checkpoint (fabrivla_rl.artifacts), not a module
+        return None
     if _FACTORY.fullmatch(spec) and not Path(spec).exists():
         return load_reference(spec, "policy factory")
     return None
@@ -167,16 +171,17 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
     from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, checkpoint_fingerprint, load_policy
     from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
-    if not Path(spec).is_dir():
+    path = resolve(spec)  # a directory, or a committed artifact:NAME (one line naming it when missing)
+    if not path.is_dir():
         raise ConfigurationError(
             f"--policy must be one of {', '.join(repr(k) for k in BUILT_IN_POLICIES)}, a FabriVLA checkpoint "
-            f"directory or a 'package.module:factory'; {spec} is none of them"
+            f"directory (or artifact:NAME) or a 'package.module:factory'; {spec} is none of them"
         )
     if noise_std is not None:
         raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
     from fabrivla_rl.policies.device import default_device
 
-    model = load_policy(spec).to(default_device())
+    model = load_policy(path).to(default_device())
     cfg = model.config
     if cameras is not None and tuple(cameras) != tuple(cfg.cameras):
         raise ConfigurationError(
@@ -184,8 +189,8 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
         )
     if suite is not None and suite != cfg.suite:
         raise ConfigurationError(f"{spec} was trained for suite {cfg.suite}, not {suite}")
-    policy = FabriVLAPolicy(model, load_tokenizer(Path(spec) / "tokenizer"), n_exec=n_exec)
-    fingerprint = checkpoint_fingerprint(spec, policy.n_exec)
+    policy = FabriVLAPolicy(model, load_tokenizer(path / "tokenizer"), n_exec=n_exec)
+    fingerprint = checkpoint_fingerprint(path, policy.n_exec)
     # transformers models carry local hooks that do not pickle: workers rebuild the policy
     factory = PolicySpec(spec, n_exec=n_exec, jcac=jcac)
     return LoadedPolicy(

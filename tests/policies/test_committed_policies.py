@@ -1,5 +1,6 @@
-"""The committed D1-T policy samples with N = 50 and its flow converges; the one trained before the fix
-(the head outputs the velocity, the paper's parameterisation) does not — the defect this pins.
+"""The committed D1-T policy and MT10 reference sample with N = 50 and their flows converge; the D1-T
+policy trained before the fix (the head outputs the velocity, the paper's parameterisation) does
+not — the defect this pins.
 
 Held-out chunks come from freshly collected dev-split demonstrations (a few seconds of simulation).
 """
@@ -68,8 +69,10 @@ def test_the_d1t_policy_trained_with_the_velocity_output_drifts_with_n(d1t_heldo
     assert _ratio(curve) > 2.0, curve  # what the fix removes
 
 
-def test_the_augmented_mt10_reference_sees_the_centre_window_and_converges_at_n50(tmp_path):
-    checkpoint = ROOT / "docs/reference_policy_v2/checkpoint"
+def test_the_mt10_reference_samples_at_n50_with_a_bounded_clean_output_and_converges(tmp_path):
+    from fabrivla_rl.artifacts import REFERENCE_POLICY, resolve
+
+    checkpoint = resolve(REFERENCE_POLICY)
     collect_demos(
         DemoConfig(
             ("door-open-v3", "drawer-close-v3"),
@@ -86,5 +89,7 @@ def test_the_augmented_mt10_reference_sees_the_centre_window_and_converges_at_n5
     )
     cfg, curve = _curve(checkpoint, tmp_path / "dev")
     assert cfg.euler_steps == 50 and cfg.frame_crop == 0.95
+    assert (cfg.head.prediction, cfg.head.clean_bound) == ("clean", 1.05)
     assert cfg.training["augmentation"] is not None
-    assert _ratio(curve) < 1.25, curve  # measured on its 39 dev demonstrations: 1.03
+    assert _ratio(curve) < 1.10, curve  # measured on its 39 dev demonstrations: 1.004
+    assert curve[50]["raw_beyond"] == 0.0  # the bound: no raw entry leaves ±1.05

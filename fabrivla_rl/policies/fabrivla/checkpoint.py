@@ -41,7 +41,9 @@ def load_policy(path: str | Path, config: FabriVLAConfig | None = None) -> Fabri
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    path = Path(path)
+    from fabrivla_rl.artifacts import resolve
+
+    path = resolve(path)  # a path, or a committed artifact:NAME
     if not (path / WEIGHTS).exists() or not (path / CONFIG).exists():
         raise DataError(f"{path} is not a FabriVLA checkpoint (needs {WEIGHTS} and {CONFIG})")
     saved = FabriVLAConfig.load(path / CONFIG)
