@@ -15,7 +15,15 @@ from pathlib import Path
 import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
-from fabrivla_rl.options import add_options, flag_message, request_from
+from fabrivla_rl.options import (
+    CONFIG_FILE_COMMANDS,
+    add_config_file_options,
+    add_options,
+    apply_config_file,
+    effective_settings,
+    flag_message,
+    request_from,
+)
 
 
 def _tasks(args: argparse.Namespace) -> int:
@@ -546,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout", default=None, help="held-out demonstrations: report executed-prefix error")
     p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
     p.add_argument("--no-progress", action="store_true")
+    add_config_file_options(p)
     p.set_defaults(run=_train)
 
     p = sub.add_parser("calibrate", help="JCAC calibration study (Table 2) on expert-state decisions")
@@ -628,6 +637,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run directory (created, or resumed)")
     _add_collection_options(p)
     _add_device(p)
+    add_config_file_options(p)
     p.set_defaults(run=_collect)
 
     p = sub.add_parser("eval", help="closed-loop evaluation (per task, per group, group average)")
@@ -646,6 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="report directory; the run buffers go to OUT/run")
     _add_collection_options(p)
     _add_device(p)
+    add_config_file_options(p)
     p.set_defaults(run=_eval)
 
     from fabrivla_rl.pipelines.dagger import DaggerRequest
@@ -660,6 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fresh", action="store_true", help="delete OUT first instead of resuming")
     p.add_argument("--no-progress", action="store_true")
     _add_device(p)
+    add_config_file_options(p)
     p.set_defaults(run=_demo, request=DemoRequest)
 
     p = sub.add_parser(
@@ -712,8 +724,30 @@ def _add_device(p: argparse.ArgumentParser, more: str = "") -> None:
     )
 
 
+def _parse(argv: list[str] | None) -> tuple[argparse.Namespace, argparse.ArgumentParser | None]:
+    """Parse ``argv``; a ``--config-file`` becomes the command's defaults first (flags still win)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    command = commands.get(argv[0]) if argv else None
+    if command is not None and argv[0] in CONFIG_FILE_COMMANDS:
+        early = argparse.ArgumentParser(add_help=False)
+        early.add_argument("--config-file", default=None)
+        path = early.parse_known_args(argv[1:])[0].config_file
+        if path:
+            apply_config_file(command, path)
+    return parser.parse_args(argv), command
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args, command = _parse(argv)
+    except FabriVLAError as err:  # a config file that cannot be read or names unknown settings
+        print(f"fabrivla-rl {(argv or sys.argv[1:])[0]}: error: {err}", file=sys.stderr)
+        return 2
+    if getattr(args, "print_config", False):
+        print(json.dumps(effective_settings(command, args), indent=2))
+        return 0
     try:
         if getattr(args, "device", None) is not None:
             from fabrivla_rl.policies.device import use_device

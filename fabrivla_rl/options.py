@@ -104,3 +104,79 @@ def flag_message(message: str, settings: tuple[str, ...], cls) -> str:
     for name in settings:
         message = re.sub(rf"(?<![\w-]){re.escape(name)}(?![\w-])", flag_of(cls, name), message, count=1)
     return message
+
+
+def read_settings_file(path, what: str = "settings file") -> dict:
+    """A JSON (or, with PyYAML, YAML) mapping of settings: a config file or a study plan."""
+    import json
+    from pathlib import Path
+
+    from fabrivla_rl.errors import ConfigurationError
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+        if path.suffix in (".yaml", ".yml"):
+            import yaml  # only YAML files need it
+
+            data = yaml.safe_load(text)
+        else:
+            data = json.loads(text)
+    except ImportError:
+        raise ConfigurationError(f"{path}: YAML files need PyYAML (pip install pyyaml); or write it as JSON") from None
+    except (OSError, ValueError) as err:
+        raise ConfigurationError(f"cannot read the {what} {path}: {err}") from err
+    if not isinstance(data, dict):
+        raise ConfigurationError(f"{path}: a {what} is a mapping of settings")
+    return data
+
+
+#: Commands that take ``--config-file`` and ``--print-config``.
+CONFIG_FILE_COMMANDS = ("train", "collect", "eval", "demo")
+_NOT_SETTINGS = {"help", "config_file", "print_config", "run", "request", "command"}
+
+
+def add_config_file_options(parser: argparse.ArgumentParser) -> None:
+    """``--config-file FILE`` (JSON or YAML settings; flags given on the command line win) and ``--print-config``."""
+    parser.add_argument(
+        "--config-file",
+        metavar="FILE",
+        default=None,
+        help="settings from a JSON or YAML file, keyed by option name (flags on the command line win)",
+    )
+    parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the effective settings as JSON (a file --config-file reads) and exit",
+    )
+
+
+def settings_of(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
+    """The command's settings: its options by destination name (what a config file's keys are)."""
+    return {a.dest: a for a in parser._actions if a.dest not in _NOT_SETTINGS and a.default is not argparse.SUPPRESS}
+
+
+def effective_settings(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict:
+    """The parsed settings of the command, JSON-ready (tuples as lists)."""
+    return {
+        name: list(value) if isinstance(value, tuple) else value
+        for name in settings_of(parser)
+        if not callable(value := getattr(args, name, None))
+    }
+
+
+def apply_config_file(parser: argparse.ArgumentParser, path: str) -> None:
+    """Make the file's settings the command's defaults (so flags still win); refuses unknown keys in one line."""
+    from fabrivla_rl.errors import ConfigurationError
+
+    values = read_settings_file(path, "config file")
+    known = settings_of(parser)
+    values = {key.lstrip("-").replace("-", "_"): value for key, value in values.items()}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ConfigurationError(
+            f"{path}: unknown setting(s) {', '.join(unknown)}; this command's are {', '.join(sorted(known))}"
+        )
+    for name in values:
+        known[name].required = False  # given by the file
+    parser.set_defaults(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})

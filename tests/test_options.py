@@ -1,6 +1,7 @@
 """CLI options generated from the request dataclasses: one declaration per option, errors by setting."""
 
 import argparse
+import json
 from dataclasses import MISSING, dataclass, field, fields
 
 import pytest
@@ -69,3 +70,37 @@ def test_the_collection_options_are_collect_config_fields_with_the_commands_own_
     config = _collection_config(args)
     assert (config.max_episode_steps, config.reference_fraction, config.concurrent) == (9, 0.5, False)
     assert config.policy == CollectConfig().policy  # --policy is the policy, not the run's label
+
+
+@pytest.mark.parametrize(
+    "command, flags",
+    [
+        ("train", ["--data", "d", "--out", "o", "--steps", "7", "--no-augment"]),
+        ("collect", ["--out", "o", "--episodes", "3", "--workers", "1", "--conditions", "brightness@0.6"]),
+        ("eval", ["--out", "o", "--tasks", "mt10", "--max-steps", "50"]),
+        ("demo", ["--out", "o", "--episodes", "4", "--tasks", "reach-v3"]),
+    ],
+)
+def test_print_config_writes_a_file_that_config_file_reads_back_and_flags_win(command, flags, tmp_path, capsys):
+    assert main([command, *flags, "--print-config"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    path = tmp_path / "settings.json"
+    path.write_text(json.dumps(printed))
+    assert main([command, "--config-file", str(path), "--print-config"]) == 0  # required options from the file
+    assert json.loads(capsys.readouterr().out) == printed
+    assert main([command, "--config-file", str(path), "--out", "elsewhere", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out) == {**printed, "out": "elsewhere"}  # the flag wins
+    yaml_path = tmp_path / "settings.yaml"
+    yaml_path.write_text("out: from-yaml\n")
+    assert main([command, *flags, "--config-file", str(yaml_path), "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["out"] == "o"
+
+
+def test_a_config_file_with_an_unknown_setting_is_one_line(tmp_path, capsys):
+    path = tmp_path / "settings.json"
+    path.write_text(json.dumps({"out": "o", "episods": 3}))
+    assert main(["collect", "--config-file", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown setting(s) episods" in err and "episodes" in err and len(err.strip().splitlines()) == 1
+    assert main(["collect", "--config-file", str(tmp_path / "missing.yaml")]) == 2
+    assert "cannot read the config file" in capsys.readouterr().err

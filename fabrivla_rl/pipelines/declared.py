@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fabrivla_rl.errors import ConfigurationError, DataError
+from fabrivla_rl.options import read_settings_file
 
 LOCK_FILE = "lock.json"
 
@@ -77,22 +78,7 @@ def _resolve(reference: str):
 
 def read_plan_file(path: str | Path) -> dict:
     """A study plan file's contents (JSON, or YAML when PyYAML is installed)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-        if path.suffix in (".yaml", ".yml"):
-            import yaml  # only YAML plans need it
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
-    except ImportError:
-        raise ConfigurationError(f"{path}: YAML plans need PyYAML (pip install pyyaml); or write it as JSON") from None
-    except (OSError, ValueError) as err:
-        raise ConfigurationError(f"cannot read the study plan {path}: {err}") from err
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{path}: a study plan is a mapping of settings")
-    return data
+    return read_settings_file(path, "study plan")
 
 
 def calibration_fingerprint(artifact: str, head_dir: Path) -> str:
