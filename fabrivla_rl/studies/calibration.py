@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from fabrivla_rl.analysis.calibration_metrics import coverage_by_group, coverage_curve, joint_inside, table2_row
-from fabrivla_rl.policies.jcac.conformal import calibrate, conformal_quantile, joint_scores
+from fabrivla_rl.policies.jcac.calibrated import fit_calibrated_head
+from fabrivla_rl.policies.jcac.conformal import conformal_quantile, joint_scores
 from fabrivla_rl.policies.jcac.decisions import as_decisions, episode_ids
-from fabrivla_rl.policies.jcac.fit import fit_scale_head, save_head
 from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
 
 METHODS = {"global": "Global radius", "mlp": "MLP head", "transformer": "JCAC"}
@@ -62,25 +62,23 @@ def run_calibration_study(
     for kind, label in METHODS.items():
         cfg = replace(base, kind=kind) if design is None else design.config(kind, base)
         fit = {"epochs": epochs} if design is None else design.fit
-        head, history = fit_scale_head(cfg, data["scale_fit"], data["dev"], progress=progress, **fit)
-        save_head(head, cfg, out / "heads" / kind)
-        with torch.no_grad():
-            sig = {s: head(d.prefix, d.context, d.state) for s, d in data.items() if s in ("calibration", "test")}
-        cal, test = data["calibration"], data["test"]
-        cal_scores = joint_scores(cal.reference, cal.prefix, sig["calibration"])
-        art = calibrate(
-            cal_scores,
+        fitted = fit_calibrated_head(
+            cfg,
+            data,
+            ids,
             alpha,
-            calibration_ids=ids["calibration"],
-            fit_ids=ids["scale_fit"] + ids["dev"],
-            test_ids=ids["test"],
-            sigma_min=cfg.sigma_min,
-            head=str(out / "heads" / kind),
+            out / "heads" / kind,
+            fit=fit,
             policy_fingerprint=policy_fingerprint,
+            progress=progress,
         )
+        head, history, art, cal_scores = fitted.head, fitted.history, fitted.artifact, fitted.calibration_scores
         art.save(out / f"calibration_{kind}.json")
-        sigmas[kind] = (art, sig["test"])
-        test_scores = joint_scores(test.reference, test.prefix, sig["test"]).numpy()
+        test = data["test"]
+        with torch.no_grad():
+            sigma_test = head(test.prefix, test.context, test.state)
+        sigmas[kind] = (art, sigma_test)
+        test_scores = joint_scores(test.reference, test.prefix, sigma_test).numpy()
         curves[label] = coverage_curve(test_scores, cal_scores.numpy(), ALPHA_GRID, conformal_quantile)
         report["methods"][label] = {
             "q_hat": art.q_hat,
