@@ -62,7 +62,7 @@ def test_tasks_lists_all_tiers(capsys):
         (["--tasks", "reach-v3", "--workers", "0"], "workers must be >= 1"),
         (
             ["--tasks", "reach-v3", "--policy", "no/such/checkpoint"],
-            "a FabriVLA checkpoint directory or a 'package.module:factory'; no/such/checkpoint is none",
+            "a FabriVLA checkpoint directory (or artifact:NAME) or a 'package.module:factory'; no/such/checkpoint is none",
         ),
         (["--tasks", "reach-v3", "--jcac", "no/such/calibration.json"], "cannot read calibration artifact"),
         (["--plan", "no/such/plan.json"], "cannot read run plan"),
