@@ -29,7 +29,7 @@ from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.options import setting
 
 #: The closed-loop perturbation of the default demo: two stacked conditions of the stress study, mild
-#: enough that some episodes still succeed (brightness@0.6 fails every episode of the reference policy).
+#: enough that some episodes still succeed (brightness@0.6 failed every episode of the first reference policy).
 DEFAULT_PERTURBATION = "state-noise@0.05+displace@15:0.05:0.0"
 #: MT10 tasks on which the reference policy both succeeds and fails (its reach fails: a few-pixel goal).
 DEFAULT_TASKS = "push-v3,pick-place-v3,window-open-v3,door-open-v3"
