@@ -50,6 +50,9 @@ nav:
       - The retrained policies: policies_v2.md
       - Adding a policy: adding_a_policy.md
       - Committed artifacts: artifacts.md
+  - How-to:
+      - Adding a suite: adding_a_suite.md
+      - Adding a perturbation: adding_a_perturbation.md
   - JCAC: jcac.md
   - Collection: collection.md
   - Evaluation: evaluation.md

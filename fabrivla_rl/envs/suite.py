@@ -2,8 +2,7 @@
 
 A suite is one folder under :mod:`fabrivla_rl.envs.suites` (or any importable module)
 exposing a :class:`Suite`: its tasks and task groups, one instruction per task, the
-embodiment (action and state widths, default H_e and horizon, the policy head's
-embodiment index), its layouts per split, and *references* (``"module:attribute"``) to
+embodiment (robot name, action and state widths, default H_e and horizon), its layouts per split, and *references* (``"module:attribute"``) to
 its env class and scripted expert. References are imported only when an env or expert
 is built, so reading a suite's task table never loads its simulator.
 
