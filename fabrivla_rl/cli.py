@@ -731,7 +731,7 @@ def _parse(argv: list[str] | None) -> tuple[argparse.Namespace, argparse.Argumen
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
     command = commands.get(argv[0]) if argv else None
     if command is not None and argv[0] in CONFIG_FILE_COMMANDS:
-        early = argparse.ArgumentParser(add_help=False)
+        early = argparse.ArgumentParser(add_help=False, allow_abbrev=False)  # --config is not --config-file
         early.add_argument("--config-file", default=None)
         path = early.parse_known_args(argv[1:])[0].config_file
         if path:

@@ -104,3 +104,10 @@ def test_a_config_file_with_an_unknown_setting_is_one_line(tmp_path, capsys):
     assert "unknown setting(s) episods" in err and "episodes" in err and len(err.strip().splitlines()) == 1
     assert main(["collect", "--config-file", str(tmp_path / "missing.yaml")]) == 2
     assert "cannot read the config file" in capsys.readouterr().err
+
+
+def test_the_train_preset_option_is_not_read_as_a_config_file(capsys):
+    args = ["train", "--config", "tiny", "--data", "d", "--out", "o", "--print-config"]
+    assert main(args) == 0  # --config is the preset, not an abbreviation of --config-file
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["config"] == "tiny" and "config_file" not in printed
