@@ -35,6 +35,11 @@ class CollectConfig:
     (:mod:`fabrivla_rl.envs.deferred`, :mod:`fabrivla_rl.policies.latency`). ``concurrent``
     (default) runs those steps in a thread; ``False`` runs them serially, with the same
     episode: it changes wall time only, so it is not part of the run's identity.
+
+    Examples:
+        >>> config = CollectConfig(workers=2, image_size=64).for_suite("mt50")
+        >>> config.n_exec, config.max_episode_steps, config.render_preset
+        (5, 400, 'fast')
     """
 
     n_exec: int | None = None
