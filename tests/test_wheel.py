@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -27,13 +28,7 @@ def fresh_venv(tmp_path_factory):
         check=True,
     ).stdout.strip()
     # a plain path line: the dependencies, but not this checkout's editable-install hook
-    deps = subprocess.run(
-        [sys.executable, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.strip()
-    Path(site, "deps.pth").write_text(deps + "\n")
+    Path(site, "deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
     subprocess.run(
         [str(python), "-m", "pip", "install", "--no-deps", "-q", str(wheel)], check=True, capture_output=True
     )
