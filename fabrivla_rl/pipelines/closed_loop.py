@@ -108,12 +108,6 @@ class ClosedLoopPlan(StressPlan):
         ]
 
 
-def _collect_config(plan: ClosedLoopPlan, **kw):
-    from fabrivla_rl.collectors import CollectConfig
-
-    return CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k, **kw)
-
-
 def freeze_thresholds(plan: ClosedLoopPlan, loaded, *, progress: bool = True, say=print) -> dict:
     """Run the clean development run and freeze the radius thresholds (once; later runs read them)."""
     from fabrivla_rl.collectors import build_plan
@@ -139,7 +133,7 @@ def freeze_thresholds(plan: ClosedLoopPlan, loaded, *, progress: bool = True, sa
     dev_plan = build_plan(
         loaded.suite, plan.tasks, plan.dev_episodes, splits=(plan.split,), first_episode=plan.dev_first_episode
     )
-    run_plan(dev_plan, out / "dev", loaded, _collect_config(plan), progress=progress, say=say)
+    run_plan(dev_plan, out / "dev", loaded, plan.collect_config(), progress=progress, say=say)
     radii = RunBuffer(out / "dev").decisions()["max_radius"].double().numpy()
     thresholds = {q: float(np.quantile(radii, q)) for q in quantiles}
     path.write_text(
@@ -215,8 +209,7 @@ def run_closed_loop(plan: ClosedLoopPlan, *, progress: bool = True, say=print) -
             conditions=conditions,
             first_episode=plan.first_episode,
         )
-        config = _collect_config(
-            plan,
+        config = plan.collect_config(
             reference_fraction=plan.reference_fraction,
             replan_steps=plan.replan_steps,
             replan_threshold=None if quantile is None else thresholds[quantile],

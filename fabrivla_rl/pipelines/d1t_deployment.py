@@ -105,7 +105,7 @@ def monitor_digest(path: str | Path) -> str:
 
 def run_d1t_deployment(plan: D1TDeploymentPlan, *, progress: bool = True, say=print) -> dict:
     """Declare (or check) the study, run every layout's trials (resumable), write the report."""
-    from fabrivla_rl.collectors import CollectConfig, build_plan
+    from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.pipelines.collection import run_plan
     from fabrivla_rl.studies.d1t_deployment import d1t_report
 
@@ -120,7 +120,7 @@ def run_d1t_deployment(plan: D1TDeploymentPlan, *, progress: bool = True, say=pr
         conditions=plan.conditions,
         first_episode=plan.first_episode,
     )
-    config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
+    config = plan.collect_config()
     t_run = time.perf_counter()
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)
     seconds = {"run": time.perf_counter() - t_run, "total": time.perf_counter() - t0}

@@ -31,8 +31,12 @@ from fabrivla_rl.options import setting
 #: The closed-loop perturbation of the default demo: two stacked conditions of the stress study, mild
 #: enough that some episodes still succeed (brightness@0.6 failed every episode of the first reference policy).
 DEFAULT_PERTURBATION = "state-noise@0.05+displace@15:0.05:0.0"
-#: MT10 tasks on which the reference policy both succeeds and fails (its reach fails: a few-pixel goal).
-DEFAULT_TASKS = "push-v3,pick-place-v3,window-open-v3,door-open-v3"
+#: MT10 tasks on which the reference policy both succeeds and fails (its reach fails: a few-pixel goal;
+#: pick-place, 0 / 20 in the 80-episode run of reference v3, only ran the horizon out).
+DEFAULT_TASKS = "push-v3,window-open-v3,door-open-v3"
+#: The demo's closed-loop horizon (control steps): every success of reference v3's 80 demo episodes
+#: (clean and perturbed) came by step 151, so episodes past 200 only measure a failure more slowly.
+DEFAULT_MAX_STEPS = 200
 #: The head candidates of the demo's design stage (the study's full grid is 16 candidates).
 DEMO_GRID = {
     "transformer": {"standardize": [False], "sigma_min": [1e-2], "width": [128]},
@@ -60,12 +64,13 @@ class DemoRequest:
     train_steps: int = field(default=1500, metadata=setting("with --train: optimiser steps"))
     demo_episodes: int = field(default=10, metadata=setting("train-split demonstrations per task (with --train)"))
     heldout_episodes: int = field(default=2, metadata=setting("dev-split demonstrations per task: the held-out error"))
-    scale_fit: int = field(default=100, metadata=setting("expert-state decisions per task for the scale head"))
-    dev: int = field(default=25, metadata=setting("expert-state decisions per task for the head design"))
-    calibration: int = field(default=60, metadata=setting("expert-state decisions per task for the calibration"))
-    test: int = field(default=25, metadata=setting("expert-state decisions per task for the coverage test"))
+    scale_fit: int = field(default=40, metadata=setting("expert-state decisions per task for the scale head"))
+    dev: int = field(default=10, metadata=setting("expert-state decisions per task for the head design"))
+    calibration: int = field(default=30, metadata=setting("expert-state decisions per task for the calibration"))
+    test: int = field(default=20, metadata=setting("expert-state decisions per task for the coverage test"))
     alpha: float = field(default=0.1, metadata=setting("target miscoverage"))
-    episodes: int = field(default=10, metadata=setting("closed-loop episodes per task and condition"))
+    episodes: int = field(default=8, metadata=setting("closed-loop episodes per task and condition"))
+    max_steps: int = field(default=DEFAULT_MAX_STEPS, metadata=setting("closed-loop episode horizon in control steps"))
     perturbation: str = field(
         default=DEFAULT_PERTURBATION, metadata=setting("the stacked perturbation of the closed loop")
     )
@@ -80,7 +85,16 @@ class DemoRequest:
             raise ConfigurationError(
                 "perturbation must be a perturbation (e.g. brightness@0.6), not 'nominal'", settings=("perturbation",)
             )
-        for name in ("demo_episodes", "heldout_episodes", "scale_fit", "dev", "calibration", "test", "episodes"):
+        for name in (
+            "demo_episodes",
+            "heldout_episodes",
+            "scale_fit",
+            "dev",
+            "calibration",
+            "test",
+            "episodes",
+            "max_steps",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigurationError(f"{name} must be >= 1", settings=(name,))
         from fabrivla_rl.policies.jcac.conformal import min_calibration_size
@@ -144,8 +158,10 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
                 "policy" + (" training" if request.train else ": the reference policy"),
                 (0.15 * request.train_steps if request.train else 0) + 10,
             ),
-            ("JCAC: expert-state decisions, scale head, calibration", 0.2 * decisions + 30),
-            ("closed loop, clean and perturbed", 2 * n * request.episodes * 2.5 + 20 * n),
+            # about 2.2 expert-state decisions a second with two workers, then the head fits
+            ("JCAC: expert-state decisions, scale head, calibration", 0.45 * decisions + 40),
+            # about 3.6 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
+            ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 3.6 + 20),
             ("report", 5),
         ],
         say,
@@ -297,6 +313,7 @@ def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> d
         conditions=("nominal", request.perturbation),
         image_size=request.image_size,
         coverage_episodes=min(request.test, 10),
+        max_episode_steps=request.max_steps,
         workers=request.workers,
         description="fabrivla-rl demo: clean and one stacked perturbation",
     )

@@ -80,7 +80,7 @@ class LiberoSafetyPlan(StressPlan):
 
 
 def _run(plan: LiberoSafetyPlan, loaded, split: str, episodes: int, rollouts: int, out: Path, progress, say):
-    from fabrivla_rl.collectors import CollectConfig, build_plan
+    from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.pipelines.collection import run_plan
 
     run_plan_ = build_plan(
@@ -92,7 +92,7 @@ def _run(plan: LiberoSafetyPlan, loaded, split: str, episodes: int, rollouts: in
         first_episode=plan.first_episode,
         rollouts=rollouts,
     )
-    config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
+    config = plan.collect_config()
     t0 = time.perf_counter()
     run_plan(run_plan_, out, loaded, config, progress=progress, say=say)
     return time.perf_counter() - t0

@@ -45,6 +45,7 @@ class StressPlan:
     image_size: int = 112
     first_k: int = 5
     coverage_episodes: int = 10  # expert-state decisions per task, per static condition (test split)
+    max_episode_steps: int | None = None  # closed-loop horizon in control steps (None: the suite's)
     n_boot: int = 2000
     seed: int = 0
     workers: int = 2  # how to run, not what: outside the fingerprint
@@ -56,6 +57,8 @@ class StressPlan:
             raise ConfigurationError("a stress plan needs the clean condition 'nominal' to compare against")
         if self.episodes < 1 or self.coverage_episodes < 0:
             raise ConfigurationError("episodes must be >= 1 and coverage_episodes >= 0")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ConfigurationError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         from fabrivla_rl.envs.conditions import check_condition
 
         for condition in self.conditions:
@@ -76,9 +79,23 @@ class StressPlan:
         """Digests of further frozen artifacts the study reads (locked beside policy and calibration)."""
         return {}
 
+    def collect_config(self, **overrides):
+        """How this plan's closed-loop episodes are collected (every study kind runs through this)."""
+        from fabrivla_rl.collectors import CollectConfig
+
+        settings = dict(
+            image_size=self.image_size,
+            workers=self.workers,
+            first_k=self.first_k,
+            max_episode_steps=self.max_episode_steps,
+        )
+        return CollectConfig(**{**settings, **overrides})
+
     def fingerprint(self) -> str:
         skip = ("workers", "description", "extra", *self.POST_HOC)
         what = {k: v for k, v in self.to_dict().items() if k not in skip}
+        if what.get("max_episode_steps") is None:  # the suite's horizon: plans declared before the setting
+            what.pop("max_episode_steps", None)
         return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
     @classmethod
@@ -98,7 +115,7 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     """Declare (or check) the study, collect every condition (resumable), write the report."""
     import time
 
-    from fabrivla_rl.collectors import CollectConfig, build_plan
+    from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.pipelines.collection import run_plan
     from fabrivla_rl.studies.stress import coverage_under_conditions, stress_report
 
@@ -113,7 +130,7 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
         conditions=plan.conditions,
         first_episode=plan.first_episode,
     )
-    config = CollectConfig(image_size=plan.image_size, workers=plan.workers, first_k=plan.first_k)
+    config = plan.collect_config()
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)
     coverage = coverage_under_conditions(plan, study.frozen, progress=progress, say=say)
     report = stress_report(plan, study.fingerprints, coverage, seconds=time.perf_counter() - t0)
