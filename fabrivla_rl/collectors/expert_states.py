@@ -28,6 +28,7 @@ import atexit
 import json
 import multiprocessing as mp
 import os
+import pickle
 import shutil
 import time
 import zlib
@@ -290,6 +291,28 @@ def _run_chunk(build: ExpertStateBuild, root: str, task: str, first: int, stop: 
     return _commit_chunk(_WORKER["policy"], build, Path(root), task, first, stop)
 
 
+# Worker pools stay up between builds of the same policy: a spawned worker imports the
+# simulators and loads the policy (about 20 s on a 2-core CPU), and a JCAC study builds four
+# or five splits one after another.
+_POOLS: dict[tuple, ProcessPoolExecutor] = {}
+
+
+def _pool(factory, fingerprint: str, workers: int, threads: int) -> tuple[tuple, ProcessPoolExecutor]:
+    key = (fingerprint, workers, threads, zlib.crc32(pickle.dumps(factory)))
+    if key not in _POOLS:
+        _POOLS[key] = ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(factory, threads)
+        )
+    return key, _POOLS[key]
+
+
+@atexit.register
+def close_worker_pools() -> None:
+    """Shut down the worker pools kept between builds (also at exit)."""
+    while _POOLS:
+        _POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
+
+
 # -- the build ---------------------------------------------------------------------------
 def build_expert_state_decisions(
     loaded,
@@ -343,9 +366,8 @@ def build_expert_state_decisions(
     elif todo:
         factory = loaded.factory or _Given(loaded.module)
         threads = max(1, (os.cpu_count() or 1) // workers)
-        with ProcessPoolExecutor(
-            workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(factory, threads)
-        ) as pool:
+        key, pool = _pool(factory, loaded.fingerprint, workers, threads)
+        try:
             pending = {pool.submit(_run_chunk, build, str(root), *c): c for c in todo}
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -353,6 +375,10 @@ def build_expert_state_decisions(
                     _, first, stop = pending.pop(f)
                     f.result()  # re-raise a worker's error here
                     bar.update(stop - first)
+        except BaseException:  # an error or an interrupt: no half-used pool survives the build
+            _POOLS.pop(key, None)
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     bar.close()
     parts = [TensorDict.load_memmap(d / "table") for d in dirs]
     table = torch.cat([p.to_tensordict() for p in parts if len(p)])

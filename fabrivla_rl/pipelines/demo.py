@@ -69,7 +69,7 @@ class DemoRequest:
     calibration: int = field(default=30, metadata=setting("expert-state decisions per task for the calibration"))
     test: int = field(default=20, metadata=setting("expert-state decisions per task for the coverage test"))
     alpha: float = field(default=0.1, metadata=setting("target miscoverage"))
-    episodes: int = field(default=8, metadata=setting("closed-loop episodes per task and condition"))
+    episodes: int = field(default=5, metadata=setting("closed-loop episodes per task and condition"))
     max_steps: int = field(default=DEFAULT_MAX_STEPS, metadata=setting("closed-loop episode horizon in control steps"))
     perturbation: str = field(
         default=DEFAULT_PERTURBATION, metadata=setting("the stacked perturbation of the closed loop")

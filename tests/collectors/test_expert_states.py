@@ -88,6 +88,15 @@ def test_decisions_do_not_depend_on_the_number_of_workers(toy_policy, tmp_path):
         and meta["policy_fingerprint"] == toy_policy.fingerprint
         and meta["split"] == "calibration"
     )
+    # a second build of the same policy runs in the same worker processes (no new start-up)
+    from fabrivla_rl.collectors import expert_states
+
+    (pool,) = expert_states._POOLS.values()
+    pids = set(pool._processes)
+    again = build_expert_state_decisions(toy_policy, toy_build(), tmp_path / "again", workers=2, **QUIET)
+    assert same(two, again) and list(expert_states._POOLS.values()) == [pool] and set(pool._processes) == pids
+    expert_states.close_worker_pools()
+    assert not expert_states._POOLS
 
 
 class CrashAfter:
