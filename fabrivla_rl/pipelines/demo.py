@@ -12,7 +12,7 @@ Every stage writes what the individual command writes (``collect-demos``, ``trai
 output is complete, so a killed demo resumes where it stopped and every output is reusable.
 
 Examples:
-    >>> report = run_demo(DemoRequest(out="runs/demo"))      # ~20 min on a 2-core CPU
+    >>> report = run_demo(DemoRequest(out="runs/demo"))      # ~9 min on a 2-core CPU
     >>> report["closed_loop"]["nominal"]["successes"]
 """
 
@@ -64,12 +64,12 @@ class DemoRequest:
     train_steps: int = field(default=1500, metadata=setting("with --train: optimiser steps"))
     demo_episodes: int = field(default=10, metadata=setting("train-split demonstrations per task (with --train)"))
     heldout_episodes: int = field(default=2, metadata=setting("dev-split demonstrations per task: the held-out error"))
-    scale_fit: int = field(default=40, metadata=setting("expert-state decisions per task for the scale head"))
+    scale_fit: int = field(default=30, metadata=setting("expert-state decisions per task for the scale head"))
     dev: int = field(default=10, metadata=setting("expert-state decisions per task for the head design"))
     calibration: int = field(default=30, metadata=setting("expert-state decisions per task for the calibration"))
-    test: int = field(default=20, metadata=setting("expert-state decisions per task for the coverage test"))
+    test: int = field(default=15, metadata=setting("expert-state decisions per task for the coverage test"))
     alpha: float = field(default=0.1, metadata=setting("target miscoverage"))
-    episodes: int = field(default=5, metadata=setting("closed-loop episodes per task and condition"))
+    episodes: int = field(default=4, metadata=setting("closed-loop episodes per task and condition"))
     max_steps: int = field(default=DEFAULT_MAX_STEPS, metadata=setting("closed-loop episode horizon in control steps"))
     perturbation: str = field(
         default=DEFAULT_PERTURBATION, metadata=setting("the stacked perturbation of the closed loop")

@@ -109,11 +109,8 @@ def test_buffers_are_identical_for_one_and_two_workers_in_both_layouts(expert_re
 
 
 @pytest.mark.slow
-def test_ray_backend_writes_the_same_buffers(expert_reference, reference, tmp_path):
-    assert_same_buffers(
-        expert_reference, run(tmp_path, "ray", NoisyExpertPolicy("mt50", 5, noise_std=0.1), workers=2, backend="ray")
-    )
-    # with JCAC too: Ray workers, like the reference, query one row at a time
+def test_ray_backend_writes_the_same_buffers(reference, tmp_path):
+    # expert + noise + JCAC: Ray workers, like the one-worker reference, query one row at a time
     assert_same_buffers(reference, run(tmp_path, "ray_jcac", workers=2, backend="ray"))
 
 

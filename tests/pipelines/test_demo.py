@@ -33,6 +33,8 @@ TINY = [
     "2",
     "--image-size",
     "28",
+    "--max-steps",
+    "40",
     "--no-progress",
 ]
 
@@ -64,6 +66,7 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
     for condition, v in report["closed_loop"].items():
         mine = [r for r in rows if r.condition == condition]
         assert v["episodes"] == len(mine) == 2 and v["successes"] == sum(r.success for r in mine)
+        assert all(r.length <= 40 for r in mine)  # the demo's horizon
         assert f"| `{condition}` | {v['successes']}/{v['episodes']} |" in md
     from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION
 
