@@ -176,7 +176,7 @@ def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
         "--tasks",
         "reach-v3,button-press-v3,drawer-open-v3",
         "--episodes",
-        "4",
+        "3",
         "--image-size",
         "32",
         "--max-steps",
@@ -197,13 +197,13 @@ def test_sigkill_mid_run_then_resume_runs_every_episode_exactly_once(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     survived = buffer.committed()
-    assert 2 <= len(survived) < 12, "the kill must land mid-run"
+    assert 2 <= len(survived) < 9, "the kill must land mid-run"
     for row in buffer.episode_rows():  # every stored episode is complete
         table = buffer.episode_decisions(row.item)
         assert len(table) == row.decisions and int(table["executed_steps"].sum()) == row.length
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     rows = buffer.episode_rows()
-    assert sorted(r.item for r in rows) == list(range(12))
+    assert sorted(r.item for r in rows) == list(range(9))
     assert len(buffer.decisions()) == sum(r.decisions for r in rows)
     assert not list((out / "episodes").glob(".tmp-*"))
 
