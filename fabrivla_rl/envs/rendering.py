@@ -65,6 +65,13 @@ RENDER_PRESETS: dict[str, RenderPreset] = {
 DEFAULT_PRESET = "fast"
 
 
+def preset_for(policy_preset: str | None, asked: str | None = None) -> str:
+    """The preset a run renders with: the one asked for, else the policy's own (the frames it was
+    trained on), else :data:`DEFAULT_PRESET` — the same rule for collection and for expert-state
+    decisions, so a policy without a preset is calibrated on the frames it is deployed on."""
+    return asked or policy_preset or DEFAULT_PRESET
+
+
 def render_preset(name: str | RenderPreset) -> RenderPreset:
     if isinstance(name, RenderPreset):
         return name

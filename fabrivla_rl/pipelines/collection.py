@@ -47,13 +47,15 @@ def run_plan(plan: RunPlan, out, loaded: LoadedPolicy, config: CollectConfig, pr
     Without a ``config.render_preset`` a learned policy renders with its checkpoint's preset;
     another preset asked for explicitly is honoured with a one-line warning.
     """
+    from fabrivla_rl.envs.rendering import preset_for
+
     asked = config.render_preset
     config = replace(
         config,
         n_exec=loaded.n_exec,
         cameras=tuple(loaded.cameras),
         policy=loaded.label,
-        render_preset=asked or loaded.render_preset,
+        render_preset=preset_for(loaded.render_preset, asked),
     )  # a checkpoint sees its own frames by default
     config = config.for_suite(plan.suite)
     if loaded.render_preset is not None and loaded.render_preset != config.render_preset and config.cameras:

@@ -28,6 +28,8 @@ DESIGN_FILE = "head_design.json"
 def _builds(
     loaded, tasks: list[str], episodes: dict[str, int], image_size: int, condition: str = "nominal"
 ) -> dict[str, ExpertStateBuild]:
+    from fabrivla_rl.envs.rendering import preset_for
+
     return {
         split: ExpertStateBuild(
             loaded.suite,
@@ -37,7 +39,7 @@ def _builds(
             n_exec=loaded.n_exec,
             cameras=tuple(loaded.cameras),
             image_size=image_size,
-            render_preset=loaded.render_preset or "legacy",
+            render_preset=preset_for(loaded.render_preset),
             condition=condition,
         )
         for split, n in episodes.items()

@@ -42,6 +42,7 @@ def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print)
 
     from fabrivla_rl.collectors.expert_states import ExpertStateBuild, build_expert_state_decisions
     from fabrivla_rl.envs.conditions import perturbs_dynamics
+    from fabrivla_rl.envs.rendering import preset_for
     from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.loading import load_jcac
 
@@ -66,7 +67,7 @@ def coverage_under_conditions(plan, frozen, *, progress: bool = True, say=print)
             n_exec=frozen.n_exec,
             cameras=tuple(frozen.cameras),
             image_size=plan.image_size,
-            render_preset=frozen.render_preset or "legacy",
+            render_preset=preset_for(frozen.render_preset),
             condition=condition,
         )
         table = build_expert_state_decisions(
