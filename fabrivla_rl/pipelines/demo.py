@@ -160,8 +160,8 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
             ),
             # about 2.2 expert-state decisions a second with two workers, then the head fits
             ("JCAC: expert-state decisions, scale head, calibration", 0.45 * decisions + 40),
-            # about 3.6 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
-            ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 3.6 + 20),
+            # about 2.5 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
+            ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 2.5 + 20),
             ("report", 5),
         ],
         say,
