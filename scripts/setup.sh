@@ -39,10 +39,9 @@ PYTHON=${PYTHON:-python3}
 # uv installs the rest (about 1 min here, against 4 with pip; it does not look where the CPU torch
 # wheel lies, hence pip above); pip does it where uv cannot be installed.
 PACKAGE=(-e ".[test,libero,maniskill]" torch==2.13.0)
-if .venv/bin/pip install -q --disable-pip-version-check uv 2>/dev/null; then
-  .venv/bin/uv pip install -q --python .venv/bin/python "${PACKAGE[@]}"
-else
-  echo "setup: uv could not be installed; installing with pip (slower)" >&2
+if ! { .venv/bin/pip install -q --disable-pip-version-check uv 2>/dev/null \
+  && .venv/bin/uv pip install -q --python .venv/bin/python "${PACKAGE[@]}"; }; then
+  echo "setup: uv could not install the package; installing with pip (slower)" >&2
   .venv/bin/pip install -q --disable-pip-version-check "${PACKAGE[@]}"
 fi
 echo "setup: ready (.venv)"
