@@ -132,8 +132,8 @@ def to_markdown(r: dict) -> str:
         "",
         "## Closed loop (policy + JCAC in the loop)",
         "",
-        f"{req['episodes']} episodes per task and condition, each at most {req.get('max_steps', 'the suite horizon of')} "
-        "control steps.",
+        f"{req['episodes']} episodes per task and condition, each at most "
+        + (f"{req['max_steps']} control steps." if req.get("max_steps") else "the suite's horizon."),
         "",
         "| condition | success | 95% Wilson | failure AUROC of the episode max radius (95% bootstrap) | Δ success (points) | coverage at expert states |",
         "|---|---|---|---|---|---|",
