@@ -8,20 +8,8 @@ validation:
 theme:
   name: material
   features: [navigation.sections, content.code.copy]
-# docs/ still holds the committed artifacts next to their reports (until they move to their own
-# folder): only pages and figures are part of the site.
-exclude_docs: |
-  *.safetensors
-  *.json
-  *.npz
-  *.parquet
-  *.txt
-  *.mp4
-  *.html
-  tokenizer/
-  run/
-  heads/
-  context_shift/
+hooks:
+  - scripts/mkdocs_results.py  # the committed reports in artifacts/ as results/ pages
 plugins:
   - search
   - mkdocstrings:
@@ -65,32 +53,34 @@ nav:
   - Known limits: limits.md
   - Tests that guard the architecture: tests.md
   - Results (committed reports):
-      - MT10 JCAC, Table 2: jcac_mt10/calibration_report.md
-      - MT10 JCAC head design: jcac_mt10/head_design.md
-      - Stress study: stress_mt10/stress_report.md
-      - Stress study, expert displacement: stress_mt10/expert_displacement.md
-      - Clean ranking: ranking_mt10/stress_report.md
-      - Closed-loop coverage: closed_loop_mt10/closed_loop_report.md
-      - LIBERO-safety study: libero_safety/libero_safety_report.md
-      - D1-T deployment: d1t_deployment/d1t_report.md
-      - D1-T deployment (day): d1t_deployment_day/d1t_report.md
-      - D1-T deployment (v2 policy): d1t_deployment_v2/d1t_report.md
-      - Ablation (small): ablation_small/ablation_report.md
-      - Calibration (small): calibration_small/calibration_report.md
-      - The demo's report: demo/report.md
-      - MT50 expert evaluation: mt50_expert/eval.md
-      - MT50 small policy (4 tasks): mt50_small_policy_4tasks/eval.md
-      - MT50 small policy (quick): mt50_small_policy_quick/eval.md
-      - MT10 reference evaluation: reference_policy/eval/eval.md
-      - MT10 reference v2 evaluation: reference_policy_v2/eval/eval.md
-      - MT10 reference v2 under brightness: reference_policy_v2/brightness/summary.md
-      - LIBERO policy JCAC: libero_policy/jcac/calibration_report.md
-      - LIBERO-safety DAgger rounds: libero_policy_v2/dagger.md
-      - LIBERO policy JCAC head design: libero_policy/jcac/head_design.md
-      - D1-T policy JCAC: d1t_policy/jcac/calibration_report.md
-      - D1-T policy JCAC head design: d1t_policy/jcac/head_design.md
-      - D1-T v2 policy JCAC: d1t_policy_v2/jcac/calibration_report.md
-      - D1-T v2 policy JCAC head design: d1t_policy_v2/jcac/head_design.md
+      - MT10 JCAC, Table 2: results/jcac_mt10/calibration_report.md
+      - MT10 JCAC head design: results/jcac_mt10/head_design.md
+      - Stress study: results/stress_mt10/stress_report.md
+      - Stress study, expert displacement: results/stress_mt10/expert_displacement.md
+      - Clean ranking: results/ranking_mt10/stress_report.md
+      - Closed-loop coverage: results/closed_loop_mt10/closed_loop_report.md
+      - LIBERO-safety study: results/libero_safety/libero_safety_report.md
+      - D1-T deployment: results/d1t_deployment/d1t_report.md
+      - D1-T deployment (day): results/d1t_deployment_day/d1t_report.md
+      - D1-T deployment (v2 policy): results/d1t_deployment_v2/d1t_report.md
+      - Ablation (small): results/ablation_small/ablation_report.md
+      - Calibration (small): results/calibration_small/calibration_report.md
+      - The demo's report: results/demo/report.md
+      - MT50 expert evaluation: results/mt50_expert/eval.md
+      - MT50 small policy (4 tasks): results/mt50_small_policy_4tasks/eval.md
+      - MT50 small policy (quick): results/mt50_small_policy_quick/eval.md
+      - MT10 reference evaluation: results/reference_policy/eval/eval.md
+      - MT10 reference v2 evaluation: results/reference_policy_v2/eval/eval.md
+      - MT10 reference v2 under brightness: results/reference_policy_v2/brightness/summary.md
+      - LIBERO policy JCAC: results/libero_policy/jcac/calibration_report.md
+      - LIBERO-safety DAgger rounds: results/libero_policy_v2/dagger.md
+      - LIBERO policy JCAC head design: results/libero_policy/jcac/head_design.md
+      - D1-T policy JCAC: results/d1t_policy/jcac/calibration_report.md
+      - D1-T policy JCAC head design: results/d1t_policy/jcac/head_design.md
+      - D1-T v2 policy JCAC: results/d1t_policy_v2/jcac/calibration_report.md
+      - D1-T v2 policy JCAC head design: results/d1t_policy_v2/jcac/head_design.md
+      - MT10 reference v3, eval split: results/reference_policy_v3/eval/eval.md
+      - MT10 reference v3 under brightness: results/reference_policy_v3/brightness/summary.md
       - Expert demonstrations 5x10: expert_demos_5x10.md
   - API reference:
       - reference/index.md

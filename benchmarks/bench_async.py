@@ -16,9 +16,9 @@ serial per d (the median of the per-round ratios: the two runs of a pair are adj
 each setting / d=0. Also the cost of a tail alone (d control steps of the suite env, no
 render), which bounds what concurrency can take off a decision.
 
-    python benchmarks/bench_async.py [--suite mt50] [--policy docs/reference_policy/checkpoint] [--latencies 0,2,4]
+    python benchmarks/bench_async.py [--suite mt50] [--policy artifacts/reference_policy/checkpoint] [--latencies 0,2,4]
         [--tasks reach-v3] [--episodes 2] [--max-steps 60] [--rounds 2] [--workers 1] [--threads 1]
-    python benchmarks/bench_async.py --suite d1t --policy docs/d1t_policy/checkpoint --tasks cube_to_tray \
+    python benchmarks/bench_async.py --suite d1t --policy artifacts/d1t_policy/checkpoint --tasks cube_to_tray \
         --control-hz 10   # a robot's clock: every control step lasts 100 ms of wall time
 
 ``--control-hz HZ`` paces every control step of the suite env to ``1/HZ`` seconds of wall time (the
@@ -46,7 +46,7 @@ import fabrivla_rl  # noqa: F401
 from fabrivla_rl.collectors import CollectConfig, RunBuffer, build_plan, collect
 from fabrivla_rl.policies.loading import load_collection_policy
 
-DEFAULT_POLICY = "docs/reference_policy/checkpoint"
+DEFAULT_POLICY = "artifacts/reference_policy/checkpoint"
 
 
 def pace_control_steps(suite: str, hz: float) -> None:

@@ -7,9 +7,8 @@ It is looked up, first match wins, in
 1. ``$FABRIVLA_ARTIFACTS`` (a directory of your own: downloaded or moved artifacts);
 2. the package's bundled data, ``fabrivla_rl/bundled/`` (shipped in the wheel: what the
    library's defaults name, such as the demo's reference policy);
-3. the checkout's ``artifacts/`` folder, beside the package (a clone of the repository);
-4. the checkout's ``docs/`` (artifacts committed before the move; they leave once their
-   studies are re-run).
+3. the checkout's ``artifacts/`` folder, beside the package (a clone of the repository:
+   the committed checkpoints, calibrations and study outputs; ``docs/`` is documentation only).
 
 A plain path is a path, relative to the working directory, as before.
 
@@ -39,7 +38,7 @@ def search_path() -> list[Path]:
     places.append(PACKAGE / "bundled")
     checkout = PACKAGE.parent
     if (checkout / "pyproject.toml").is_file():  # a clone, not an installed wheel
-        places += [checkout / "artifacts", checkout / "docs"]
+        places.append(checkout / "artifacts")
     return places
 
 

@@ -59,26 +59,19 @@ def _collect_demos(args: argparse.Namespace) -> int:
     from fabrivla_rl.collectors.summary import to_markdown
     from fabrivla_rl.envs import get_suite
 
-    config = DemoConfig(
-        tasks=tuple(args.tasks.split(",")),
-        split=args.split,
-        episodes=args.episodes,
-        first_episode=args.first_episode,
-        cameras=_cameras(args.cameras),
-        image_size=args.image_size,
-        image_stride=args.image_stride,
-        max_episode_steps=args.max_steps,
-        keep_failed=args.keep_failed,
-        workers=args.workers,
-        suite=args.suite,
-        render_preset=args.render_preset,
-        scene_mix=_scene_mix(args.scene),
+    config = request_from(
+        DemoConfig, args, skip=DEMO_OPTIONS_BY_HAND, cameras=_cameras(args.cameras), scene_mix=_scene_mix(args.scene)
     )
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)
     print(to_markdown(rows, f"Scripted-expert demonstrations ({config.split} split)", get_suite(args.suite)))
     print(f"wrote {args.out}/summary.md and summary.json in {time.perf_counter() - t0:.0f} s")
     return 0
+
+
+#: DemoConfig settings whose options are written by hand: their command-line form is not the field's
+#: (cameras: '' means none; scene_mix: repeated SETTING=V1,V2) or shared with other commands.
+DEMO_OPTIONS_BY_HAND = ("cameras", "scene_mix", "suite", "render_preset", "extra")
 
 
 def _params(args: argparse.Namespace) -> int:
@@ -100,42 +93,10 @@ def _params(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from fabrivla_rl.pipelines.training import TrainRequest, train_policy
-    from fabrivla_rl.policies.fabrivla.train import Launch, recipe
+    from fabrivla_rl.pipelines.train_command import TrainCommand
+    from fabrivla_rl.pipelines.training import train_policy
 
-    cfg = recipe(
-        args.config,
-        steps=args.steps,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        bf16=args.bf16 or None,
-        checkpoint_every=args.checkpoint_every,
-        seed=args.seed,
-        freeze_vision=args.freeze_vision,
-        freeze_text=args.freeze_text,
-        freeze_head=args.freeze_head,
-        padded_steps=args.padded_steps,
-        augment=False if args.no_augment else None,
-    )
-    request = TrainRequest(
-        data=args.data,
-        out=args.out,
-        config=args.config,
-        tasks=args.tasks,
-        backbone=args.backbone,
-        action_source=args.action_source,
-        heldout=args.heldout,
-        eval_episodes=args.eval_episodes,
-        train=cfg,
-        resume=args.resume,
-        launch=Launch(device=args.device, accumulate=args.accumulate, data_workers=args.data_workers),
-        euler_steps=args.euler_steps,
-        init_from=args.init_from,
-        prediction=args.prediction,
-        clean_bound=args.clean_bound,
-        labels=tuple(d for d in (args.labels or "").split(",") if d),
-    )
-    train_policy(request, progress=not args.no_progress)
+    train_policy(request_from(TrainCommand, args).request(), progress=not args.no_progress)
     return 0
 
 
@@ -202,7 +163,8 @@ def _export_policy(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.pipelines.demo import DemoRequest, clear, run_demo
+    from fabrivla_rl.studies.demo.plan import DemoRequest
+    from fabrivla_rl.studies.demo.run import clear, run_demo
 
     if args.fresh:
         clear(args.out)
@@ -219,7 +181,7 @@ def _per_task(args: argparse.Namespace, splits) -> dict:
 def _jcac_design(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.pipelines.jcac_study import design_heads
+    from fabrivla_rl.studies.jcac.run import design_heads
 
     design_heads(
         args.policy,
@@ -240,7 +202,7 @@ def _jcac_design(args: argparse.Namespace) -> int:
 def _jcac_study(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.pipelines.jcac_study import run_study
+    from fabrivla_rl.studies.jcac.run import run_study
 
     run_study(
         args.policy,
@@ -259,7 +221,7 @@ def _study(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from fabrivla_rl.errors import ConfigurationError
-    from fabrivla_rl.pipelines.declared import STUDY_KINDS, declare, load_study_plan
+    from fabrivla_rl.studies.declared import STUDY_KINDS, declare, load_study_plan
 
     if (args.plan or args.plan_arg) is None:
         raise ConfigurationError(
@@ -285,7 +247,7 @@ def _study(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fabrivla_rl.pipelines.calibration import calibrate_policy
+    from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 
     datasets = {"scale_fit": args.scale_fit, "dev": args.dev, "calibration": args.calibration, "test": args.test}
     report = calibrate_policy(
@@ -350,7 +312,7 @@ def _collect(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from fabrivla_rl.data import RunBuffer
-    from fabrivla_rl.studies.evaluation import run_summary_markdown
+    from fabrivla_rl.pipelines.evaluation_report import run_summary_markdown
 
     table = run_summary_markdown(RunBuffer(args.out))
     (Path(args.out) / "summary.md").write_text(f"## Success per task and condition ({args.policy})\n\n{table}")
@@ -361,7 +323,7 @@ def _collect(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.evaluation import evaluate_policy
-    from fabrivla_rl.studies.evaluation import to_markdown
+    from fabrivla_rl.pipelines.evaluation_report import to_markdown
 
     report = evaluate_policy(
         args.policy,
@@ -423,7 +385,7 @@ def _add_study_dirs(p: argparse.ArgumentParser) -> None:
     """What both JCAC study stages take: workers, the study directory and the decision directory."""
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", required=True, help="study directory: head_design.json/.md, then the report")
-    p.add_argument("--decisions", required=True, help="where the decision tables go (large; not for docs/)")
+    p.add_argument("--decisions", required=True, help="where the decision tables go (large; not for artifacts/)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -441,7 +403,7 @@ def _add_suite(p: argparse.ArgumentParser, from_checkpoint: bool = False) -> Non
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from fabrivla_rl.pipelines.declared import STUDY_KINDS
+    from fabrivla_rl.studies.declared import STUDY_KINDS
 
     parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -450,22 +412,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_suite(p)
     p.set_defaults(run=_tasks)
 
+    from fabrivla_rl.collectors.demo_config import DemoConfig
+
     p = sub.add_parser("collect-demos", help="collect scripted-expert demonstrations (resumable)")
     _add_suite(p)
-    p.add_argument("--tasks", required=True, help="comma list of task names and/or tiers (easy, hard, all)")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
-    p.add_argument("--split", default="train", help="seed split: train, dev, scale-fit, calibration, test, eval")
-    p.add_argument("--first-episode", type=int, default=0, help="index of the first episode in the split")
+    add_options(p, DemoConfig, skip=DEMO_OPTIONS_BY_HAND)
     p.add_argument("--out", required=True, help="dataset directory (created, or resumed)")
-    p.add_argument("--workers", type=int, default=2, help="parallel worker processes (0/1: in-process)")
-    p.add_argument("--cameras", default=None, help="comma list of cameras ('' for none; default: the suite's)")
-    p.add_argument("--image-size", type=int, default=224)
-    p.add_argument("--image-stride", type=int, default=5, help="store a frame every N control steps")
+    p.add_argument("--cameras", default=None, help=DemoConfig.__dataclass_fields__["cameras"].metadata["help"])
     _add_render_preset(p)
-    p.add_argument(
-        "--max-steps", type=int, default=None, help="episode horizon in control steps (default: the suite's)"
-    )
-    p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
     p.add_argument(
         "--scene",
         action="append",
@@ -474,88 +428,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="randomise a scene setting over episodes (seed s gets V[s %% n]), e.g. lighting=day,night",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(run=_collect_demos)
+    p.set_defaults(run=_collect_demos, request=DemoConfig)
 
     p = sub.add_parser("params", help="parameter count of a FabriVLA config, by part (built on the meta device)")
     p.add_argument("--config", default="paper", help="paper, small or tiny")
     p.set_defaults(run=_params)
 
+    from fabrivla_rl.pipelines.train_command import TrainCommand
+
     p = sub.add_parser("train", help="train FabriVLA end to end on a demonstration dataset")
-    p.add_argument("--config", default="small", help="paper, small or tiny")
-    p.add_argument("--data", required=True, help="demonstration dataset (fabrivla-rl collect-demos)")
-    p.add_argument("--out", required=True, help="run directory: checkpoint/, loss.png, train.json")
-    p.add_argument("--tasks", default=None, help="restrict to these tasks (default: all in the dataset)")
-    p.add_argument("--backbone", default=None, help="local InternVL checkpoint directory (paper config)")
-    p.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the config's recipe; small 1500)")
-    p.add_argument(
-        "--batch-size",
-        type=int,
-        default=None,
-        help="global batch, whatever the number of processes (default: the recipe's; small 32)",
-    )
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the recipe's; small 3e-4)")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast (the paper recipe's default)")
-    p.add_argument("--checkpoint-every", type=int, default=None)
-    _add_device(p, "; under torchrun each process takes the GPU of its local rank")
-    p.add_argument("--accumulate", type=int, default=1, help="micro-batches per optimiser step and process")
-    p.add_argument(
-        "--euler-steps",
-        type=int,
-        default=None,
-        help="N Euler steps the trained policy samples with (default: the config's, 50 / 10 for tiny)",
-    )
-    p.add_argument("--data-workers", type=int, default=0, help="DataLoader worker processes preparing batches")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--action-source", default="executed", choices=["executed", "raw"])
-    p.add_argument("--freeze-vision", action="store_true")
-    p.add_argument("--freeze-text", action="store_true")
-    p.add_argument("--freeze-head", action="store_true")
-    p.add_argument(
-        "--padded-steps",
-        default=None,
-        choices=["hold", "masked"],
-        help="chunk steps past a demonstration's end: trained on the held last action (default: the "
-        "sampler integrates them) or skipped by the loss (checkpoints trained before)",
-    )
-    p.add_argument(
-        "--prediction",
-        default=None,
-        choices=["velocity", "clean"],
-        help="what the head outputs: the velocity (the paper, the presets' default) or the clean chunk "
-        "â with v = (â − x)/(1 − t) (an exact restoring term: see docs/policies_v2.md); a fine-tune "
-        "(--init-from) may switch a velocity head to it",
-    )
-    p.add_argument(
-        "--clean-bound",
-        type=float,
-        default=None,
-        metavar="B",
-        help="with the clean output: bound the predicted chunk by B (â = B·tanh(out/B), B >= 1); also on a fine-tune",
-    )
-    p.add_argument(
-        "--labels",
-        default=None,
-        metavar="DIRS",
-        help="comma list of DAgger label directories (fabrivla-rl dagger's round_k/labels) to train on "
-        "beside the demonstrations",
-    )
-    p.add_argument(
-        "--no-augment",
-        action="store_true",
-        help="no image augmentation (default on: random crop 0.95 + colour jitter, diffusion policy's recipe)",
-    )
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
-    p.add_argument(
-        "--init-from",
-        default=None,
-        metavar="CKPT",
-        help="fine-tune this checkpoint (its config and normalisation statistics are kept)",
-    )
-    p.add_argument("--heldout", default=None, help="held-out demonstrations: report executed-prefix error")
-    p.add_argument("--eval-episodes", type=int, default=0, help="closed-loop episodes per trained task")
+    add_options(p, TrainCommand)
     p.add_argument("--no-progress", action="store_true")
     add_config_file_options(p)
-    p.set_defaults(run=_train)
+    p.set_defaults(run=_train, request=TrainCommand)
 
     p = sub.add_parser("calibrate", help="JCAC calibration study (Table 2) on expert-state decisions")
     p.add_argument(
@@ -660,7 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_eval)
 
     from fabrivla_rl.pipelines.dagger import DaggerRequest
-    from fabrivla_rl.pipelines.demo import DemoRequest
+    from fabrivla_rl.studies.demo.plan import DemoRequest
 
     p = sub.add_parser(
         "demo",
@@ -756,8 +641,8 @@ def main(argv: list[str] | None = None) -> int:
         return args.run(args)
     except FabriVLAError as err:
         message = str(err)
-        if getattr(err, "settings", ()) and getattr(args, "request", None) is not None:
-            message = flag_message(message, err.settings, args.request)
+        if getattr(err, "settings", ()):  # the library names settings; the command writes its flags
+            message = flag_message(message, err.settings, getattr(args, "request", None))
         print(f"fabrivla-rl {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

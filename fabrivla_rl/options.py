@@ -44,8 +44,8 @@ def setting(
 
 
 def flag_of(cls, name: str) -> str:
-    """The command-line flag of the setting ``name`` of ``cls``."""
-    meta = next((f.metadata for f in fields(cls) if f.name == name), {})
+    """The command-line flag of the setting ``name`` of ``cls`` (``None``: the name with dashes)."""
+    meta = next((f.metadata for f in fields(cls) if f.name == name), {}) if cls is not None else {}
     return meta.get("flag") or "--" + name.replace("_", "-")
 
 

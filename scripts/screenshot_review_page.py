@@ -1,6 +1,6 @@
 """Screenshot a review page in headless Chromium: ``python scripts/screenshot_review_page.py REVIEW.html OUT.png``.
 
-How ``docs/demo/review_page.png`` is made from ``runs/demo/report/review.html``.
+How ``artifacts/demo/review_page.png`` is made from ``runs/demo/report/review.html``.
 """
 
 import shutil

@@ -25,8 +25,13 @@ LIGHT = (
     "fabrivla_rl.policies",
     "fabrivla_rl.policies.jcac",
     "fabrivla_rl.pipelines",
-    "fabrivla_rl.pipelines.declared",
     "fabrivla_rl.studies",
+    "fabrivla_rl.studies.declared",
+    "fabrivla_rl.studies.stress",
+    "fabrivla_rl.studies.stress.plan",
+    "fabrivla_rl.studies.closed_loop.plan",
+    "fabrivla_rl.studies.d1t.plan",
+    "fabrivla_rl.studies.demo.plan",
     "fabrivla_rl.cli",
 )
 

@@ -9,7 +9,9 @@ from fabrivla_rl.errors import DataError
 def test_names_resolve_in_search_order_and_plain_paths_stay_paths(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # not the checkout: the lookup does not depend on the working directory
     assert (resolve(REFERENCE_POLICY) / "config.json").is_file()
-    assert resolve("artifact:reference_policy/checkpoint").parent.parent.name == "docs"  # before the move
+    assert (
+        resolve("artifact:reference_policy/checkpoint").parent.parent.name == "artifacts"
+    )  # the checkout's artifacts folder
     own = tmp_path / "mine" / "reference_policy_v3" / "checkpoint"
     own.mkdir(parents=True)
     monkeypatch.setenv("FABRIVLA_ARTIFACTS", str(tmp_path / "mine"))
@@ -26,7 +28,7 @@ def test_a_missing_or_malformed_name_is_one_line(name):
 
 def test_the_demo_defaults_to_the_bundled_reference_policy_and_refuses_a_missing_one_in_one_line(tmp_path, capsys):
     from fabrivla_rl.cli import main
-    from fabrivla_rl.pipelines.demo import DemoRequest
+    from fabrivla_rl.studies.demo.plan import DemoRequest
 
     assert DemoRequest().policy == REFERENCE_POLICY  # resolvable: the request checks it exists
     for policy, message in [("artifact:nope/checkpoint", "artifact 'nope/checkpoint' not found"), ("nope", "--policy")]:

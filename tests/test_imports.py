@@ -36,7 +36,7 @@ def _fresh(code: str) -> dict:
 
 def test_no_suite_simulator_is_loaded_by_the_package_envs_analysis_or_studies():
     loaded = _fresh(PROBE)
-    assert "fabrivla_rl.studies.evaluation" in loaded and "fabrivla_rl.analysis.success" in loaded
+    assert "fabrivla_rl.studies.stress.report" in loaded and "fabrivla_rl.analysis.success" in loaded
     for module, tops in loaded.items():
         assert not set(SIMULATORS) & set(tops), f"{module} loaded {set(SIMULATORS) & set(tops)}"
 

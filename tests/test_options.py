@@ -10,7 +10,7 @@ from fabrivla_rl.cli import build_parser, main
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.options import add_options, flag_message, request_from, setting
 from fabrivla_rl.pipelines.dagger import DaggerRequest
-from fabrivla_rl.pipelines.demo import DemoRequest
+from fabrivla_rl.studies.demo.plan import DemoRequest
 
 
 @dataclass

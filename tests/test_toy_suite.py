@@ -15,9 +15,9 @@ from fabrivla_rl.data import DemoDataset, PlanItem, RunBuffer, RunPlan
 from fabrivla_rl.data.decision_table import TIMING_COLUMNS
 from fabrivla_rl.envs import get_suite, make_decision_env
 from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.pipelines.evaluation_report import report_from_run
 from fabrivla_rl.policies import NoisyExpertPolicy
 from fabrivla_rl.policies.jcac.decisions import expert_state_decisions
-from fabrivla_rl.studies.evaluation import report_from_run
 from tests.toy_suite import REFERENCE, TASKS
 
 SCALED = "tests.toy_suite:scaled@0.5"

@@ -9,7 +9,7 @@ import importlib
 _WHERE = {
     "CollectConfig": "fabrivla_rl.collectors.config",
     "collect": "fabrivla_rl.collectors.closed_loop_collector",
-    "DemoConfig": "fabrivla_rl.collectors.demos",
+    "DemoConfig": "fabrivla_rl.collectors.demo_config",
     "collect_demos": "fabrivla_rl.collectors.demos",
     "PlanItem": "fabrivla_rl.collectors.plan",
     "RunPlan": "fabrivla_rl.collectors.plan",

@@ -62,7 +62,7 @@ class LabelJob:
 
     def __post_init__(self):
         if self.episodes < 1 or self.workers < 0:
-            raise ConfigurationError("--episodes must be >= 1 and --workers >= 0")
+            raise ConfigurationError("episodes must be >= 1 and workers >= 0", settings=("episodes", "workers"))
 
     def seeds(self) -> list[int]:
         from fabrivla_rl.envs.suite import get_suite

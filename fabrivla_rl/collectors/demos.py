@@ -11,7 +11,6 @@ from __future__ import annotations
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,92 +19,13 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from fabrivla_rl import keys
+from fabrivla_rl.collectors.demo_config import DemoConfig, scene_for
 from fabrivla_rl.collectors.summary import summarize, write_summary
 from fabrivla_rl.data.demo_dataset import DemoDataset, EpisodeRecord
 from fabrivla_rl.envs.factory import make_control_env
-from fabrivla_rl.envs.rendering import DEFAULT_PRESET, render_preset, render_threads_per_worker
-from fabrivla_rl.envs.suite import DEFAULT_SUITE, get_suite
+from fabrivla_rl.envs.rendering import render_threads_per_worker
+from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
-
-
-@dataclass(frozen=True)
-class DemoConfig:
-    """What to collect. ``settings()`` must match when a dataset is resumed.
-
-    ``cameras`` and ``max_episode_steps`` default to the suite's. ``scene_mix`` randomises a
-    scene setting over episodes, e.g. ``{"lighting": ("day", "night")}``: episode seed ``s``
-    runs in value ``values[s % len(values)]`` (:func:`scene_for`), so the mix is balanced over
-    consecutive seeds and a pure function of the seed on resume.
-
-    Examples:
-        >>> collect_demos(DemoConfig(("reach-v3",), episodes=2, image_size=64), "runs/demos")
-    """
-
-    tasks: tuple[str, ...]
-    split: str = "train"
-    episodes: int = 10
-    first_episode: int = 0
-    cameras: tuple[str, ...] | None = None
-    image_size: int = 224
-    image_stride: int = 5
-    max_episode_steps: int | None = None
-    keep_failed: bool = False
-    workers: int = 2
-    suite: str = DEFAULT_SUITE
-    render_preset: str = DEFAULT_PRESET
-    extra: dict = field(default_factory=dict)
-    scene_mix: dict = field(default_factory=dict)
-
-    def __post_init__(self):
-        suite = get_suite(self.suite)
-        for setting, values in self.scene_mix.items():
-            known = suite.scene_settings.get(setting)
-            if known is None:
-                raise ConfigurationError(
-                    f"--scene {setting}=...: the {self.suite} suite has no scene setting "
-                    f"'{setting}' (it has: {', '.join(suite.scene_settings) or 'none'})"
-                )
-            bad = [v for v in values if v not in known]
-            if not values or bad:
-                raise ConfigurationError(
-                    f"--scene {setting}=...: unknown value(s) {bad or '(none given)'}; choose from {', '.join(known)}"
-                )
-        object.__setattr__(self, "scene_mix", {k: tuple(v) for k, v in self.scene_mix.items()})
-        object.__setattr__(self, "tasks", tuple(suite.resolve_tasks(list(self.tasks))))
-        if self.cameras is None:
-            object.__setattr__(self, "cameras", suite.cameras)
-        if self.max_episode_steps is None:
-            object.__setattr__(self, "max_episode_steps", suite.embodiment.horizon)
-        suite.layouts.split(self.split)
-        render_preset(self.render_preset)
-        if self.episodes < 1:
-            raise ConfigurationError(f"--episodes must be >= 1, got {self.episodes}")
-        if self.image_stride < 1:
-            raise ConfigurationError(f"--image-stride must be >= 1, got {self.image_stride}")
-        if self.workers < 0:
-            raise ConfigurationError(f"--workers must be >= 0, got {self.workers}")
-
-    def seeds(self) -> list[int]:
-        split = get_suite(self.suite).layouts.split(self.split)
-        return [split.seed(i) for i in range(self.first_episode, self.first_episode + self.episodes)]
-
-    def settings(self) -> dict:
-        return {
-            "suite": self.suite,
-            "split": get_suite(self.suite).layouts.split(self.split).split,
-            "cameras": list(self.cameras),
-            "image_size": self.image_size,
-            "image_stride": self.image_stride,
-            "max_episode_steps": self.max_episode_steps,
-            "keep_failed": self.keep_failed,
-            "render_preset": self.render_preset,
-        } | ({"scene_mix": {k: list(v) for k, v in self.scene_mix.items()}} if self.scene_mix else {})
-
-
-def scene_for(settings: dict, seed: int) -> dict[str, str]:
-    """The scene settings episode ``seed`` is collected in (empty without a ``scene_mix``)."""
-    return {k: values[seed % len(values)] for k, values in settings.get("scene_mix", {}).items()}
-
 
 # -- one episode (runs in a worker) ---------------------------------------------
 _ENVS: dict[tuple, object] = {}  # per-process cache: building a task costs ~0.5 s

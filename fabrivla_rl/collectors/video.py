@@ -15,7 +15,7 @@ def episode_frames(rows: TensorDictBase) -> torch.Tensor:
     """``(T, H, W*views, 3)`` uint8: every decision's cameras side by side, then the final frame."""
     images = rows.get(keys.IMAGE_KEY, None)
     if images is None:
-        raise ConfigurationError("--video needs cameras; this run renders none")
+        raise ConfigurationError("video needs cameras; this run renders none", settings=("video",))
     cams = sorted(images.keys())
     frames = torch.cat([images.get(c) for c in cams], dim=-1)  # (N, 3, H, W*V)
     final = rows.get(("next", *keys.IMAGE_KEY), None)

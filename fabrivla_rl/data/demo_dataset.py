@@ -110,7 +110,7 @@ class DemoDataset:
             old = self.manifest()
             detail = settings_changes(old["settings"] | {"suite": old["suite"]}, settings | {"suite": suite})
             if detail:
-                raise DataError(f"{self.root} was collected with other settings ({detail}); use a new --out")
+                raise DataError(f"{self.root} was collected with other settings ({detail}); use a new output directory")
         else:
             manifest = {"schema_version": SCHEMA_VERSION, "suite": suite, "tasks": list(tasks), "settings": settings}
             write_json_atomic(self.root / MANIFEST, manifest)

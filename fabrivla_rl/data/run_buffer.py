@@ -107,9 +107,9 @@ class RunBuffer:
         if (self.root / "run.json").exists():
             detail = settings_changes(self.settings(), settings)
             if detail:
-                raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new --out")
+                raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new output directory")
             if self.plan() != plan:
-                raise DataError(f"{self.root} holds a run of another plan; use a new --out")
+                raise DataError(f"{self.root} holds a run of another plan; use a new output directory")
         else:
             plan.save(self.root / "plan.json")
             meta = {

@@ -31,7 +31,7 @@ class DaggerRequest:
     """K rounds of DAgger from ``policy`` on the demonstrations ``data``.
 
     Examples:
-        >>> run_dagger(DaggerRequest(policy="docs/libero_policy/checkpoint", data="runs/libero_demos",
+        >>> run_dagger(DaggerRequest(policy="artifacts/libero_policy/checkpoint", data="runs/libero_demos",
         ...                          out="runs/dagger", rounds=3, episodes=10, steps=1500, heldout="runs/libero_dev"))
     """
 
@@ -88,7 +88,9 @@ def run_dagger(request: DaggerRequest, *, progress: bool = True, say=print) -> d
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "dagger_plan.json"
     if plan.exists() and _without_rounds(json.loads(plan.read_text())) != _without_rounds(request.identity()):
-        raise DataError(f"{out} holds a DAgger run with other settings; use a new --out")  # more rounds: resumed
+        raise DataError(
+            f"{out} holds a DAgger run with other settings; use a new output directory"
+        )  # more rounds: resumed
     plan.write_text(json.dumps(request.identity(), indent=2))
     data = DemoDataset(request.data)
     manifest = data.manifest()

@@ -9,8 +9,8 @@ from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.pipelines.collection import run_plan
+from fabrivla_rl.pipelines.evaluation_report import report_from_run
 from fabrivla_rl.policies.loading import load_collection_policy, policy_factory
-from fabrivla_rl.studies.evaluation import report_from_run
 
 PROFILES = {"quick": 1, "full": 10}
 

@@ -88,7 +88,7 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         if request.euler_steps < 1:
             from fabrivla_rl.errors import ConfigurationError
 
-            raise ConfigurationError(f"--euler-steps must be >= 1, got {request.euler_steps}")
+            raise ConfigurationError(f"euler_steps must be >= 1, got {request.euler_steps}", settings=("euler_steps",))
         config.euler_steps = int(request.euler_steps)
     tokenizer = make_tokenizer(config)
     tasks = suite.resolve_tasks(request.tasks) if request.tasks else None

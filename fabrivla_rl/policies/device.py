@@ -26,16 +26,18 @@ def resolve_device(name: str | torch.device | None = None) -> torch.device:
     try:
         device = torch.device(name)
     except (RuntimeError, TypeError) as err:
-        raise ConfigurationError(f"--device {name!r} is not a torch device ({err})") from None
+        raise ConfigurationError(f"device {name!r} is not a torch device ({err})", settings=("device",)) from None
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise ConfigurationError(
                 f"--device {name}: no CUDA GPU is visible to this process (torch {torch.__version__})"
             )
         if device.index is not None and device.index >= torch.cuda.device_count():
-            raise ConfigurationError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s) visible")
+            raise ConfigurationError(
+                f"device {name}: only {torch.cuda.device_count()} CUDA device(s) visible", settings=("device",)
+            )
     elif device.type not in ("cpu", "meta", "mps"):
-        raise ConfigurationError(f"--device {name}: use cpu, cuda or cuda:<index>")
+        raise ConfigurationError(f"device {name}: use cpu, cuda or cuda:<index>", settings=("device",))
     return device
 
 

@@ -159,7 +159,9 @@ def random_policy(*, suite=None, n_exec=None, noise_std=None, cameras=None) -> L
 
     suite = suite or DEFAULT_SUITE
     if noise_std is not None:
-        raise ConfigurationError("--noise-std applies to the scripted expert only; the random policy has none")
+        raise ConfigurationError(
+            "noise_std applies to the scripted expert only; the random policy has none", settings=("noise_std",)
+        )
     n_exec, cameras = _suite_defaults(suite, n_exec, cameras)
     policy = RandomChunkPolicy(suite, n_exec)
     return LoadedPolicy(
@@ -178,7 +180,9 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
             f"directory (or artifact:NAME) or a 'package.module:factory'; {spec} is none of them"
         )
     if noise_std is not None:
-        raise ConfigurationError("--noise-std applies to the scripted expert only; a checkpoint samples its own noise")
+        raise ConfigurationError(
+            "noise_std applies to the scripted expert only; a checkpoint samples its own noise", settings=("noise_std",)
+        )
     from fabrivla_rl.policies.device import default_device
 
     model = load_policy(path).to(default_device())

@@ -53,7 +53,9 @@ class RadiusTriggeredReplanning(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         radius = tensordict.get(MAX_RADIUS_KEY, None)
         if radius is None:
-            raise ConfigurationError("radius-triggered replanning needs JCAC's radius: attach a calibration (--jcac)")
+            raise ConfigurationError(
+                "radius-triggered replanning needs JCAC's radius: attach a JCAC calibration (jcac)"
+            )
         length = torch.where(radius > self.threshold, self.short_steps, self.n_exec).to(torch.int64)
         tensordict.set(keys.PREFIX_LENGTH_KEY, length)
         return tensordict

@@ -9,8 +9,9 @@ import pytest
 from fabrivla_rl.cli import main
 from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.pipelines.calibration import calibrate_policy
-from fabrivla_rl.pipelines.closed_loop import ClosedLoopPlan
+from fabrivla_rl.studies.closed_loop.plan import ClosedLoopPlan
+from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
+from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
 CONDITIONS = ["nominal", "delay@1", "brightness@0.6"]
@@ -19,6 +20,7 @@ CONDITIONS = ["nominal", "delay@1", "brightness@0.6"]
 @pytest.fixture(scope="module")
 def study(toy_checkpoints, toy_demos, tmp_path_factory):
     root = tmp_path_factory.mktemp("closed_loop")
+    reseed()  # the golden report's inputs, whatever ran before
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
@@ -101,3 +103,11 @@ def test_plans_are_checked():
         ClosedLoopPlan(*args, curve_conditions=("delay@1",))
     with pytest.raises(ConfigurationError, match="distinct"):
         ClosedLoopPlan(*args, curve_quantiles=(0.75,))
+
+
+def test_the_report_is_the_golden_one(study):
+    root = study[0]
+    out = root / "study"
+    check_report(
+        "closed_loop", out / "closed_loop_report.json", root, [root / "policy", root / "jcac"], out / "lock.json"
+    )

@@ -1,34 +1,75 @@
-"""Every committed study still verifies: its plan file fingerprints to what its lock recorded.
+"""Every committed study still verifies, and its lock's move to content fingerprints is checked.
 
-A setting added to a plan class must leave the fingerprint of plans declared before it alone
-(e.g. ``max_episode_steps`` counts only when set); otherwise every committed lock would refuse
-its own study.
+A plan fingerprint hashes the settings that decide a result, never paths (what a path names is
+locked by content: the policy's and the calibration's fingerprints, a monitor's digest), so moving
+a study changes no lock. The committed locks were declared under the first rule (paths
+included); ``artifacts/lock_migration.json`` lists each one's old -> new fingerprint, and each
+old one must recompute, under the old rule, from the plan its lock recorded.
 """
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from fabrivla_rl.pipelines.declared import load_study_plan
+from fabrivla_rl.errors import DataError
+from fabrivla_rl.studies.declared import CONTENT_RULE, check_lock, load_study_plan, path_fingerprint
+from fabrivla_rl.studies.stress import StressPlan
 
 ROOT = Path(__file__).resolve().parents[2]
-LOCKS = sorted((ROOT / "docs").glob("*/lock.json"))
+LOCKS = sorted((ROOT / "artifacts").glob("*/lock.json"))
+TABLE = json.loads((ROOT / "artifacts" / "lock_migration.json").read_text())["locks"]
 
 
-def test_there_are_committed_locks():
-    assert LOCKS
+def test_there_are_committed_locks_and_each_is_in_the_migration_table():
+    assert LOCKS and sorted(TABLE) == [p.parent.name for p in LOCKS]
 
 
 @pytest.mark.parametrize("lock", LOCKS, ids=lambda p: p.parent.name)
 def test_the_committed_plan_fingerprints_to_its_lock(lock):
-    recorded = json.loads(lock.read_text())["fingerprints"]["plan"]
-    assert load_study_plan(lock.parent / "plan.json").fingerprint() == recorded
+    record = json.loads(lock.read_text())
+    assert record["rule"] == CONTENT_RULE
+    assert load_study_plan(lock.parent / "plan.json").fingerprint() == record["fingerprints"]["plan"]
+
+
+@pytest.mark.parametrize("name", sorted(TABLE))
+def test_each_migration_verifies_old_and_new(name):
+    entry, record = TABLE[name], json.loads((ROOT / "artifacts" / name / "lock.json").read_text())
+    kind = json.loads((ROOT / "artifacts" / name / "plan.json").read_text()).get("study", "stress")
+    declared = load_study_plan(ROOT / "artifacts" / name / "plan.json", kind)
+    recorded = type(declared).load("recorded", {"study": kind, **record["migration"]["recorded_plan"]})
+    assert path_fingerprint(recorded) == entry["old"] == record["migration"]["plan"]["from"]
+    assert recorded.fingerprint() == entry["new"] == record["fingerprints"]["plan"] == declared.fingerprint()
+    assert all(record["fingerprints"][k] == v for k, v in entry["added"].items())
+
+
+def _plan(tmp_path, **changes):
+    return StressPlan(str(tmp_path / "study"), "policy", "jcac.json", conditions=("nominal", "delay@1"), **changes)
+
+
+def test_a_lock_under_the_path_rule_moves_on_its_next_check_and_a_tampered_one_is_refused(tmp_path):
+    plan = _plan(tmp_path)
+    old = {"fingerprints": {"policy": "p", "calibration": "c", "plan": path_fingerprint(plan)}, "plan": plan.to_dict()}
+    (tmp_path / "study").mkdir()
+    path = tmp_path / "study" / "lock.json"
+    path.write_text(json.dumps(old))
+    said = []
+    moved = check_lock(plan, {"policy": "p", "calibration": "c", "plan": plan.fingerprint()}, said.append)
+    assert moved["rule"] == CONTENT_RULE and json.loads(path.read_text()) == moved and "content" in said[0]
+    assert moved["migration"]["plan"] == {"from": path_fingerprint(plan), "to": plan.fingerprint()}
+    path.write_text(json.dumps({**old, "fingerprints": {**old["fingerprints"], "plan": "0" * 16}}))
+    with pytest.raises(DataError, match="does not verify"):
+        check_lock(plan, {"policy": "p", "calibration": "c", "plan": plan.fingerprint()})
+
+
+def test_paths_leave_the_fingerprint_and_settings_change_it(tmp_path):
+    plan = _plan(tmp_path)
+    assert replace(plan, out="elsewhere", policy="moved", jcac="moved.json").fingerprint() == plan.fingerprint()
+    assert replace(plan, episodes=5).fingerprint() != plan.fingerprint()
 
 
 def test_an_unset_horizon_leaves_the_fingerprint_and_a_set_one_changes_it():
-    plan = load_study_plan(ROOT / "docs" / "stress_mt10" / "plan.json")
-    from dataclasses import replace
-
+    plan = load_study_plan(ROOT / "artifacts" / "stress_mt10" / "plan.json")
     assert replace(plan, max_episode_steps=None).fingerprint() == plan.fingerprint()
     assert replace(plan, max_episode_steps=200).fingerprint() != plan.fingerprint()

@@ -13,11 +13,12 @@ from fabrivla_rl.cli import main
 from fabrivla_rl.collectors import DemoConfig, collect_demos
 from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.pipelines.d1t_deployment import D1TDeploymentPlan
-from fabrivla_rl.pipelines.jcac_study import design_heads, run_study
 from fabrivla_rl.pipelines.training import TrainRequest, train_policy
 from fabrivla_rl.policies.context_shift import ContextShiftMonitor
 from fabrivla_rl.policies.fabrivla.train import TrainConfig
+from fabrivla_rl.studies.d1t.plan import D1TDeploymentPlan
+from fabrivla_rl.studies.jcac.run import design_heads, run_study
+from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
 GRID = {"transformer": {"standardize": [False]}, "mlp": {"sigma_min": [1e-3]}}
@@ -69,6 +70,7 @@ def test_a_policy_trains_on_d1t_with_seven_action_dims_and_zero_padded_dims(d1t_
 def study(d1t_policy):
     root, checkpoint = d1t_policy
     jcac, decisions = root / "jcac", root / "decisions"
+    reseed()  # the golden report's inputs, whatever ran before
     design_heads(
         checkpoint,
         jcac,
@@ -144,3 +146,9 @@ def test_plans_are_checked():
         D1TDeploymentPlan("o", "p", "j", obstacle="lighting@night")
     with pytest.raises(ConfigurationError, match="unknown layout"):
         D1TDeploymentPlan("o", "p", "j", obstacle="layout@wall")
+
+
+def test_the_report_is_the_golden_one(study):
+    root = study[0]
+    out = root / "study"
+    check_report("d1t", out / "d1t_report.json", root, [root], out / "lock.json")

@@ -7,6 +7,7 @@ import torch
 
 from fabrivla_rl.cli import main
 from fabrivla_rl.data import RunBuffer
+from tests.golden.reports import check_report
 
 pytestmark = pytest.mark.slow
 TINY = [
@@ -68,7 +69,7 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
         assert v["episodes"] == len(mine) == 2 and v["successes"] == sum(r.success for r in mine)
         assert all(r.length <= 40 for r in mine)  # the demo's horizon
         assert f"| `{condition}` | {v['successes']}/{v['episodes']} |" in md
-    from fabrivla_rl.pipelines.demo import DEFAULT_PERTURBATION
+    from fabrivla_rl.studies.demo.plan import DEFAULT_PERTURBATION
 
     assert set(report["closed_loop"]) == {"nominal", DEFAULT_PERTURBATION}
     # JCAC's test coverage is the one recomputed from the stored test decisions, the frozen head and q̂
@@ -150,3 +151,8 @@ def test_demo_settings_are_checked_before_anything_runs(tmp_path, capsys):
     assert "at least 9 decisions" in capsys.readouterr().err
     assert main(["demo", "--out", str(tmp_path / "d"), "--perturbation", "sunshine@2"]) == 2
     assert not (tmp_path / "d").exists()
+
+
+def test_the_report_is_the_golden_one(demo):
+    out = demo[0]
+    check_report("demo", out / "report" / "report.json", out, [out / "policy"])

@@ -5,8 +5,8 @@ import json
 import pytest
 
 from fabrivla_rl.errors import DataError
-from fabrivla_rl.pipelines.jcac_study import design_heads, run_study
 from fabrivla_rl.policies.jcac.decisions import load_decisions
+from fabrivla_rl.studies.jcac.run import design_heads, run_study
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
 GRID = {"transformer": {"standardize": [False, True]}, "mlp": {"sigma_min": [1e-3, 1e-2]}}

@@ -8,8 +8,9 @@ import pytest
 
 from fabrivla_rl.cli import main
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.pipelines.calibration import calibrate_policy
-from fabrivla_rl.pipelines.libero_safety import LiberoSafetyPlan
+from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
+from fabrivla_rl.studies.libero_safety.plan import LiberoSafetyPlan
+from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
 
@@ -17,6 +18,7 @@ QUIET = {"progress": False, "say": lambda *a, **k: None}
 @pytest.fixture(scope="module")
 def study(toy_checkpoints, toy_demos, tmp_path_factory):
     root = tmp_path_factory.mktemp("libero_safety")
+    reseed()  # the golden report's inputs, whatever ran before
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
@@ -72,3 +74,11 @@ def test_plans_are_checked():
         LiberoSafetyPlan("o", "p", "j", split="dev")
     with pytest.raises(ConfigurationError, match="positive"):
         LiberoSafetyPlan("o", "p", "j", windows=(0,))
+
+
+def test_the_report_is_the_golden_one(study):
+    root = study[0]
+    out = root / "study"
+    check_report(
+        "libero_safety", out / "libero_safety_report.json", root, [root / "policy", root / "jcac"], out / "lock.json"
+    )

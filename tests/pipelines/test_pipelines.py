@@ -8,11 +8,11 @@ import torch
 from fabrivla_rl.collectors import CollectConfig
 from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.pipelines.calibration import calibrate_policy
 from fabrivla_rl.pipelines.evaluation import evaluate_policy
 from fabrivla_rl.policies.jcac import Calibration
 from fabrivla_rl.policies.jcac.decisions import load_decisions
 from fabrivla_rl.policies.loading import load_collection_policy
+from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from tests.toy_suite import REFERENCE
 
 QUIET = dict(progress=False, say=lambda *a, **k: None)
@@ -71,7 +71,7 @@ def test_jcac_refuses_a_calibration_fitted_on_another_policy(calibrated, toy_che
 
 def test_collect_options_apply_to_checkpoints_or_are_refused(toy_checkpoints):
     a = toy_checkpoints[0]
-    with pytest.raises(ConfigurationError, match="--noise-std applies to the scripted expert only"):
+    with pytest.raises(ConfigurationError, match="noise_std applies to the scripted expert only"):
         load_collection_policy(a, noise_std=0.3)
     with pytest.raises(ConfigurationError, match="trained on cameras"):
         load_collection_policy(a, cameras=("side",))

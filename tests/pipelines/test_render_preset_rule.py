@@ -3,8 +3,8 @@ for closed-loop collection and for the expert-state decisions a JCAC set is cali
 
 from fabrivla_rl.collectors import CollectConfig
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET, LEGACY_PRESET, preset_for
-from fabrivla_rl.pipelines.jcac_study import _builds
 from fabrivla_rl.policies.loading import load_collection_policy
+from fabrivla_rl.studies.jcac.run import _builds
 
 
 def test_the_rule():

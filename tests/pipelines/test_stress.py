@@ -6,8 +6,10 @@ import shutil
 import pytest
 
 from fabrivla_rl.cli import main
-from fabrivla_rl.pipelines.calibration import calibrate_policy
-from fabrivla_rl.pipelines.stress import StressPlan, run_stress
+from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
+from fabrivla_rl.studies.stress.plan import StressPlan
+from fabrivla_rl.studies.stress.run import run_stress
+from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
 CONDITIONS = ["nominal", "brightness@0.6", "state-noise@0.05", "delay@1", "tests.toy_suite:scaled@0.5"]
@@ -16,6 +18,7 @@ CONDITIONS = ["nominal", "brightness@0.6", "state-noise@0.05", "delay@1", "tests
 @pytest.fixture(scope="module")
 def declared(toy_checkpoints, toy_demos, tmp_path_factory):
     root = tmp_path_factory.mktemp("stress")
+    reseed()  # the golden report's inputs, whatever ran before
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
@@ -78,3 +81,10 @@ def test_the_study_refuses_to_run_after_the_plan_policy_or_calibration_changed(d
         assert "the policy" in capsys.readouterr().err
     finally:
         weights.write_bytes(original)
+
+
+def test_the_report_is_the_golden_one(declared):
+    root, path = declared
+    run_stress(StressPlan.load(path), **QUIET)  # resumes the run above (or runs it, when alone)
+    study = root / "study"
+    check_report("stress", study / "stress_report.json", root, [root / "policy", root / "jcac"], study / "lock.json")

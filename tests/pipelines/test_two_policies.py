@@ -10,11 +10,11 @@ from torchrl.modules import TinyVLA
 from fabrivla_rl.collectors import CollectConfig, RunBuffer, build_plan, collect
 from fabrivla_rl.collectors.expert_states import ExpertStateBuild, build_expert_state_decisions
 from fabrivla_rl.errors import DataError
-from fabrivla_rl.pipelines.jcac_study import _base_config
 from fabrivla_rl.policies.jcac import Calibration, JCACModule, load_head
 from fabrivla_rl.policies.loading import load_collection_policy
 from fabrivla_rl.policies.tinyvla import TinyVLAPolicy, loaded_tinyvla
-from fabrivla_rl.studies.calibration import run_calibration_study
+from fabrivla_rl.studies.jcac.report import run_calibration_study
+from fabrivla_rl.studies.jcac.run import _base_config
 from tests.toy_suite import REFERENCE, TASKS
 
 SPLITS = {"scale_fit": 10, "dev": 4, "calibration": 8, "test": 4}

@@ -17,7 +17,7 @@ from fabrivla_rl.policies.fabrivla.evaluation import RAW_LIMIT, steps_curve
 from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
 ROOT = Path(__file__).resolve().parents[2]
-D1T_NEW, D1T_OLD = ROOT / "docs/d1t_policy_v2/checkpoint", ROOT / "docs/d1t_policy/checkpoint"
+D1T_NEW, D1T_OLD = ROOT / "artifacts/d1t_policy_v2/checkpoint", ROOT / "artifacts/d1t_policy/checkpoint"
 STEPS = (5, 10, 20, 50)
 
 

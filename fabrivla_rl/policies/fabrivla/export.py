@@ -34,7 +34,7 @@ def export_policy(checkpoint: str | Path, out: str | Path, dtype: str = "bfloat1
 
     source, out = Path(checkpoint), Path(out)
     if dtype not in DTYPES:
-        raise ConfigurationError(f"--dtype {dtype}: use one of {', '.join(DTYPES)}")
+        raise ConfigurationError(f"dtype {dtype}: use one of {', '.join(DTYPES)}", settings=("dtype",))
     if out.exists():
         raise DataError(f"{out} exists; remove it or choose another directory")
     model = load_policy(source)  # refuses an incomplete or mismatched checkpoint

@@ -19,7 +19,10 @@ def make_tokenizer(config: FabriVLAConfig):
         return word_tokenizer(int(config.backbone["text_config"]["vocab_size"]), config.suite)
     if config.tokenizer == "checkpoint":
         if not config.backbone_path:
-            raise ConfigurationError("this config reads its tokenizer from a checkpoint: pass --backbone PATH")
+            raise ConfigurationError(
+                "this config reads its tokenizer from a checkpoint: set backbone to its directory",
+                settings=("backbone",),
+            )
         return load_tokenizer(Path(config.backbone_path))
     raise ConfigurationError(f"unknown tokenizer kind {config.tokenizer!r}")
 

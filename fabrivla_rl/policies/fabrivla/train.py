@@ -74,7 +74,9 @@ class Launch:
 
     def __post_init__(self):
         if self.accumulate < 1 or self.data_workers < 0:
-            raise ConfigurationError("--accumulate must be >= 1 and --data-workers >= 0")
+            raise ConfigurationError(
+                "accumulate must be >= 1 and data_workers >= 0", settings=("accumulate", "data_workers")
+            )
 
 
 #: Training recipes per model preset: what ``fabrivla-rl train --config NAME`` uses unless told otherwise.
@@ -220,7 +222,7 @@ def train(
         saved = LEGACY_TRAIN_FIELDS | summary["train_config"]  # records before these fields
         cfg = TrainConfig(**(asdict(cfg) | {k: saved[k] for k in LEGACY_TRAIN_FIELDS}))
         if saved != asdict(cfg) | {"steps": saved["steps"]}:
-            raise DataError(f"{ckpt} was trained with other settings; start a new --out")
+            raise DataError(f"{ckpt} was trained with other settings; train into a new output directory")
     else:
         if resume:
             raise DataError(f"nothing to resume in {out}")
@@ -233,7 +235,10 @@ def train(
             model.state_norm.fit(samples.state)
         summary = {"losses": [], "step": 0, "seconds": 0.0}
     if cfg.noise_scheme == "sequential" and cfg.augment:
-        raise ConfigurationError("image augmentation needs the keyed noise scheme (--no-augment for a sequential run)")
+        raise ConfigurationError(
+            "image augmentation needs the keyed noise scheme (no_augment for a sequential run)",
+            settings=("no_augment",),
+        )
     model.config.training = training_record(cfg)
     # inference sees the centre of the frame, the mean view of the training random crops (diffusion policy / UMI)
     model.config.frame_crop = Augmentation().crop if cfg.augment else 1.0

@@ -57,6 +57,7 @@ def fit_scale_head(
     """
     from fabrivla_rl.policies.device import default_device
 
+    torch.manual_seed(seed)  # the initial weights too: a fit does not depend on what ran before it
     head = make_head(cfg)
     history = {"fit": [], "dev": []}
     if cfg.kind == "global":
@@ -67,7 +68,6 @@ def fit_scale_head(
         if not all(torch.isfinite(t).all() for t in (d.prefix, d.reference, d.context, d.state)):
             raise CalibrationError(f"the {name} split contains NaN or infinite values")
     g = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
     if hasattr(head, "set_statistics"):  # input standardisation, from the fit split only
         head.set_statistics(fit.prefix, fit.context, fit.state)
     device = default_device()

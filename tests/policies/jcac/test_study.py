@@ -10,7 +10,7 @@ from fabrivla_rl.errors import CalibrationError
 from fabrivla_rl.policies.fabrivla import FabriVLAPolicy
 from fabrivla_rl.policies.jcac.decisions import expert_state_decisions, load_decisions, save_decisions
 from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
-from fabrivla_rl.studies.calibration import run_calibration_study
+from fabrivla_rl.studies.jcac.report import run_calibration_study
 
 
 def test_expert_state_decisions_are_seeded_per_episode(demo_root, tiny_model, tokenizer, tmp_path):

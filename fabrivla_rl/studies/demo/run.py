@@ -1,0 +1,231 @@
+"""The main job end to end, at small scale: ``fabrivla-rl demo``.
+
+scripted-expert demonstrations (disjoint seed splits) -> a FabriVLA policy (the committed
+reference policy, or ``--train``: a short one trained on those demonstrations) -> its
+held-out prefix error -> expert-state decisions -> the JCAC scale head (frozen design) ->
+split-conformal calibration at α -> closed-loop episodes in parallel workers with policy +
+JCAC in the loop, clean and under one stacked perturbation (a declared stress study) ->
+``OUT/report/report.md`` beside the paper's figures.
+
+Every stage writes what the individual command writes (``collect-demos``, ``train``,
+``jcac-design``, ``jcac-study``, ``study stress``) under ``OUT`` and is skipped when its
+output is complete, so a killed demo resumes where it stopped and every output is reusable.
+
+Examples:
+    >>> report = run_demo(DemoRequest(out="runs/demo"))      # ~9 min on a 2-core CPU
+    >>> report["closed_loop"]["nominal"]["successes"]
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from fabrivla_rl.artifacts import resolve
+from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.studies.demo.plan import DEMO_GRID, DemoRequest
+
+
+class Stages:
+    """Numbered stage headers with elapsed time, and the remaining stages' rough estimate."""
+
+    def __init__(self, names: list[tuple[str, float]], say):
+        self.names, self.say, self.t0, self.i = names, say, time.perf_counter(), 0
+
+    def next(self, skipped: bool = False) -> None:
+        name, _ = self.names[self.i]
+        left = sum(s for _, s in self.names[self.i :])
+        self.i += 1
+        elapsed = time.perf_counter() - self.t0
+        note = "done already, skipped" if skipped else f"about {left / 60:.0f} min left in all"
+        self.say(f"[{self.i}/{len(self.names)}] {name} ({elapsed / 60:.1f} min in; {note})")
+
+
+def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
+    """Run (or resume) every stage; return the report written to ``OUT/report/report.json``."""
+    from fabrivla_rl.envs.suite import get_suite
+
+    p = request.paths()
+    tasks = get_suite("mt50").resolve_tasks(request.tasks)
+    n = len(tasks)
+    # rough costs on a 2-core CPU (s), measured on the default demo
+    decisions = n * (request.scale_fit + request.dev + request.calibration + request.test)
+    stages = Stages(
+        [
+            (
+                "scripted-expert demonstrations",
+                3 * n * (request.heldout_episodes + request.train * request.demo_episodes),
+            ),
+            (
+                "policy" + (" training" if request.train else ": the reference policy"),
+                (0.15 * request.train_steps if request.train else 0) + 10,
+            ),
+            # about 2.2 expert-state decisions a second with two workers, then the head fits
+            ("JCAC: expert-state decisions, scale head, calibration", 0.45 * decisions + 40),
+            # about 2.5 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
+            ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 2.5 + 20),
+            ("report", 5),
+        ],
+        say,
+    )
+    Path(request.out).mkdir(parents=True, exist_ok=True)
+    record = Path(request.out) / "demo.json"
+    if record.exists():
+        before = json.loads(record.read_text())
+        changed = sorted(k for k, v in asdict(request).items() if before.get(k) != v)
+        if changed:
+            raise ConfigurationError(
+                f"{request.out} holds a demo run with other settings ({', '.join(changed)}); "
+                "resume it with the same ones, or pass --fresh or another --out"
+            )
+    record.write_text(json.dumps(asdict(request), indent=2))
+    t0 = time.perf_counter()
+
+    stages.next(skipped=_demos_done(p, request))
+    _demos(request, tasks, p, progress)
+    done = (p["policy_run"] / "train.json").exists()
+    stages.next(skipped=done)
+    policy = _policy(request, tasks, p, progress, say)
+    done = (p["jcac"] / "calibration_report.json").exists()
+    stages.next(skipped=done)
+    _jcac(request, policy, p, progress, say)
+    stages.next()
+    stress = _closed_loop(request, policy, p, progress, say)
+    stages.next()
+    from fabrivla_rl.studies.demo.report import demo_report
+
+    report = demo_report(request, policy, p, stress, seconds=time.perf_counter() - t0)
+    say(f"demo done in {(time.perf_counter() - t0) / 60:.1f} min; report in {p['report'] / 'report.md'}")
+    return report
+
+
+def _demos_done(p, request) -> bool:
+    return (p["demos"] / "dev" / "summary.json").exists() and (
+        not request.train or (p["demos"] / "train" / "summary.json").exists()
+    )
+
+
+def _demos(request: DemoRequest, tasks: list[str], p, progress: bool) -> None:
+    from fabrivla_rl.collectors.demos import DemoConfig, collect_demos
+
+    splits = [("dev", request.heldout_episodes)] + ([("train", request.demo_episodes)] if request.train else [])
+    for split, episodes in splits:
+        collect_demos(
+            DemoConfig(
+                tasks=tuple(tasks),
+                split=split,
+                episodes=episodes,
+                image_size=request.image_size,
+                image_stride=2,
+                workers=request.workers,
+            ),
+            p["demos"] / split,
+            progress=progress,
+        )
+
+
+def _policy(request: DemoRequest, tasks, p, progress: bool, say) -> str:
+    """The checkpoint the demo runs: trained into OUT/policy (``train``) or the reference; its held-out check."""
+    from fabrivla_rl.pipelines.training import TrainRequest, train_policy
+    from fabrivla_rl.policies.fabrivla.train import recipe
+
+    run = p["policy_run"]
+    if request.train:
+        if not (run / "train.json").exists():
+            cfg = recipe(
+                request.config, steps=request.train_steps, lr=1e-3, checkpoint_every=max(1, request.train_steps // 4)
+            )
+            train_policy(
+                TrainRequest(
+                    data=str(p["demos"] / "train"),
+                    out=str(run),
+                    config=request.config,
+                    heldout=str(p["demos"] / "dev"),
+                    train=cfg,
+                    resume=(run / "checkpoint").exists(),
+                ),
+                progress=progress,
+                say=say,
+            )
+        return str(run / "checkpoint")
+    if not (run / "train.json").exists():  # the reference policy's held-out check on this demo's demonstrations
+        from fabrivla_rl.data import DemoDataset
+        from fabrivla_rl.policies.device import default_device
+        from fabrivla_rl.policies.fabrivla import load_policy
+        from fabrivla_rl.policies.fabrivla.data import build_samples
+        from fabrivla_rl.policies.fabrivla.evaluation import policy_prefix_error
+        from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
+
+        checkpoint = resolve(request.policy)
+        model = load_policy(checkpoint).to(default_device())
+        cfg = model.config
+        test = build_samples(DemoDataset(p["demos"] / "dev"), cfg.head.horizon, cfg.cameras, cfg.state_dim)
+        run.mkdir(parents=True, exist_ok=True)
+        record = {
+            "policy": request.policy,
+            "heldout_prefix_mae_policy": policy_prefix_error(model, load_tokenizer(checkpoint / "tokenizer"), test),
+            "heldout_samples": len(test),
+        }
+        reference = checkpoint.parent / "train.json"
+        if reference.exists():
+            record["trained"] = {k: v for k, v in json.loads(reference.read_text()).items() if not isinstance(v, dict)}
+        (run / "train.json").write_text(json.dumps(record, indent=2))
+        say(f"held-out executed-prefix MAE of {request.policy}: {record['heldout_prefix_mae_policy']:.4f}")
+    return request.policy
+
+
+def _jcac(request: DemoRequest, policy: str, p, progress: bool, say) -> None:
+    from fabrivla_rl.studies.jcac.run import DESIGN_FILE, design_heads, run_study
+
+    per_task = {
+        "scale_fit": request.scale_fit,
+        "dev": request.dev,
+        "calibration": request.calibration,
+        "test": request.test,
+    }
+    if not (p["jcac"] / DESIGN_FILE).exists():
+        design_heads(
+            policy,
+            p["jcac"],
+            p["decisions"],
+            tasks=request.tasks,
+            per_task=per_task,
+            alpha=request.alpha,
+            image_size=request.image_size,
+            workers=request.workers,
+            grid=DEMO_GRID,
+            progress=progress,
+            say=say,
+        )
+    if not (p["jcac"] / "calibration_report.json").exists():
+        run_study(
+            policy, p["jcac"], p["decisions"], per_task=per_task, workers=request.workers, progress=progress, say=say
+        )
+
+
+def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> dict:
+    from fabrivla_rl.studies.stress.plan import StressPlan
+    from fabrivla_rl.studies.stress.run import run_stress
+
+    plan = StressPlan(
+        out=str(p["closed_loop"]),
+        policy=policy,
+        jcac=str(p["jcac"] / "calibration_transformer.json"),
+        tasks=request.tasks,
+        episodes=request.episodes,
+        conditions=("nominal", request.perturbation),
+        image_size=request.image_size,
+        coverage_episodes=min(request.test, 10),
+        max_episode_steps=request.max_steps,
+        workers=request.workers,
+        description="fabrivla-rl demo: clean and one stacked perturbation",
+    )
+    return run_stress(plan, progress=progress, say=say)
+
+
+def clear(out: str | Path) -> None:
+    """Remove a demo's outputs (``--fresh``)."""
+    shutil.rmtree(out, ignore_errors=True)
