@@ -6,10 +6,12 @@ from dataclasses import MISSING, dataclass, field, fields
 
 import pytest
 
-from fabrivla_rl.cli import build_parser, main
+from fabrivla_rl.cli import DEMO_OPTIONS_BY_HAND, build_parser, main
+from fabrivla_rl.collectors.demo_config import DemoConfig
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.options import add_options, flag_message, request_from, setting
 from fabrivla_rl.pipelines.dagger import DaggerRequest
+from fabrivla_rl.pipelines.train_command import TrainCommand
 from fabrivla_rl.studies.demo.plan import DemoRequest
 
 
@@ -35,13 +37,34 @@ def test_types_defaults_required_and_renamed_flags_come_from_the_dataclass():
     assert "how many (default 5)" in parser.format_help()
 
 
-@pytest.mark.parametrize("command,cls", [("demo", DemoRequest), ("dagger", DaggerRequest)])
+@pytest.mark.parametrize(
+    "command,cls",
+    [("demo", DemoRequest), ("dagger", DaggerRequest), ("train", TrainCommand), ("collect-demos", DemoConfig)],
+)
 def test_the_cli_defaults_are_the_requests(command, cls):
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
     defaults = {a.dest: a.default for a in sub._actions}
     for f in fields(cls):
-        if f.default is not MISSING:
+        if f.default is not MISSING and f.name in defaults:
             assert defaults[f.name] == f.default, f.name
+    by_hand = DEMO_OPTIONS_BY_HAND if cls is DemoConfig else ()
+    assert {f.name for f in fields(cls) if f.name not in by_hand} <= set(defaults)  # every setting is an option
+
+
+def test_train_settings_become_the_structured_request_with_the_recipe_for_the_rest():
+    args = build_parser().parse_args(
+        ["train", "--data", "d", "--out", "o", "--config", "tiny", "--steps", "7", "--no-augment", "--labels", "a,b"]
+    )
+    request = request_from(TrainCommand, args).request()
+    assert (request.train.steps, request.train.augment, request.labels) == (7, False, ("a", "b"))
+    assert request.train.batch_size == 32 and request.launch.accumulate == 1  # the tiny recipe's, the default
+
+
+def test_a_train_or_collect_demos_error_names_the_flag(capsys):
+    assert main(["train", "--data", "d", "--out", "o", "--accumulate", "0"]) == 2
+    assert "--accumulate must be >= 1 and --data-workers >= 0" in capsys.readouterr().err
+    assert main(["collect-demos", "--tasks", "reach-v3", "--out", "o", "--image-stride", "0"]) == 2
+    assert "--image-stride must be >= 1" in capsys.readouterr().err
 
 
 def test_library_errors_name_the_setting_and_the_cli_writes_the_flag(capsys):
