@@ -60,7 +60,13 @@ def _collect_demos(args: argparse.Namespace) -> int:
     from fabrivla_rl.envs import get_suite
 
     config = request_from(
-        DemoConfig, args, skip=DEMO_OPTIONS_BY_HAND, cameras=_cameras(args.cameras), scene_mix=_scene_mix(args.scene)
+        DemoConfig,
+        args,
+        skip=DEMO_OPTIONS_BY_HAND,
+        suite=args.suite,
+        render_preset=args.render_preset,
+        cameras=_cameras(args.cameras),
+        scene_mix=_scene_mix(args.scene),
     )
     t0 = time.perf_counter()
     rows = collect_demos(config, args.out, progress=not args.no_progress)

@@ -48,18 +48,18 @@ class DemoConfig:
     def __post_init__(self):
         suite = get_suite(self.suite)
         for name, values in self.scene_mix.items():
-            known = suite.scene_names.get(name)
+            known = suite.scene_settings.get(name)
             if known is None:
                 raise ConfigurationError(
                     f"scene_mix {name}=...: the {self.suite} suite has no scene setting "
-                    f"'{name}' (it has: {', '.join(suite.scene_names) or 'none'})",
-                    names=("scene_mix",),
+                    f"'{name}' (it has: {', '.join(suite.scene_settings) or 'none'})",
+                    settings=("scene_mix",),
                 )
             bad = [v for v in values if v not in known]
             if not values or bad:
                 raise ConfigurationError(
                     f"scene_mix {name}=...: unknown value(s) {bad or '(none given)'}; choose from {', '.join(known)}",
-                    names=("scene_mix",),
+                    settings=("scene_mix",),
                 )
         object.__setattr__(self, "scene_mix", {k: tuple(v) for k, v in self.scene_mix.items()})
         object.__setattr__(self, "tasks", tuple(suite.resolve_tasks(list(self.tasks))))

@@ -35,8 +35,9 @@ TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-[0-9]+/")
 
 
 def reseed() -> None:
-    """Seed the process-wide generators a study's fixture draws from, so its inputs do not depend
-    on which tests ran before it in the same process (a tiny policy's sampling noise does)."""
+    """Seed the process-wide generators and fix the thread count a study's fixture computes with, so
+    its inputs do not depend on which tests ran before it in the same process (two threads sum in
+    another order than one: measured 1e-8 in a policy's features, enough to flip a tiny study's choice)."""
     import random
 
     import numpy as np
@@ -45,6 +46,7 @@ def reseed() -> None:
     random.seed(0)
     np.random.seed(0)
     torch.manual_seed(0)
+    torch.set_num_threads(1)  # a module fixture runs before the per-test thread setting (tests/conftest.py)
 
 
 def weights_summary(*roots: Path) -> dict[str, list[float]]:

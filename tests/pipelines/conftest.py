@@ -31,6 +31,7 @@ def toy_demos(tmp_path_factory):
 
 def _checkpoint(root, seed: int, demos) -> str:
     config = for_suite(preset("tiny"), REFERENCE)
+    torch.set_num_threads(1)  # the same numbers whichever test asks first (a session fixture runs before it)
     torch.manual_seed(seed)
     model = FabriVLA(config)
     samples = build_samples(DemoDataset(demos["scale_fit"]), config.head.horizon, config.cameras, config.state_dim)

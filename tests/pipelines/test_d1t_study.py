@@ -27,6 +27,7 @@ GRID = {"transformer": {"standardize": [False]}, "mlp": {"sigma_min": [1e-3]}}
 @pytest.fixture(scope="module")
 def d1t_policy(tmp_path_factory):
     root = tmp_path_factory.mktemp("d1t")
+    reseed()  # the golden report's inputs, whatever ran before
     collect_demos(
         DemoConfig(("cube_to_tray",), suite="d1t", split="train", episodes=2, image_size=28, image_stride=2, workers=0),
         root / "demos",

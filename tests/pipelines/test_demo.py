@@ -7,7 +7,7 @@ import torch
 
 from fabrivla_rl.cli import main
 from fabrivla_rl.data import RunBuffer
-from tests.golden.reports import check_report
+from tests.golden.reports import check_report, reseed
 
 pytestmark = pytest.mark.slow
 TINY = [
@@ -46,6 +46,7 @@ def demo(tmp_path_factory):
     import io
 
     out = tmp_path_factory.mktemp("demo") / "demo"
+    reseed()  # the golden report's inputs, whatever ran before
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         assert main(["demo", "--out", str(out), *TINY]) == 0

@@ -57,6 +57,13 @@ def test_a_small_stress_run_reports_every_condition(declared):
     assert "brightness@0.6" in (root / "study" / "stress_report.md").read_text()
 
 
+def test_the_report_is_the_golden_one(declared):
+    root, path = declared
+    run_stress(StressPlan.load(path), **QUIET)  # resumes the run above (or runs it, when alone)
+    study = root / "study"
+    check_report("stress", study / "stress_report.json", root, [root / "policy", root / "jcac"], study / "lock.json")
+
+
 def test_the_study_refuses_to_run_after_the_plan_policy_or_calibration_changed(declared, toy_checkpoints, capsys):
     root, path = declared
     plan = json.loads(path.read_text())
@@ -81,10 +88,3 @@ def test_the_study_refuses_to_run_after_the_plan_policy_or_calibration_changed(d
         assert "the policy" in capsys.readouterr().err
     finally:
         weights.write_bytes(original)
-
-
-def test_the_report_is_the_golden_one(declared):
-    root, path = declared
-    run_stress(StressPlan.load(path), **QUIET)  # resumes the run above (or runs it, when alone)
-    study = root / "study"
-    check_report("stress", study / "stress_report.json", root, [root / "policy", root / "jcac"], study / "lock.json")
