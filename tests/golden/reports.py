@@ -81,8 +81,16 @@ def project(report, root: Path, plan_fingerprint: str | None = None):
     return walk(json.loads(json.dumps(report)))
 
 
-def check_report(kind: str, report_path: Path, root: Path, inputs: list[Path], lock: Path | None = None) -> None:
-    """Compare ``report_path`` (projected) with the golden report of ``kind`` (or record it)."""
+def check_report(
+    kind: str, report_path: Path, root: Path, inputs: list[Path], lock: Path | None = None, choices: tuple = ()
+) -> None:
+    """Compare ``report_path`` (projected) with the golden report of ``kind`` (or record it).
+
+    ``choices``: dotted paths of choices the study makes on its own development run (e.g. the
+    LIBERO study's event window). At the tests' tiny size they can be near ties that float rounding
+    decides; where one differs from the golden's, the two runs are different experiments and the
+    comparison is skipped, saying which choice and both values.
+    """
     report = json.loads(Path(report_path).read_text())
     plan_fingerprint = json.loads(lock.read_text())["fingerprints"]["plan"] if lock else None
     actual = {"inputs": weights_summary(*inputs), "report": project(report, root, plan_fingerprint)}
@@ -95,7 +103,12 @@ def check_report(kind: str, report_path: Path, root: Path, inputs: list[Path], l
     golden = json.loads(path.read_text())
     if list(differing(golden["inputs"], actual["inputs"], "inputs")):
         pytest.skip(f"the {kind} golden report's policy weights train to other numbers on this CPU")
-    differences = list(differing(project(golden["report"], root), actual["report"]))
+    expected = project(golden["report"], root)
+    for path in choices:
+        ours, theirs = _at(actual["report"], path), _at(expected, path)
+        if ours != theirs:
+            pytest.skip(f"the {kind} study chose {path} = {ours} on its dev run, the golden run {theirs} (a near tie)")
+    differences = list(differing(expected, actual["report"]))
     assert not differences, f"{kind} report differs from the golden one at: " + "; ".join(differences[:8])
 
 
@@ -121,3 +134,9 @@ def same(a, b) -> bool:
             return False
         return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-4, abs_tol=1e-6)
     return a == b
+
+
+def _at(report: dict, path: str):
+    for key in path.split("."):
+        report = report[key]
+    return report

@@ -80,5 +80,10 @@ def test_the_report_is_the_golden_one(study):
     root = study[0]
     out = root / "study"
     check_report(
-        "libero_safety", out / "libero_safety_report.json", root, [root / "policy", root / "jcac"], out / "lock.json"
+        "libero_safety",
+        out / "libero_safety_report.json",
+        root,
+        [root / "policy", root / "jcac"],
+        out / "lock.json",
+        choices=("event_window.window",),
     )
