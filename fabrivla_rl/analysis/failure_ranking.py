@@ -89,6 +89,44 @@ def failure_auroc(scores, failed, *, strata=None, n_boot: int = 2000, seed: int 
     }
 
 
+def paired_auroc_difference(a, b, failed, *, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
+    """AUROC(b) − AUROC(a) of two scores of the same episodes, with a paired percentile bootstrap CI.
+
+    Each resample draws episodes once and scores both on them, so the CI is that of the
+    difference, not of two independent AUROCs.
+
+    Examples:
+        >>> d = paired_auroc_difference([0.1, 0.4, 0.35, 0.8], [0.1, 0.2, 0.5, 0.8], [False, False, True, True], n_boot=200)
+        >>> d["difference"]
+        0.25
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    failed = np.asarray(failed, dtype=bool)
+    if not (a.shape == b.shape == failed.shape) or a.ndim != 1:
+        raise ValueError(
+            f"two scores and the outcomes must be 1-d and of one length, got {a.shape}, {b.shape}, {failed.shape}"
+        )
+    if len(a) == 0 or _one_class(failed):
+        return {"defined": False, "difference": None, "ci95": None, "reason": "one class only: AUROC is not defined"}
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(n_boot):
+        index = rng.integers(0, len(a), len(a))
+        if _one_class(failed[index]):
+            continue
+        values.append(_rank_auc(failed[index], b[index]) - _rank_auc(failed[index], a[index]))
+    tail = (1 - level) / 2 * 100
+    ci = [float(np.percentile(values, tail)), float(np.percentile(values, 100 - tail))] if values else None
+    return {
+        "defined": True,
+        "difference": _rank_auc(failed, b) - _rank_auc(failed, a),
+        "ci95": ci,
+        "n": int(len(a)),
+        "n_boot": n_boot,
+        "seed": seed,
+    }
+
+
 def within_task_concordance(scores, failed, tasks) -> dict:
     """P(score of a failure > score of a success of the same task), ties counting half.
 

@@ -49,6 +49,8 @@ def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) 
     if config.replan_threshold is not None and config.replan_threshold != float("inf"):
         steps = config.replan_steps  # at worst every prefix is cut short
     decisions = -(-config.max_episode_steps // steps)
+    if config.stop_at_drawn:  # on-policy calibration episodes end at their drawn decision
+        decisions = min(decisions, config.drawn_window)
     speedup = 1.0 if config.workers == 1 else min(config.workers, os.cpu_count() or 1) * 0.8
     startup = 1.0 if config.workers == 1 else 5.0  # spawning workers, building simulators
     return startup + plan_size * decisions * per_decision / max(speedup, 1.0)
@@ -148,6 +150,8 @@ def _run_attempt(
         config.n_exec,
         config.env_kwargs(),
         reference_fraction=config.reference_fraction,
+        drawn_window=config.drawn_window,
+        stop_at_drawn=config.stop_at_drawn,
         variable_length=config.replan_threshold is not None,
         latency_steps=config.latency_steps,
         concurrent=config.concurrent,

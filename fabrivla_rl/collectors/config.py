@@ -82,6 +82,20 @@ class CollectConfig:
             metavar="FRACTION",
         ),
     )
+    drawn_window: int = field(
+        default=0,
+        metadata=setting(
+            "on-policy calibration: an expert reference (simulator cloning) also at one seeded decision "
+            "D ~ U{0..K-1} of each episode (default 0: none)",
+            metavar="K",
+        ),
+    )
+    stop_at_drawn: bool = field(
+        default=False,
+        metadata=setting(
+            "end each episode right after its drawn decision (calibration episodes; needs --drawn-window)"
+        ),
+    )
     replan_threshold: float | None = field(
         default=None,
         metadata=setting(
@@ -117,6 +131,11 @@ class CollectConfig:
             raise ConfigurationError(f"first_k must be >= 1, got {self.first_k}")
         if not 0 <= self.reference_fraction <= 1:
             raise ConfigurationError(f"reference_fraction must be in [0, 1], got {self.reference_fraction}")
+        if self.drawn_window < 0 or (self.stop_at_drawn and not self.drawn_window):
+            raise ConfigurationError(
+                f"the drawn decision window must be >= 1 to stop at it (got {self.drawn_window})",
+                settings=("drawn_window",),
+            )
         if self.replan_threshold is not None and (
             self.replan_threshold != self.replan_threshold or self.replan_threshold < 0
         ):
@@ -134,7 +153,7 @@ class CollectConfig:
                 self.latency_steps + 1 if self.n_exec is None else self.n_exec,
                 variable_length=self.replan_threshold is not None,
             )
-            if self.reference_fraction > 0:
+            if self.reference_fraction > 0 or self.drawn_window:
                 raise ConfigurationError(REFERENCE_AND_LATENCY)
 
     def for_suite(self, suite) -> CollectConfig:
@@ -159,6 +178,8 @@ class CollectConfig:
         }
         if self.reference_fraction:  # runs without them keep the identity they always had
             out["reference_fraction"] = self.reference_fraction
+        if self.drawn_window:
+            out["drawn"] = {"window": self.drawn_window, "stop": self.stop_at_drawn}
         if self.replan_threshold is not None:
             out["replan"] = {"threshold": self.replan_threshold, "steps": self.replan_steps}
         if self.latency_steps:  # concurrent is not identity: it changes wall time only

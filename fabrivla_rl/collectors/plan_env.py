@@ -18,7 +18,11 @@ Each output carries, besides the decision env's keys (see
 * with ``reference_fraction > 0``, ``("reference", "prefix")`` on each step's output: the
   scripted expert's commanded prefix A* from the state this decision started at, found by
   simulator cloning (:mod:`fabrivla_rl.envs.cloning`) at a seeded subset of decisions
-  (NaN elsewhere). The policy's episode is unchanged by it, bit for bit.
+  (NaN elsewhere). The policy's episode is unchanged by it, bit for bit;
+* with ``drawn_window = K > 0``, a reference also at the episode's drawn decision
+  D ~ U{0..K-1} (:func:`~fabrivla_rl.envs.cloning.drawn_decision`), and with
+  ``stop_at_drawn`` the episode ends (truncated) right after D: the state at D depends
+  only on what came before, so an on-policy calibration episode need not run further.
 
 A step that raises (a simulator instability, a failing transform) ends the episode with
 ``done`` and ``truncated`` set and the error text; the env that raised is discarded and
@@ -46,7 +50,7 @@ from fabrivla_rl import keys
 from fabrivla_rl.collectors.config import REFERENCE_AND_LATENCY
 from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
-from fabrivla_rl.envs.cloning import cloned, expert_lookahead, reference_selected
+from fabrivla_rl.envs.cloning import cloned, drawn_decision, expert_lookahead, reference_selected
 from fabrivla_rl.envs.conditions import condition_transforms
 from fabrivla_rl.envs.deferred import join_deferred
 from fabrivla_rl.envs.factory import make_decision_env
@@ -83,6 +87,8 @@ class PlanEnv(EnvBase):
         env_kwargs: passed to the suite's env (cameras, image_size, max_episode_steps).
         cache_size: decision envs kept alive per worker (plans are task-major).
         reference_fraction: share of decisions that get an expert reference by cloning (0: none).
+        drawn_window, stop_at_drawn: a reference at each episode's drawn decision
+            D ~ U{0..drawn_window-1} (0: none), and end the episode right after it.
         variable_length: the executor runs the input's ``prefix_length`` actions of each
             prefix (radius-triggered replanning) instead of all H_e.
         latency_steps, concurrent: the executor's latency budget ``d`` (the last ``d`` actions
@@ -108,6 +114,8 @@ class PlanEnv(EnvBase):
         env_kwargs: dict | None = None,
         cache_size: int = 2,
         reference_fraction: float = 0.0,
+        drawn_window: int = 0,
+        stop_at_drawn: bool = False,
         variable_length: bool = False,
         latency_steps: int = 0,
         concurrent: bool = True,
@@ -115,9 +123,13 @@ class PlanEnv(EnvBase):
         super().__init__(device="cpu", batch_size=())
         if not 0 <= reference_fraction <= 1:
             raise ConfigurationError(f"reference_fraction must be in [0, 1], got {reference_fraction}")
-        if latency_steps and reference_fraction > 0:
+        if drawn_window < 0 or (stop_at_drawn and not drawn_window):
+            raise ConfigurationError("stop_at_drawn needs a drawn decision window >= 1")
+        if latency_steps and (reference_fraction > 0 or drawn_window):
             raise ConfigurationError(REFERENCE_AND_LATENCY)
         self._reference_fraction = float(reference_fraction)
+        self._drawn_window, self._stop_at_drawn = int(drawn_window), bool(stop_at_drawn)
+        self._references = self._reference_fraction > 0 or self._drawn_window > 0
         self._variable_length = bool(variable_length)
         self._latency = {"latency_steps": int(latency_steps), "concurrent": bool(concurrent)}
         self._experts: dict = {}
@@ -151,7 +163,7 @@ class PlanEnv(EnvBase):
         # from observation keys only)
         for key, spec in template.full_state_spec.items(True, True):
             obs[key] = spec.clone()
-        if self._reference_fraction > 0:
+        if self._references:
             shape = template.full_action_spec[keys.ACTION_KEY].shape
             obs[keys.REFERENCE_KEY] = Unbounded(shape=shape, dtype=torch.float32)
             self.__dict__["_no_reference"] = torch.full(shape, float("nan"))  # for decisions without one
@@ -194,13 +206,20 @@ class PlanEnv(EnvBase):
         """The expert's prefix from the current state (cloned and restored), if this decision gets one."""
         cur = self._cur
         seed = decision_noise_seed(cur.item.noise_seed, cur.decision)
-        if not reference_selected(seed, cur.decision, self._reference_fraction):
+        if not (reference_selected(seed, cur.decision, self._reference_fraction) or self._at_drawn()):
             return None
         task = cur.item.task
         if task not in self._experts:
             self._experts[task] = self._suite.make_expert(task)
         with cloned(cur.env):
             return expert_lookahead(cur.env, self._experts[task], cur.last, self._n_exec)
+
+    def _at_drawn(self) -> bool:
+        """Whether the current decision is the episode's drawn one (on-policy calibration)."""
+        cur = self._cur
+        if not self._drawn_window:
+            return False
+        return cur.decision == drawn_decision(cur.item.seed, self._task_index[cur.item.task], self._drawn_window)
 
     # -- outputs ---------------------------------------------------------------
     def _annotate(self, td: TensorDictBase, error: str = "", reference: torch.Tensor | None = None) -> TensorDictBase:
@@ -224,7 +243,7 @@ class PlanEnv(EnvBase):
         td.set(keys.POLICY_QUERY_KEY, TensorDict._new_unsafe({"noise_seed": ids[3]}, batch_size=_SCALAR))
         if td.get(keys.TRUE_STATE_KEY, None) is None:  # nothing perturbed the state
             td.set(keys.TRUE_STATE_KEY, td.get(keys.STATE_KEY))
-        if self._reference_fraction > 0:
+        if self._references:
             td.set(keys.REFERENCE_KEY, self.__dict__["_no_reference"].clone() if reference is None else reference)
         return td
 
@@ -265,9 +284,14 @@ class PlanEnv(EnvBase):
         error, reference = cur.error, None
         if not error:
             try:
-                if self._reference_fraction > 0:
+                if self._references:
                     reference = self._reference()
+                stop = self._stop_at_drawn and self._at_drawn()
                 out = cur.env._step(tensordict)
+                if stop:  # the drawn decision is recorded; nothing after it is needed
+                    for key in ("done", "truncated"):
+                        if key in out.keys():
+                            out.set(key, torch.ones_like(out.get(key)))
             except Exception as err:
                 error = _describe(err)
         if error:
@@ -313,6 +337,8 @@ class PlanEnvFactory:
     render_threads: int | None = None
     creator_pid: int = field(default_factory=os.getpid)
     reference_fraction: float = 0.0
+    drawn_window: int = 0
+    stop_at_drawn: bool = False
     variable_length: bool = False
     latency_steps: int = 0
     concurrent: bool = True
@@ -328,6 +354,8 @@ class PlanEnvFactory:
             n_exec=self.n_exec,
             env_kwargs=self.env_kwargs,
             reference_fraction=self.reference_fraction,
+            drawn_window=self.drawn_window,
+            stop_at_drawn=self.stop_at_drawn,
             variable_length=self.variable_length,
             latency_steps=self.latency_steps,
             concurrent=self.concurrent,

@@ -83,7 +83,10 @@ def check_vectorized(plan, config) -> None:
     refused = [
         name
         for name, on in (
-            ("expert references (reference_fraction > 0)", config.reference_fraction > 0),
+            (
+                "expert references (reference_fraction > 0 or a drawn decision window)",
+                config.reference_fraction > 0 or config.drawn_window > 0,
+            ),
             ("radius-triggered replanning", config.replan_threshold is not None),
             ("a latency budget (latency_steps > 0)", config.latency_steps > 0),
         )

@@ -165,4 +165,17 @@ def reference_selected(noise_seed: int, decision: int, fraction: float) -> bool:
     return bool(np.random.default_rng([int(noise_seed) & 0xFFFFFFFF, int(decision), 0x5EF]).random() < fraction)
 
 
-__all__ = ["Stateless", "cloned", "expert_lookahead", "reference_selected"]
+def drawn_decision(seed: int, task_index: int, window: int) -> int:
+    """The one decision D ~ U{0, ..., window - 1} at which an on-policy calibration episode is scored.
+
+    Drawn from the episode's layout ``seed`` and task only, so it does not depend on what the
+    policy does: a calibration and a test episode are exchangeable, and the decision is scored
+    only if the episode is still running there (successful episodes end early). The same
+    layout gets the same D under every condition (common random numbers).
+    """
+    if window < 1:
+        raise ConfigurationError(f"the decision window must be >= 1, got {window}")
+    return int(np.random.default_rng([int(seed) & 0xFFFFFFFF, int(task_index), 0xD4A]).integers(window))
+
+
+__all__ = ["Stateless", "cloned", "drawn_decision", "expert_lookahead", "reference_selected"]

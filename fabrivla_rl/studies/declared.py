@@ -55,6 +55,11 @@ STUDY_KINDS: dict[str, StudyKind] = {
         "fabrivla_rl.studies.closed_loop.run:run_closed_loop",
         "closed_loop_report.md",
     ),
+    "on-policy-jcac": StudyKind(
+        "fabrivla_rl.studies.on_policy.plan:OnPolicyPlan",
+        "fabrivla_rl.studies.on_policy.run:run_on_policy",
+        "on_policy_report.md",
+    ),
     "libero-safety": StudyKind(
         "fabrivla_rl.studies.libero_safety.plan:LiberoSafetyPlan",
         "fabrivla_rl.studies.libero_safety.run:run_libero_safety",

@@ -1,14 +1,21 @@
 """A static, risk-ranked review page of a run: one HTML file that opens from disk, no server.
 
-Episodes are listed from the highest to the lowest risk score (the episode's largest JCAC
-radius; episodes without one last), each with its outcome, task and condition, the frames
-the policy saw at its decisions (the thumbnails the buffers keep), the per-decision max
-radius as a small trace, and a link to the episode's video when one was recorded.
+Episodes are listed from the highest to the lowest risk score, each with its outcome, task
+and condition, the frames the policy saw at its decisions (the thumbnails the buffers keep),
+the per-decision max radius as a small trace, and a link to the episode's video when one was
+recorded. The default risk score is comparable across tasks: the episode's largest
+per-decision rank among a calibration's decisions *of the same task*
+(:meth:`~fabrivla_rl.policies.jcac.conformal.Calibration.risk`), so a task with large actions
+does not fill the top of the list; the raw largest radius (env units) is a column. The page
+says which calibration produced the boxes and which one the ranks are taken against, with
+each task's typical radius for context. Without a calibration that holds per-task references
+the page ranks by the raw radius and says so.
 Selects filter by task, condition and outcome. Everything is inlined (thumbnails as PNG
 data URIs, traces as SVG), so the file can be mailed or archived on its own.
 
 Examples:
-    >>> write_review_page("runs/demo/closed_loop/run", "runs/demo/report/review.html")
+    >>> boxes = Calibration.load("runs/demo/jcac/calibration_transformer.json")
+    >>> write_review_page("runs/demo/closed_loop/run", "runs/demo/report/review.html", calibration=boxes)
 """
 
 from __future__ import annotations
@@ -51,13 +58,27 @@ def _trace(values: list[float], width: int = 220, height: int = 48) -> str:
     )
 
 
-def episode_cards(run_dir: str | Path) -> list[dict]:
-    """Per episode: what the page shows, ranked by descending risk score (None last)."""
+def _ranks_by(calibration, risk_calibration):
+    """The calibration whose per-task references rank the episodes (None: rank by the raw radius)."""
+    ranks = risk_calibration if risk_calibration is not None else calibration
+    return ranks if ranks is not None and ranks.task_max_sigma else None
+
+
+def episode_cards(run_dir: str | Path, ranks=None) -> list[dict]:
+    """Per episode: what the page shows, by descending risk (None last).
+
+    ``ranks``: a :class:`~fabrivla_rl.policies.jcac.conformal.Calibration` with per-task
+    references (the risk is then the comparable score); None: the raw largest radius.
+    """
     run = RunBuffer(run_dir)
     cards = []
     for row in run.episode_rows():
         d = run.episode_decisions(row.item)
         radii = d["max_radius"].float().tolist() if "max_radius" in d.keys() else []
+        comparable = None
+        if ranks is not None and "sigma" in d.keys() and len(d):
+            risks = [ranks.risk(row.task, s) for s in d["sigma"].flatten(1).amax(1).double().tolist()]
+            comparable = max(risks) if risks and all(math.isfinite(r) for r in risks) else None
         frames = []
         if "thumbnail" in d.keys():
             thumbs = d["thumbnail"]
@@ -67,7 +88,8 @@ def episode_cards(run_dir: str | Path) -> list[dict]:
             frames = [_png(images[i]) for i in picks] if len(images) else []
         episode_dir = Path(run_dir) / "episodes" / f"{row.item:06d}"
         video = next((episode_dir / n for n in VIDEO_NAMES if (episode_dir / n).exists()), None)
-        score = row.max_radius if row.max_radius is not None and math.isfinite(row.max_radius) else None
+        raw = row.max_radius if row.max_radius is not None and math.isfinite(row.max_radius) else None
+        score = comparable if ranks is not None else raw
         cards.append(
             {
                 "item": row.item,
@@ -77,13 +99,47 @@ def episode_cards(run_dir: str | Path) -> list[dict]:
                 "seed": row.seed,
                 "decisions": row.decisions,
                 "score": score,
+                "raw": raw,
                 "radii": radii,
                 "frames": frames,
                 "video": video,
             }
         )
-    cards.sort(key=lambda c: (c["score"] is None, -(c["score"] or 0.0), c["item"]))
+    cards.sort(key=lambda c: (c["score"] is None, -(c["score"] or 0.0), -(c["raw"] or 0.0), c["item"]))
     return cards
+
+
+def _calibration_context(calibration, ranks, tasks: list[str]) -> str:
+    """Which calibration produced the boxes, which one ranks them, and each task's typical radius."""
+    boxes = "not recorded" if calibration is None else html.escape(calibration.label())
+    q = "" if calibration is None else f" (q̂ = {calibration.q_hat:.3g}, n = {calibration.n})"
+    if ranks is None:
+        ranking = (
+            "the episode's largest JCAC radius in env action units (no calibration with per-task references was "
+            "given, so tasks with large actions rank first)"
+        )
+        return f'<p id="calibration">Boxes: {boxes}{q}. Risk score: {ranking}.</p>'
+    ranking = (
+        "the episode's largest per-decision rank among the calibration decisions of its own task "
+        f"({html.escape(ranks.label())}; 0: below all of them, near 1: above all): comparable across tasks and "
+        "computed without a reference action. The raw largest radius (env units) is a column."
+    )
+    rows = []
+    for task in tasks:
+        sigmas = (ranks.task_max_sigma or {}).get(task)
+        if not sigmas:
+            rows.append(f"<tr><td>{html.escape(task)}</td><td>0</td><td>—</td><td>—</td></tr>")
+            continue
+        scale = calibration.q_hat if calibration is not None else ranks.q_hat
+        median, p90 = (float(np.quantile(sigmas, q)) * scale for q in (0.5, 0.9))
+        rows.append(
+            f"<tr><td>{html.escape(task)}</td><td>{len(sigmas)}</td><td>{median:.3g}</td><td>{p90:.3g}</td></tr>"
+        )
+    table = (
+        '<table id="task-context"><thead><tr><th>task</th><th>calibration decisions</th>'
+        "<th>typical largest radius (median)</th><th>P90</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>"
+    )
+    return f'<p id="calibration">Boxes: {boxes}{q}. Risk score: {ranking}</p>{table}'
 
 
 def _options(name: str, values) -> str:
@@ -91,10 +147,23 @@ def _options(name: str, values) -> str:
     return f'<label>{name} <select id="f-{name}" onchange="applyFilters()"><option value="">all</option>{opts}</select></label>'
 
 
-def write_review_page(run_dir: str | Path, out: str | Path, title: str = "Risk-ranked episodes") -> Path:
-    """Write the page for the run in ``run_dir`` to ``out``; returns its path."""
+def write_review_page(
+    run_dir: str | Path,
+    out: str | Path,
+    title: str = "Risk-ranked episodes",
+    *,
+    calibration=None,
+    risk_calibration=None,
+) -> Path:
+    """Write the page for the run in ``run_dir`` to ``out``; returns its path.
+
+    ``calibration``: the JCAC artifact the run's boxes came from (its label is shown);
+    ``risk_calibration``: the one whose per-task calibration decisions rank the episodes
+    (default: ``calibration``; it must share its scale head, e.g. an on-policy artifact of it).
+    """
     out = Path(out)
-    cards = episode_cards(run_dir)
+    ranks = _ranks_by(calibration, risk_calibration)
+    cards = episode_cards(run_dir, ranks)
     rows = []
     for rank, c in enumerate(cards, 1):
         outcome = "success" if c["success"] else "failure"
@@ -103,11 +172,13 @@ def write_review_page(run_dir: str | Path, out: str | Path, title: str = "Risk-r
             or '<span class="none">no frames</span>'
         )
         video = f'<a href="{html.escape(Path(c["video"]).resolve().as_uri())}">video</a>' if c["video"] else ""
-        score = "—" if c["score"] is None else f"{c['score']:.4g}"
+        score = "—" if c["score"] is None else f"{c['score']:.3f}"
+        raw = "—" if c["raw"] is None else f"{c['raw']:.4g}"
         rows.append(
             f'<tr class="episode" data-task="{html.escape(c["task"])}" data-condition="{html.escape(c["condition"])}" '
-            f'data-outcome="{outcome}" data-score="{"" if c["score"] is None else repr(c["score"])}">'
-            f'<td>{rank}</td><td class="score">{score}</td><td class="{outcome}">{outcome}</td>'
+            f'data-outcome="{outcome}" data-score="{"" if c["score"] is None else repr(c["score"])}" '
+            f'data-raw="{"" if c["raw"] is None else repr(c["raw"])}">'
+            f'<td>{rank}</td><td class="score">{score}</td><td class="raw">{raw}</td><td class="{outcome}">{outcome}</td>'
             f"<td>{html.escape(c['task'])}<br><small>seed {c['seed']}, item {c['item']}</small></td>"
             f'<td><code>{html.escape(c["condition"])}</code></td><td class="frames">{frames}</td>'
             f"<td>{_trace(c['radii'])}</td><td>{video}</td></tr>"
@@ -129,10 +200,11 @@ td, th {{ border-bottom: 1px solid #ddd; padding: 4px 8px; vertical-align: middl
 .none {{ color: #999; }} #count {{ margin-left: 1em; color: #555; }}
 </style></head><body>
 <h1>{html.escape(title)}</h1>
-<p>{len(cards)} episodes from <code>{html.escape(str(run_dir))}</code>, ranked by risk score: the episode's largest
-JCAC radius (env action units; episodes without one last). Frames: what the policy saw at its decisions.</p>
+<p>{len(cards)} episodes from <code>{html.escape(str(run_dir))}</code>, ranked by risk score (episodes without
+one last). Frames: what the policy saw at its decisions.</p>
+{_calibration_context(calibration, ranks, sorted({c["task"] for c in cards}))}
 <p>{filters}<span id="count"></span></p>
-<table id="episodes"><thead><tr><th>rank</th><th>risk score</th><th>outcome</th><th>task</th><th>condition</th>
+<table id="episodes"><thead><tr><th>rank</th><th>risk score</th><th>largest radius</th><th>outcome</th><th>task</th><th>condition</th>
 <th>decision frames</th><th>max radius per decision</th><th></th></tr></thead>
 <tbody>
 {chr(10).join(rows)}

@@ -64,3 +64,17 @@ def test_within_task_concordance_ignores_which_task_fails_more():
     one = within_task_concordance(scores[:200], failed[:200], tasks[:200])  # one task: the Mann-Whitney identity
     assert one["concordance"] == pytest.approx(roc_auc_score(failed[:200], scores[:200]))
     assert within_task_concordance([1.0, 2.0], [True, True], ["a", "a"])["concordance"] is None
+
+
+def test_paired_auroc_difference_is_zero_for_a_monotone_rescaling_and_finds_a_real_gain():
+    from fabrivla_rl.analysis.failure_ranking import paired_auroc_difference
+
+    g = np.random.default_rng(3)
+    failed = g.random(400) < 0.3
+    informative = failed + g.normal(scale=0.7, size=400)  # AUROC ~ 0.85
+    noise = g.normal(size=400)  # AUROC ~ 0.5
+    same = paired_auroc_difference(informative, np.exp(informative), failed, n_boot=300)
+    assert same["difference"] == 0 and same["ci95"] == [0.0, 0.0]
+    gain = paired_auroc_difference(noise, informative, failed, n_boot=300)
+    assert gain["ci95"][0] > 0 and gain["ci95"][0] <= gain["difference"] <= gain["ci95"][1]
+    assert not paired_auroc_difference([0.1, 0.2], [0.3, 0.1], [True, True])["defined"]

@@ -36,6 +36,10 @@ TINY = [
     "28",
     "--max-steps",
     "40",
+    "--on-policy-episodes",
+    "9",
+    "--on-policy-window",
+    "4",
     "--no-progress",
 ]
 
@@ -59,7 +63,8 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
     from fabrivla_rl.policies.jcac.decisions import load_decisions
 
     out, printed = demo
-    for stage in ("[1/5] scripted-expert", "[2/5] policy training", "[3/5] JCAC", "[4/5] closed loop", "[5/5] report"):
+    stages = ("[1/6] scripted-expert", "[2/6] policy training", "[3/6] JCAC", "[4/6] closed loop", "[5/6] on-policy")
+    for stage in (*stages, "[6/6] report"):
         assert stage in printed
     report = json.loads((out / "report" / "report.json").read_text())
     md = (out / "report" / "report.md").read_text()
@@ -88,6 +93,17 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
         == json.loads((out / "policy" / "train.json").read_text())["heldout_prefix_mae_policy"]
     )
     assert "not defined" in md or "AUROC" in md
+    # the on-policy row: its artifact calibrated on the first half of the run's layouts, tested on the rest
+    from fabrivla_rl.policies.jcac.on_policy import drawn_rows
+
+    on_policy = Calibration.load(out / "on_policy" / "calibration_on_policy.json")
+    assert on_policy.distribution == "on-policy" and on_policy.policy_fingerprint == cal.policy_fingerprint
+    rows = drawn_rows(RunBuffer(out / "on_policy" / "run").decisions(), 4)
+    row = report["on_policy"]["coverage"]["on-policy"]
+    assert on_policy.n + row["n"] == len(rows) and row["covered"] == int(
+        (rows["score"].double()[-row["n"] :] <= on_policy.q_hat).sum()
+    )
+    assert "## On-policy JCAC" in md and on_policy.label() in md
     for png in ("calibration_report.png", "stress_report.png", "loss.png"):
         assert (out / "report" / png).stat().st_size > 1000
     # a rerun resumes: every completed stage is skipped and the counts do not change
@@ -129,9 +145,22 @@ def test_review_page_in_a_headless_browser(demo, tmp_path):
         rows_in_buffer = RunBuffer(out / "closed_loop" / "run").episode_rows()
         assert len(rows) == len(rows_in_buffer) == 4
         scores = [float(r.get_attribute("data-score")) for r in rows if r.get_attribute("data-score")]
-        assert scores == sorted(scores, reverse=True) and len(scores) == 4  # descending risk
-        by_item = {r.item: r.max_radius for r in rows_in_buffer}
-        assert max(by_item.values()) == pytest.approx(scores[0])
+        assert scores == sorted(scores, reverse=True) and len(scores) == 4  # descending comparable risk
+        # the default order is the task-comparable risk of the on-policy calibration, the raw radius a column
+        from fabrivla_rl.policies.jcac import Calibration
+
+        ranks = Calibration.load(out / "on_policy" / "calibration_on_policy.json")
+        table = RunBuffer(out / "closed_loop" / "run").decisions()
+        for r in rows:
+            item = int(r.find_element(By.TAG_NAME, "small").text.rsplit("item ", 1)[1])
+            mine = table["item"] == item
+            task = next(e.task for e in rows_in_buffer if e.item == item)
+            expected = max(ranks.risk(task, s) for s in table["sigma"][mine].flatten(1).amax(1).double().tolist())
+            assert float(r.get_attribute("data-score")) == pytest.approx(expected)
+            assert float(r.get_attribute("data-raw")) == pytest.approx(float(table["max_radius"][mine].max()))
+        label = browser.find_element(By.ID, "calibration").text
+        assert "Boxes: expert states (nominal)" in label and "on-policy states under nominal" in label
+        assert len(browser.find_elements(By.CSS_SELECTOR, "#task-context tbody tr")) == 1
         assert all(len(r.find_elements(By.TAG_NAME, "img")) > 0 for r in rows)  # the frames the policy saw
         assert browser.save_screenshot(str(tmp_path / "review.png")) and (tmp_path / "review.png").stat().st_size > 5000
         # a filter hides what it should: one condition only

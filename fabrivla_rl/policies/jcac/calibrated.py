@@ -40,13 +40,16 @@ def fit_calibrated_head(
     *,
     fit: dict | None = None,
     policy_fingerprint: str | None = None,
+    calibration_tasks: list[str] | None = None,
     progress: bool = True,
 ) -> CalibratedHead:
     """Fit a head of ``cfg`` on ``data["scale_fit"]`` (early stopping on ``data["dev"]``), save it in
     ``head_dir``, and calibrate it at ``alpha`` on ``data["calibration"]``.
 
     ``data``: split name -> decisions (:func:`~fabrivla_rl.policies.jcac.decisions.as_decisions`);
-    ``ids``: split name -> episode ids (the calibration records them to keep the splits disjoint).
+    ``ids``: split name -> episode ids (the calibration records them to keep the splits disjoint);
+    ``calibration_tasks``: the task of each calibration decision (the artifact then keeps the
+    per-task reference of the comparable risk score).
     """
     head, history = fit_scale_head(cfg, data["scale_fit"], data["dev"], progress=progress, **(fit or {}))
     save_head(head, cfg, head_dir)
@@ -63,5 +66,7 @@ def fit_calibrated_head(
         sigma_min=cfg.sigma_min,
         head=str(head_dir),
         policy_fingerprint=policy_fingerprint,
+        tasks=calibration_tasks,
+        max_sigma=None if calibration_tasks is None else sigma.flatten(1).amax(1),
     )
     return CalibratedHead(head, artifact, history, scores)

@@ -119,9 +119,27 @@ def _check_disjoint(**splits: Iterable) -> None:
             seen[i] = name
 
 
+EXPERT_STATES, ON_POLICY = "expert-states", "on-policy"
+
+
 @dataclass(frozen=True)
 class Calibration:
-    """The calibrated artifact: plain JSON, never unpickled."""
+    """The calibrated artifact: plain JSON, never unpickled.
+
+    ``distribution``: which decisions q̂ was calibrated on, so that a report can say where
+    its guarantee holds: ``expert-states`` (the scripted expert's states, the paper's) or
+    ``on-policy`` (the frozen policy's own closed-loop states under ``condition``, one
+    decision per episode drawn by ``decision_law``; :mod:`fabrivla_rl.policies.jcac.on_policy`).
+    ``task_max_sigma``: per task, the sorted largest σ of each calibration decision — the
+    reference of the task-comparable risk score (:meth:`risk`), which needs no A*.
+
+    Examples:
+        >>> cal = Calibration("0.1", 9, 2.0, 0.0, "heads/global", "abc", task_max_sigma={"reach-v3": [0.1, 0.2, 0.4]})
+        >>> cal.risk("reach-v3", 0.3)  # largest σ above 2 of the task's 3 calibration decisions
+        0.5
+        >>> cal.label()
+        'expert states (nominal)'
+    """
 
     alpha: str
     n: int
@@ -132,6 +150,36 @@ class Calibration:
     fit_fingerprint: str | None = None
     policy_fingerprint: str | None = None  # the frozen policy (config + weights + H_e) it was fitted on
     version: int = ARTIFACT_VERSION
+    distribution: str = EXPERT_STATES
+    condition: str = "nominal"
+    decision_law: str | None = None
+    task_max_sigma: dict[str, list[float]] | None = None
+
+    def label(self) -> str:
+        """Which states the guarantee is about, in words (reports and the review page show it)."""
+        if self.distribution == ON_POLICY:
+            law = f"; {self.decision_law}" if self.decision_law else ""
+            return f"on-policy states under {self.condition}{law}"
+        return f"expert states ({self.condition})"
+
+    def risk(self, task: str, max_sigma: float) -> float:
+        """The task-comparable risk of a decision whose largest σ is ``max_sigma``: the share of its
+        task's calibration decisions with a largest σ at most it, times n/(n+1) (in [0, 1);
+        NaN for a task the artifact holds no calibration decisions of).
+
+        A per-task rank: a task with large actions (large radii everywhere) does not rank above
+        one with small actions, and no reference action is needed at deployment. σ is the scale
+        head's, so the decision must come from the artifact's head (any q̂ of it: a rank is scale-free).
+        """
+        sigmas = (self.task_max_sigma or {}).get(task)
+        if not sigmas or max_sigma is None or not math.isfinite(max_sigma):
+            return math.nan
+        return int(np.searchsorted(np.asarray(sigmas), max_sigma, side="right")) / (len(sigmas) + 1)
+
+    def typical_radius(self, task: str) -> float | None:
+        """The median largest radius of the task's calibration decisions (env units), for context."""
+        sigmas = (self.task_max_sigma or {}).get(task)
+        return float(np.median(sigmas) * self.q_hat) if sigmas else None
 
     def check_policy(self, fingerprint: str, where: str = "") -> None:
         """Refuse to attach this calibration to another policy than the one it was fitted on."""
@@ -175,8 +223,19 @@ def calibrate(
     sigma_min: float = 0.0,
     head: str = "",
     policy_fingerprint: str | None = None,
+    distribution: str = EXPERT_STATES,
+    condition: str = "nominal",
+    decision_law: str | None = None,
+    tasks: list[str] | None = None,
+    max_sigma=None,
 ) -> Calibration:
-    """Compute q̂ from calibration scores, refusing splits that share episodes."""
+    """Compute q̂ from calibration scores, refusing splits that share episodes.
+
+    ``tasks`` and ``max_sigma`` (one per calibration decision): the per-task reference of the
+    comparable risk score (:meth:`Calibration.risk`).
+    """
+    if distribution not in (EXPERT_STATES, ON_POLICY):
+        raise CalibrationError(f"distribution must be {EXPERT_STATES} or {ON_POLICY}, got {distribution!r}")
     calibration_ids = list(calibration_ids)
     s = torch.as_tensor(scores).flatten()
     if len(calibration_ids) != s.numel():
@@ -193,4 +252,19 @@ def calibrate(
         calibration_fingerprint=fingerprint(calibration_ids),
         fit_fingerprint=fingerprint(fit_ids) if fit_ids else None,
         policy_fingerprint=policy_fingerprint,
+        distribution=distribution,
+        condition=condition,
+        decision_law=decision_law,
+        task_max_sigma=None if tasks is None else per_task_sorted(tasks, max_sigma),
     )
+
+
+def per_task_sorted(tasks: list[str], values) -> dict[str, list[float]]:
+    """``{task: sorted values of its rows}`` (rows in ``tasks`` order)."""
+    values = np.asarray(torch.as_tensor(values, dtype=torch.float64)).reshape(-1)
+    if len(values) != len(tasks):
+        raise CalibrationError(f"{len(values)} values but {len(tasks)} task labels")
+    out: dict[str, list[float]] = {}
+    for task, v in zip(tasks, values.tolist()):
+        out.setdefault(task, []).append(float(v))
+    return {task: sorted(v) for task, v in sorted(out.items())}

@@ -58,6 +58,16 @@ class DemoRequest:
     alpha: float = field(default=0.1, metadata=setting("target miscoverage"))
     episodes: int = field(default=4, metadata=setting("closed-loop episodes per task and condition"))
     max_steps: int = field(default=DEFAULT_MAX_STEPS, metadata=setting("closed-loop episode horizon in control steps"))
+    on_policy_episodes: int = field(
+        default=8,
+        metadata=setting(
+            "closed-loop episodes per task for the on-policy calibration and as many for its test, each stopped "
+            "at its drawn decision"
+        ),
+    )
+    on_policy_window: int = field(
+        default=8, metadata=setting("the on-policy drawn decision's range K: D ~ U{0..K-1}", metavar="K")
+    )
     perturbation: str = field(
         default=DEFAULT_PERTURBATION, metadata=setting("the stacked perturbation of the closed loop")
     )
@@ -81,6 +91,8 @@ class DemoRequest:
             "test",
             "episodes",
             "max_steps",
+            "on_policy_episodes",
+            "on_policy_window",
         ):
             if getattr(self, name) < 1:
                 raise ConfigurationError(f"{name} must be >= 1", settings=(name,))
@@ -107,5 +119,6 @@ class DemoRequest:
             "jcac": out / "jcac",
             "decisions": out / "decisions",
             "closed_loop": out / "closed_loop",
+            "on_policy": out / "on_policy",
             "report": out / "report",
         }

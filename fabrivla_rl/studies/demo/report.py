@@ -41,7 +41,39 @@ def _auc(d: dict | None) -> str:
     return f"{d['auroc']:.3f}" + (f" ({ci[0]:.3f}–{ci[1]:.3f})" if ci else "")
 
 
-def demo_report(request, policy: str, paths: dict, stress: dict, seconds: float) -> dict:
+def _on_policy_summary(on_policy: dict, run_dir, n_boot: int) -> dict:
+    """The on-policy row: held-out coverage of both sets, and the comparable risk's ranking of the closed loop."""
+    from fabrivla_rl.analysis.calibration_metrics import wilson_interval
+    from fabrivla_rl.studies.on_policy.report import run_ranking
+
+    coverage = {}
+    for name, c in on_policy["coverage"].items():
+        lo, hi = wilson_interval(c["covered"], c["n"]) if c["n"] else (None, None)
+        coverage[name] = c | {"coverage": c["covered"] / c["n"] if c["n"] else None, "wilson95": [lo, hi]}
+    artifact = on_policy["artifact"]
+    ranking = {
+        condition: run_ranking(run_dir, {"on-policy": artifact}, n_boot=n_boot, condition=condition)
+        for condition in dict.fromkeys(e.condition for e in RunBuffer(run_dir).episode_rows())
+    }
+    return {
+        "label": artifact.label(),
+        "n": artifact.n,
+        "window": on_policy["window"],
+        "coverage": coverage,
+        "ranking": {
+            c: {
+                "episodes": r["episodes"],
+                "failures": r["failures"],
+                "raw": r["scores"]["raw_max_radius"]["auroc"],
+                "comparable": r["scores"]["risk:on-policy"]["auroc"],
+                "difference": r["scores"]["risk:on-policy"]["minus_raw"],
+            }
+            for c, r in ranking.items()
+        },
+    }
+
+
+def demo_report(request, policy: str, paths: dict, stress: dict, on_policy: dict, seconds: float) -> dict:
     out = paths["report"]
     out.mkdir(parents=True, exist_ok=True)
     check = json.loads((paths["policy_run"] / "train.json").read_text())
@@ -72,6 +104,7 @@ def demo_report(request, policy: str, paths: dict, stress: dict, seconds: float)
         "per_task": {
             t: {c: {"successes": sum(v), "episodes": len(v)} for c, v in cs.items()} for t, cs in per_task.items()
         },
+        "on_policy": _on_policy_summary(on_policy, paths["closed_loop"] / "run", n_boot=2000),
         "paper": PAPER,
     }
     from fabrivla_rl.studies.review_page import write_review_page
@@ -80,6 +113,8 @@ def demo_report(request, policy: str, paths: dict, stress: dict, seconds: float)
         paths["closed_loop"] / "run",
         out / "review.html",
         title=f"fabrivla-rl demo: {len(episodes)} closed-loop episodes, ranked by risk",
+        calibration=on_policy["expert"],
+        risk_calibration=on_policy["artifact"],
     )
     (out / "report.json").write_text(json.dumps(report, indent=2))
     (out / "report.md").write_text(to_markdown(report))
@@ -160,6 +195,46 @@ def to_markdown(r: dict) -> str:
     for task, cs in r["per_task"].items():
         cells = [f"{cs[c]['successes']}/{cs[c]['episodes']}" if c in cs else "—" for c in conds]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    op = r.get("on_policy")
+    if op:
+        lines += [
+            "",
+            f"## On-policy JCAC (demo size: {op['n']} calibration decisions at the policy's own clean states)",
+            "",
+            f"Calibrated on {op['label']}; expert references by simulator cloning. Held-out on-policy decisions "
+            "(other layouts, the same law):",
+            "",
+            "| set | q̂ | held-out on-policy coverage | 95% Wilson | mean radius |",
+            "|---|---|---|---|---|",
+        ]
+        for name, c in op["coverage"].items():
+            if not c["n"]:
+                lines.append(f"| {name} | {c['q_hat']:.3f} | — (no decision) | — | — |")
+                continue
+            lo, hi = c["wilson95"]
+            lines.append(
+                f"| {name} | {c['q_hat']:.3f} | {c['coverage']:.3f} (n = {c['n']}) | {lo:.3f}–{hi:.3f} | "
+                f"{c['mean_radius']:.3f} |"
+            )
+        lines += [
+            "",
+            "Failure ranking of the closed-loop episodes, pooled over tasks: the raw largest radius against the "
+            "task-comparable risk (the rank among the on-policy calibration decisions of the same task; the review "
+            "page's default order):",
+            "",
+            "| condition | episodes (failures) | raw max radius | comparable risk | Δ (paired 95% CI) |",
+            "|---|---|---|---|---|",
+        ]
+        for c, v in op["ranking"].items():
+            d = v["difference"]
+            delta = (
+                f"{d['difference']:+.3f} ({d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f})"
+                if d.get("defined") and d.get("ci95")
+                else "—"
+            )
+            lines.append(
+                f"| `{c}` | {v['episodes']} ({v['failures']}) | {_auc(v['raw'])} | {_auc(v['comparable'])} | {delta} |"
+            )
     lines += [
         "",
         "Plots: `calibration_report.png` (JCAC), `stress_report.png` (closed loop)"

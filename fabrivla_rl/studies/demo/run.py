@@ -5,7 +5,9 @@ reference policy, or ``--train``: a short one trained on those demonstrations) -
 held-out prefix error -> expert-state decisions -> the JCAC scale head (frozen design) ->
 split-conformal calibration at α -> closed-loop episodes in parallel workers with policy +
 JCAC in the loop, clean and under one stacked perturbation (a declared stress study) ->
-``OUT/report/report.md`` beside the paper's figures.
+on-policy JCAC at demo size (clean episodes stopped at a seeded decision, expert references
+by simulator cloning: calibration and a held-out test) -> ``OUT/report/report.md`` beside
+the paper's figures and ``OUT/report/review.html``, ranked by the task-comparable risk.
 
 Every stage writes what the individual command writes (``collect-demos``, ``train``,
 ``jcac-design``, ``jcac-study``, ``study stress``) under ``OUT`` and is skipped when its
@@ -67,6 +69,8 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
             ("JCAC: expert-state decisions, scale head, calibration", 0.45 * decisions + 40),
             # about 2.5 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
             ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 2.5 + 20),
+            # about 4 decisions a second; an episode stopped at D ~ U{0..K-1} makes about K / 2 + 1
+            ("on-policy JCAC", 2 * n * request.on_policy_episodes * (request.on_policy_window / 2 + 1) / 4 + 20),
             ("report", 5),
         ],
         say,
@@ -95,9 +99,11 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
     stages.next()
     stress = _closed_loop(request, policy, p, progress, say)
     stages.next()
+    on_policy = _on_policy(request, policy, tasks, p, progress, say)
+    stages.next()
     from fabrivla_rl.studies.demo.report import demo_report
 
-    report = demo_report(request, policy, p, stress, seconds=time.perf_counter() - t0)
+    report = demo_report(request, policy, p, stress, on_policy, seconds=time.perf_counter() - t0)
     say(f"demo done in {(time.perf_counter() - t0) / 60:.1f} min; report in {p['report'] / 'report.md'}")
     return report
 
@@ -224,6 +230,71 @@ def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> d
         description="fabrivla-rl demo: clean and one stacked perturbation",
     )
     return run_stress(plan, progress=progress, say=say)
+
+
+ON_POLICY_FIRST_EPISODE = 2000  # eval layouts disjoint from the closed loop's (0..episodes-1)
+
+
+def _on_policy(request: DemoRequest, policy: str, tasks, p, progress: bool, say) -> dict:
+    """On-policy calibration and its held-out test in one run (first half of the layouts calibrates).
+
+    Returns the artifact (written to ``OUT/on_policy/calibration_on_policy.json``) and the
+    held-out coverage of it and of the expert-state set on the same on-policy decisions.
+    """
+    from fabrivla_rl.collectors import CollectConfig, build_plan
+    from fabrivla_rl.data import RunBuffer
+    from fabrivla_rl.envs.suite import get_suite
+    from fabrivla_rl.pipelines.collection import run_plan
+    from fabrivla_rl.policies.jcac.conformal import Calibration
+    from fabrivla_rl.policies.jcac.on_policy import calibrate_on_policy, drawn_rows
+    from fabrivla_rl.policies.loading import jcac_head_dir, load_collection_policy
+
+    expert_path = str(p["jcac"] / "calibration_transformer.json")
+    expert = Calibration.load(expert_path)
+    loaded = load_collection_policy(policy, jcac=expert_path)
+    n, window = request.on_policy_episodes, request.on_policy_window
+    plan = build_plan("mt50", tasks, 2 * n, splits=("eval",), first_episode=ON_POLICY_FIRST_EPISODE)
+    config = CollectConfig(
+        image_size=request.image_size,
+        workers=request.workers,
+        max_episode_steps=request.max_steps,
+        drawn_window=window,
+        stop_at_drawn=True,
+    )
+    run_plan(plan, p["on_policy"] / "run", loaded, config, progress=progress, say=say)
+    rows = drawn_rows(RunBuffer(p["on_policy"] / "run").decisions(), window)
+    calibration_seeds = get_suite("mt50").layouts.split("eval").seed(ON_POLICY_FIRST_EPISODE + n)
+    is_calibration = rows["seed"] < calibration_seeds
+    calibration, test = rows[is_calibration], rows[~is_calibration]
+    suite = get_suite("mt50")
+    artifact = calibrate_on_policy(
+        calibration,
+        expert.alpha,
+        tasks=suite.tasks,
+        condition="nominal",
+        window=window,
+        head=str(jcac_head_dir(expert_path, expert)),
+        policy_fingerprint=loaded.fingerprint,
+        test_rows=test,
+    )
+    artifact.save(p["on_policy"] / "calibration_on_policy.json")
+    scores = test["score"].double()
+    coverage = {
+        name: {
+            "q_hat": art.q_hat,
+            "label": art.label(),
+            "covered": int((scores <= art.q_hat).sum()),
+            "n": len(scores),
+            "mean_radius": float(art.q_hat * test["sigma"].double().mean()) if len(test) else None,
+        }
+        for name, art in (("expert-state", expert), ("on-policy", artifact))
+    }
+    say(
+        f"on-policy q̂ = {artifact.q_hat:.3f} from {artifact.n} decisions (expert-state q̂ = {expert.q_hat:.3f}); "
+        f"held-out on-policy coverage {coverage['on-policy']['covered']}/{len(scores)} "
+        f"(expert-state set: {coverage['expert-state']['covered']}/{len(scores)})"
+    )
+    return {"artifact": artifact, "expert": expert, "window": window, "coverage": coverage}
 
 
 def clear(out: str | Path) -> None:

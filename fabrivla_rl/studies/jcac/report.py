@@ -70,6 +70,7 @@ def run_calibration_study(
             out / "heads" / kind,
             fit=fit,
             policy_fingerprint=policy_fingerprint,
+            calibration_tasks=[tasks[i] for i in tables["calibration"]["task_index"].tolist()],
             progress=progress,
         )
         head, history, art, cal_scores = fitted.head, fitted.history, fitted.artifact, fitted.calibration_scores
