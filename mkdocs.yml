@@ -47,6 +47,7 @@ nav:
   - Studies:
       - Stress (§5.3): studies/stress.md
       - Closed-loop coverage: studies/closed_loop.md
+      - On-policy JCAC: studies/on_policy.md
       - LIBERO-safety: studies/libero_safety.md
       - D1-T deployment (§5.5): studies/d1t.md
   - Performance: performance.md
@@ -59,6 +60,8 @@ nav:
       - Stress study, expert displacement: results/stress_mt10/expert_displacement.md
       - Clean ranking: results/ranking_mt10/stress_report.md
       - Closed-loop coverage: results/closed_loop_mt10/closed_loop_report.md
+      - On-policy JCAC: results/on_policy_mt10/on_policy_report.md
+      - MT10 JCAC of the v3 reference: results/jcac_mt10_v3/calibration_report.md
       - LIBERO-safety study: results/libero_safety/libero_safety_report.md
       - D1-T deployment: results/d1t_deployment/d1t_report.md
       - D1-T deployment (day): results/d1t_deployment_day/d1t_report.md

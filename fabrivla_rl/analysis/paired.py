@@ -61,3 +61,16 @@ def paired_outcomes(a, b, *, n_boot: int = 2000, seed: int = 0) -> dict:
     out["discordant"] = {"only_a": table[0][1], "only_b": table[1][0]}
     out["mcnemar_p"] = float(mcnemar(table, exact=True).pvalue) if table[0][1] + table[1][0] else 1.0
     return out
+
+
+def paired_success(fixed, other, key=("task", "seed", "condition")) -> dict:
+    """Episodes of two rules on the same units (pandas frames with ``key`` and ``success``): who
+    succeeded where the other did not, with a two-sided sign test on the discordant pairs."""
+    from scipy.stats import binomtest
+
+    key = list(key)
+    joined = fixed[key + ["success"]].merge(other[key + ["success"]], on=key, suffixes=("_fixed", "_rule"))
+    a, b = joined["success_fixed"].astype(bool), joined["success_rule"].astype(bool)
+    gained, lost = int((~a & b).sum()), int((a & ~b).sum())
+    p = binomtest(gained, gained + lost).pvalue if gained + lost else 1.0
+    return {"pairs": int(len(joined)), "gained": gained, "lost": lost, "sign_test_p": float(p)}

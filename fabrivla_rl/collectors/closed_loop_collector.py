@@ -46,7 +46,9 @@ def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) 
     # an expert look-ahead by cloning: ~3.5 ms for H_e = 5 control steps (measured, state only)
     per_decision += config.reference_fraction * config.n_exec * 0.0007
     steps = config.n_exec
-    if config.replan_threshold is not None and config.replan_threshold != float("inf"):
+    if config.replan_monitor is not None or (
+        config.replan_threshold is not None and config.replan_threshold != float("inf")
+    ):
         steps = config.replan_steps  # at worst every prefix is cut short
     decisions = -(-config.max_episode_steps // steps)
     if config.stop_at_drawn:  # on-policy calibration episodes end at their drawn decision
@@ -152,7 +154,7 @@ def _run_attempt(
         reference_fraction=config.reference_fraction,
         drawn_window=config.drawn_window,
         stop_at_drawn=config.stop_at_drawn,
-        variable_length=config.replan_threshold is not None,
+        variable_length=config.replans,
         latency_steps=config.latency_steps,
         concurrent=config.concurrent,
     )

@@ -7,6 +7,7 @@ options from the dataclass's fields (:mod:`fabrivla_rl.options`) without loading
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
@@ -104,7 +105,15 @@ class CollectConfig:
             metavar="RADIUS",
         ),
     )
-    replan_steps: int = field(default=1, metadata=setting("actions run when the radius exceeds it"))
+    replan_monitor: str | None = field(
+        default=None,
+        metadata=setting(
+            "context-triggered replanning: run only --replan-steps actions of a prefix whose context the kNN "
+            "monitor in DIR flags (jcac-study writes one into <out>/context_shift; default: off)",
+            metavar="DIR",
+        ),
+    )
+    replan_steps: int = field(default=1, metadata=setting("actions run when the rule fires"))
     latency_steps: int = field(
         default=0,
         metadata=setting(
@@ -140,7 +149,12 @@ class CollectConfig:
             self.replan_threshold != self.replan_threshold or self.replan_threshold < 0
         ):
             raise ConfigurationError(f"the replanning threshold must be >= 0 (or inf), got {self.replan_threshold}")
-        if self.n_exec is not None and self.replan_threshold is not None and not 1 <= self.replan_steps < self.n_exec:
+        if self.replan_threshold is not None and self.replan_monitor is not None:
+            raise ConfigurationError(
+                "replanning takes one trigger: a radius threshold or a context monitor, not both",
+                settings=("replan_threshold", "replan_monitor"),
+            )
+        if self.n_exec is not None and self.replans and not 1 <= self.replan_steps < self.n_exec:
             raise ConfigurationError(
                 f"replan_steps must be in 1..{self.n_exec - 1} (H_e = {self.n_exec}), got {self.replan_steps}"
             )
@@ -151,10 +165,15 @@ class CollectConfig:
             check_latency(
                 self.latency_steps,
                 self.latency_steps + 1 if self.n_exec is None else self.n_exec,
-                variable_length=self.replan_threshold is not None,
+                variable_length=self.replans,
             )
             if self.reference_fraction > 0 or self.drawn_window:
                 raise ConfigurationError(REFERENCE_AND_LATENCY)
+
+    @property
+    def replans(self) -> bool:
+        """Whether a replanning rule cuts prefixes short (a radius threshold or a context monitor)."""
+        return self.replan_threshold is not None or self.replan_monitor is not None
 
     def for_suite(self, suite) -> CollectConfig:
         """This config with the suite's defaults filled in."""
@@ -182,6 +201,10 @@ class CollectConfig:
             out["drawn"] = {"window": self.drawn_window, "stop": self.stop_at_drawn}
         if self.replan_threshold is not None:
             out["replan"] = {"threshold": self.replan_threshold, "steps": self.replan_steps}
+        if self.replan_monitor is not None:
+            from fabrivla_rl.data.atomic import directory_digest
+
+            out["replan"] = {"monitor": directory_digest(Path(self.replan_monitor))[:16], "steps": self.replan_steps}
         if self.latency_steps:  # concurrent is not identity: it changes wall time only
             out["latency_steps"] = self.latency_steps
         return out
@@ -197,11 +220,11 @@ class CollectConfig:
                 None if policy is None else with_latency(policy, *args),
                 None if factory is None else LatencyFactory(factory, *args),
             )
-        if self.replan_threshold is None:
+        if not self.replans:
             return policy, factory
         from fabrivla_rl.policies.replanning import ReplanningFactory, with_replanning
 
-        args = (self.replan_threshold, self.n_exec, self.replan_steps)
+        args = (self.replan_threshold, self.n_exec, self.replan_steps, self.replan_monitor)
         return (
             None if policy is None else with_replanning(policy, *args),
             None if factory is None else ReplanningFactory(factory, *args),

@@ -87,7 +87,7 @@ def check_vectorized(plan, config) -> None:
                 "expert references (reference_fraction > 0 or a drawn decision window)",
                 config.reference_fraction > 0 or config.drawn_window > 0,
             ),
-            ("radius-triggered replanning", config.replan_threshold is not None),
+            ("replanning", config.replans),
             ("a latency budget (latency_steps > 0)", config.latency_steps > 0),
         )
         if on

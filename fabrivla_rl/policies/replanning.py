@@ -6,6 +6,12 @@ fixed-H5 level, so it attaches no control rule. This one is measured instead
 JCAC radius exceeds a threshold frozen on a development run, only the first
 ``short_steps`` actions of the prefix run before the policy is queried again; otherwise
 all H_e do. With an infinite threshold it is fixed-H_e execution, exactly.
+
+The second trigger (:class:`ContextTriggeredReplanning`) needs no JCAC radius: a query whose
+context the kNN monitor (:mod:`fabrivla_rl.policies.context_shift`) flags as far from the
+scale-fit contexts runs the short prefix. A radius threshold frozen as a quantile of a run's
+radii is the same rule for every q̂ of one head (q̂ scales all radii alike), so re-calibrating
+the set does not change radius-triggered replanning; the context flag is another signal.
 """
 
 from __future__ import annotations
@@ -61,8 +67,41 @@ class RadiusTriggeredReplanning(TensorDictModuleBase):
         return tensordict
 
 
-def with_replanning(policy, threshold: float, n_exec: int, short_steps: int = 1):
-    """``policy`` (a TensorDict module with JCAC) followed by the replanning rule."""
+class ContextTriggeredReplanning(TensorDictModuleBase):
+    """Writes ``prefix_length``: ``short_steps`` where the context monitor flags the query, else H_e.
+
+    Examples:
+        >>> rule = ContextTriggeredReplanning("artifacts/jcac_mt10_v3/context_shift", n_exec=5)  # doctest: +SKIP
+        >>> rule(td)["prefix_length"]  # 1 where the kNN score exceeds the monitor's threshold  # doctest: +SKIP
+    """
+
+    in_keys = [keys.POLICY_CONTEXT_KEY]
+    out_keys = [keys.PREFIX_LENGTH_KEY]
+
+    def __init__(self, monitor: str, n_exec: int, short_steps: int = 1):
+        from fabrivla_rl.policies.context_shift import ContextShiftMonitor
+
+        super().__init__()
+        if not 1 <= int(short_steps) < int(n_exec):
+            raise ConfigurationError(
+                f"replanning runs 1..H_e-1 = 1..{int(n_exec) - 1} steps of an uncertain prefix, got {short_steps}"
+            )
+        self.monitor, self.n_exec, self.short_steps = ContextShiftMonitor.load(monitor), int(n_exec), int(short_steps)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        context = tensordict.get(keys.POLICY_CONTEXT_KEY, None)
+        if context is None:
+            raise ConfigurationError("context-triggered replanning needs a learned policy's context")
+        _, flags = self.monitor.flag(context.reshape(-1, context.shape[-1]))
+        flagged = torch.from_numpy(flags).reshape(context.shape[:-1])
+        tensordict.set(keys.PREFIX_LENGTH_KEY, torch.where(flagged, self.short_steps, self.n_exec).to(torch.int64))
+        return tensordict
+
+
+def with_replanning(policy, threshold: float, n_exec: int, short_steps: int = 1, monitor: str | None = None):
+    """``policy`` followed by the replanning rule: the radius one (JCAC attached), or the context flag of ``monitor``."""
+    if monitor is not None:
+        return TensorDictSequential(policy, ContextTriggeredReplanning(monitor, n_exec, short_steps))
     return TensorDictSequential(policy, RadiusTriggeredReplanning(threshold, n_exec, short_steps))
 
 
@@ -71,12 +110,13 @@ class ReplanningFactory:
     """A picklable factory of ``with_replanning(build(), ...)``, for worker processes."""
 
     build: object
-    threshold: float
+    threshold: float | None
     n_exec: int
     short_steps: int = 1
+    monitor: str | None = None
 
     def __call__(self):
-        return with_replanning(self.build(), self.threshold, self.n_exec, self.short_steps)
+        return with_replanning(self.build(), self.threshold, self.n_exec, self.short_steps, self.monitor)
 
 
-__all__ = ["RadiusTriggeredReplanning", "ReplanningFactory", "with_replanning"]
+__all__ = ["ContextTriggeredReplanning", "RadiusTriggeredReplanning", "ReplanningFactory", "with_replanning"]

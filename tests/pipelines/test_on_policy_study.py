@@ -27,6 +27,12 @@ def study(toy_checkpoints, toy_demos, tmp_path_factory):
     policy = root / "policy"
     shutil.copytree(toy_checkpoints[0], policy)
     calibrate_policy(str(policy), toy_demos, root / "jcac", epochs=3, **QUIET)
+    from fabrivla_rl.policies.context_shift import ContextShiftMonitor
+    from fabrivla_rl.policies.jcac.decisions import load_decisions
+
+    monitor = ContextShiftMonitor(k=3).fit(load_decisions(root / "jcac" / "decisions" / "scale_fit")[0]["context"])
+    monitor.calibrate(load_decisions(root / "jcac" / "decisions" / "dev")[0]["context"], alpha=0.5)
+    monitor.save(root / "monitor")
     plan = {
         "study": "on-policy-jcac",
         "out": str(root / "study"),
@@ -41,11 +47,15 @@ def study(toy_checkpoints, toy_demos, tmp_path_factory):
         "first_episode": 0,
         "calibration_episodes": 5,
         "calibration_first_episode": 1,
-        "test_episodes": 4,
+        "test_episodes": 3,
         "test_first_episode": 6,
+        "fit_episodes": 1,
+        "fit_first_episode": 9,
         "image_size": 28,
         "workers": 1,
         "n_boot": 100,
+        "replan_quantile": 0.5,
+        "replan_monitor": str(root / "monitor"),
     }
     path = root / "plan.json"
     path.write_text(json.dumps(plan))
@@ -78,6 +88,19 @@ def test_the_on_policy_artifact_is_the_conformal_quantile_of_its_drawn_decisions
         assert abs((1 - aci["coverage"]) - report["alpha"]) <= aci["bound"] + 1e-12
         assert 0 <= population["vacuous_share"] <= population["spanning_entry_share"] <= 1
     assert "on-policy (clean)" in report["conditions"][CONDITIONS[1]]["sets"]
+    # the refit head: fitted on the fit episodes only, its q̂ the quantile of the rescored calibration decisions
+    from fabrivla_rl.policies.jcac import load_head
+    from fabrivla_rl.policies.jcac.on_policy import rescored
+    from fabrivla_rl.studies.on_policy.report import REFIT
+
+    head, _ = load_head(root / "study" / "heads" / "transformer")
+    refit = Calibration.load(root / "study" / "calibration_on_policy_refit_nominal.json")
+    rows = rescored(
+        drawn_rows(RunBuffer(root / "study" / "runs" / "nominal" / "calibration").decisions(), WINDOW), head
+    )
+    assert refit.q_hat == pytest.approx(conformal_quantile(rows["score"].double(), 0.1))
+    assert refit.fit_fingerprint is not None and report["conditions"]["nominal"]["sets"][REFIT]["q_hat"] == refit.q_hat
+    assert "ranking_refit" in report["conditions"]["nominal"]
 
 
 def test_ranking_episodes_run_out_with_a_reference_everywhere(study):
@@ -112,3 +135,21 @@ def test_plans_with_overlapping_splits_are_refused():
         OnPolicyPlan("o", "p", "j", calibration_first_episode=0, episodes=3)
     with pytest.raises(ConfigurationError, match="not among the plan's conditions"):
         OnPolicyPlan("o", "p", "j", sizes={"delay@1": {"test": 3}})
+
+
+def test_replanning_rules_run_on_the_clean_ranking_items_and_fire_where_they_say(study):
+    root, report = study
+    rules = report["replanning"]
+    assert list(rules) == ["fixed", "replan-radius-q50", "replan-context"]
+    threshold = float(rules["replan-radius-q50"]["trigger"].split("> ")[1].split(" ")[0])
+    radius = RunBuffer(root / "study" / "runs" / "nominal" / "replan-radius-q50").decisions()
+    cut = radius["max_radius"] > threshold + 1e-3  # the trigger's text rounds the threshold
+    assert cut.any() and (radius["executed_steps"][cut] == 1).all()
+    for name in ("replan-radius-q50", "replan-context"):
+        assert rules[name]["paired_vs_fixed"]["pairs"] == rules["fixed"]["episodes"] == 2
+    from fabrivla_rl.policies.context_shift import ContextShiftMonitor
+
+    context = RunBuffer(root / "study" / "runs" / "nominal" / "replan-context").decisions()
+    _, flags = ContextShiftMonitor.load(root / "monitor").flag(context["context"])
+    assert flags.any() and (context["executed_steps"].numpy()[flags] == 1).all()
+    assert rules["fixed"]["short_prefixes"] == 0

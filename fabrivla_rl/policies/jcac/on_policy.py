@@ -94,4 +94,47 @@ def calibrate_on_policy(
     )
 
 
-__all__ = ["calibrate_on_policy", "decision_law", "drawn_mask", "drawn_rows"]
+def rescored(table: TensorDict, head) -> TensorDict:
+    """``table`` with ``sigma``, ``radius`` (q̂-free: σ), ``max_radius`` and ``score`` from another scale head.
+
+    The rows' prefix and query summaries (``context``, ``state``) feed ``head``; scores are taken
+    over the executed steps with a reference, as the collector scores them.
+    """
+    from fabrivla_rl.policies.jcac.conformal import executed_scores
+
+    out = table.clone()
+    with torch.no_grad():
+        sigma = head(table["prefix"].float(), table["context"].float(), table["state"].float())
+    out["sigma"] = sigma
+    out["score"] = executed_scores(table["reference"], table["prefix"].float(), sigma, table["executed_steps"])
+    return out
+
+
+def fit_on_policy_head(table: TensorDict, cfg, fit: dict, head_dir, *, dev_share: float = 0.2, seed: int = 0):
+    """Fit a scale head of ``cfg`` on on-policy decisions with a whole reference prefix; save it in ``head_dir``.
+
+    Episodes (``item``) go to the fit or the early-stopping dev part (``dev_share``, seeded), never both.
+    Returns ``(head, history, n_fit, n_dev)``.
+    """
+    from fabrivla_rl.policies.jcac.fit import Decisions, fit_scale_head, save_head
+
+    whole = torch.isfinite(table["reference"]).flatten(1).all(1)
+    table = table[whole]
+    items = table["item"].unique()
+    if len(items) < 2:
+        raise CalibrationError("refitting a scale head needs decisions from at least two episodes")
+    order = torch.randperm(len(items), generator=torch.Generator().manual_seed(seed))
+    dev_items = items[order[: max(1, round(dev_share * len(items)))]]
+    is_dev = torch.isin(table["item"], dev_items)
+
+    def part(rows):
+        return Decisions(
+            rows["prefix"].float(), rows["reference"].float(), rows["context"].float(), rows["state"].float()
+        )
+
+    head, history = fit_scale_head(cfg, part(table[~is_dev]), part(table[is_dev]), progress=False, **fit)
+    save_head(head, cfg, head_dir)
+    return head, history, int((~is_dev).sum()), int(is_dev.sum())
+
+
+__all__ = ["calibrate_on_policy", "decision_law", "drawn_mask", "drawn_rows", "fit_on_policy_head", "rescored"]

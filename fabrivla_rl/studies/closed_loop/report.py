@@ -128,14 +128,9 @@ def _outside_by_dim(frame, q_hat: float) -> list[float]:
 
 def _paired(fixed, other) -> dict:
     """Episodes of both rules on the same (task, seed, condition): who succeeded where the other did not."""
-    from scipy.stats import binomtest
+    from fabrivla_rl.analysis.paired import paired_success
 
-    key = ["task", "seed", "condition"]
-    joined = fixed[key + ["success"]].merge(other[key + ["success"]], on=key, suffixes=("_fixed", "_rule"))
-    gained = int((~joined["success_fixed"] & joined["success_rule"]).sum())
-    lost = int((joined["success_fixed"] & ~joined["success_rule"]).sum())
-    p = binomtest(gained, gained + lost).pvalue if gained + lost else 1.0
-    return {"pairs": int(len(joined)), "gained": gained, "lost": lost, "sign_test_p": float(p)}
+    return paired_success(fixed, other)
 
 
 def _replanning(plan, thresholds: dict, timing: dict, n_exec: int, q_hat: float) -> dict:

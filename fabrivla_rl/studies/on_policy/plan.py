@@ -64,7 +64,32 @@ class OnPolicyPlan(DeclaredPlan):
     aci_gamma: float = 0.02
     calibration_decisions: str = "runs/jcac_mt10_v3_decisions/calibration"  # the expert-state set's (for ACI)
 
+    # control (added after the first declaration, so outside its plan fingerprint): replanning on the
+    # clean ranking episodes' items and seeds, triggered by the on-policy radius (threshold: this
+    # quantile of the clean calibration run's decision max radius) or by the context monitor's flag
+    # the scale head refit on on-policy decisions (added after the first clean results, so also post hoc):
+    # fit_episodes per task of clean episodes that run the window out with a reference at every decision
+    fit_episodes: int = 0
+    fit_first_episode: int = 4000
+    replan_quantile: float | None = None
+    replan_monitor: str | None = None
+    replan_steps: int = 1
+    replan_episodes: int | None = None  # per task: the first of the clean ranking episodes (None: all of them)
+
     LOCATIONS: ClassVar[tuple[str, ...]] = (*DeclaredPlan.LOCATIONS, "calibration_decisions")
+    POST_HOC: ClassVar[tuple[str, ...]] = (
+        "replan_quantile",
+        "replan_monitor",
+        "replan_steps",
+        "replan_episodes",
+        "fit_episodes",
+        "fit_first_episode",
+    )
+
+    def replan_rules(self) -> list[str]:
+        """The replanning runs this plan asks for (beside fixed H_e, which is the clean ranking run)."""
+        rules = [] if self.replan_quantile is None else [f"replan-radius-q{round(100 * self.replan_quantile):02d}"]
+        return rules + ([] if self.replan_monitor is None else ["replan-context"])
 
     def __post_init__(self):
         super().__post_init__()
@@ -72,6 +97,10 @@ class OnPolicyPlan(DeclaredPlan):
             raise ConfigurationError("window, calibration_episodes and test_episodes must be >= 1")
         if not self.aci_gamma > 0:
             raise ConfigurationError(f"aci_gamma must be > 0, got {self.aci_gamma}")
+        if self.replan_quantile is not None and not 0 < self.replan_quantile < 1:
+            raise ConfigurationError(f"replan_quantile must be in (0, 1), got {self.replan_quantile}")
+        if self.replan_rules() and "nominal" not in self.conditions:
+            raise ConfigurationError("replanning runs on the clean ranking episodes: the plan needs 'nominal'")
         for condition, sizes in self.sizes.items():
             if condition not in self.conditions:
                 raise ConfigurationError(f"sizes names '{condition}', which is not among the plan's conditions")
@@ -79,7 +108,9 @@ class OnPolicyPlan(DeclaredPlan):
             if unknown or not all(int(n) >= 1 for n in sizes.values()):
                 raise ConfigurationError(f"sizes['{condition}'] takes {', '.join(PARTS)} (>= 1 each), got {sizes}")
         ranges = {p: self.episode_range(p, max(self.size(c, p) for c in self.conditions)) for p in PARTS}
-        for a, b in (("calibration", "test"), ("calibration", "ranking"), ("test", "ranking")):
+        ranges["fit"] = range(self.fit_first_episode, self.fit_first_episode + self.fit_episodes)
+        pairs = [(a, b) for i, a in enumerate(ranges) for b in list(ranges)[i + 1 :]]
+        for a, b in pairs:
             if set(ranges[a]) & set(ranges[b]):
                 raise ConfigurationError(
                     f"the {a} and {b} episodes share layouts ({ranges[a].start}..{ranges[a].stop - 1} and "

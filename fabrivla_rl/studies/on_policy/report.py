@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import wilson_interval
+from fabrivla_rl.studies.on_policy.plan import run_path
 
 DECISION_BINS = (0, 1, 5, 10, 20, 40, 10_000)
 PAPER = {
@@ -59,10 +60,14 @@ def action_box(suite) -> tuple[np.ndarray, np.ndarray]:
         env.close()
 
 
+REFIT = "on-policy, refit head"
+
+
 class _Rows:
-    """The columns of decision rows the report reads, as NumPy arrays."""
+    """The columns of decision rows the report reads, as NumPy arrays (``table``: the rows, as given)."""
 
     def __init__(self, table):
+        self.table = table
         self.score = table["score"].double().numpy()
         self.sigma = table["sigma"].double().numpy()
         self.prefix = table["prefix"].double().numpy()
@@ -175,19 +180,72 @@ def run_ranking(run_dir, sets: dict, *, n_boot: int = 2000, seed: int = 0, condi
     return ranking(episode_scores(table, episodes, sets), n_boot, seed)
 
 
-def on_policy_report(plan, lock: dict, artifacts: dict, expert_scores, timing: dict, seconds: float) -> dict:
+def _replanning(plan, rules: dict, timing: dict) -> dict:
+    """Each replanning rule against fixed H_e (the clean ranking run) on the same items and seeds."""
+    from fabrivla_rl.analysis.paired import paired_success
+    from fabrivla_rl.data import RunBuffer
+
+    out, fixed = {}, None
+    for name in ["fixed", *rules]:
+        run = "ranking" if name == "fixed" else name
+        buffer = RunBuffer(run_path(plan, "nominal", run))
+        episodes, decisions = buffer.episodes_frame(), buffer.decisions_frame()
+        if name == "fixed" and plan.replan_episodes:  # the same items as the rules ran
+            kept = episodes["episode"] < plan.first_episode + plan.replan_episodes
+            episodes, decisions = episodes[kept], decisions[decisions["item"].isin(episodes.loc[kept, "item"])]
+        episodes["success"] = episodes["success"].astype(bool)
+        wins = int(episodes["success"].sum())
+        lo, hi = wilson_interval(wins, len(episodes))
+        t = timing.get(f"nominal/{run}", {})
+        out[name] = {
+            "trigger": "fixed H_e" if name == "fixed" else rules[name]["trigger"],
+            "episodes": int(len(episodes)),
+            "successes": wins,
+            "success_wilson95": [lo, hi],
+            "decisions_per_episode": float(episodes["decisions"].mean()),
+            "short_prefixes": float((decisions["executed_steps"] < plan_n_exec(decisions)).mean()),
+            # latency_s is the batch's; each row carries it: the per-episode sum over its decisions
+            "policy_s_per_episode": float(decisions.groupby("item")["latency_s"].sum().mean()),
+            "wall_s_per_episode": t["seconds"] / t["episodes"] if t.get("episodes") else None,
+        }
+        if fixed is None:
+            fixed = episodes
+        else:
+            out[name]["paired_vs_fixed"] = paired_success(fixed, episodes)
+    return out
+
+
+def plan_n_exec(decisions) -> int:
+    """H_e of a run's decisions (the prefix length a decision runs when nothing cuts it short)."""
+    return int(decisions["executed_steps"].max())
+
+
+def on_policy_report(
+    plan,
+    lock: dict,
+    artifacts: dict,
+    expert_scores,
+    timing: dict,
+    seconds: float,
+    replanning: dict | None = None,
+    refit: dict | None = None,
+) -> dict:
     """Compute, write (JSON, Markdown, PNG) and return the report."""
     from fabrivla_rl.artifacts import resolve
     from fabrivla_rl.data import RunBuffer
     from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.jcac.conformal import Calibration
     from fabrivla_rl.policies.jcac.on_policy import drawn_rows
-    from fabrivla_rl.studies.on_policy.plan import run_path
 
     out = Path(plan.out)
     expert = Calibration.load(resolve(plan.jcac))
     alpha = float(expert.alpha)
     ranking_suite = None
+    refit_head = None
+    if refit:
+        from fabrivla_rl.policies.jcac import load_head
+
+        refit_head = load_head(Path(next(iter(refit.values())).head))[0]
     report = {
         "plan": plan.to_dict(),
         "fingerprints": lock,
@@ -220,6 +278,14 @@ def on_policy_report(plan, lock: dict, artifacts: dict, expert_scores, timing: d
             sets["on-policy (clean)"] = artifacts["nominal"]
             clean_cal = _Rows(drawn_rows(RunBuffer(run_path(plan, "nominal", "calibration")).decisions(), plan.window))
             cal_scores["on-policy (clean)"] = clean_cal.score
+        rows = {name: (test, all_rows) for name in sets}
+        if refit_head is not None and condition in refit:
+            from fabrivla_rl.policies.jcac.on_policy import rescored
+
+            name = REFIT
+            sets[name] = refit[condition]
+            rows[name] = (_Rows(rescored(test.table, refit_head)), _Rows(rescored(everywhere, refit_head)))
+            cal_scores[name] = _Rows(rescored(calibration_rows.table, refit_head)).score
         row = {
             "calibration_decisions": len(calibration_rows),
             "calibration_episodes": plan.size(condition, "calibration") * len(suite.resolve_tasks(plan.tasks)),
@@ -229,19 +295,29 @@ def on_policy_report(plan, lock: dict, artifacts: dict, expert_scores, timing: d
             "sets": {},
         }
         for name, art in sets.items():
+            test_rows, every = rows[name]
             row["sets"][name] = {
                 "q_hat": art.q_hat,
-                "label": art.label(),
-                "population": _set_rows(test, art.q_hat, box, tasks),
-                "all_decisions": _set_rows(all_rows, art.q_hat, box, tasks),
-                "by_decision": _by_decision(all_rows, art.q_hat),
-                "aci": _aci(cal_scores[name], test, alpha, plan.aci_gamma),
+                "label": art.label() + (" (the refit scale head)" if name == REFIT else ""),
+                "population": _set_rows(test_rows, art.q_hat, box, tasks),
+                "all_decisions": _set_rows(every, art.q_hat, box, tasks),
+                "by_decision": _by_decision(every, art.q_hat),
+                "aci": _aci(cal_scores[name], test_rows, alpha, plan.aci_gamma),
             }
         episodes = ranking_buffer.episode_rows()
         row["success"] = _coverage([e.success for e in episodes if not e.failed])
-        row["ranking"] = ranking(episode_scores(ranking_table, episodes, sets), plan.n_boot, plan.seed)
+        shared = {k: v for k, v in sets.items() if k != REFIT}
+        row["ranking"] = ranking(episode_scores(ranking_table, episodes, shared), plan.n_boot, plan.seed)
+        if REFIT in sets:  # its own radii: the refit head's σ times its q̂
+            table = rescored(ranking_table, refit_head)
+            table["max_radius"] = sets[REFIT].q_hat * table["sigma"].flatten(1).amax(1)
+            row["ranking_refit"] = ranking(
+                episode_scores(table, episodes, {REFIT: sets[REFIT]}), plan.n_boot, plan.seed
+            )
         report["conditions"][condition] = row
     report["decision_bins"] = _bin_labels()
+    if replanning:
+        report["replanning"] = _replanning(plan, replanning, timing)
     (out / "on_policy_report.json").write_text(json.dumps(report, indent=2, default=_jsonable))
     (out / "on_policy_report.md").write_text(to_markdown(report))
     plot(report, out / "on_policy_report.png")
@@ -352,13 +428,18 @@ def to_markdown(report: dict) -> str:
     ]
     for condition, row in report["conditions"].items():
         r = row["ranking"]
-        for name, s in r["scores"].items():
+        scores = dict(r["scores"])
+        if row.get("ranking_refit"):
+            scores |= {f"{k} (refit head)": v for k, v in row["ranking_refit"]["scores"].items()}
+        for name, s in scores.items():
             d = s.get("minus_raw")
             delta = "—"
             if d and d.get("defined"):
                 delta = f"{d['difference']:+.3f} ({d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f})"
             wt = "—" if s["within_task"] is None else f"{s['within_task']:.3f}"
-            label = "raw max radius" if name == "raw_max_radius" else f"comparable ({name.split(':', 1)[1]})"
+            label = name.replace("raw_max_radius", "raw max radius")
+            if label.startswith("risk:"):
+                label = f"comparable ({label.split(':', 1)[1]})"
             lines.append(
                 f"| `{condition}` | {r['episodes']} ({r['failures']}) | {label} | {_auroc(s['auroc'])} | {delta} | {wt} |"
             )
@@ -368,20 +449,48 @@ def to_markdown(report: dict) -> str:
         "",
         "### What the on-policy set costs and buys",
         "",
-        "| condition | coverage: expert-state → on-policy | mean radius inflation | vacuous boxes (on-policy) "
-        "| AUROC: raw → comparable (on-policy) |",
+        "| condition | set: coverage expert-state → it | mean radius inflation | vacuous boxes / spanning entries "
+        "| AUROC: raw → comparable (its own references) |",
         "|---|---|---|---|---|",
     ]
     for condition, row in report["conditions"].items():
-        ex, op = row["sets"]["expert-state"]["population"], row["sets"]["on-policy"]["population"]
-        r = row["ranking"]["scores"]
-        raw, comp = r["raw_max_radius"]["auroc"], r["risk:on-policy"]["auroc"]
-        auc = "—" if not (raw["defined"] and comp["defined"]) else f"{raw['auroc']:.3f} → {comp['auroc']:.3f}"
-        inflation = op["mean_radius"] / ex["mean_radius"] if ex["mean_radius"] else math.nan
-        lines.append(
-            f"| `{condition}` | {ex['coverage']:.3f} → {op['coverage']:.3f} | ×{inflation:.2f} | "
-            f"{100 * op['vacuous_share']:.0f}% | {auc} |"
-        )
+        ex = row["sets"]["expert-state"]["population"]
+        for name in ("on-policy", REFIT):
+            if name not in row["sets"]:
+                continue
+            op = row["sets"][name]["population"]
+            r = (row["ranking_refit"] if name == REFIT else row["ranking"])["scores"]
+            raw, comp = r["raw_max_radius"]["auroc"], r[f"risk:{name}"]["auroc"]
+            auc = "—" if not (raw["defined"] and comp["defined"]) else f"{raw['auroc']:.3f} → {comp['auroc']:.3f}"
+            inflation = op["mean_radius"] / ex["mean_radius"] if ex["mean_radius"] else math.nan
+            lines.append(
+                f"| `{condition}` | {name}: {ex['coverage']:.3f} → {op['coverage']:.3f} | ×{inflation:.2f} | "
+                f"{100 * op['vacuous_share']:.0f}% / {100 * op['spanning_entry_share']:.0f}% | {auc} |"
+            )
+    if report.get("replanning"):
+        lines += [
+            "",
+            "### Replanning on the clean ranking episodes (same items and seeds as fixed H_e)",
+            "",
+            "A rule that fires runs only the first step(s) of the prefix before the policy is queried again. "
+            "Fixed H_e is the clean ranking run (its wall time includes the expert look-ahead at every decision, "
+            "~7%); policy s / episode compares the query cost alone. Paired: episodes the rule won / lost against "
+            "fixed H_e on the same seed, two-sided sign test.",
+            "",
+            "| rule | trigger | success (95% Wilson) | decisions / episode | short prefixes | policy s / episode "
+            "| wall s / episode | won / lost (p) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, r in report["replanning"].items():
+            lo, hi = r["success_wilson95"]
+            paired = r.get("paired_vs_fixed")
+            pair = "—" if not paired else f"{paired['gained']} / {paired['lost']} ({paired['sign_test_p']:.2f})"
+            wall = "—" if r["wall_s_per_episode"] is None else f"{r['wall_s_per_episode']:.1f}"
+            lines.append(
+                f"| {name} | {r['trigger']} | {r['successes']}/{r['episodes']} ({lo:.2f}–{hi:.2f}) | "
+                f"{r['decisions_per_episode']:.1f} | {100 * r['short_prefixes']:.0f}% | "
+                f"{r['policy_s_per_episode']:.2f} | {wall} | {pair} |"
+            )
     total = sum(t["seconds"] for t in report["timing"].values())
     lines += [
         "",
@@ -402,7 +511,7 @@ def plot(report: dict, path: Path) -> None:
 
     conditions = list(report["conditions"])
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    names = ["expert-state", "on-policy", "on-policy (clean)"]
+    names = ["expert-state", "on-policy", "on-policy (clean)", REFIT]
     width = 0.8 / len(names)
     for i, name in enumerate(names):
         xs, ys, lo, hi = [], [], [], []
