@@ -19,6 +19,7 @@ import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.analysis.failure_ranking import failure_auroc
+from fabrivla_rl.studies.table_cells import auroc_cell
 
 #: Table 4 of the paper (real D1-T, 10 trials per layout, matched night-time lighting) and §5.5's latency.
 PAPER = {
@@ -130,13 +131,6 @@ def _latency(decisions) -> dict | None:
     return {"median": float(np.median(ms)), "p90": float(np.percentile(ms, 90)), "decisions": int(len(ms))}
 
 
-def _auc(r: dict) -> str:
-    if not r or not r.get("defined"):
-        return "not defined" + (f" ({r['reason']})" if r and r.get("reason") else "")
-    ci = r.get("ci95")
-    return f"{r['auroc']:.3f}" + (f" ({ci[0]:.3f}–{ci[1]:.3f})" if ci else "")
-
-
 def _num(value, fmt: str = ".5f") -> str:
     return "—" if value is None or not np.isfinite(value) else format(value, fmt)
 
@@ -176,9 +170,9 @@ def to_markdown(r: dict) -> str:
     lines += [
         "",
         f"- AUROC of the episode-mean context score, obstacle vs clean (95% bootstrap stratified by layout): "
-        f"**{_auc(r['auroc_context'])}**; paper {p['auroc']:.3f} ({p['auroc_ci95'][0]:.3f}–{p['auroc_ci95'][1]:.3f}).",
-        f"- The same for JCAC's episode-mean max radius (the other output of the same query): {_auc(r['auroc_radius'])}.",
-        f"- Episode-mean context score ranking task failure over both layouts: {_auc(r['failure_auroc_context'])}.",
+        f"**{auroc_cell(r['auroc_context'])}**; paper {p['auroc']:.3f} ({p['auroc_ci95'][0]:.3f}–{p['auroc_ci95'][1]:.3f}).",
+        f"- The same for JCAC's episode-mean max radius (the other output of the same query): {auroc_cell(r['auroc_radius'])}.",
+        f"- Episode-mean context score ranking task failure over both layouts: {auroc_cell(r['failure_auroc_context'])}.",
     ]
     if r.get("latency_ms"):
         lat = r["latency_ms"]
@@ -244,7 +238,7 @@ def plot(r: dict, decisions, episodes, path: Path) -> None:
         ylabel="episode-mean score",
         title="Per trial (o success, x failure)",
     )
-    fig.suptitle(f"D1-T deployment (simulated): AUROC obstacle vs clean {_auc(r['auroc_context'])}", fontsize=10)
+    fig.suptitle(f"D1-T deployment (simulated): AUROC obstacle vs clean {auroc_cell(r['auroc_context'])}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

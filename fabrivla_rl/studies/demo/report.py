@@ -13,6 +13,7 @@ import platform
 import shutil
 
 from fabrivla_rl.data import RunBuffer
+from fabrivla_rl.studies.table_cells import auroc_cell, difference_cell
 
 #: What the paper reports for the same measurements (FabriVLA-0.9B, MT50, on GPUs).
 PAPER = {
@@ -32,13 +33,6 @@ def _machine() -> str:
         f"({torch.get_num_threads()} threads)"
         + (f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else "")
     )
-
-
-def _auc(d: dict | None) -> str:
-    if not d or not d.get("defined"):
-        return "not defined" + (f" ({d['reason']})" if d and d.get("reason") else "")
-    ci = d.get("ci95")
-    return f"{d['auroc']:.3f}" + (f" ({ci[0]:.3f}–{ci[1]:.3f})" if ci else "")
 
 
 def _on_policy_summary(on_policy: dict, run_dir, n_boot: int) -> dict:
@@ -179,7 +173,7 @@ def to_markdown(r: dict) -> str:
         cov_s = f"{cov['coverage']:.3f} (n = {cov['n']})" if cov.get("applies") else "—"
         drop = None if c == "nominal" else v.get("success_drop_points")
         lines.append(
-            f"| `{c}` | {v['successes']}/{v['episodes']} | {lo:.2f}–{hi:.2f} | {_auc(v['auroc_max_radius'])} | "
+            f"| `{c}` | {v['successes']}/{v['episodes']} | {lo:.2f}–{hi:.2f} | {auroc_cell(v['auroc_max_radius'])} | "
             f"{'—' if drop is None else f'{-drop:+.1f}'} | {cov_s} |"
         )
     lines += [
@@ -226,14 +220,9 @@ def to_markdown(r: dict) -> str:
             "|---|---|---|---|---|",
         ]
         for c, v in op["ranking"].items():
-            d = v["difference"]
-            delta = (
-                f"{d['difference']:+.3f} ({d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f})"
-                if d.get("defined") and d.get("ci95")
-                else "—"
-            )
+            delta = difference_cell(v["difference"])
             lines.append(
-                f"| `{c}` | {v['episodes']} ({v['failures']}) | {_auc(v['raw'])} | {_auc(v['comparable'])} | {delta} |"
+                f"| `{c}` | {v['episodes']} ({v['failures']}) | {auroc_cell(v['raw'])} | {auroc_cell(v['comparable'])} | {delta} |"
             )
     lines += [
         "",

@@ -24,6 +24,7 @@ import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.studies.on_policy.plan import run_path
+from fabrivla_rl.studies.table_cells import auroc_cell, difference_cell
 
 DECISION_BINS = (0, 1, 5, 10, 20, 40, 10_000)
 PAPER = {
@@ -337,13 +338,6 @@ def _cov(c: dict) -> str:
     return f"{c['coverage']:.3f} ({lo:.3f}–{hi:.3f}, n={c['n']})"
 
 
-def _auroc(a: dict) -> str:
-    if not a["defined"]:
-        return "not defined (one class)"
-    lo, hi = a["ci95"]
-    return f"{a['auroc']:.3f} ({lo:.3f}–{hi:.3f})"
-
-
 def to_markdown(report: dict) -> str:
     plan, alpha = report["plan"], report["alpha"]
     e = report["expert_state"]
@@ -432,16 +426,13 @@ def to_markdown(report: dict) -> str:
         if row.get("ranking_refit"):
             scores |= {f"{k} (refit head)": v for k, v in row["ranking_refit"]["scores"].items()}
         for name, s in scores.items():
-            d = s.get("minus_raw")
-            delta = "—"
-            if d and d.get("defined"):
-                delta = f"{d['difference']:+.3f} ({d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f})"
+            delta = difference_cell(s.get("minus_raw"))
             wt = "—" if s["within_task"] is None else f"{s['within_task']:.3f}"
             label = name.replace("raw_max_radius", "raw max radius")
             if label.startswith("risk:"):
                 label = f"comparable ({label.split(':', 1)[1]})"
             lines.append(
-                f"| `{condition}` | {r['episodes']} ({r['failures']}) | {label} | {_auroc(s['auroc'])} | {delta} | {wt} |"
+                f"| `{condition}` | {r['episodes']} ({r['failures']}) | {label} | {auroc_cell(s['auroc'])} | {delta} | {wt} |"
             )
     lines += [
         "",
