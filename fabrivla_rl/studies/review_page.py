@@ -177,7 +177,7 @@ def write_review_page(
         rows.append(
             f'<tr class="episode" data-task="{html.escape(c["task"])}" data-condition="{html.escape(c["condition"])}" '
             f'data-outcome="{outcome}" data-score="{"" if c["score"] is None else repr(c["score"])}" '
-            f'data-raw="{"" if c["raw"] is None else repr(c["raw"])}">'
+            f'data-raw="{"" if c["raw"] is None else repr(c["raw"])}" data-order="{rank}">'
             f'<td>{rank}</td><td class="score">{score}</td><td class="raw">{raw}</td><td class="{outcome}">{outcome}</td>'
             f"<td>{html.escape(c['task'])}<br><small>seed {c['seed']}, item {c['item']}</small></td>"
             f'<td><code>{html.escape(c["condition"])}</code></td><td class="frames">{frames}</td>'
@@ -188,6 +188,8 @@ def write_review_page(
             _options("task", [c["task"] for c in cards]),
             _options("condition", [c["condition"] for c in cards]),
             _options("outcome", ["success", "failure"]),
+            '<label>sort by <select id="sort" onchange="sortRows()"><option value="score">risk score</option>'
+            '<option value="raw">largest radius (env units)</option></select></label>',
         ]
     )
     page = f"""<!DOCTYPE html>
@@ -220,6 +222,15 @@ function applyFilters() {{
     if (ok) shown += 1;
   }}
   document.getElementById("count").textContent = shown + " shown";
+}}
+function sortRows() {{
+  // descending by the chosen key, episodes without one last; ties keep the page's order
+  const key = document.getElementById("sort").value;
+  const body = document.querySelector("#episodes tbody");
+  const rows = Array.from(body.querySelectorAll("tr.episode"));
+  const value = (row) => (row.dataset[key] === "" ? -Infinity : parseFloat(row.dataset[key]));
+  rows.sort((a, b) => value(b) - value(a) || parseInt(a.dataset.order) - parseInt(b.dataset.order));
+  rows.forEach((row, i) => {{ row.cells[0].textContent = i + 1; body.appendChild(row); }});
 }}
 applyFilters();
 </script>

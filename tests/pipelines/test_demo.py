@@ -170,6 +170,15 @@ def test_review_page_in_a_headless_browser(demo, tmp_path):
         assert browser.find_element(By.ID, "count").text == "2 shown"
         Select(browser.find_element(By.ID, "f-condition")).select_by_value("")
         assert sum(r.is_displayed() for r in rows) == 4
+        # sorting by the raw radius reorders the rows and renumbers the rank column; back again restores the order
+        Select(browser.find_element(By.ID, "sort")).select_by_value("raw")
+        resorted = browser.find_elements(By.CSS_SELECTOR, "tr.episode")
+        raws = [float(r.get_attribute("data-raw")) for r in resorted]
+        assert raws == sorted(raws, reverse=True)
+        assert [r.find_element(By.TAG_NAME, "td").text for r in resorted] == ["1", "2", "3", "4"]
+        Select(browser.find_element(By.ID, "sort")).select_by_value("score")
+        again = browser.find_elements(By.CSS_SELECTOR, "tr.episode")
+        assert [r.get_attribute("data-order") for r in again] == ["1", "2", "3", "4"]
         errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
         assert not errors, errors
     finally:

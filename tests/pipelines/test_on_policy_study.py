@@ -110,7 +110,7 @@ def test_ranking_episodes_run_out_with_a_reference_everywhere(study):
     assert np.isfinite(table["score"].numpy()).all()
     rows = report["conditions"]["nominal"]["ranking"]
     assert rows["episodes"] == len(ranking.episode_rows()) == 2
-    assert set(rows["scores"]) == {"raw_max_radius", "risk:expert-state", "risk:on-policy"}
+    assert set(rows["scores"]) == {"raw_max_radius", "risk:expert-state", "risk:on-policy", "task_only"}
     text = (root / "study" / "on_policy_report.md").read_text()
     assert "Population" in text and "comparable" in text
     assert (root / "study" / "on_policy_report.png").stat().st_size > 10_000

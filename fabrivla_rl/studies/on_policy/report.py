@@ -62,6 +62,7 @@ def action_box(suite) -> tuple[np.ndarray, np.ndarray]:
 
 
 REFIT = "on-policy, refit head"
+TASK_ONLY = "task_only"  # the episode's task's typical calibration radius: the task's identity alone
 
 
 class _Rows:
@@ -138,7 +139,12 @@ def episode_scores(table, episodes, sets: dict) -> dict:
     rows = _Rows(table)
     raw_radius = table["max_radius"].double().numpy()[np.lexsort((table["decision"].numpy(), table["item"].numpy()))]
     by_item = {int(e.item): e for e in episodes if not e.failed}
+    # the task alone (its typical calibration radius, no episode information): how much of the raw
+    # radius's pooled AUROC is which task the episode belongs to
+    typical = next((art for art in sets.values() if art.task_max_sigma), None)
     out = {"failed": [], "task": [], "raw_max_radius": [], **{f"risk:{name}": [] for name in sets}}
+    if typical is not None:
+        out[TASK_ONLY] = []
     for item in sorted(by_item):
         m = rows.item == item
         if not m.any():
@@ -150,6 +156,8 @@ def episode_scores(table, episodes, sets: dict) -> dict:
         out["raw_max_radius"].append(float(raw_radius[m].max()))
         for name, art in sets.items():
             out[f"risk:{name}"].append(max(art.risk(task, float(s)) for s in max_sigma))
+        if typical is not None:
+            out[TASK_ONLY].append(typical.typical_radius(task))
     return out
 
 
@@ -160,7 +168,7 @@ def ranking(scores: dict, n_boot: int, seed: int) -> dict:
     failed = np.asarray(scores["failed"], dtype=bool)
     out = {"episodes": int(len(failed)), "failures": int(failed.sum()), "scores": {}}
     raw = np.asarray(scores["raw_max_radius"], dtype=float)
-    for name in [k for k in scores if k == "raw_max_radius" or k.startswith("risk:")]:
+    for name in [k for k in scores if k in ("raw_max_radius", TASK_ONLY) or k.startswith("risk:")]:
         values = np.nan_to_num(np.asarray(scores[name], dtype=float), nan=-1.0)
         out["scores"][name] = {
             "auroc": failure_auroc(values, failed, n_boot=n_boot, seed=seed),
@@ -424,11 +432,16 @@ def to_markdown(report: dict) -> str:
         r = row["ranking"]
         scores = dict(r["scores"])
         if row.get("ranking_refit"):
-            scores |= {f"{k} (refit head)": v for k, v in row["ranking_refit"]["scores"].items()}
+            scores |= {
+                k if k.startswith("risk:") else f"{k} (refit head)": v
+                for k, v in row["ranking_refit"]["scores"].items()
+            }
         for name, s in scores.items():
             delta = difference_cell(s.get("minus_raw"))
             wt = "—" if s["within_task"] is None else f"{s['within_task']:.3f}"
-            label = name.replace("raw_max_radius", "raw max radius")
+            label = name.replace("raw_max_radius", "raw max radius").replace(
+                TASK_ONLY, "task alone (its typical radius)"
+            )
             if label.startswith("risk:"):
                 label = f"comparable ({label.split(':', 1)[1]})"
             lines.append(
