@@ -122,7 +122,7 @@ def _calibration_context(calibration, ranks, tasks: list[str]) -> str:
     ranking = (
         "the episode's largest per-decision rank among the calibration decisions of its own task "
         f"({html.escape(ranks.label())}; 0: below all of them, near 1: above all): comparable across tasks and "
-        "computed without a reference action. The raw largest radius (env units) is a column."
+        'computed without a reference action. The raw largest radius (env units) is a column and a "sort by" choice.'
     )
     rows = []
     for task in tasks:

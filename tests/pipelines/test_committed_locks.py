@@ -22,8 +22,10 @@ LOCKS = sorted((ROOT / "artifacts").glob("*/lock.json"))
 TABLE = json.loads((ROOT / "artifacts" / "lock_migration.json").read_text())["locks"]
 
 
-def test_there_are_committed_locks_and_each_is_in_the_migration_table():
-    assert LOCKS and sorted(TABLE) == [p.parent.name for p in LOCKS]
+def test_there_are_committed_locks_and_each_moved_one_is_in_the_migration_table():
+    # a lock declared after the move (under the content rule from the start) records no migration
+    moved = [p.parent.name for p in LOCKS if "migration" in json.loads(p.read_text())]
+    assert LOCKS and moved and sorted(TABLE) == moved
 
 
 @pytest.mark.parametrize("lock", LOCKS, ids=lambda p: p.parent.name)

@@ -423,7 +423,9 @@ def to_markdown(report: dict) -> str:
         "rank of the decision's largest radius among that set's calibration decisions *of the same task* "
         "(needs no reference action; a task with large actions no longer ranks first). AUROC pooled over tasks "
         "(95% bootstrap); Δ: comparable − raw on the same episodes (paired bootstrap); within-task concordance "
-        "cannot tell them apart (a per-task monotone rescaling leaves it unchanged up to ties).",
+        "cannot tell them apart (a per-task monotone rescaling leaves it unchanged up to ties). **task alone**: the "
+        "median largest radius of the episode's task among the calibration decisions, no information about the "
+        "episode — how much of a pooled AUROC is which task the episode belongs to.",
         "",
         "| condition | episodes (failures) | score | failure AUROC, pooled | Δ vs raw (95% paired CI) | within-task concordance |",
         "|---|---|---|---|---|---|",
