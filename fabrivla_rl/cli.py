@@ -350,6 +350,42 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    try:
+        from fabrivla_rl.serving.launch import build_server, check_bind
+        from fabrivla_rl.serving.server import serve
+    except ImportError as err:
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError(
+            f"serve needs the serve extra ({err.name} is missing): pip install -e '.[serve]'"
+        ) from err
+    check_bind(args.host, args.port, args.public)
+    server = build_server(
+        args.policy, jcac=args.jcac, risk_jcac=args.risk_calibration, monitor=args.monitor, max_side=args.max_side
+    )
+    if args.batch_wait_ms < 0 or args.max_batch < 1:
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError("--batch-wait-ms must be >= 0 and --max-batch >= 1")
+
+    def ready(port: int) -> None:
+        batching = (
+            f"batching up to {args.max_batch} within {args.batch_wait_ms:g} ms" if args.batch_wait_ms else "no batching"
+        )
+        print(f"serving {server.loaded.label} on ws://{args.host}:{port} ({batching}); Ctrl-C stops", flush=True)
+
+    try:
+        serve(
+            server, args.host, args.port, batch_wait_s=args.batch_wait_ms / 1000, max_batch=args.max_batch, ready=ready
+        )
+    except OSError as err:
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
+    return 0
+
+
 def _migrate(args: argparse.Namespace) -> int:
     from fabrivla_rl.data.migrate import migrate
     from fabrivla_rl.envs import get_suite
@@ -599,6 +635,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="held-out demonstrations: refuse the export if the prefix error at the policy's N moves > 2 %%",
     )
     p.set_defaults(run=_export_policy)
+
+    p = sub.add_parser("serve", help="serve a policy + JCAC over a websocket in openpi's protocol")
+    p.add_argument("--policy", required=True, help="a checkpoint, artifact:NAME or package.module:factory")
+    p.add_argument("--jcac", default=None, help="the JCAC calibration artifact of the boxes (radii per query)")
+    p.add_argument(
+        "--risk-calibration",
+        default=None,
+        help="an artifact of the same head with per-task references (e.g. an on-policy one) for the comparable risk "
+        "(default: --jcac)",
+    )
+    p.add_argument("--monitor", default=None, help="a context-shift monitor directory (score and flag per query)")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback)")
+    p.add_argument("--port", type=int, default=8000, help="TCP port (0: any free one; default 8000)")
+    p.add_argument("--public", action="store_true", help="allow a non-loopback --host (the server has no auth)")
+    p.add_argument(
+        "--batch-wait-ms",
+        type=float,
+        default=0.0,
+        help="batch the requests that arrive within this many ms into one policy call (default 0: off)",
+    )
+    p.add_argument("--max-batch", type=int, default=8, help="largest batch (default 8)")
+    p.add_argument("--max-side", type=int, default=1024, help="largest image side a request may send (default 1024)")
+    _add_device(p)
+    p.set_defaults(run=_serve)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
     p.add_argument("path")

@@ -221,6 +221,17 @@ def jcac_head_dir(artifact: str, calibration) -> Path:
     return head_dir
 
 
+def jcac_digest(artifact: str, head_dir: Path) -> str:
+    """A digest of the JCAC artifact and its scale head's files: what study locks and the policy server report."""
+    import hashlib
+
+    from fabrivla_rl.data.atomic import directory_digest
+
+    h = hashlib.sha256(Path(artifact).read_bytes())
+    h.update(directory_digest(head_dir).encode())
+    return h.hexdigest()[:16]
+
+
 def load_jcac(artifact: str, fingerprint: str):
     """``(head, calibration, head_dir)`` of a JCAC artifact fitted on the policy ``fingerprint``."""
     from fabrivla_rl.policies.jcac import Calibration, load_head

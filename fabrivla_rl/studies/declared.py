@@ -212,12 +212,10 @@ def read_plan_file(path: str | Path) -> dict:
 
 
 def calibration_fingerprint(artifact: str, head_dir: Path) -> str:
-    """A digest of the JCAC artifact and its scale head's files."""
-    from fabrivla_rl.data.atomic import directory_digest
+    """A digest of the JCAC artifact and its scale head's files (:func:`~fabrivla_rl.policies.loading.jcac_digest`)."""
+    from fabrivla_rl.policies.loading import jcac_digest
 
-    h = hashlib.sha256(Path(artifact).read_bytes())
-    h.update(directory_digest(head_dir).encode())
-    return h.hexdigest()[:16]
+    return jcac_digest(artifact, head_dir)
 
 
 def fingerprints(plan, frozen=None) -> dict:

@@ -1,0 +1,193 @@
+"""`fabrivla-rl serve` against openpi's own client: the wire bytes, a query bit-equal to an
+in-process one, refused requests that leave the server serving, and batching."""
+
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fabrivla_rl import keys
+from fabrivla_rl.serving import PolicyServer, RequestError, wire
+from tests.toy_suite import REFERENCE, TASKS
+
+openpi = pytest.importorskip("openpi_client.websocket_client_policy", reason="openpi-client (scripts/setup.sh)")
+from openpi_client import msgpack_numpy  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+# openpi's client connects the way websockets >= 14 deprecates (not a context manager)
+pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager:DeprecationWarning")
+
+
+def test_the_wire_bytes_are_openpis():
+    message = {
+        "actions": np.arange(12, dtype=np.float32).reshape(3, 4),
+        "flags": np.array([True, False]),
+        "nested": {"risk": np.float64(0.25), "n": np.int64(3), "none": None, "text": "reach"},
+    }
+    assert wire.packb(message) == msgpack_numpy.packb(message)
+    back = wire.unpackb(msgpack_numpy.packb(message))
+    assert np.array_equal(back["actions"], message["actions"]) and back["actions"].dtype == np.float32
+    assert back["nested"]["risk"] == 0.25 and back["nested"]["text"] == "reach"
+    with pytest.raises(ValueError, match="dtype object"):
+        wire.packb({"x": np.array([object()])})
+
+
+@pytest.fixture(scope="module")
+def served(toy_checkpoints, toy_demos, tmp_path_factory):
+    """A toy checkpoint with a JCAC set, and its observation from a real toy-suite env."""
+    from fabrivla_rl.envs.factory import make_control_env
+    from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
+
+    root = tmp_path_factory.mktemp("serve")
+    calibrate_policy(toy_checkpoints[0], toy_demos, root / "jcac", epochs=3, progress=False, say=lambda *a: None)
+    env = make_control_env(REFERENCE, TASKS[0], image_size=(28, 28))
+    obs = env.reset(seed=3)
+    env.close()
+    return toy_checkpoints[0], str(root / "jcac" / "calibration_transformer.json"), obs
+
+
+def _request(obs, task=TASKS[0], seed=11) -> dict:
+    images = obs.get(keys.IMAGE_KEY)
+    request = {f"observation/image/{c}": images[c].permute(1, 2, 0).numpy() for c in images.keys()}
+    return {**request, "observation/state": obs.get(keys.STATE_KEY).numpy(), "task": task, "noise_seed": seed}
+
+
+def _in_process(policy, jcac, obs, seed):
+    from fabrivla_rl.policies.loading import load_collection_policy
+    from tests.toy_suite import SUITE
+
+    torch.set_num_threads(1)
+    td = obs.select(keys.IMAGE_KEY, keys.STATE_KEY).clone()
+    td.set(keys.INSTRUCTION_KEY, SUITE.instructions[TASKS[0]])
+    td.set(keys.NOISE_SEED_KEY, torch.tensor(seed, dtype=torch.int64))
+    return load_collection_policy(policy, jcac=jcac).module(td)
+
+
+class Server:
+    """``fabrivla-rl serve`` in a subprocess on a free loopback port."""
+
+    def __init__(self, *args):
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "fabrivla_rl.cli", "serve", "--port", "0", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
+        line = self.process.stdout.readline()
+        assert line.startswith("serving "), line + self.process.stdout.read()
+        self.uri = line.split(" on ", 1)[1].split()[0]
+
+    def client(self):
+        return openpi.WebsocketClientPolicy(self.uri)
+
+    def stop(self):
+        self.process.terminate()
+        self.process.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def server(served):
+    policy, jcac, _ = served
+    s = Server("--policy", policy, "--jcac", jcac)
+    yield s
+    s.stop()
+
+
+def test_openpis_client_gets_what_an_in_process_query_gives(served, server):
+    policy, jcac, obs = served
+    client = server.client()
+    meta = client.get_server_metadata()
+    assert meta["policy_fingerprint"] and meta["calibration_fingerprint"] and meta["n_exec"] >= 1
+    assert set(meta["request"]) >= {"observation/state", "prompt", "noise_seed"}
+    answer = client.infer(_request(obs, seed=11))
+    local = _in_process(policy, jcac, obs, 11)
+    assert np.array_equal(answer["actions"], local.get(keys.ACTION_KEY).numpy())  # bit-equal
+    assert np.array_equal(answer["jcac"]["radius"], local.get((keys.JCAC_KEY, "radius")).numpy())
+    assert answer["jcac"]["max_radius"] == float(local.get((keys.JCAC_KEY, "max_radius")))
+    assert answer["policy_fingerprint"] == meta["policy_fingerprint"]
+    from fabrivla_rl.policies.jcac import Calibration
+
+    sigma = float(local.get((keys.JCAC_KEY, "sigma")).max())
+    assert answer["risk"] == pytest.approx(Calibration.load(jcac).risk(TASKS[0], sigma))
+    # the noise seed fixes the query; another seed gives another prefix
+    assert np.array_equal(client.infer(_request(obs, seed=11))["actions"], answer["actions"])
+    assert not np.array_equal(client.infer(_request(obs, seed=12))["actions"], answer["actions"])
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda r: r.pop("observation/state"), "missing 'observation/state'"),
+        (lambda r: r.update({"observation/state": np.tile(r["observation/state"], 2)}), "must be ("),
+        (lambda r: r.update({"observation/state": np.zeros(4, np.int64)}), "float numpy array"),
+        (lambda r: r.update({k: v.astype(np.float32) for k, v in r.items() if "image" in k}), "must be uint8"),
+        (lambda r: r.update({k: v[..., :2] for k, v in r.items() if "image" in k}), "(H, W, 3)"),
+        (lambda r: r.update({k: np.zeros((2000, 8, 3), np.uint8) for k in r if "image" in k}), "at most 1024"),
+        (lambda r: r.update({"task": "fly"}), "unknown task 'fly'"),
+        (lambda r: r.update({"noise_seed": 1.5}), "must be an integer"),
+    ],
+    ids=["no-state", "state-shape", "state-dtype", "image-dtype", "image-shape", "oversize", "task", "seed"],
+)
+def test_a_bad_request_gets_an_error_and_the_server_serves_the_next(served, server, change, message):
+    _, _, obs = served
+    client = server.client()
+    bad = _request(obs)
+    change(bad)
+    with pytest.raises(RuntimeError, match="bad request") as err:
+        client.infer(bad)
+    assert message in str(err.value)
+    assert client.infer(_request(obs))["actions"].shape[-1] > 0  # the same connection goes on
+
+
+def test_batching_answers_concurrent_clients_within_tolerance(served):
+    policy, jcac, obs = served
+    s = Server("--policy", policy, "--jcac", jcac, "--batch-wait-ms", "300", "--max-batch", "4")
+    try:
+        clients = [s.client() for _ in range(3)]
+        answers, start = [None] * 3, threading.Barrier(3)
+
+        def ask(i):
+            start.wait()
+            answers[i] = clients[i].infer(_request(obs, seed=20 + i))
+
+        threads = [threading.Thread(target=ask, args=(i,)) for i in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+        assert max(a["server_timing"]["batch_size"] for a in answers) >= 2  # they went in together
+        for i, answer in enumerate(answers):
+            local = _in_process(policy, jcac, obs, 20 + i)
+            # a batched forward may round differently from one row alone; 1e-4 of the action scale
+            np.testing.assert_allclose(answer["actions"], local.get(keys.ACTION_KEY).numpy(), atol=1e-4, rtol=0)
+            np.testing.assert_allclose(
+                answer["jcac"]["radius"], local.get((keys.JCAC_KEY, "radius")).numpy(), atol=1e-4
+            )
+    finally:
+        s.stop()
+
+
+def test_requests_are_checked_in_process_too():
+    from fabrivla_rl.policies.loading import load_collection_policy
+
+    server = PolicyServer(load_collection_policy("random", suite=REFERENCE))
+    with pytest.raises(RequestError, match="a request is a dict"):
+        server.infer([1, 2])
+    assert server.metadata()["calibration"] is None
+
+
+def test_serve_refuses_a_public_address_and_bad_settings_in_one_line(capsys):
+    from fabrivla_rl.cli import main
+
+    assert main(["serve", "--policy", "random", "--host", "0.0.0.0"]) == 2
+    assert "add --public" in capsys.readouterr().err
+    assert main(["serve", "--policy", "random", "--port", "70000"]) == 2
+    assert "--port must be in 0..65535" in capsys.readouterr().err
