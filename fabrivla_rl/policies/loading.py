@@ -103,7 +103,11 @@ def load_collection_policy(
     policy (same fingerprint); the JCAC module is appended after the policy.
     """
     factory = policy_factory(spec)
-    if factory is None:
+    if spec.startswith(("ws://", "wss://")):  # a running `fabrivla-rl serve` (its module is in the serving layer)
+        remote = load_reference("fabrivla_rl.serving.remote:remote_policy", "remote policy")
+        loaded = remote(spec, suite=suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras)
+        loaded.factory = PolicySpec(spec, suite=suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras, jcac=jcac)
+    elif factory is None:
         loaded = _checkpoint(spec, suite, n_exec, noise_std, cameras, jcac)
     else:
         loaded = factory(suite=suite, n_exec=n_exec, noise_std=noise_std, cameras=cameras)
@@ -123,7 +127,7 @@ def policy_factory(spec: str):
     """The factory a built-in name or a ``package.module:factory`` spec names; ``None`` for a checkpoint path."""
     if spec in BUILT_IN_POLICIES:
         return load_reference(BUILT_IN_POLICIES[spec], "policy factory")
-    if is_artifact(spec):  # a committed checkpoint (fabrivla_rl.artifacts), not a module
+    if is_artifact(spec) or spec.startswith(("ws://", "wss://")):  # a committed checkpoint, or a policy server
         return None
     if _FACTORY.fullmatch(spec) and not Path(spec).exists():
         return load_reference(spec, "policy factory")

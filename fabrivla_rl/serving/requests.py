@@ -22,6 +22,32 @@ TASK = "task"
 NOISE_SEED = "noise_seed"
 
 
+BATCH = "batch_size"  # this project's extension: one frame holding B observations (the collectors' batches)
+MAX_BATCH = 256
+
+
+def split_batch(obs) -> list[dict] | None:
+    """The rows of a batched request (``batch_size`` = B, every value with a leading B), else ``None``.
+
+    openpi's clients send one observation per frame; a collector sends its whole batch in one,
+    so the server runs it as one policy call, as a local policy would (the same numbers).
+    """
+    if not isinstance(obs, dict) or BATCH not in obs:
+        return None
+    n = obs[BATCH]
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_BATCH:
+        raise RequestError(f"{BATCH} must be an integer in 1..{MAX_BATCH}, got {n!r}")
+    rows = [{} for _ in range(n)]
+    for key, value in obs.items():
+        if key == BATCH:
+            continue
+        if not isinstance(value, (np.ndarray, list)) or len(value) != n:
+            raise RequestError(f"in a batched request {key} must hold {n} rows")
+        for row, item in zip(rows, value):
+            row[key] = item.item() if isinstance(item, np.generic) else item
+    return rows
+
+
 class RequestError(ValueError):
     """A request the server refuses (missing key, wrong dtype or shape, oversize frame, unknown task)."""
 
@@ -83,8 +109,8 @@ class RequestSpec:
                 keys.INSTRUCTION_KEY: prompt,
             }
         )
-        if task is not None:  # scripted stand-ins (expert, random) read the task's index
-            td.set(keys.PLAN_TASK_INDEX_KEY, torch.tensor(list(self.tasks).index(task)))
+        # scripted stand-ins (random) read the task's index; -1 (no task) is an idle row to them
+        td.set(keys.PLAN_TASK_INDEX_KEY, torch.tensor(list(self.tasks).index(task) if task is not None else -1))
         seed = obs.get(NOISE_SEED)
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import http
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -21,7 +22,7 @@ import torch
 
 from fabrivla_rl import keys
 from fabrivla_rl.serving import wire
-from fabrivla_rl.serving.requests import TASK, RequestError, RequestSpec
+from fabrivla_rl.serving.requests import TASK, RequestError, RequestSpec, split_batch
 
 PROTOCOL = "openpi websocket (msgpack-numpy)"
 
@@ -60,6 +61,7 @@ class PolicyServer:
             self.loaded.cameras, suite.embodiment.state_dim, dict(suite.instructions), self.max_side
         )
         self.risk_calibration = self.risk_calibration or self.calibration
+        self._lock = threading.Lock()  # one policy call at a time
 
     def metadata(self) -> dict:
         """What a client receives on connect: the policy, its calibration and the request layout."""
@@ -81,6 +83,11 @@ class PolicyServer:
             "request": self.spec.describe(),
         }
 
+    def run_exclusive(self, queries: list, tasks: list) -> list[dict]:
+        """:meth:`infer_batch` under the server's lock (the batching worker takes it too)."""
+        with self._lock:
+            return self.infer_batch(queries, tasks)
+
     def infer(self, obs: dict) -> dict:
         """One request's answer (a :class:`RequestError` if the request is malformed)."""
         return self.infer_batch([self.spec.query(obs)], [obs.get(TASK)])[0]
@@ -101,10 +108,16 @@ class PolicyServer:
                 "policy_fingerprint": self.loaded.fingerprint,
                 "calibration_fingerprint": self.calibration_fingerprint,
                 "server_timing": {"infer_ms": ms, "batch_size": len(queries)},
+                # what JCAC and the decision tables read besides the actions (a client may attach its own JCAC)
+                "policy_query": {
+                    "context": out.get(keys.POLICY_CONTEXT_KEY)[i].float().numpy(),
+                    "state": out.get(keys.POLICY_STATE_KEY)[i].float().numpy(),
+                },
             }
             if (keys.JCAC_KEY, "radius") in out.keys(include_nested=True):
                 sigma = out.get((keys.JCAC_KEY, "sigma"))[i]
                 answer["jcac"] = {
+                    "sigma": sigma.numpy(),
                     "radius": out.get((keys.JCAC_KEY, "radius"))[i].numpy(),
                     "max_radius": float(out.get((keys.JCAC_KEY, "max_radius"))[i]),
                     "step_max_radius": out.get((keys.JCAC_KEY, "radius"))[i].amax(-1).numpy(),
@@ -138,7 +151,7 @@ async def _batches(server: PolicyServer, queue: asyncio.Queue, batch_wait_s: flo
             except TimeoutError:
                 break
         try:
-            answers = await asyncio.to_thread(server.infer_batch, [q for q, _, _ in items], [t for _, t, _ in items])
+            answers = await asyncio.to_thread(server.run_exclusive, [q for q, _, _ in items], [t for _, t, _ in items])
         except Exception as err:  # noqa: BLE001 - the clients get the reason, the server keeps serving
             for _, _, future in items:
                 future.set_exception(err)
@@ -175,10 +188,15 @@ async def run_server(
                     obs = wire.unpackb(message)
                 except Exception as err:  # noqa: BLE001 - anything msgpack cannot read is a bad request
                     raise RequestError(f"the request is not msgpack-numpy: {err}") from err
-                query = server.spec.query(obs)
-                future = asyncio.get_running_loop().create_future()
-                await queue.put((query, obs.get(TASK), future))
-                answer = await future
+                rows = split_batch(obs)
+                if rows is None:  # openpi's one observation per frame
+                    future = asyncio.get_running_loop().create_future()
+                    await queue.put((server.spec.query(obs), obs.get(TASK), future))
+                    answer = await future
+                else:  # a collector's batch: one policy call, as a local policy makes
+                    queries = [server.spec.query(row) for row in rows]
+                    tasks = [row.get(TASK) for row in rows]
+                    answer = {"batch": await asyncio.to_thread(server.run_exclusive, queries, tasks)}
             except RequestError as err:
                 await connection.send(f"bad request: {err}")
                 continue

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -71,10 +72,10 @@ def _in_process(policy, jcac, obs, seed):
 class Server:
     """``fabrivla-rl serve`` in a subprocess on a free loopback port."""
 
-    def __init__(self, *args):
+    def __init__(self, *args, port: str = "0"):
         env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "fabrivla_rl.cli", "serve", "--port", "0", *args],
+            [sys.executable, "-m", "fabrivla_rl.cli", "serve", "--port", port, *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -191,3 +192,83 @@ def test_serve_refuses_a_public_address_and_bad_settings_in_one_line(capsys):
     assert "add --public" in capsys.readouterr().err
     assert main(["serve", "--policy", "random", "--port", "70000"]) == 2
     assert "--port must be in 0..65535" in capsys.readouterr().err
+
+
+def _collect(policy, jcac, out, workers, episodes=2):
+    from fabrivla_rl.cli import main
+
+    return main(
+        [
+            "collect",
+            "--suite",
+            REFERENCE,
+            "--policy",
+            policy,
+            "--jcac",
+            jcac,
+            "--tasks",
+            "all",
+            "--episodes",
+            str(episodes),
+            "--image-size",
+            "28",
+            "--workers",
+            str(workers),
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
+
+
+def _same_rows(a, b):
+    from fabrivla_rl.data import RunBuffer
+
+    ta, tb = RunBuffer(a).decisions(), RunBuffer(b).decisions()
+    assert len(ta) == len(tb) > 0
+    for key in ta.keys(include_nested=True, leaves_only=True):
+        if key != "latency_s":
+            torch.testing.assert_close(ta[key], tb[key], rtol=0, atol=0, equal_nan=True, msg=str(key))
+    assert [(e.item, e.success) for e in RunBuffer(a).episode_rows()] == [
+        (e.item, e.success) for e in RunBuffer(b).episode_rows()
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_collection_through_the_server_equals_the_local_one_row_for_row(served, server, tmp_path, workers):
+    policy, jcac, _ = served
+    assert _collect(policy, jcac, tmp_path / "local", workers) == 0
+    assert _collect(server.uri, jcac, tmp_path / "remote", workers) == 0
+    _same_rows(tmp_path / "local", tmp_path / "remote")
+
+
+@pytest.mark.slow
+def test_a_server_that_goes_away_keeps_complete_episodes_and_the_run_resumes(served, tmp_path, capsys):
+    from fabrivla_rl.data import RunBuffer
+
+    policy, jcac, _ = served
+    s = Server("--policy", policy, "--jcac", jcac)
+    port = s.uri.rsplit(":", 1)[1]
+    out = tmp_path / "remote"
+    result = {}
+    worker = threading.Thread(target=lambda: result.update(rc=_collect(s.uri, jcac, out, 1, episodes=4)))
+    worker.start()
+    episodes = out / "episodes"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (episodes.exists() and len(list(episodes.iterdir())) >= 1):
+        time.sleep(0.2)
+    s.process.kill()  # the server dies mid-run
+    s.process.wait()
+    worker.join(timeout=300)
+    err = capsys.readouterr().err
+    assert result["rc"] == 2 and ("went away" in err or "closed the connection" in err), err
+    kept = RunBuffer(out).episode_rows()
+    assert 1 <= len(kept) < 8 and RunBuffer(out).verify() == {}
+    again = Server("--policy", policy, "--jcac", jcac, port=port)
+    try:
+        assert _collect(again.uri, jcac, out, 1, episodes=4) == 0
+    finally:
+        again.stop()
+    assert _collect(policy, jcac, tmp_path / "local", 1, episodes=4) == 0
+    _same_rows(tmp_path / "local", out)
