@@ -43,6 +43,7 @@ nav:
       - Adding a perturbation: adding_a_perturbation.md
   - JCAC: jcac.md
   - Collection: collection.md
+  - Serving a policy: serving.md
   - Evaluation: evaluation.md
   - Studies:
       - Stress (§5.3): studies/stress.md

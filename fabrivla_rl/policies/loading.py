@@ -5,6 +5,7 @@ A policy is named (``--policy``, a plan's ``policy``) by one of
 - a built-in name in :data:`BUILT_IN_POLICIES` (``expert``, ``random``);
 - a FabriVLA checkpoint directory (``fabrivla-rl train`` writes one), or a committed one named
   ``artifact:NAME`` (:mod:`fabrivla_rl.artifacts`; e.g. ``artifact:reference_policy_v3/checkpoint``);
+- ``ws://HOST:PORT``: a policy served by ``fabrivla-rl serve`` (:mod:`fabrivla_rl.serving.remote`);
 - ``package.module:factory``: any callable ``factory(*, suite, n_exec, noise_std, cameras)``
   returning a :class:`LoadedPolicy` (``None`` arguments: the policy's own values; options that
   do not apply are refused with a :class:`~fabrivla_rl.errors.ConfigurationError`). Workers
