@@ -52,6 +52,12 @@ class TrainCommand:
         metadata=setting("N Euler steps the trained policy samples with (default: the config's, 50 / 10 for tiny)"),
     )
     data_workers: int = field(default=0, metadata=setting("DataLoader worker processes preparing batches"))
+    logger: tuple[str, ...] | None = field(
+        default=None,
+        metadata=setting(
+            "comma list of loggers beside the CSV log (OUT/logs): tensorboard, wandb (each needs its package)"
+        ),
+    )
     seed: int = field(default=0, metadata=setting("training seed"))
     action_source: str = field(
         default="executed", metadata=setting("executed or raw expert actions", choices=("executed", "raw"))
@@ -137,7 +143,12 @@ class TrainCommand:
             eval_episodes=self.eval_episodes,
             train=train,
             resume=self.resume,
-            launch=Launch(device=self.device, accumulate=self.accumulate, data_workers=self.data_workers),
+            launch=Launch(
+                device=self.device,
+                accumulate=self.accumulate,
+                data_workers=self.data_workers,
+                loggers=("csv", *(self.logger or ())),
+            ),
             euler_steps=self.euler_steps,
             init_from=self.init_from,
             prediction=self.prediction,

@@ -132,6 +132,13 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
         )
         report["heldout_prefix_mae_policy"] = policy_prefix_error(model, tokenizer, test)
         report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
+        from fabrivla_rl.policies.fabrivla.train_logs import log_scalars, training_loggers
+
+        log_scalars(
+            training_loggers(request.out, request.launch.loggers),
+            {"heldout_prefix_mae": report["heldout_prefix_mae_policy"]},
+            report["step"],
+        )
         say(
             f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
             f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}"

@@ -1,3 +1,4 @@
+import importlib.util
 import json
 import subprocess
 import sys
@@ -49,6 +50,26 @@ def test_train_checkpoint_resume_and_loss_curve(demo_root, tmp_path):
     assert any(not torch.equal(before[k], after[k]) for k in before)
     norms = json.loads((ckpt / "normalization.json").read_text())
     assert norms["action"]["valid_dim"] == 4 and len(norms["action"]["low"]) == 24
+    # TorchRL's CSV logger: one row per optimiser step, the resume going on in the same files
+    from fabrivla_rl.policies.fabrivla.train import learning_rate, recipe
+    from fabrivla_rl.policies.fabrivla.train_logs import read_csv_scalars
+
+    losses = read_csv_scalars(out, "loss")
+    assert sorted(losses) == list(range(1, 9))
+    assert [losses[k] for k in range(1, 9)] == pytest.approx(state["losses"])
+    cfg = recipe("tiny", steps=8, batch_size=4, checkpoint_every=3)
+    assert read_csv_scalars(out, "lr") == pytest.approx({k + 1: learning_rate(cfg, k) for k in range(8)})
+    assert all(v > 0 for v in read_csv_scalars(out, "samples_per_s").values())
+
+
+def test_an_unknown_or_missing_logger_is_refused_before_anything_is_written(demo_root, tmp_path, capsys):
+    base = ["train", "--config", "tiny", "--data", str(demo_root), "--steps", "1", "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--logger", "neptune"]) == 2
+    assert "unknown --logger neptune" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    missing = next((k for k in ("tensorboard", "wandb") if importlib.util.find_spec(k) is None), None)
+    if missing:
+        assert main([*base, "--out", str(tmp_path / "b"), "--logger", missing]) == 2
+        assert f"needs the {missing} package" in capsys.readouterr().err and not (tmp_path / "b").exists()
 
 
 def test_train_cli_errors_are_one_line(tmp_path):

@@ -31,6 +31,7 @@ from fabrivla_rl.policies.fabrivla.data import ChunkSamples
 from fabrivla_rl.policies.fabrivla.distributed import Processes
 from fabrivla_rl.policies.fabrivla.model import PADDED_STEPS, FabriVLA, loss_weights
 from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
+from fabrivla_rl.policies.fabrivla.train_logs import check_loggers, log_scalars, training_loggers
 
 
 @dataclass
@@ -71,12 +72,14 @@ class Launch:
     device: str | None = None  # None: CUDA when available, else CPU
     accumulate: int = 1  # micro-batches per optimiser step and process
     data_workers: int = 0  # DataLoader worker processes preparing batches
+    loggers: tuple[str, ...] = ("csv",)  # TorchRL loggers of the training scalars (fabrivla.train_logs)
 
     def __post_init__(self):
         if self.accumulate < 1 or self.data_workers < 0:
             raise ConfigurationError(
                 "accumulate must be >= 1 and data_workers >= 0", settings=("accumulate", "data_workers")
             )
+        check_loggers(self.loggers)
 
 
 #: Training recipes per model preset: what ``fabrivla-rl train --config NAME`` uses unless told otherwise.
@@ -274,10 +277,15 @@ def train(
     bar = tqdm(
         total=cfg.steps, initial=summary["step"], desc="train", unit="step", disable=not (progress and procs.main)
     )
+    loggers = training_loggers(out, launch.loggers) if procs.main else []
     t0 = time.perf_counter() - summary["seconds"]
     while summary["step"] < cfg.steps:
+        t_step = time.perf_counter()
+        lr = learning_rate(cfg, summary["step"])
         loss = _optimiser_step(net, optimizer, params, next(steps), cfg, procs, summary["step"])
         summary["step"] += 1
+        rate = cfg.batch_size * launch.accumulate * procs.world / max(time.perf_counter() - t_step, 1e-9)
+        log_scalars(loggers, {"loss": loss, "lr": lr, "samples_per_s": rate}, summary["step"])
         summary["losses"].append(loss)
         bar.update()
         bar.set_postfix(loss=f"{loss:.4f}")

@@ -1,0 +1,69 @@
+"""Training logs through TorchRL's loggers: CSV always, TensorBoard and wandb where installed and asked for.
+
+Scalars per optimiser step: ``loss``, ``lr``, ``samples_per_s``; after training, the held-out
+executed-prefix MAE (``heldout_prefix_mae``, at the policy's N) at the last step. The CSV logger
+writes ``OUT/logs/train/scalars/<name>.csv`` (``step,value`` lines, appended: a resumed run
+goes on in the same files, so steps between the last checkpoint and a kill appear twice — read
+the last value of each step, as :func:`read_csv_scalars` does).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+from fabrivla_rl.errors import ConfigurationError
+
+LOGGERS = ("csv", "tensorboard", "wandb")
+EXPERIMENT = "train"
+
+
+def check_loggers(kinds) -> None:
+    """Refuse an unknown logger, or one whose package is not installed, before anything runs."""
+    unknown = sorted(set(kinds) - set(LOGGERS))
+    if unknown:
+        raise ConfigurationError(
+            f"unknown logger {', '.join(unknown)}; choose from {', '.join(LOGGERS)}", settings=("logger",)
+        )
+    for kind in set(kinds) - {"csv"}:
+        if importlib.util.find_spec(kind) is None:
+            raise ConfigurationError(
+                f"the {kind} logger needs the {kind} package: pip install {kind}", settings=("logger",)
+            )
+
+
+def training_loggers(out: str | Path, kinds=("csv",)) -> list:
+    """TorchRL loggers under ``OUT/logs`` (CSV is always among them)."""
+    from torchrl.record.loggers import CSVLogger
+
+    check_loggers(kinds)
+    log_dir = Path(out) / "logs"
+    loggers = [CSVLogger(EXPERIMENT, log_dir=str(log_dir))]
+    for kind in ("tensorboard", "wandb"):
+        if kind not in kinds:
+            continue
+        if kind == "tensorboard":
+            from torchrl.record.loggers import TensorboardLogger
+
+            loggers.append(TensorboardLogger(EXPERIMENT, log_dir=str(log_dir / "tensorboard")))
+        else:
+            from torchrl.record.loggers import WandbLogger
+
+            loggers.append(WandbLogger(exp_name=EXPERIMENT, save_dir=str(log_dir / "wandb")))
+    return loggers
+
+
+def log_scalars(loggers, scalars: dict, step: int) -> None:
+    for logger in loggers:
+        for name, value in scalars.items():
+            logger.log_scalar(name, float(value), step=step)
+
+
+def read_csv_scalars(out: str | Path, name: str) -> dict[int, float]:
+    """One scalar's CSV log: step -> value (the last one written where a resume repeated a step)."""
+    path = Path(out) / "logs" / EXPERIMENT / "scalars" / f"{name}.csv"
+    values = {}
+    for line in path.read_text().splitlines():
+        step, value = line.split(",")
+        values[int(step)] = float(value)
+    return values
