@@ -24,6 +24,7 @@ import base64
 import html
 import io
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,13 @@ def _ranks_by(calibration, risk_calibration):
     return ranks if ranks is not None and ranks.task_max_sigma else None
 
 
+def episode_video(run_dir: str | Path, item: int) -> Path | None:
+    """The episode's video: where ``collect --video`` writes it (``OUT/videos/<item>.mp4``), else in its episode folder."""
+    candidates = [Path(run_dir) / "videos" / f"{item:06d}.mp4"]
+    candidates += [Path(run_dir) / "episodes" / f"{item:06d}" / n for n in VIDEO_NAMES]
+    return next((p for p in candidates if p.exists()), None)
+
+
 def episode_cards(run_dir: str | Path, ranks=None) -> list[dict]:
     """Per episode: what the page shows, by descending risk (None last).
 
@@ -86,8 +94,7 @@ def episode_cards(run_dir: str | Path, ranks=None) -> list[dict]:
             images = thumbs[camera].numpy()
             picks = np.unique(np.linspace(0, len(images) - 1, min(MAX_FRAMES, len(images))).round().astype(int))
             frames = [_png(images[i]) for i in picks] if len(images) else []
-        episode_dir = Path(run_dir) / "episodes" / f"{row.item:06d}"
-        video = next((episode_dir / n for n in VIDEO_NAMES if (episode_dir / n).exists()), None)
+        video = episode_video(run_dir, row.item)
         raw = row.max_radius if row.max_radius is not None and math.isfinite(row.max_radius) else None
         score = comparable if ranks is not None else raw
         cards.append(
@@ -171,7 +178,9 @@ def write_review_page(
             "".join(f'<img src="{f}" alt="decision frame">' for f in c["frames"])
             or '<span class="none">no frames</span>'
         )
-        video = f'<a href="{html.escape(Path(c["video"]).resolve().as_uri())}">video</a>' if c["video"] else ""
+        # relative to the page, so the report folder and its run can move together
+        link = Path(os.path.relpath(Path(c["video"]).resolve(), out.resolve().parent)).as_posix() if c["video"] else ""
+        video = f'<a class="video" href="{html.escape(link)}">video</a>' if c["video"] else ""
         score = "—" if c["score"] is None else f"{c['score']:.3f}"
         raw = "—" if c["raw"] is None else f"{c['raw']:.4g}"
         rows.append(

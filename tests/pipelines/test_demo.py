@@ -195,3 +195,36 @@ def test_demo_settings_are_checked_before_anything_runs(tmp_path, capsys):
 def test_the_report_is_the_golden_one(demo):
     out = demo[0]
     check_report("demo", out / "report" / "report.json", out, [out / "policy"])
+
+
+def test_the_review_pages_video_links_are_relative_and_play_in_chromium(tmp_path):
+    from selenium.webdriver.common.by import By
+
+    from fabrivla_rl.studies.review_page import write_review_page
+
+    run = tmp_path / "run"
+    common = ["--suite", "tests.toy_suite:SUITE", "--policy", "random", "--tasks", "all", "--episodes", "1"]
+    assert (
+        main(
+            ["collect", *common, "--image-size", "28", "--workers", "1", "--video", "--no-progress", "--out", str(run)]
+        )
+        == 0
+    )
+    page = write_review_page(run, tmp_path / "report" / "review.html")
+    browser = _chromium()
+    try:
+        browser.get(page.resolve().as_uri())
+        links = [a.get_attribute("href") for a in browser.find_elements(By.CSS_SELECTOR, "a.video")]
+        rows = RunBuffer(run).episode_rows()
+        assert len(links) == len(rows) == 2
+        html_text = page.read_text()
+        assert "file://" not in html_text and '"../run/videos/' in html_text  # relative to the page
+        # the H.264 file plays: Chromium reads its metadata and a positive duration
+        duration = browser.execute_async_script(
+            "const done = arguments[arguments.length - 1]; const v = document.createElement('video');"
+            "v.onloadedmetadata = () => done(v.duration); v.onerror = () => done(-1); v.src = arguments[0];",
+            links[0],
+        )
+        assert duration > 0
+    finally:
+        browser.quit()
