@@ -33,10 +33,16 @@ def check_loggers(kinds) -> None:
 
 
 def training_loggers(out: str | Path, kinds=("csv",)) -> list:
-    """TorchRL loggers under ``OUT/logs`` (CSV is always among them)."""
-    from torchrl.record.loggers import CSVLogger
+    """TorchRL loggers under ``OUT/logs`` (CSV is always among them).
 
+    None where TorchRL is not installed: training runs without the simulation stack (the GPU
+    check's environment), and then ``train.json`` and ``loss.png`` are its record.
+    """
     check_loggers(kinds)
+    try:
+        from torchrl.record.loggers import CSVLogger
+    except ImportError:
+        return []
     log_dir = Path(out) / "logs"
     loggers = [CSVLogger(EXPERIMENT, log_dir=str(log_dir))]
     for kind in ("tensorboard", "wandb"):
