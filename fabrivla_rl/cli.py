@@ -361,13 +361,13 @@ def _serve(args: argparse.Namespace) -> int:
             f"serve needs the serve extra ({err.name} is missing): pip install -e '.[serve]'"
         ) from err
     check_bind(args.host, args.port, args.public)
-    server = build_server(
-        args.policy, jcac=args.jcac, risk_jcac=args.risk_calibration, monitor=args.monitor, max_side=args.max_side
-    )
-    if args.batch_wait_ms < 0 or args.max_batch < 1:
+    if args.batch_wait_ms < 0 or args.max_batch < 1:  # checked before the policy loads
         from fabrivla_rl.errors import ConfigurationError
 
         raise ConfigurationError("--batch-wait-ms must be >= 0 and --max-batch >= 1")
+    server = build_server(
+        args.policy, jcac=args.jcac, risk_jcac=args.risk_calibration, monitor=args.monitor, max_side=args.max_side
+    )
 
     def ready(port: int) -> None:
         batching = (

@@ -11,8 +11,6 @@ policy), the server's JCAC outputs when it has a calibration — plus the round 
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -21,12 +19,6 @@ from tensordict.nn import TensorDictModuleBase
 from fabrivla_rl import keys
 from fabrivla_rl.errors import ConfigurationError, EnvError
 from fabrivla_rl.serving import wire
-
-REMOTE = re.compile(r"wss?://[^\s/]+(:\d+)?/?")
-
-
-def is_remote(spec: str) -> bool:
-    return bool(REMOTE.fullmatch(spec))
 
 
 class RemotePolicy(TensorDictModuleBase):
