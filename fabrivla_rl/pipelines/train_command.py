@@ -24,7 +24,22 @@ class TrainCommand:
 
     data: str = field(metadata=setting("demonstration dataset (fabrivla-rl collect-demos)"))
     out: str = field(metadata=setting("run directory: checkpoint/, loss.png, train.json"))
-    config: str = field(default="small", metadata=setting("paper, small or tiny"))
+    config: str = field(default="small", metadata=setting("FabriVLA preset: paper, small or tiny"))
+    policy_class: str = field(
+        default="fabrivla",
+        metadata=setting(
+            "the policy class trained: FabriVLA, or TorchRL's TinyVLA (its recipe: 4000 steps, batch 64, lr 1e-3)",
+            choices=("fabrivla", "tinyvla"),
+        ),
+    )
+    action_noise: float | None = field(
+        default=None,
+        metadata=setting(
+            "TinyVLA only: seeded Gaussian noise (env units) on its executed prefix, so rollouts of one "
+            "configuration differ (default 0.05; 0: deterministic)",
+            metavar="STD",
+        ),
+    )
     tasks: str | None = field(default=None, metadata=setting("restrict to these tasks (default: all in the dataset)"))
     backbone: str | None = field(default=None, metadata=setting("local InternVL checkpoint directory (paper config)"))
     steps: int | None = field(
@@ -119,7 +134,7 @@ class TrainCommand:
         from fabrivla_rl.policies.fabrivla.train import Launch, recipe
 
         train = recipe(
-            self.config,
+            self.config if self.policy_class == "fabrivla" else self.policy_class,
             steps=self.steps,
             batch_size=self.batch_size,
             lr=self.lr,
@@ -136,6 +151,8 @@ class TrainCommand:
             data=self.data,
             out=self.out,
             config=self.config,
+            policy_class=self.policy_class,
+            action_noise=self.action_noise,
             tasks=self.tasks,
             backbone=self.backbone,
             action_source=self.action_source,

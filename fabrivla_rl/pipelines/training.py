@@ -22,6 +22,8 @@ class TrainRequest:
     data: str
     out: str
     config: str = "small"
+    policy_class: str = "fabrivla"  # or "tinyvla" (fabrivla_rl.pipelines.tinyvla_training)
+    action_noise: float | None = None  # TinyVLA only: noise on its executed prefix (None: the class default)
     tasks: str | None = None  # restrict to these tasks (default: all in the dataset)
     backbone: str | None = None
     action_source: str = "executed"
@@ -45,6 +47,23 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
 
     Under ``torchrun`` every process trains; rank 0 alone runs the checks and writes the record.
     """
+    if request.policy_class == "tinyvla":
+        from fabrivla_rl.pipelines.tinyvla_training import train_tinyvla_policy
+
+        return train_tinyvla_policy(request, progress=progress, say=say)
+    if request.policy_class != "fabrivla":
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError(
+            f"unknown policy class {request.policy_class!r}; use fabrivla or tinyvla", settings=("policy_class",)
+        )
+    if request.action_noise is not None:
+        from fabrivla_rl.errors import ConfigurationError
+
+        raise ConfigurationError(
+            "action_noise applies to --policy-class tinyvla only (FabriVLA samples its own noise)",
+            settings=("action_noise",),
+        )
     from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
     from fabrivla_rl.policies.fabrivla.config import for_suite

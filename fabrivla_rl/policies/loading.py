@@ -3,8 +3,8 @@
 A policy is named (``--policy``, a plan's ``policy``) by one of
 
 - a built-in name in :data:`BUILT_IN_POLICIES` (``expert``, ``random``);
-- a FabriVLA checkpoint directory (``fabrivla-rl train`` writes one), or a committed one named
-  ``artifact:NAME`` (:mod:`fabrivla_rl.artifacts`; e.g. ``artifact:reference_policy_v3/checkpoint``);
+- a FabriVLA or TinyVLA checkpoint directory (``fabrivla-rl train [--policy-class tinyvla]``
+  writes one), or a committed one named ``artifact:NAME`` (:mod:`fabrivla_rl.artifacts`; e.g. ``artifact:reference_policy_v3/checkpoint``);
 - ``ws://HOST:PORT``: a policy served by ``fabrivla-rl serve`` (:mod:`fabrivla_rl.serving.remote`);
 - ``package.module:factory``: any callable ``factory(*, suite, n_exec, noise_std, cameras)``
   returning a :class:`LoadedPolicy` (``None`` arguments: the policy's own values; options that
@@ -188,6 +188,10 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
         raise ConfigurationError(
             "noise_std applies to the scripted expert only; a checkpoint samples its own noise", settings=("noise_std",)
         )
+    from fabrivla_rl.policies.tinyvla.checkpoint import is_tinyvla_checkpoint
+
+    if is_tinyvla_checkpoint(path):
+        return _tinyvla_checkpoint(spec, path, suite, n_exec, cameras, jcac)
     from fabrivla_rl.policies.device import default_device
 
     model = load_policy(path).to(default_device())
@@ -214,6 +218,25 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
         integration_steps=cfg.euler_steps,
         render_preset=cfg.render_preset,
     )
+
+
+def _tinyvla_checkpoint(spec: str, path: Path, suite, n_exec, cameras, jcac) -> LoadedPolicy:
+    from fabrivla_rl.policies.tinyvla.checkpoint import load_tinyvla
+
+    policy, cfg = load_tinyvla(path, n_exec)
+    if cameras is not None and tuple(cameras) != cfg.cameras:
+        raise ConfigurationError(
+            f"{spec} was trained on cameras {list(cfg.cameras)}; it cannot run on {list(cameras)} (leave --cameras out)"
+        )
+    if suite is not None and suite != cfg.suite:
+        raise ConfigurationError(f"{spec} was trained for suite {cfg.suite}, not {suite}")
+    factory = PolicySpec(spec, n_exec=n_exec, jcac=jcac)  # the trunk hook does not pickle: workers rebuild it
+    return loaded_tinyvla(policy, cfg.suite, f"TinyVLA {spec}", factory=factory, render_preset=cfg.render_preset)
+
+
+def loaded_tinyvla(policy, suite: str, label: str = "TinyVLA", **fields) -> LoadedPolicy:
+    """A :class:`LoadedPolicy` of a :class:`~fabrivla_rl.policies.tinyvla.TinyVLAPolicy` (what collectors take)."""
+    return LoadedPolicy(policy, label, suite, policy.n_exec, policy.cameras, 0.005, policy.fingerprint(), **fields)
 
 
 def jcac_head_dir(artifact: str, calibration) -> Path:

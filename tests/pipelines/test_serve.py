@@ -244,6 +244,27 @@ def test_a_collection_through_the_server_equals_the_local_one_row_for_row(served
 
 
 @pytest.mark.slow
+def test_a_collection_through_a_batching_server_has_the_local_episode_outcomes(served, tmp_path):
+    """Two workers' frames share the server's policy calls: the same outcomes, decisions within 1e-4."""
+    from fabrivla_rl.data import RunBuffer
+
+    policy, jcac, _ = served
+    s = Server("--policy", policy, "--jcac", jcac, "--batch-wait-ms", "100", "--max-batch", "8")
+    try:
+        assert _collect(s.uri, jcac, tmp_path / "remote", 2, episodes=1) == 0
+    finally:
+        s.stop()
+    assert _collect(policy, jcac, tmp_path / "local", 2, episodes=1) == 0
+    local, remote = RunBuffer(tmp_path / "local"), RunBuffer(tmp_path / "remote")
+    outcome = lambda run: [(e.item, e.success, e.first_success_step, e.length, e.decisions) for e in run.episode_rows()]  # noqa: E731
+    assert outcome(local) == outcome(remote)
+    a, b = local.decisions(), remote.decisions()
+    assert len(a) == len(b) > 0
+    for key in ("prefix", "max_radius"):
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-4, msg=key)
+
+
+@pytest.mark.slow
 def test_a_server_that_goes_away_keeps_complete_episodes_and_the_run_resumes(served, tmp_path, capsys):
     from fabrivla_rl.data import RunBuffer
 

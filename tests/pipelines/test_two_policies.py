@@ -1,5 +1,6 @@
 """JCAC on two policy classes through one code path: FabriVLA and TorchRL's TinyVLA (tiny, untrained)."""
 
+import json
 import math
 
 import pytest
@@ -94,3 +95,59 @@ def test_the_calibrated_set_attaches_to_tinyvla_in_closed_loop_and_refuses_the_o
     assert len(radius) and torch.isfinite(radius).all() and (radius > 0).all()
     with pytest.raises(DataError, match="fitted on policy"):
         calibration.check_policy(fitted["fabrivla"][0].fingerprint)
+
+
+def _train_tinyvla(demos, out, *extra):
+    from fabrivla_rl.cli import main
+
+    args = ["train", "--policy-class", "tinyvla", "--data", demos["scale_fit"], "--out", str(out)]
+    return main(args + ["--batch-size", "8", "--checkpoint-every", "10", "--no-progress", *extra])
+
+
+def test_tinyvla_trains_from_the_cli_resumes_exactly_and_runs_as_a_policy(toy_demos, tmp_path, capsys):
+    from safetensors.torch import load_file
+
+    from fabrivla_rl.policies.fabrivla.train_logs import read_csv_scalars
+
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert _train_tinyvla(toy_demos, whole, "--steps", "30", "--heldout", toy_demos["dev"]) == 0
+    report = json.loads((whole / "train.json").read_text())
+    assert report["policy_class"] == "tinyvla" and report["step"] == 30
+    assert report["final_loss_mean_last_50"] < report["first_loss"]
+    assert math.isfinite(report["heldout_prefix_mae_policy"]) and report["heldout_prefix_mae_policy"] > 0
+    assert sorted(read_csv_scalars(whole, "loss")) == list(range(1, 31))
+    # killed after its step-10 checkpoint and resumed: the same weights as the run that was never stopped
+    assert _train_tinyvla(toy_demos, cut, "--steps", "10") == 0
+    assert _train_tinyvla(toy_demos, cut, "--steps", "30", "--resume") == 0
+    a, b = (
+        load_file(str(whole / "checkpoint" / "model.safetensors")),
+        load_file(str(cut / "checkpoint" / "model.safetensors")),
+    )
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # the checkpoint is a --policy like a FabriVLA one: same fingerprint for the same files, a collection runs
+    loaded = load_collection_policy(str(whole / "checkpoint"))
+    assert loaded.fingerprint == load_collection_policy(str(cut / "checkpoint")).fingerprint
+    assert loaded.fingerprint.startswith("tinyvla:") and loaded.cameras == ("top",) and loaded.suite == REFERENCE
+    assert load_collection_policy(str(whole / "checkpoint"), n_exec=2).fingerprint != loaded.fingerprint
+    plan = build_plan(REFERENCE, list(TASKS), 1)
+    config = CollectConfig(image_size=28, workers=1, n_exec=loaded.n_exec, cameras=loaded.cameras, thumbnail_size=8)
+    collect(plan, tmp_path / "run", loaded.module, config, progress=False)
+    actions = RunBuffer(tmp_path / "run").decisions()["prefix"]
+    assert len(actions) and torch.isfinite(actions).all() and actions.abs().sum() > 0
+    # the compact export (bf16 weights, no optimiser state) is checked on held-out demonstrations
+    from fabrivla_rl.cli import main
+
+    compact = tmp_path / "compact"
+    assert main(["export-policy", str(whole / "checkpoint"), str(compact), "--heldout", toy_demos["dev"]]) == 0
+    assert {p.name for p in compact.iterdir()} == {"tinyvla.json", "model.safetensors", "export.json", ".digest"}
+    export = json.loads((compact / "export.json").read_text())
+    assert abs(export["mae_after"] - export["mae_before"]) <= 0.02 * export["mae_before"]
+    assert load_collection_policy(str(compact)).fingerprint.startswith("tinyvla:")
+    # FabriVLA's settings are refused for a TinyVLA run, in one line, before anything is written
+    capsys.readouterr()
+    assert _train_tinyvla(toy_demos, tmp_path / "refused", "--euler-steps", "3") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "euler_steps" in err.replace("-", "_") and "FabriVLA only" in err
+    assert not (tmp_path / "refused").exists()
+    args = ["train", "--data", toy_demos["scale_fit"], "--out", str(tmp_path / "refused"), "--action-noise", "0.1"]
+    assert main(args) == 2 and "tinyvla only" in capsys.readouterr().err

@@ -37,6 +37,12 @@ def export_policy(checkpoint: str | Path, out: str | Path, dtype: str = "bfloat1
         raise ConfigurationError(f"dtype {dtype}: use one of {', '.join(DTYPES)}", settings=("dtype",))
     if out.exists():
         raise DataError(f"{out} exists; remove it or choose another directory")
+    from fabrivla_rl.policies.tinyvla.checkpoint import is_tinyvla_checkpoint
+
+    if is_tinyvla_checkpoint(source):  # the second policy class: its own files, the same check
+        from fabrivla_rl.policies.tinyvla.evaluation import export_tinyvla
+
+        return export_tinyvla(source, out, DTYPES[dtype], TOLERANCE, heldout)
     model = load_policy(source)  # refuses an incomplete or mismatched checkpoint
     state = load_file(str(source / WEIGHTS))
     # the normalisation statistics are buffers: keep them exact, cast only floating parameters

@@ -91,6 +91,8 @@ RECIPES = {
     "paper": dict(steps=80_000, bf16=True, batch_size=64, lr=1e-4, warmup_steps=1000, checkpoint_every=2000),
     "small": dict(steps=1500, batch_size=32, lr=3e-4),
     "tiny": dict(steps=1500, batch_size=32, lr=3e-4),
+    # ``--policy-class tinyvla`` (fabrivla_rl.policies.tinyvla.train): a small regressor, larger steps
+    "tinyvla": dict(steps=4000, batch_size=64, lr=1e-3),
 }
 RECIPE_SOURCES = {
     "paper": {
