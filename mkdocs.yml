@@ -41,6 +41,7 @@ nav:
   - How-to:
       - Adding a suite: adding_a_suite.md
       - Adding a perturbation: adding_a_perturbation.md
+      - LeRobot datasets: lerobot.md
   - JCAC: jcac.md
   - Collection: collection.md
   - Serving a policy: serving.md

@@ -166,6 +166,87 @@ def _export_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_lerobot(args: argparse.Namespace) -> int:
+    from fabrivla_rl.data.lerobot.export import export_lerobot, source_kind
+    from fabrivla_rl.envs import get_suite
+    from fabrivla_rl.errors import ConfigurationError
+
+    kind = source_kind(args.src)
+    if kind == "demo_dataset":
+        from fabrivla_rl.data import DemoDataset
+
+        reference = DemoDataset(args.src).suite
+    else:
+        from fabrivla_rl.data import RunBuffer
+
+        reference = RunBuffer(args.src).record()["suite"]
+    try:  # the instructions become LeRobot's task strings; a suite that cannot be loaded keeps the task names
+        suite = get_suite(reference)
+        instructions, robot = dict(suite.instructions), suite.embodiment.name
+        rate = getattr(suite.embodiment, "control_hz", None)
+    except ConfigurationError as err:
+        print(f"note: {err}; the task names are the LeRobot tasks", file=sys.stderr)
+        instructions, robot, rate = None, None, None
+    info = export_lerobot(
+        args.src,
+        args.out,
+        fps=args.fps,
+        control_hz=rate,
+        repo_id=args.repo_id,
+        instructions=instructions,
+        robot_type=robot,
+    )
+    per = "control step" if kind == "demo_dataset" else "decision"
+    print(
+        f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episodes, "
+        f"{info['total_frames']} frames (one per {per}) at {info['fps']} fps"
+    )
+    return 0
+
+
+def _episode_selection(text: str | None):
+    """``"A:B"`` -> ``range(A, B)``; ``"0,3,7"`` -> those; ``None`` -> all."""
+    from fabrivla_rl.errors import ConfigurationError
+
+    if text is None:
+        return None
+    try:
+        if ":" in text:
+            start, stop = text.split(":")
+            return range(int(start or 0), int(stop))
+        return [int(e) for e in text.split(",") if e]
+    except ValueError:
+        raise ConfigurationError(f"--episodes {text!r}: write START:STOP or a comma list of episode indices") from None
+
+
+def _import_lerobot(args: argparse.Namespace) -> int:
+    from fabrivla_rl.data.lerobot.importer import import_lerobot, parse_key_map
+    from fabrivla_rl.envs import get_suite
+
+    suite = get_suite(args.suite)
+    summary = import_lerobot(
+        args.src,
+        args.out,
+        suite=args.suite,
+        tasks=suite.tasks,
+        instructions=suite.instructions,
+        key_map=parse_key_map(args.map),
+        task_map=parse_key_map(args.task),
+        image_size=args.image_size,
+        image_stride=args.image_stride,
+        episodes=_episode_selection(args.episodes),
+        split=args.split,
+        state_dim=suite.embodiment.state_dim,
+        action_dim=suite.embodiment.action_dim,
+    )
+    mapped = ", ".join(f"{k}={v}" for k, v in summary["key_map"].items())
+    print(
+        f"wrote {args.out}: {summary['episodes']} episodes, {summary['frames']} steps, cameras "
+        f"{', '.join(summary['cameras'])} at {summary['image_size']}x{summary['image_size']} ({mapped})"
+    )
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -635,6 +716,50 @@ def build_parser() -> argparse.ArgumentParser:
         help="held-out demonstrations: refuse the export if the prefix error at the policy's N moves > 2 %%",
     )
     p.set_defaults(run=_export_policy)
+
+    p = sub.add_parser(
+        "export-lerobot",
+        help="write a demonstration dataset (a frame per control step) or a run buffer (a frame per "
+        "decision, with JCAC radii) as a LeRobot v3.0 dataset",
+    )
+    p.add_argument("src", help="a demonstration dataset (manifest.json) or a run buffer (run.json)")
+    p.add_argument("out", help="the LeRobot dataset directory to write (new or empty)")
+    p.add_argument(
+        "--fps",
+        type=int,
+        default=None,
+        help="frames per second (default: the suite's control rate; for a run buffer divided by H_e)",
+    )
+    p.add_argument("--repo-id", default=None, help="the Hub name, e.g. me/mt10_demos (for the dataset card)")
+    p.set_defaults(run=_export_lerobot)
+
+    p = sub.add_parser(
+        "import-lerobot",
+        help="read a LeRobot v3.0 dataset (image features) as a demonstration dataset for train, calibrate",
+    )
+    p.add_argument("src", help="a LeRobot v3.0 dataset directory (meta/info.json, data/)")
+    p.add_argument("out", help="the demonstration dataset directory to write (new or empty)")
+    p.add_argument("--suite", required=True, help="suite name or 'package.module:SUITE' the data is recorded under")
+    p.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        metavar="KEY=NAME",
+        help="LeRobot feature -> state, action, raw_action, privileged, reward, success, done or a camera "
+        "name, e.g. observation.images.front=corner2 (repeatable; LeRobot's usual names need none)",
+    )
+    p.add_argument(
+        "--task",
+        action="append",
+        default=[],
+        metavar="TEXT=TASK",
+        help="a LeRobot task string -> the suite task it is (strings that are a task name or instruction need none)",
+    )
+    p.add_argument("--image-size", type=int, default=None, help="resize frames to N x N (default: keep; square)")
+    p.add_argument("--image-stride", type=int, default=None, help="keep a frame every N steps (default: every step)")
+    p.add_argument("--episodes", default=None, help="LeRobot episodes to import: START:STOP or a comma list")
+    p.add_argument("--split", default="train", help="split name recorded for the episodes (default train)")
+    p.set_defaults(run=_import_lerobot)
 
     p = sub.add_parser("serve", help="serve a policy + JCAC over a websocket in openpi's protocol")
     p.add_argument("--policy", required=True, help="a checkpoint, artifact:NAME or package.module:factory")
