@@ -52,8 +52,8 @@ class EpisodeAssembler:
         condition = self.condition_index[self.plan[item].condition]
         table = decision_table(rows, self.config.thumbnail_size, condition)
         row = episode_row(self.plan[item], table, episode_error(rows), self.config.first_k)
-        if self.config.video:
-            write_episode_video(rows, self.out / "videos" / f"{item:06d}.mp4", self.config.video_fps)
+        if self.config.video and self.config.layout == "vectorized":  # one frame per decision (see video.py)
+            write_episode_video(rows, self.out / "videos" / f"{item:06d}.mp4", self.config.video_rate(None))
         self.buffer.commit(row, table)
         self.done += 1
         self.successes += row.success

@@ -116,6 +116,10 @@ def _batches(collector):
         yield batch
 
 
+#: Seconds between progress-bar redraws while no episode ends (the decision count goes on).
+PROGRESS_REFRESH_S = 1.0
+
+
 @dataclass
 class _Progress:
     bar: object
@@ -123,6 +127,8 @@ class _Progress:
     first_batch_at: float | None = None
     rows_after_first: int = 0  # for the steady-state rate (start-up excluded)
     last_batch_at: float | None = None  # after filing the last batch (worker shutdown excluded)
+    rows: int = 0  # decisions filed so far, of finished and running episodes (the live rate)
+    refreshed_at: float = 0.0
 
 
 def _run_attempt(
@@ -157,6 +163,8 @@ def _run_attempt(
         variable_length=config.replans,
         latency_steps=config.latency_steps,
         concurrent=config.concurrent,
+        video_dir=str(out / "videos") if config.video else None,
+        video_fps=config.video_rate(plan.suite),
     )
     _drain(make_collector(config, factory, policy, backend), items, assembler, progress, board)
 
@@ -174,12 +182,21 @@ def _drain(collector, items: list[int], assembler: EpisodeAssembler, progress: _
                 progress.rows_after_first += real
             committed = assembler.add(batch)
             progress.last_batch_at = time.perf_counter()
-            progress.bar.update(committed)
+            progress.rows += real
             idle_batches = 0 if committed or real else idle_batches + 1
-            rate = assembler.decisions / max(time.perf_counter() - progress.t0, 1e-9)
+            # decisions as they happen (of running episodes too): a long first episode still shows progress
+            rate = progress.rows / max(time.perf_counter() - progress.t0, 1e-9)
             progress.bar.set_postfix(
-                success=f"{assembler.successes}/{assembler.done}", decisions_per_s=f"{rate:.1f}", refresh=False
+                success=f"{assembler.successes}/{assembler.done}",
+                decisions=progress.rows,
+                decisions_per_s=f"{rate:.1f}",
+                refresh=False,
             )
+            if committed:
+                progress.bar.update(committed)
+            elif progress.last_batch_at - progress.refreshed_at > PROGRESS_REFRESH_S:  # between episode ends
+                progress.bar.refresh()
+                progress.refreshed_at = progress.last_batch_at
             if assembler.done >= target:
                 return
             if idle_batches > STALL_BATCHES:  # every env idles but episodes are missing

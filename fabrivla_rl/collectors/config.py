@@ -73,8 +73,13 @@ class CollectConfig:
     )
     thumbnail_size: int = 32
     first_k: int = 5  # radius summary over the first k decisions of an episode
-    video: bool = field(default=False, metadata=setting("write one video per episode under OUT/videos"))
-    video_fps: int = 10
+    video: bool = field(
+        default=False,
+        metadata=setting(
+            "write one MP4 per episode under OUT/videos, every control step rendered (slower: a render per step)"
+        ),
+    )
+    video_fps: float | None = None  # default: the suite's control rate (else 10)
     reference_fraction: float = field(
         default=0.0,
         metadata=setting(
@@ -169,6 +174,12 @@ class CollectConfig:
             )
             if self.reference_fraction > 0 or self.drawn_window:
                 raise ConfigurationError(REFERENCE_AND_LATENCY)
+            if self.video and self.layout != "vectorized":
+                raise ConfigurationError(
+                    "video renders every control step beneath the chunk executor, which a latency budget "
+                    "(deferred tails) runs without; use latency_steps=0 for videos",
+                    settings=("video", "latency_steps"),
+                )
 
     @property
     def replans(self) -> bool:
@@ -229,6 +240,18 @@ class CollectConfig:
             None if policy is None else with_replanning(policy, *args),
             None if factory is None else ReplanningFactory(factory, *args),
         )
+
+    def video_rate(self, suite) -> float:
+        """Frames per second of the episode videos: ``video_fps``, else the suite's control rate, else 10."""
+        if self.video_fps is not None:
+            return float(self.video_fps)
+        if suite is not None:
+            from fabrivla_rl.envs.suite import get_suite
+
+            hz = get_suite(suite).embodiment.control_hz
+            if hz:
+                return float(hz)
+        return 10.0
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of the suite env (settings left to the suite are left out)."""

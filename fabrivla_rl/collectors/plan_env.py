@@ -93,6 +93,8 @@ class PlanEnv(EnvBase):
             prefix (radius-triggered replanning) instead of all H_e.
         latency_steps, concurrent: the executor's latency budget ``d`` (the last ``d`` actions
             of a prefix run while the next decision is computed; in a thread if ``concurrent``).
+        video_dir, video_fps: write each episode's control-rate video there as ``<item>.mp4``
+            (:mod:`fabrivla_rl.collectors.video`) at ``video_fps`` frames per second.
 
     Examples:
         >>> from fabrivla_rl.collectors.claims import FileClaimBoard
@@ -119,6 +121,8 @@ class PlanEnv(EnvBase):
         variable_length: bool = False,
         latency_steps: int = 0,
         concurrent: bool = True,
+        video_dir: str | None = None,
+        video_fps: float = 10.0,
     ):
         super().__init__(device="cpu", batch_size=())
         if not 0 <= reference_fraction <= 1:
@@ -141,6 +145,8 @@ class PlanEnv(EnvBase):
         self._env_kwargs = dict(env_kwargs or {})
         self._cache_size = cache_size
         self._envs: OrderedDict = OrderedDict()
+        self._video = (video_dir, float(video_fps))
+        self._recorders: dict = {}  # (task, condition) -> the ControlFrameRecorder of that env
         self._cur = _Current()
         template = self._decision_env(self._items[0].task, "nominal")
         self._make_specs(template)
@@ -178,6 +184,10 @@ class PlanEnv(EnvBase):
         env = self._envs.pop(key, None)
         if env is None:
             control, decision = condition_transforms(condition)
+            if self._video[0] is not None:
+                from fabrivla_rl.collectors.video import ControlFrameRecorder
+
+                control = [*control, self._recorders.setdefault(key, ControlFrameRecorder())]
             env = make_decision_env(
                 self._suite,
                 task,
@@ -190,9 +200,21 @@ class PlanEnv(EnvBase):
             )
         self._envs[key] = env
         while len(self._envs) > self._cache_size:
-            _, old = self._envs.popitem(last=False)
+            old_key, old = self._envs.popitem(last=False)
+            self._recorders.pop(old_key, None)
             _close(old)
         return env
+
+    def _write_video(self, item: PlanItem) -> None:
+        """The ended episode's control-rate video (``video_dir/<item>.mp4``), when videos are on."""
+        recorder = self._recorders.get((item.task, item.condition))
+        if recorder is not None and recorder.frames:
+            from pathlib import Path
+
+            from fabrivla_rl.collectors.video import write_video
+
+            write_video(recorder.frames, Path(self._video[0]) / f"{item.item:06d}.mp4", self._video[1])
+            recorder.frames = []
 
     def _discard(self, item: PlanItem) -> None:
         env = self._envs.pop((item.task, item.condition), None)
@@ -295,11 +317,15 @@ class PlanEnv(EnvBase):
             except Exception as err:
                 error = _describe(err)
         if error:
+            self._write_video(cur.item)  # what ran before the error
             self._discard(cur.item)
+            self._recorders.pop((cur.item.task, cur.item.condition), None)
             cur.decision += 1
             return self._annotate(self._placeholder(done=True), error)
         cur.last = out
         cur.decision += 1
+        if self._recorders and bool(out.get("done").any()):
+            self._write_video(cur.item)
         return self._annotate(out, reference=reference)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
@@ -342,6 +368,8 @@ class PlanEnvFactory:
     variable_length: bool = False
     latency_steps: int = 0
     concurrent: bool = True
+    video_dir: str | None = None
+    video_fps: float = 10.0
 
     def __call__(self) -> PlanEnv:
         import fabrivla_rl  # noqa: F401  (GL backend before mujoco, in fresh workers)
@@ -359,4 +387,6 @@ class PlanEnvFactory:
             variable_length=self.variable_length,
             latency_steps=self.latency_steps,
             concurrent=self.concurrent,
+            video_dir=self.video_dir,
+            video_fps=self.video_fps,
         )

@@ -73,6 +73,7 @@ class Embodiment:
     state_dim: int  # proprioceptive state entries
     n_exec: int  # default executed horizon H_e
     horizon: int  # default episode horizon (control steps)
+    control_hz: float | None = None  # control steps per simulated second (videos play at it)
 
 
 @dataclass(frozen=True)

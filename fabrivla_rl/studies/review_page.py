@@ -59,7 +59,7 @@ def _trace(values: list[float], width: int = 220, height: int = 48) -> str:
     )
 
 
-def _ranks_by(calibration, risk_calibration):
+def ranking_calibration(calibration, risk_calibration):
     """The calibration whose per-task references rank the episodes (None: rank by the raw radius)."""
     ranks = risk_calibration if risk_calibration is not None else calibration
     return ranks if ranks is not None and ranks.task_max_sigma else None
@@ -169,7 +169,7 @@ def write_review_page(
     (default: ``calibration``; it must share its scale head, e.g. an on-policy artifact of it).
     """
     out = Path(out)
-    ranks = _ranks_by(calibration, risk_calibration)
+    ranks = ranking_calibration(calibration, risk_calibration)
     cards = episode_cards(run_dir, ranks)
     rows = []
     for rank, c in enumerate(cards, 1):

@@ -156,13 +156,20 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
         run(tmp_path, "r", plan=build_plan("mt50", ["reach-v3"], 2), workers=1)
 
 
-def test_video_has_one_frame_per_decision_plus_the_last(tmp_path):
+def test_video_renders_every_control_step_and_leaves_the_episode_unchanged(tmp_path):
     import imageio.v3 as iio
 
-    buffer = run(tmp_path, "video", plan=build_plan("mt50", ["reach-v3"], 1), workers=1, video=True)
-    frames = iio.imread(tmp_path / "video" / "videos" / "000000.mp4")
-    assert frames.shape[0] == buffer.episode_rows()[0].decisions + 1
-    assert frames.shape[1:] == (32, 32, 3)
+    plan = build_plan("mt50", ["reach-v3", "drawer-open-v3"], 1, conditions=("nominal", "displace@15:0.05:0.0"))
+    expert = NoisyExpertPolicy("mt50", 5, noise_std=0.1)  # per-row outputs: bit-equal whatever the batching
+    videos = run(tmp_path, "video", expert, plan=plan, workers=2, video=True, max_episode_steps=60)
+    for row in videos.episode_rows():
+        path = tmp_path / "video" / "videos" / f"{row.item:06d}.mp4"
+        frames = iio.imread(path)
+        assert frames.shape[0] == row.length + 1  # the reset frame, then one per control step
+        assert frames.shape[1:] == (32, 32, 3)
+        assert iio.immeta(path)["fps"] == 80  # Meta-World's control rate
+    # rendering every step leaves the episodes what they are without video, bit for bit
+    assert_same_buffers(videos, run(tmp_path, "plain", expert, plan=plan, workers=2, max_episode_steps=60))
 
 
 @pytest.mark.slow
@@ -224,3 +231,20 @@ def test_a_worker_that_dies_fails_its_episode_and_the_run_goes_on(tmp_path):
             assert row.failed and row.decisions == 0 and not row.success
             assert "worker process died" in row.error
     assert len(buffer.decisions()) == sum(r.decisions for r in rows.values())
+
+
+def test_the_progress_bar_counts_decisions_before_the_first_episode_ends(tmp_path, monkeypatch, capsys):
+    import re
+
+    from fabrivla_rl.collectors import closed_loop_collector
+
+    monkeypatch.setattr(closed_loop_collector, "PROGRESS_REFRESH_S", 0.0)
+    plan = build_plan("mt50", ["reach-v3"], 1)
+    out = tmp_path / "bar"
+    expert = NoisyExpertPolicy("mt50", 5, noise_std=0.1)
+    collect(plan, out, expert, CollectConfig(**(SMALL | {"max_episode_steps": 40})), progress=True)
+    err = capsys.readouterr().err
+    live = [int(n) for n in re.findall(r"0/1 \[[^\]]*decisions=(\d+)", err)]
+    assert live and max(live) > 0  # decisions counted while the only episode was still running
+    final = re.findall(r"1/1 \[[^\]]*decisions=(\d+)", err)
+    assert final and int(final[-1]) == RunBuffer(out).episode_rows()[0].decisions

@@ -63,8 +63,8 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
     from fabrivla_rl.policies.jcac.decisions import load_decisions
 
     out, printed = demo
-    stages = ("[1/6] scripted-expert", "[2/6] policy training", "[3/6] JCAC", "[4/6] closed loop", "[5/6] on-policy")
-    for stage in (*stages, "[6/6] report"):
+    stages = ("[1/7] scripted-expert", "[2/7] policy training", "[3/7] JCAC", "[4/7] closed loop", "[5/7] on-policy")
+    for stage in (*stages, "[6/7] videos", "[7/7] report"):
         assert stage in printed
     report = json.loads((out / "report" / "report.json").read_text())
     md = (out / "report" / "report.md").read_text()
@@ -104,12 +104,26 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
         (rows["score"].double()[-row["n"] :] <= on_policy.q_hat).sum()
     )
     assert "## On-policy JCAC" in md and on_policy.label() in md
+    # the top- and bottom-ranked episodes (the review page's order), replayed by seed: each came out as
+    # stored (outcome and executed actions) and has its control-rate video where the page links it
+    import imageio.v3 as iio
+
+    from fabrivla_rl.studies.review_page import episode_cards, ranking_calibration
+
+    cards = episode_cards(out / "closed_loop" / "run", ranking_calibration(cal, on_policy))
+    order = [c["item"] for c in cards]
+    videos = sorted(report["videos"], key=lambda v: v["rank"])
+    assert [v["item"] for v in videos] == order[:2] + order[-2:] and all(v["matches"] for v in videos)
+    lengths = {r.item: r.length for r in RunBuffer(out / "closed_loop" / "run").episode_rows()}
+    for v in videos:
+        frames = iio.imread(out / "report" / v["video"])
+        assert frames.shape[0] == lengths[v["item"]] + 1 and f"[mp4]({v['video']})" in md
     for png in ("calibration_report.png", "stress_report.png", "loss.png"):
         assert (out / "report" / png).stat().st_size > 1000
     # a rerun resumes: every completed stage is skipped and the counts do not change
     assert main(["demo", "--out", str(out), *TINY]) == 0
     again = capsys.readouterr().out
-    assert again.count("done already, skipped") == 3
+    assert again.count("done already, skipped") == 4
     assert json.loads((out / "report" / "report.json").read_text())["closed_loop"] == report["closed_loop"]
     # other settings on the same directory are refused in one line
     assert main(["demo", "--out", str(out), *TINY[:-1], "--episodes", "3", "--no-progress"]) == 2

@@ -73,6 +73,12 @@ class DemoRequest:
     )
     image_size: int = field(default=112, metadata=setting("camera frame size"))
     workers: int = field(default=2, metadata=setting("parallel worker processes"))
+    videos: int = field(
+        default=2,
+        metadata=setting(
+            "episodes at each end of the risk ranking replayed by seed with a control-rate video (0: none)"
+        ),
+    )
 
     def __post_init__(self):
         from fabrivla_rl.envs.conditions import check_condition
@@ -96,6 +102,8 @@ class DemoRequest:
         ):
             if getattr(self, name) < 1:
                 raise ConfigurationError(f"{name} must be >= 1", settings=(name,))
+        if self.videos < 0:
+            raise ConfigurationError("videos must be >= 0", settings=("videos",))
         from fabrivla_rl.policies.jcac.conformal import min_calibration_size
 
         least = min_calibration_size(self.alpha)
@@ -120,5 +128,6 @@ class DemoRequest:
             "decisions": out / "decisions",
             "closed_loop": out / "closed_loop",
             "on_policy": out / "on_policy",
+            "replays": out / "replays",
             "report": out / "report",
         }

@@ -67,7 +67,9 @@ def _on_policy_summary(on_policy: dict, run_dir, n_boot: int) -> dict:
     }
 
 
-def demo_report(request, policy: str, paths: dict, stress: dict, on_policy: dict, seconds: float) -> dict:
+def demo_report(
+    request, policy: str, paths: dict, stress: dict, on_policy: dict, videos: list[dict], seconds: float
+) -> dict:
     out = paths["report"]
     out.mkdir(parents=True, exist_ok=True)
     check = json.loads((paths["policy_run"] / "train.json").read_text())
@@ -99,6 +101,7 @@ def demo_report(request, policy: str, paths: dict, stress: dict, on_policy: dict
             t: {c: {"successes": sum(v), "episodes": len(v)} for c, v in cs.items()} for t, cs in per_task.items()
         },
         "on_policy": _on_policy_summary(on_policy, paths["closed_loop"] / "run", n_boot=2000),
+        "videos": [v | {"video": None if v["video"] is None else _relative(v["video"], out)} for v in videos],
         "paper": PAPER,
     }
     from fabrivla_rl.studies.review_page import write_review_page
@@ -120,6 +123,13 @@ def demo_report(request, policy: str, paths: dict, stress: dict, on_policy: dict
         if src.exists():
             shutil.copy(src, out / src.name)
     return report
+
+
+def _relative(path: str, out) -> str:
+    import os
+    from pathlib import Path
+
+    return Path(os.path.relpath(Path(path).resolve(), out.resolve())).as_posix()
 
 
 def to_markdown(r: dict) -> str:
@@ -224,6 +234,19 @@ def to_markdown(r: dict) -> str:
             lines.append(
                 f"| `{c}` | {v['episodes']} ({v['failures']}) | {auroc_cell(v['raw'])} | {auroc_cell(v['comparable'])} | {delta} |"
             )
+    if r.get("videos"):
+        lines += [
+            "",
+            "Videos (every control step) of the highest- and lowest-risk episodes, each replayed by seed after the "
+            "ranking and checked against the stored episode (outcome and executed actions):",
+            "",
+            "| rank | episode | outcome | replay as stored | video |",
+            "|---|---|---|---|---|",
+        ]
+        for v in sorted(r["videos"], key=lambda v: v["rank"]):
+            link = f"[mp4]({v['video']})" if v["video"] and v["matches"] else "—"
+            outcome = "success" if v["success"] else "failure"
+            lines.append(f"| {v['rank']} | {v['item']} | {outcome} | {'yes' if v['matches'] else 'no'} | {link} |")
     lines += [
         "",
         "Plots: `calibration_report.png` (JCAC), `stress_report.png` (closed loop)"

@@ -71,6 +71,8 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
             ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 2.5 + 20),
             # about 4 decisions a second; an episode stopped at D ~ U{0..K-1} makes about K / 2 + 1
             ("on-policy JCAC", 2 * n * request.on_policy_episodes * (request.on_policy_window / 2 + 1) / 4 + 20),
+            # one episode alone, every control step rendered: about 25 s each
+            ("videos: the top- and bottom-ranked episodes, replayed by seed", 25 * 2 * request.videos),
             ("report", 5),
         ],
         say,
@@ -100,10 +102,12 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
     stress = _closed_loop(request, policy, p, progress, say)
     stages.next()
     on_policy = _on_policy(request, policy, tasks, p, progress, say)
+    stages.next(skipped=not request.videos or (p["replays"] / REPLAYS).exists())
+    videos = _videos(request, policy, p, on_policy, say)
     stages.next()
     from fabrivla_rl.studies.demo.report import demo_report
 
-    report = demo_report(request, policy, p, stress, on_policy, seconds=time.perf_counter() - t0)
+    report = demo_report(request, policy, p, stress, on_policy, videos, seconds=time.perf_counter() - t0)
     say(f"demo done in {(time.perf_counter() - t0) / 60:.1f} min; report in {p['report'] / 'report.md'}")
     return report
 
@@ -212,11 +216,10 @@ def _jcac(request: DemoRequest, policy: str, p, progress: bool, say) -> None:
         )
 
 
-def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> dict:
+def _stress_plan(request: DemoRequest, policy: str, p):
     from fabrivla_rl.studies.stress.plan import StressPlan
-    from fabrivla_rl.studies.stress.run import run_stress
 
-    plan = StressPlan(
+    return StressPlan(
         out=str(p["closed_loop"]),
         policy=policy,
         jcac=str(p["jcac"] / "calibration_transformer.json"),
@@ -229,9 +232,45 @@ def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> d
         workers=request.workers,
         description="fabrivla-rl demo: clean and one stacked perturbation",
     )
-    return run_stress(plan, progress=progress, say=say)
 
 
+def _closed_loop(request: DemoRequest, policy: str, p, progress: bool, say) -> dict:
+    from fabrivla_rl.studies.stress.run import run_stress
+
+    return run_stress(_stress_plan(request, policy, p), progress=progress, say=say)
+
+
+def _videos(request: DemoRequest, policy: str, p, on_policy: dict, say) -> list[dict]:
+    """Replay the ``videos`` highest- and lowest-risk closed-loop episodes (the review page's order) by
+    seed with a control-rate video each, checking every replay against the stored episode."""
+    from fabrivla_rl.pipelines.replay import replay_with_video
+    from fabrivla_rl.policies.loading import load_collection_policy
+    from fabrivla_rl.studies.review_page import episode_cards, ranking_calibration
+
+    if not request.videos:
+        return []
+    record = p["replays"] / REPLAYS
+    if record.exists():  # replayed on an earlier run of this demo (its episodes are final)
+        return json.loads(record.read_text())
+    run_dir = p["closed_loop"] / "run"
+    cards = episode_cards(run_dir, ranking_calibration(on_policy["expert"], on_policy["artifact"]))
+    k = min(request.videos, len(cards) // 2)
+    picks = {c["item"]: rank for rank, c in enumerate(cards, 1) if rank <= k or rank > len(cards) - k}
+    loaded = load_collection_policy(policy, jcac=str(p["jcac"] / "calibration_transformer.json"))
+    config = _stress_plan(request, policy, p).collect_config()
+    replays = replay_with_video(run_dir, list(picks), loaded, config, scratch=p["replays"], say=say)
+    faithful = sum(r.matches for r in replays)
+    say(f"replayed {len(replays)} ranked episodes with video: {faithful} came out as stored")
+    videos = [
+        {"item": r.item, "rank": picks[r.item], "matches": r.matches, "success": r.stored["success"]}
+        | {"video": None if r.video is None else str(r.video)}
+        for r in replays
+    ]
+    record.write_text(json.dumps(videos, indent=2))
+    return videos
+
+
+REPLAYS = "replays.json"
 ON_POLICY_FIRST_EPISODE = 2000  # eval layouts disjoint from the closed loop's (0..episodes-1)
 
 

@@ -14,7 +14,7 @@ from fabrivla_rl.envs.suites.d1t.tasks import DEFAULT_HORIZON, INSTRUCTIONS, LAY
 
 #: Six joint angles and the gripper as normalised joint-position targets; the paper's H_e = 10
 #: at 10 Hz; head embodiment 1 (0: Meta-World's Sawyer, 2: the Franka of LIBERO).
-D1T_ARM = Embodiment("unitree-d1t", action_dim=7, state_dim=7, n_exec=10, horizon=DEFAULT_HORIZON)
+D1T_ARM = Embodiment("unitree-d1t", action_dim=7, state_dim=7, n_exec=10, horizon=DEFAULT_HORIZON, control_hz=10)
 
 SUITE = Suite(
     name="d1t",

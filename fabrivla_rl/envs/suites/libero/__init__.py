@@ -26,7 +26,9 @@ from fabrivla_rl.envs.suites.libero.tasks import (
 #: The Franka Panda with robosuite's operational-space controller: 7 action entries (a
 #: delta position and a delta axis-angle, each in [-1, 1] of 5 cm / 0.5 rad, and the
 #: gripper, -1 open, +1 closed); head embodiment 2 (0: Meta-World's Sawyer, 1: the D1-T).
-FRANKA = Embodiment("franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_10"])
+FRANKA = Embodiment(
+    "franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_10"], control_hz=20
+)
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 
 LIBERO = Suite(
@@ -55,7 +57,9 @@ LIBERO_SAFETY = Suite(
     tasks=tuple(SAFETY_TASKS),
     groups={"safety": tuple(SAFETY_TASKS)},
     instructions={t.name: t.instruction for t in SAFETY_TASKS.values()},
-    embodiment=Embodiment("franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_safety"]),
+    embodiment=Embodiment(
+        "franka-panda", action_dim=7, state_dim=8, n_exec=5, horizon=EPISODE_LIMITS["libero_safety"], control_hz=20
+    ),
     layouts=Layouts("fixed", SAFETY_SPLITS, count=SAFETY_STATES),
     cameras=CAMERAS,
     env="fabrivla_rl.envs.suites.libero.env:LiberoSuiteEnv",

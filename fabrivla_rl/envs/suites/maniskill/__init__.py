@@ -22,7 +22,9 @@ from fabrivla_rl.envs.suites.maniskill.tasks import CAMERAS, DEFAULT_HORIZON, GR
 #: The Franka Panda under ManiSkill's end-effector delta-pose controller, with LIBERO's action
 #: and state conventions (delta position, delta axis-angle, gripper +1 closed; state: TCP
 #: position, axis-angle, two finger joints), hence LIBERO's head embodiment 2.
-PANDA = Embodiment("franka-panda (ManiSkill3)", action_dim=7, state_dim=8, n_exec=5, horizon=DEFAULT_HORIZON)
+PANDA = Embodiment(
+    "franka-panda (ManiSkill3)", action_dim=7, state_dim=8, n_exec=5, horizon=DEFAULT_HORIZON, control_hz=20
+)
 
 SUITE = Suite(
     name="maniskill",

@@ -16,7 +16,7 @@ SUITE = Suite(
     tasks=TASKS,
     groups=TIERS,
     instructions=INSTRUCTIONS,
-    embodiment=Embodiment("sawyer", action_dim=4, state_dim=4, n_exec=5, horizon=400),
+    embodiment=Embodiment("sawyer", action_dim=4, state_dim=4, n_exec=5, horizon=400, control_hz=80),
     layouts=Layouts("sampled", SPLITS),
     cameras=("corner2",),
     env="fabrivla_rl.envs.suites.mt50.env:MetaWorldEnv",
