@@ -61,6 +61,7 @@ class LoadedPolicy:
     factory: PolicySpec | None = None  # rebuilds the module in worker processes (None: pickle it)
     integration_steps: int | None = None  # N Euler steps of a flow-matching policy
     render_preset: str | None = None  # the frames a learned policy was trained on (None: any)
+    learned: bool = False  # a trained checkpoint (FabriVLA or TinyVLA): its context feeds JCAC's heads
 
 
 @dataclass(frozen=True)
@@ -217,6 +218,7 @@ def _checkpoint(spec: str, suite, n_exec, noise_std, cameras, jcac) -> LoadedPol
         factory,
         integration_steps=cfg.euler_steps,
         render_preset=cfg.render_preset,
+        learned=True,
     )
 
 
@@ -231,7 +233,9 @@ def _tinyvla_checkpoint(spec: str, path: Path, suite, n_exec, cameras, jcac) -> 
     if suite is not None and suite != cfg.suite:
         raise ConfigurationError(f"{spec} was trained for suite {cfg.suite}, not {suite}")
     factory = PolicySpec(spec, n_exec=n_exec, jcac=jcac)  # the trunk hook does not pickle: workers rebuild it
-    return loaded_tinyvla(policy, cfg.suite, f"TinyVLA {spec}", factory=factory, render_preset=cfg.render_preset)
+    return loaded_tinyvla(
+        policy, cfg.suite, f"TinyVLA {spec}", factory=factory, render_preset=cfg.render_preset, learned=True
+    )
 
 
 def loaded_tinyvla(policy, suite: str, label: str = "TinyVLA", **fields) -> LoadedPolicy:

@@ -50,7 +50,7 @@ def _load(policy: str):
     from fabrivla_rl.policies.loading import load_collection_policy
 
     loaded = load_collection_policy(policy)
-    if loaded.integration_steps is None:
+    if not loaded.learned:
         raise ConfigurationError("the JCAC study needs a learned policy checkpoint (its context feeds the heads)")
     return loaded
 
