@@ -326,7 +326,10 @@ def _study(args: argparse.Namespace) -> int:
             )
         declare(plan)
         return 0
-    kind.run_function()(plan, progress=not args.no_progress)
+    from fabrivla_rl.data.writer_lock import exclusive_writer
+
+    with exclusive_writer(plan.out):  # one writer per study output
+        kind.run_function()(plan, progress=not args.no_progress)
     print((Path(plan.out) / kind.report).read_text())
     return 0
 

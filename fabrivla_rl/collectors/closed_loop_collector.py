@@ -33,6 +33,7 @@ from fabrivla_rl.collectors.plan_env import PlanEnvFactory
 from fabrivla_rl.collectors.vectorized import VectorPlanEnvFactory, check_vectorized
 from fabrivla_rl.data.plan import RunPlan
 from fabrivla_rl.data.run_buffer import RunBuffer
+from fabrivla_rl.data.writer_lock import exclusive_writer
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
 
@@ -252,6 +253,11 @@ def collect(
         check_vectorized(plan, config)
     source = PolicySource(*config.policy_source(policy, policy_factory))
     out = Path(out)
+    with exclusive_writer(out):  # one writer per run directory (a second one is refused, naming this one)
+        return _collect(plan, out, config, source, suite, progress)
+
+
+def _collect(plan: RunPlan, out: Path, config: CollectConfig, source, suite, progress: bool) -> dict:
     buffer = RunBuffer(out)
     buffer.init(config.identity(), plan, list(suite.tasks))
     corrupt = buffer.verify()

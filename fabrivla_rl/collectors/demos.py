@@ -128,6 +128,13 @@ def collect_one(root: str, task: str, seed: int, settings: dict) -> EpisodeRecor
 # -- the run ----------------------------------------------------------------------
 def collect_demos(config: DemoConfig, out: str | Path, *, progress: bool = True) -> list[dict]:
     """Collect what ``config`` asks for into ``out`` (resuming), and write the summary table."""
+    from fabrivla_rl.data.writer_lock import exclusive_writer
+
+    with exclusive_writer(out):  # one writer per dataset
+        return _collect_demos(config, out, progress)
+
+
+def _collect_demos(config: DemoConfig, out: str | Path, progress: bool) -> list[dict]:
     dataset = DemoDataset(out)
     settings = config.settings()
     suite = get_suite(config.suite)

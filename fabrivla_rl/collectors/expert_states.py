@@ -329,10 +329,15 @@ def build_expert_state_decisions(
     ``loaded``: a :class:`~fabrivla_rl.policies.loading.LoadedPolicy` (its ``factory``
     rebuilds the policy in each worker). ``meta`` is written into ``decisions.json``.
     """
+    from fabrivla_rl.data.writer_lock import exclusive_writer
+
+    with exclusive_writer(out):  # one writer per decision build
+        return _build(loaded, build, Path(out), workers, meta, progress, say)
+
+
+def _build(loaded, build: ExpertStateBuild, root: Path, workers: int, meta, progress: bool, say) -> TensorDict:
     from fabrivla_rl.policies.jcac.decisions import save_decisions
 
-    root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
     identity = {**build.identity(), "policy_fingerprint": loaded.fingerprint}
     record = root / "build.json"
     if record.exists():

@@ -26,12 +26,14 @@ def write_json_atomic(path: Path, payload: dict) -> None:
 
 
 DIGEST_FILE = ".digest"
+#: Not content: the digest itself, and the writer lock (it names its holder; fabrivla_rl.data.writer_lock).
+NOT_CONTENT = (DIGEST_FILE, ".writer.lock")
 
 
 def directory_digest(root: Path) -> str:
-    """SHA-256 over the relative paths and bytes of every file under ``root`` (but the digest file)."""
+    """SHA-256 over the relative paths and bytes of every file under ``root`` (but the digest and lock files)."""
     h = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name != DIGEST_FILE):
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name not in NOT_CONTENT):
         h.update(str(path.relative_to(root)).encode() + b"\0")
         with path.open("rb") as f:
             for block in iter(lambda: f.read(1 << 20), b""):

@@ -47,10 +47,14 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
 
     Under ``torchrun`` every process trains; rank 0 alone runs the checks and writes the record.
     """
-    if request.policy_class == "tinyvla":
-        from fabrivla_rl.pipelines.tinyvla_training import train_tinyvla_policy
+    from fabrivla_rl.data.writer_lock import exclusive_writer
 
-        return train_tinyvla_policy(request, progress=progress, say=say)
+    if request.policy_class == "tinyvla":
+        from fabrivla_rl.pipelines.tinyvla_training import check_tinyvla_request, train_tinyvla_policy
+
+        check_tinyvla_request(request)  # before the run directory exists
+        with exclusive_writer(request.out):
+            return train_tinyvla_policy(request, progress=progress, say=say)
     if request.policy_class != "fabrivla":
         from fabrivla_rl.errors import ConfigurationError
 
@@ -64,6 +68,16 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
             "action_noise applies to --policy-class tinyvla only (FabriVLA samples its own noise)",
             settings=("action_noise",),
         )
+    import contextlib
+    import os
+
+    # one writer per run directory; under torchrun the first process holds it for all of them
+    lock = exclusive_writer(request.out) if int(os.environ.get("RANK", "0")) == 0 else contextlib.nullcontext()
+    with lock:
+        return _train_fabrivla(request, progress, say)
+
+
+def _train_fabrivla(request: TrainRequest, progress: bool, say) -> dict:
     from fabrivla_rl.envs.suite import get_suite
     from fabrivla_rl.policies.fabrivla import FabriVLAPolicy, load_policy, preset
     from fabrivla_rl.policies.fabrivla.config import for_suite

@@ -77,7 +77,13 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
         ],
         say,
     )
-    Path(request.out).mkdir(parents=True, exist_ok=True)
+    from fabrivla_rl.data.writer_lock import exclusive_writer
+
+    with exclusive_writer(request.out):  # one writer per demo folder
+        return _run_demo(request, p, tasks, stages, progress, say)
+
+
+def _run_demo(request: DemoRequest, p, tasks, stages, progress: bool, say) -> dict:
     record = Path(request.out) / "demo.json"
     if record.exists():
         before = json.loads(record.read_text())
