@@ -65,13 +65,19 @@ def run_expert_episode(task: str, seed: int, settings: dict) -> tuple[TensorDict
     scene = scene_for(settings, seed)
     if scene:
         env.request_scene(**scene)
+    from fabrivla_rl.envs import instability
+
+    instability.install()
+    instability.discard()
     td = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed}))
+    instability.raise_if_unstable()
     steps, frames = [], [td.get(keys.IMAGE_KEY, None)]
     while True:
         raw = torch.from_numpy(np.asarray(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()), dtype=np.float32))
         t = len(steps)
         request = torch.tensor((t + 1) % stride == 0)
         out = env.step(TensorDict({keys.ACTION_KEY: raw, keys.RENDER_REQUEST_KEY: request}))["next"]
+        instability.raise_if_unstable()  # a diverged simulation is a failed episode, never a demonstration
         steps.append(
             {
                 "observation": {"state": td.get(keys.STATE_KEY)},

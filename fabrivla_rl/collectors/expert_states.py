@@ -160,11 +160,21 @@ def _reset(env, seed: int, render: bool, build: ExpertStateBuild | None = None):
         for transform in _PERCEPTION[build.condition]:
             if isinstance(transform, SceneSetting):
                 transform.request(getattr(env, "base_env", env), seed)
-    return env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed, keys.RENDER_REQUEST_KEY: render}))
+    from fabrivla_rl.envs import instability
+
+    instability.install()
+    instability.discard()
+    out = env.reset(TensorDict({keys.EPISODE_SEED_KEY: seed, keys.RENDER_REQUEST_KEY: render}))
+    instability.raise_if_unstable()
+    return out
 
 
 def _step(env, action: torch.Tensor, render: bool):
-    return env.step(TensorDict({keys.ACTION_KEY: action, keys.RENDER_REQUEST_KEY: render}))["next"]
+    from fabrivla_rl.envs.instability import raise_if_unstable
+
+    out = env.step(TensorDict({keys.ACTION_KEY: action, keys.RENDER_REQUEST_KEY: render}))["next"]
+    raise_if_unstable()  # a diverged simulation reset itself: this episode's states are void
+    return out
 
 
 def expert_state(build: ExpertStateBuild, task: str, seed: int) -> TensorDict | None:

@@ -52,6 +52,7 @@ from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
 from fabrivla_rl.envs.cloning import cloned, drawn_decision, expert_lookahead, reference_selected
 from fabrivla_rl.envs.conditions import condition_transforms
+from fabrivla_rl.envs import instability
 from fabrivla_rl.envs.deferred import join_deferred
 from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.rendering import set_render_threads
@@ -137,6 +138,7 @@ class PlanEnv(EnvBase):
         self._variable_length = bool(variable_length)
         self._latency = {"latency_steps": int(latency_steps), "concurrent": bool(concurrent)}
         self._experts: dict = {}
+        instability.install()  # MuJoCo's instability warnings end episodes (and never reach MUJOCO_LOG.TXT)
         self._items = list(items)
         self._suite = get_suite(self._items[0].suite)
         self._task_index = {task: i for i, task in enumerate(self._suite.tasks)}
@@ -289,7 +291,9 @@ class PlanEnv(EnvBase):
         self._cur = _Current(item=item)
         try:
             self._cur.env = self._decision_env(item.task, item.condition)
+            instability.discard()
             out = self._cur.env.reset(TensorDict({keys.EPISODE_SEED_KEY: item.seed}))
+            instability.raise_if_unstable()
         except Exception as err:  # a reset that fails ends the episode at its first step
             self._cur.env = None
             self._cur.error = _describe(err)
@@ -310,6 +314,7 @@ class PlanEnv(EnvBase):
                     reference = self._reference()
                 stop = self._stop_at_drawn and self._at_drawn()
                 out = cur.env._step(tensordict)
+                instability.raise_if_unstable()  # MuJoCo reset a diverged state: the episode fails to run
                 if stop:  # the drawn decision is recorded; nothing after it is needed
                     for key in ("done", "truncated"):
                         if key in out.keys():

@@ -142,7 +142,7 @@ def episode_row(item: PlanItem, table: TensorDict | None, error: str | None, fir
         episode=item.episode,
         seed=item.seed,
         condition=item.condition,
-        success=first_success is not None,
+        success=first_success is not None and not error,  # an episode that failed to run never counts
         first_success_step=first_success,
         length=length,
         decisions=decisions,
