@@ -50,9 +50,9 @@ from fabrivla_rl import keys
 from fabrivla_rl.collectors.config import REFERENCE_AND_LATENCY
 from fabrivla_rl.collectors.idle import IDLE, placeholder
 from fabrivla_rl.collectors.plan import PlanItem, decision_noise_seed
+from fabrivla_rl.envs import instability
 from fabrivla_rl.envs.cloning import cloned, drawn_decision, expert_lookahead, reference_selected
 from fabrivla_rl.envs.conditions import condition_transforms
-from fabrivla_rl.envs import instability
 from fabrivla_rl.envs.deferred import join_deferred
 from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.rendering import set_render_threads
