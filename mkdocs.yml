@@ -45,6 +45,7 @@ nav:
   - JCAC: jcac.md
   - Collection: collection.md
   - Serving a policy: serving.md
+  - Reliability: reliability.md
   - Evaluation: evaluation.md
   - Studies:
       - Stress (§5.3): studies/stress.md

@@ -1,12 +1,17 @@
 """On-disk helpers shared by the datasets and run buffers.
 
-Crash-safe writes (a reader sees either nothing or the complete file or directory),
+Crash-safe and durable writes (a reader sees either nothing or the complete file or
+directory; a commit is ``fsync``-ed — the files, their directories, and the directory entry
+the rename made — before it counts, so a power loss cannot take back an episode the run
+believes is done; ``benchmarks/bench_commit.py`` measures the cost per episode), a disk that
+fills up during a commit ending in one line with the last committed state intact,
 content digests written at commit and checked before a resume skips an episode, JSON
 records read back into dataclasses, and the settings check of a resumed run.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -17,12 +22,70 @@ from pathlib import Path
 
 from fabrivla_rl.errors import DataError
 
+#: ``fsync`` on commit (``FABRIVLA_FSYNC=0`` turns it off: only for measuring what it costs).
+DURABLE = os.environ.get("FABRIVLA_FSYNC", "1") != "0"
+#: The errors of a full disk, an exhausted quota or a file-size limit.
+NO_SPACE = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+
+
+def _fsync(path: Path, directory: bool = False) -> None:
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(root: Path) -> None:
+    """``fsync`` every file and directory under ``root`` (and ``root``)."""
+    if not DURABLE:
+        return
+    for dirpath, _, files in os.walk(root):
+        for name in files:
+            _fsync(Path(dirpath) / name)
+        _fsync(Path(dirpath), directory=True)
+
+
+def fsync_parent(path: Path) -> None:
+    """``fsync`` the directory holding ``path``: the entry a rename made there is durable after it."""
+    if DURABLE:
+        _fsync(path.parent, directory=True)
+
+
+def is_no_space(err: BaseException) -> bool:
+    """A full disk, as the OS says it (``OSError``) or as torch's memmap files report it (``RuntimeError``)."""
+    if isinstance(err, OSError):
+        return err.errno in NO_SPACE
+    return isinstance(err, RuntimeError) and any(f"{os.strerror(code)} ({code})" in str(err) for code in NO_SPACE)
+
+
+def no_space(err: BaseException, what: Path) -> DataError:
+    """The one-line error of a disk that filled up while ``what`` was committed."""
+    return DataError(
+        f"could not commit {what}: {getattr(err, 'strerror', None) or _reason(err)} (disk full or a file-size "
+        "limit); what was committed "
+        "before is intact — free space and rerun the same command to resume"
+    )
+
+
+def _reason(err: BaseException) -> str:
+    return next((os.strerror(c) for c in NO_SPACE if os.strerror(c) in str(err)), str(err).splitlines()[0])
+
 
 def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write JSON so that readers see either the old file or the complete new one."""
+    """Write JSON so that readers see either the old file or the complete new one (durably)."""
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
+        if DURABLE:
+            _fsync(tmp)
+        os.replace(tmp, path)
+        fsync_parent(path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        if is_no_space(err):
+            raise no_space(err, path) from None
+        raise
 
 
 DIGEST_FILE = ".digest"
@@ -87,9 +150,13 @@ def commit_directory(final: Path, write: Callable[[Path], None]) -> None:
     try:
         write(tmp)
         write_digest(tmp)
+        fsync_tree(tmp)  # the contents are on disk before the rename makes them visible
         os.replace(tmp, final)
-    except BaseException:
+        fsync_parent(final)  # and the rename itself
+    except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
+        if is_no_space(err):
+            raise no_space(err, final) from None
         raise
 
 
