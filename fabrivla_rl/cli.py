@@ -531,8 +531,8 @@ def _add_suite(p: argparse.ArgumentParser, from_checkpoint: bool = False) -> Non
 def build_parser() -> argparse.ArgumentParser:
     from fabrivla_rl.studies.declared import STUDY_KINDS
 
-    parser = argparse.ArgumentParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = OneLineParser(prog="fabrivla-rl", description="FabriVLA / JCAC pipeline on TorchRL.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("tasks", help="list a suite's tasks by group with their instructions")
     _add_suite(p)
@@ -803,6 +803,32 @@ def _add_device(p: argparse.ArgumentParser, more: str = "") -> None:
     )
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Option errors in one line (the command, the error, where the usage is), exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (--help for the usage)\n")
+
+
+def check_output_dir(path) -> None:
+    """Refuse an output directory that cannot be created or written, before anything is."""
+    import os
+    from pathlib import Path
+
+    from fabrivla_rl.errors import ConfigurationError
+
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise ConfigurationError(f"--out {path} is a file, not a directory")
+    ancestor = target
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigurationError(f"--out {path} cannot be created: {ancestor} is not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"--out {path} cannot be written: no write permission in {ancestor}")
+
+
 def _parse(argv: list[str] | None) -> tuple[argparse.Namespace, argparse.ArgumentParser | None]:
     """Parse ``argv``; a ``--config-file`` becomes the command's defaults first (flags still win)."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -828,6 +854,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(effective_settings(command, args), indent=2))
         return 0
     try:
+        if isinstance(getattr(args, "out", None), str):
+            check_output_dir(args.out)
         if getattr(args, "device", None) is not None:
             from fabrivla_rl.policies.device import use_device
 

@@ -253,8 +253,32 @@ def collect(
         check_vectorized(plan, config)
     source = PolicySource(*config.policy_source(policy, policy_factory))
     out = Path(out)
+    if not (out / "run.json").exists():
+        check_env_settings(plan, config)  # a new run: bad cameras, sizes or horizons refused before it exists
+    RunBuffer(out).check_resumable(config.identity(), plan)  # an existing one: refused without touching it
     with exclusive_writer(out):  # one writer per run directory (a second one is refused, naming this one)
         return _collect(plan, out, config, source, suite, progress)
+
+
+def check_env_settings(plan: RunPlan, config: CollectConfig) -> None:
+    """Build and close the first item's env with the run's settings, so that what only the
+    simulator knows (its cameras, its longest episode) is refused before anything is written."""
+    if config.layout == "vectorized":  # a batched GPU simulator is built once, per task, later
+        return
+    from fabrivla_rl.envs.conditions import condition_transforms
+    from fabrivla_rl.envs.factory import make_decision_env
+
+    item = plan[0]
+    control, decision = condition_transforms(item.condition)
+    env = make_decision_env(
+        plan.suite,
+        item.task,
+        n_exec=config.n_exec,
+        control_transforms=control,
+        decision_transforms=decision,
+        **config.env_kwargs(),
+    )
+    env.close()
 
 
 def _collect(plan: RunPlan, out: Path, config: CollectConfig, source, suite, progress: bool) -> dict:

@@ -150,6 +150,12 @@ class CollectConfig:
                 f"the drawn decision window must be >= 1 to stop at it (got {self.drawn_window})",
                 settings=("drawn_window",),
             )
+        if self.image_size < 8:  # the renderers' floor, checked before any run directory exists
+            raise ConfigurationError(
+                f"image size must be at least 8x8, got {self.image_size}", settings=("image_size",)
+            )
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ConfigurationError(f"max_episode_steps (--max-steps) must be >= 1, got {self.max_episode_steps}")
         if self.replan_threshold is not None and (
             self.replan_threshold != self.replan_threshold or self.replan_threshold < 0
         ):

@@ -73,6 +73,8 @@ class DemoConfig:
             raise ConfigurationError(f"episodes must be >= 1, got {self.episodes}", settings=("episodes",))
         if self.image_stride < 1:
             raise ConfigurationError(f"image_stride must be >= 1, got {self.image_stride}", settings=("image_stride",))
+        if self.image_size < 8:  # the renderers' floor, before the dataset directory exists
+            raise ConfigurationError(f"image_size must be at least 8, got {self.image_size}", settings=("image_size",))
         if self.workers < 0:
             raise ConfigurationError(f"workers must be >= 0, got {self.workers}", settings=("workers",))
 

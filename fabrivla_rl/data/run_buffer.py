@@ -103,14 +103,9 @@ class RunBuffer:
 
         ``tasks``: the suite's task table (decision rows store indices into it).
         """
+        self.check_resumable(settings, plan)
         self.root.mkdir(parents=True, exist_ok=True)
-        if (self.root / "run.json").exists():
-            detail = settings_changes(self.settings(), settings)
-            if detail:
-                raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new output directory")
-            if self.plan() != plan:
-                raise DataError(f"{self.root} holds a run of another plan; use a new output directory")
-        else:
+        if not (self.root / "run.json").exists():
             plan.save(self.root / "plan.json")
             meta = {
                 "schema_version": SCHEMA_VERSION,
@@ -121,6 +116,15 @@ class RunBuffer:
             }
             write_json_atomic(self.root / "run.json", meta)
         remove_partial_writes(self.root, "episodes/.tmp-*")
+
+    def check_resumable(self, settings: dict, plan: RunPlan) -> None:
+        """Refuse (reading only) to resume an existing run under other settings or another plan."""
+        if (self.root / "run.json").exists():
+            detail = settings_changes(self.settings(), settings)
+            if detail:
+                raise DataError(f"{self.root} holds a run with other settings ({detail}); use a new output directory")
+            if self.plan() != plan:
+                raise DataError(f"{self.root} holds a run of another plan; use a new output directory")
 
     def record(self) -> dict:
         """``run.json``: schema version, settings, suite, task table, conditions."""

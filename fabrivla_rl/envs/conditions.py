@@ -25,6 +25,7 @@ transforms sit nearest the simulator, and its decision transforms nearest the ex
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 
@@ -209,13 +210,16 @@ def _crash(argument: str | None):
 def _numbers(name: str, argument: str | None, count: int, kinds) -> list:
     """``count`` ``:``-separated numbers of types ``kinds``, or a clear error naming the form."""
     parts = [] if argument is None else argument.split(":")
+    form = ":".join(k.__name__ for k in kinds)
     try:
         if len(parts) != count:
             raise ValueError
-        return [kind(p) for kind, p in zip(kinds, parts)]
+        values = [kind(p) for kind, p in zip(kinds, parts)]
     except ValueError:
-        form = ":".join(k.__name__ for k in kinds)
         raise ConfigurationError(f"{name}@<{form}> needs {count} argument(s), got {argument!r}") from None
+    if not all(math.isfinite(v) for v in values):  # a NaN would reach the simulator
+        raise ConfigurationError(f"{name}@<{form}> needs finite numbers, got {argument!r}")
+    return values
 
 
 def _brightness(argument):

@@ -49,6 +49,9 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
     """
     from fabrivla_rl.data.writer_lock import exclusive_writer
 
+    for dataset in (request.data, request.heldout):  # readable before the run directory exists
+        if dataset is not None:
+            DemoDataset(dataset).manifest()
     if request.policy_class == "tinyvla":
         from fabrivla_rl.pipelines.tinyvla_training import check_tinyvla_request, train_tinyvla_policy
 

@@ -59,6 +59,13 @@ class TrainConfig:
     def __post_init__(self):
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigurationError("steps and batch size must be >= 1")
+        if not (math.isfinite(self.lr) and self.lr > 0) or not (
+            math.isfinite(self.weight_decay) and self.weight_decay >= 0
+        ):
+            raise ConfigurationError(
+                f"the learning rate must be a positive number and the weight decay >= 0, got {self.lr}, {self.weight_decay}",
+                settings=("lr",),
+            )
         if self.noise_scheme not in batches.SCHEMES:
             raise ConfigurationError(f"noise scheme {self.noise_scheme!r}: use one of {', '.join(batches.SCHEMES)}")
         if self.padded_steps not in PADDED_STEPS:
