@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from fabrivla_rl.data.atomic import LEGACY_PRESET  # what a record without a preset was rendered with
+from fabrivla_rl.envs.gl_state import free_in_own_context, kept_gl_context, own_gl_context
 from fabrivla_rl.errors import ConfigurationError, EnvError
 
 
@@ -93,7 +94,8 @@ class CameraRenderer:
     render context: the textures and framebuffers are then deleted in whichever context
     is current, i.e. another live renderer's, whose frames turn blank and stop changing
     (the "stale renderer" bug). Here the own context is made current before anything
-    is freed, and at every render.
+    is freed, and at every render, and the caller's context is current again afterwards
+    (:mod:`fabrivla_rl.envs.gl_state`).
     """
 
     def __init__(
@@ -122,9 +124,11 @@ class CameraRenderer:
         self._gl = None
         self.preset.apply(model, height, width)
         try:
-            self._gl = mujoco.GLContext(width, height)
-            self._gl.make_current()
-            self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+            with kept_gl_context():
+                self._gl = mujoco.GLContext(width, height)
+                self._gl.make_current()
+                self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+                mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
         except Exception as err:  # the GL backend is missing or broken
             backend = getattr(mujoco, "GLContext", None)
             backend = backend.__module__ if backend is not None else "none"
@@ -133,7 +137,6 @@ class CameraRenderer:
                 f"mujoco loaded {backend}): {err}. Import fabrivla_rl before torchrl/mujoco, "
                 "and on Debian install software rendering with: apt-get install -y libosmesa6"
             ) from err
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
         self._scene = mujoco.MjvScene(model, maxgeom=10_000)
         self._option = mujoco.MjvOption()
         if not self.preset.shadows:
@@ -150,7 +153,11 @@ class CameraRenderer:
         """One upright uint8 ``(3, H, W)`` frame per camera."""
         if self._gl is None:
             raise EnvError("render after close")
-        self._gl.make_current()
+        with own_gl_context(self._gl):
+            return self._render(data)
+
+    def _render(self, data: mujoco.MjData) -> dict[str, torch.Tensor]:
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
         frames = {}
         for name, cam in zip(self.cameras, self._cams):
             mujoco.mjv_updateScene(
@@ -168,10 +175,8 @@ class CameraRenderer:
     def close(self) -> None:
         """Free the render context inside its own GL context, then the GL context."""
         if self._gl is not None:
-            self._gl.make_current()
-            self._context.free()
-            self._gl.free()
-            self._gl = None
+            gl, self._gl = self._gl, None
+            free_in_own_context(gl, self._context)
 
     def __del__(self):
         try:

@@ -42,6 +42,7 @@ from torchrl.envs.libs.libero import LiberoWrapper
 from fabrivla_rl import keys
 from fabrivla_rl.envs.cloning import restore_mjdata, snapshot_mjdata
 from fabrivla_rl.envs.executor import EpisodeCounters, LeanStepping, checked_action, set_suite_specs
+from fabrivla_rl.envs.gl_state import free_in_own_context, kept_gl_context, own_gl_context
 from fabrivla_rl.envs.rendering import LEGACY_PRESET
 from fabrivla_rl.envs.rendering import render_preset as check_preset
 from fabrivla_rl.envs.suites.libero.monitor import ConstraintMonitor
@@ -134,24 +135,25 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.render_preset = check_preset(render_preset).name
         h, w = self.image_size
-        sim = OffScreenRenderEnv(
-            bddl_file_name=str(resolve(spec.bddl)),
-            camera_names=list(self.cameras) or ["agentview"],
-            camera_heights=h,
-            camera_widths=w,
-            use_camera_obs=bool(self.cameras),
-            horizon=horizon + SETTLE_STEPS + 1,
-            hard_reset=False,
-        )
-        super().__init__(
-            sim,
-            instruction=spec.instruction,
-            init_states=load_initial_states(spec),
-            init_state_mode="fixed",
-            camera=(self.cameras or ("agentview",))[0],
-            max_episode_steps=horizon,
-            settle_steps=SETTLE_STEPS,
-        )
+        with kept_gl_context():  # robosuite leaves its new render context current
+            sim = OffScreenRenderEnv(
+                bddl_file_name=str(resolve(spec.bddl)),
+                camera_names=list(self.cameras) or ["agentview"],
+                camera_heights=h,
+                camera_widths=w,
+                use_camera_obs=bool(self.cameras),
+                horizon=horizon + SETTLE_STEPS + 1,
+                hard_reset=False,
+            )
+            super().__init__(
+                sim,
+                instruction=spec.instruction,
+                init_states=load_initial_states(spec),
+                init_state_mode="fixed",
+                camera=(self.cameras or ("agentview",))[0],
+                max_episode_steps=horizon,
+                settle_steps=SETTLE_STEPS,
+            )
 
     # -- construction (LiberoWrapper hooks) ---------------------------------------
     def _init_env(self) -> None:
@@ -207,7 +209,14 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
             sim, device_id=-1, max_width=model.vis.global_.offwidth, max_height=model.vis.global_.offheight
         )
         sim._render_context_offscreen.vopt.geomgroup[:] = geomgroup
-        self._old_render_context = old  # freed with the env (freeing it here breaks the new one's GL state)
+        free_in_own_context(old.gl_ctx, old.con)  # robosuite's own free would delete the new one's buffers
+
+    def _free_render_contexts(self) -> None:
+        """Free robosuite's render contexts each in its own GL context (robosuite frees them,
+        when collected, in whichever context is current: another renderer's)."""
+        context = getattr(getattr(self._env.env, "sim", None), "_render_context_offscreen", None)
+        if context is not None and getattr(context.gl_ctx, "_context", None):
+            free_in_own_context(context.gl_ctx, context.con)
 
     @property
     def _sim(self):
@@ -261,12 +270,13 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
     def _render(self) -> TensorDict:
         cache = self._env.env._obs_cache
         # robosuite renders into whichever GL context is current: with several envs in one
-        # process (a worker running several tasks) that is the last one made, not this env's
-        self._sim._render_context_offscreen.gl_ctx.make_current()
+        # process (a worker running several tasks) that is the last one made, not this env's;
+        # the caller's context is current again afterwards (its own renderer may rely on it)
         frames = {}
-        for camera, observable in zip(self.cameras, self._camera_observables):
-            frames[camera] = self._read_image(np.asarray(observable._sensor(cache)))  # upright, (3, H, W)
-            self._renders += 1
+        with own_gl_context(self._sim._render_context_offscreen.gl_ctx):
+            for camera, observable in zip(self.cameras, self._camera_observables):
+                frames[camera] = self._read_image(np.asarray(observable._sensor(cache)))  # upright, (3, H, W)
+                self._renders += 1
         return TensorDict._new_unsafe(frames, batch_size=_SCALAR)
 
     def _output(self, obs: dict, executed: np.ndarray, success: bool, truncated: bool, render: bool) -> TensorDict:
@@ -377,6 +387,7 @@ class LiberoSuiteEnv(LeanStepping, LiberoWrapper):
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         try:
+            self._free_render_contexts()
             self._env.close()
         finally:
             super().close(raise_if_closed=raise_if_closed)
