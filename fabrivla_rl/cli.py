@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
+from fabrivla_rl import faults
 from fabrivla_rl.envs.suite import DEFAULT_SUITE
 from fabrivla_rl.errors import FabriVLAError
 from fabrivla_rl.options import (
@@ -854,6 +855,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(effective_settings(command, args), indent=2))
         return 0
     try:
+        faults.arm()  # the chaos harness's kill points (a no-op unless FABRIVLA_FAULT is set)
         if isinstance(getattr(args, "out", None), str):
             check_output_dir(args.out)
         if getattr(args, "device", None) is not None:

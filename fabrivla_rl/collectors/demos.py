@@ -26,6 +26,7 @@ from fabrivla_rl.envs.factory import make_control_env
 from fabrivla_rl.envs.rendering import render_threads_per_worker
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.faults import reach
 
 # -- one episode (runs in a worker) ---------------------------------------------
 _ENVS: dict[tuple, object] = {}  # per-process cache: building a task costs ~0.5 s
@@ -77,6 +78,7 @@ def run_expert_episode(task: str, seed: int, settings: dict) -> tuple[TensorDict
         t = len(steps)
         request = torch.tensor((t + 1) % stride == 0)
         out = env.step(TensorDict({keys.ACTION_KEY: raw, keys.RENDER_REQUEST_KEY: request}))["next"]
+        reach("worker-episode")
         instability.raise_if_unstable()  # a diverged simulation is a failed episode, never a demonstration
         steps.append(
             {

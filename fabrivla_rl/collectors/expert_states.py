@@ -46,6 +46,7 @@ from fabrivla_rl.data.atomic import commit_directory, quarantine_corrupt, remove
 from fabrivla_rl.data.decision_table import decision_rows
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET
 from fabrivla_rl.errors import ConfigurationError, DataError, EnvError
+from fabrivla_rl.faults import reach
 
 BUILD_VERSION = 1
 
@@ -193,6 +194,7 @@ def expert_state(build: ExpertStateBuild, task: str, seed: int) -> TensorDict | 
         states.append(td.get(keys.STATE_KEY))
         action = torch.from_numpy(np.asarray(expert.act(td.get(keys.PRIVILEGED_OBS_KEY).numpy()), dtype=np.float32))
         td = _step(env, action, render=False)
+        reach("worker-episode")
         raw.append(action)
         executed.append(td.get(keys.EXECUTED_ACTION_KEY))
         if td.get("done").item():

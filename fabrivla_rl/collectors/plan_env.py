@@ -58,6 +58,7 @@ from fabrivla_rl.envs.factory import make_decision_env
 from fabrivla_rl.envs.rendering import set_render_threads
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.faults import reach
 
 PLAN_KEY, ITEM_KEY, TASK_INDEX_KEY, DECISION_KEY = (
     keys.PLAN_KEY,
@@ -314,6 +315,7 @@ class PlanEnv(EnvBase):
                     reference = self._reference()
                 stop = self._stop_at_drawn and self._at_drawn()
                 out = cur.env._step(tensordict)
+                reach("worker-episode")
                 instability.raise_if_unstable()  # MuJoCo reset a diverged state: the episode fails to run
                 if stop:  # the drawn decision is recorded; nothing after it is needed
                     for key in ("done", "truncated"):

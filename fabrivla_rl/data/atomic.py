@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fabrivla_rl.errors import DataError
+from fabrivla_rl.faults import reach
 
 #: ``fsync`` on commit (``FABRIVLA_FSYNC=0`` turns it off: only for measuring what it costs).
 DURABLE = os.environ.get("FABRIVLA_FSYNC", "1") != "0"
@@ -79,8 +80,11 @@ def write_json_atomic(path: Path, payload: dict) -> None:
         tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
         if DURABLE:
             _fsync(tmp)
+        reach("commit-temp-written")
         os.replace(tmp, path)
+        reach("commit-renamed")
         fsync_parent(path)
+        reach("commit-done")
     except OSError as err:
         tmp.unlink(missing_ok=True)
         if is_no_space(err):
@@ -151,13 +155,54 @@ def commit_directory(final: Path, write: Callable[[Path], None]) -> None:
         write(tmp)
         write_digest(tmp)
         fsync_tree(tmp)  # the contents are on disk before the rename makes them visible
+        reach("commit-temp-written")
         os.replace(tmp, final)
+        reach("commit-renamed")
         fsync_parent(final)  # and the rename itself
+        reach("commit-done")
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
         if is_no_space(err):
             raise no_space(err, final) from None
         raise
+
+
+def replace_checkpoint(ckpt: Path, write: Callable[[Path], None]) -> None:
+    """Write a complete checkpoint beside the old one with ``write(tmp)``, fsync it, then swap it in.
+
+    A kill at any point leaves the old checkpoint or the new one: in the one moment where the
+    old one is moved aside and the new one not yet in place, :func:`recover_checkpoint` (run
+    before a resume reads it) puts the old one back.
+    """
+    tmp, old = ckpt.with_name(f".{ckpt.name}.tmp"), ckpt.with_name(f".{ckpt.name}.old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        write(tmp)
+        fsync_tree(tmp)
+        reach("commit-temp-written")
+        shutil.rmtree(old, ignore_errors=True)
+        if ckpt.exists():
+            os.replace(ckpt, old)
+        reach("checkpoint-swapping")
+        os.replace(tmp, ckpt)
+        reach("commit-renamed")
+        fsync_parent(ckpt)
+        reach("commit-done")
+    except OSError as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if is_no_space(err):
+            raise no_space(err, ckpt) from None
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def recover_checkpoint(ckpt: Path) -> None:
+    """Undo a swap that a kill interrupted (see :func:`replace_checkpoint`); drop a half-written new one."""
+    tmp, old = ckpt.with_name(f".{ckpt.name}.tmp"), ckpt.with_name(f".{ckpt.name}.old")
+    if not ckpt.exists() and old.exists():
+        os.replace(old, ckpt)
+        fsync_parent(ckpt)
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 def remove_partial_writes(root: Path, pattern: str) -> None:

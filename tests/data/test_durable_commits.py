@@ -72,3 +72,21 @@ def test_a_full_disk_during_a_commit_keeps_what_was_committed_and_ends_in_one_li
     assert main(args) == 0  # space again: the same command resumes
     assert RunBuffer(out).committed() == {0, 1, 2, 3} and RunBuffer(out).verify() == {}
     assert json.loads((out / "run.json").read_text())
+
+
+def test_a_checkpoint_swap_cut_between_its_renames_is_undone_before_a_resume(tmp_path):
+    """The moment where the old checkpoint is moved aside and the new one not yet in place."""
+    ckpt = tmp_path / "checkpoint"
+
+    def write(step):
+        return lambda tmp: (tmp.mkdir(), (tmp / "state.json").write_text(json.dumps({"step": step})))
+
+    atomic.replace_checkpoint(ckpt, write(1))
+    atomic.replace_checkpoint(ckpt, write(2))
+    assert json.loads((ckpt / "state.json").read_text()) == {"step": 2}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint"]  # nothing left beside it
+    os.replace(ckpt, tmp_path / ".checkpoint.old")  # killed mid-swap: no checkpoint/ at all
+    (tmp_path / ".checkpoint.tmp").mkdir()  # and a half-written new one
+    atomic.recover_checkpoint(ckpt)
+    assert json.loads((ckpt / "state.json").read_text()) == {"step": 2}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint"]

@@ -12,8 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -21,7 +19,9 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from fabrivla_rl.data.atomic import recover_checkpoint, replace_checkpoint
 from fabrivla_rl.errors import ConfigurationError, DataError
+from fabrivla_rl.faults import reach
 from fabrivla_rl.policies.device import autocast, move, resolve_device
 from fabrivla_rl.policies.fabrivla import batches
 from fabrivla_rl.policies.fabrivla.augmentation import Augmentation
@@ -228,6 +228,8 @@ def train(
     device = procs.device
     ckpt = out / "checkpoint"
     torch.manual_seed(cfg.seed)
+    if resume:
+        recover_checkpoint(ckpt)
     if resume and ckpt.exists():
         model = load_policy(ckpt, config)
         summary = json.loads((ckpt / "train_state.json").read_text())
@@ -386,19 +388,15 @@ def _optimiser_step(net, optimizer, params, micro_batches, cfg: TrainConfig, pro
 
 
 def _checkpoint(model, optimizer, generator, summary, ckpt: Path, tokenizer) -> None:
-    """Write a complete checkpoint next to the old one, then swap it in."""
-    tmp = ckpt.with_name(f".{ckpt.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    save_policy(model, tmp, extra={"step": summary["step"]})
-    _save_optimizer(optimizer, tmp)
+    """Write a complete checkpoint next to the old one, then swap it in (a kill leaves one of the two)."""
     from safetensors.torch import save_file
 
-    save_file({"state": generator.get_state()}, str(tmp / "rng.safetensors"))
-    tokenizer.save_pretrained(tmp / "tokenizer")
-    (tmp / "train_state.json").write_text(json.dumps(summary))
-    old = ckpt.with_name(f".{ckpt.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if ckpt.exists():
-        os.replace(ckpt, old)
-    os.replace(tmp, ckpt)
-    shutil.rmtree(old, ignore_errors=True)
+    def write(tmp: Path) -> None:
+        save_policy(model, tmp, extra={"step": summary["step"]})
+        reach("checkpoint-half-written")
+        _save_optimizer(optimizer, tmp)
+        save_file({"state": generator.get_state()}, str(tmp / "rng.safetensors"))
+        tokenizer.save_pretrained(tmp / "tokenizer")
+        (tmp / "train_state.json").write_text(json.dumps(summary))
+
+    replace_checkpoint(ckpt, write)

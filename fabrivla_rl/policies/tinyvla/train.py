@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -22,7 +20,9 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from fabrivla_rl.data.atomic import recover_checkpoint, replace_checkpoint
 from fabrivla_rl.errors import DataError
+from fabrivla_rl.faults import reach
 from fabrivla_rl.policies.fabrivla import batches
 from fabrivla_rl.policies.fabrivla.augmentation import Augmentation
 from fabrivla_rl.policies.fabrivla.data import ChunkSamples
@@ -99,6 +99,7 @@ def train_tinyvla(
     out = Path(out)
     ckpt = out / "checkpoint"
     if resume:
+        recover_checkpoint(ckpt)
         if not (ckpt / STATE).exists():
             raise DataError(f"nothing to resume in {out}")
         policy, cfg = load_tinyvla(ckpt)
@@ -159,13 +160,11 @@ def train_tinyvla(
 
 def _checkpoint(policy, cfg: TinyVLAConfig, optimizer, summary: dict, ckpt: Path) -> None:
     """Write a complete checkpoint beside the old one, then swap it in (a kill leaves one of the two)."""
-    tmp, old = ckpt.with_name(f".{ckpt.name}.tmp"), ckpt.with_name(f".{ckpt.name}.old")
-    shutil.rmtree(tmp, ignore_errors=True)
-    save_tinyvla(policy, cfg, tmp)
-    _save_optimizer(optimizer, tmp)
-    (tmp / STATE).write_text(json.dumps(summary))
-    shutil.rmtree(old, ignore_errors=True)
-    if ckpt.exists():
-        os.replace(ckpt, old)
-    os.replace(tmp, ckpt)
-    shutil.rmtree(old, ignore_errors=True)
+
+    def write(tmp: Path) -> None:
+        save_tinyvla(policy, cfg, tmp)
+        reach("checkpoint-half-written")
+        _save_optimizer(optimizer, tmp)
+        (tmp / STATE).write_text(json.dumps(summary))
+
+    replace_checkpoint(ckpt, write)

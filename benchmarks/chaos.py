@@ -1,0 +1,651 @@
+"""Chaos harness: SIGKILL each long command at named fault sites, resume it, compare with an uninterrupted run.
+
+Every case runs a command on a tiny configuration with ``FABRIVLA_FAULT=<site>@<n>``
+(:mod:`fabrivla_rl.faults`: the ``n``-th time the process reaches the site it is SIGKILLed,
+the command's main process first when the site is in a worker), checks what the kill left
+(every committed directory verifies against its digest: nothing partial can be read), resumes
+it with the command's documented resume form (the same command; ``train --resume``), and
+compares the result with an uninterrupted run of the same command, file by file:
+
+* byte for byte, except
+* what records time (``latency_s`` columns, ``seconds`` / ``*_s`` / ``*_per_s`` JSON fields,
+  the ``samples_per_s`` log), what names the run's process (``.writer.lock``), the content
+  digests that cover the timing columns, and the claim ledger;
+* JSON files compare after dropping those fields, Markdown and HTML reports after dropping the
+  lines that state how long this invocation took; CSV training logs compare as the value the
+  log reader returns per step (a resumed run repeats the steps since its last checkpoint).
+
+A case is **equal: yes** when the kill landed (the process died by SIGKILL), the resumed run
+exited 0, and nothing but the above differs. The toy suite (``tests/toy_suite.py``: pure
+Python, no simulator) keeps a case to seconds; MT50 covers a real simulator.
+
+Usage:
+    PYTHONPATH=. python benchmarks/chaos.py                    # every case: the docs' table
+    PYTHONPATH=. python benchmarks/chaos.py --sample 3 --seed 7  # a seeded subset (CI)
+Writes ``benchmarks/results/chaos.json`` and prints the markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import random
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TOY = "tests.toy_suite:SUITE"
+TOY_TASKS = "reach-left,reach-right"
+#: Files that record when or by whom, not what: never compared.
+UNCOMPARED = re.compile(r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap)$")
+#: JSON fields that record time, or how much of a run this invocation did.
+TIMING_KEY = re.compile(r"^(seconds|started|elapsed|wall|.*_s|.*_per_s|.*_seconds|ran|already_done|first_batch_at)$")
+#: Lines of a Markdown / HTML report that state how long this invocation took.
+TIMING_LINE = re.compile(
+    r"(?i)(time on this machine|wall time|time of this run|\bin \d+(\.\d+)? ?(s|min)\b|\d s/ep|_per_s)"
+)
+TIMEOUT_S = 300
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One command on a tiny configuration, the sites it is killed at, and its resume form."""
+
+    command: str
+    argv: tuple[str, ...]  # after ``fabrivla-rl``; ``{out}`` and the workspace's ``{names}`` are filled in
+    sites: dict[str, int]  # site -> which arrival kills
+    resume_flag: str | None = None  # e.g. ``--resume`` (train); None: the same command resumes
+    needs: tuple[str, ...] = ()
+    label: str = ""
+    start_from: str | None = None  # a workspace input copied into OUT first (jcac-study continues a design)
+    declare: dict | None = None  # a study plan to write and declare first (``{out}``, ``{names}`` filled in)
+    #: None: bit for bit. A number: float tensors and JSON numbers within it (a learned policy batched
+    #: over 2 workers: a resumed run batches other episodes together, float32 sums in another order).
+    atol: float | None = None
+    quick: bool = True  # a case in well under a minute here: CI draws from these
+
+    @property
+    def name(self) -> str:
+        return self.label or self.command
+
+
+COMMIT_SITES = {"commit-temp-written": 3, "commit-renamed": 3, "commit-done": 3}
+SCENARIOS = (
+    Scenario(
+        "collect-demos",
+        (
+            "collect-demos",
+            "--suite",
+            TOY,
+            "--tasks",
+            TOY_TASKS,
+            "--episodes",
+            "3",
+            "--image-size",
+            "28",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+        ),
+        COMMIT_SITES | {"worker-episode": 40},
+    ),
+    Scenario(
+        "train",
+        (
+            "train",
+            "--data",
+            "{demos}",
+            "--config",
+            "tiny",
+            "--steps",
+            "12",
+            "--batch-size",
+            "4",
+            "--checkpoint-every",
+            "4",
+            "--out",
+            "{out}",
+        ),
+        {"checkpoint-half-written": 2, "checkpoint-swapping": 2, "commit-temp-written": 2, "commit-renamed": 2},
+        resume_flag="--resume",
+        needs=("demos",),
+        label="train (FabriVLA)",
+    ),
+    Scenario(
+        "train",
+        (
+            "train",
+            "--policy-class",
+            "tinyvla",
+            "--data",
+            "{demos}",
+            "--steps",
+            "12",
+            "--batch-size",
+            "4",
+            "--checkpoint-every",
+            "4",
+            "--out",
+            "{out}",
+        ),
+        {"checkpoint-half-written": 2, "checkpoint-swapping": 2},
+        resume_flag="--resume",
+        needs=("demos",),
+        label="train (TinyVLA)",
+    ),
+    Scenario(
+        "collect",
+        (
+            "collect",
+            "--suite",
+            TOY,
+            "--tasks",
+            TOY_TASKS,
+            "--episodes",
+            "3",
+            "--image-size",
+            "28",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+        ),
+        COMMIT_SITES | {"worker-episode": 8},
+        label="collect (toy: 2 workers)",
+    ),
+    Scenario(
+        "collect",
+        (
+            "collect",
+            "--policy",
+            "{policy}",
+            "--suite",
+            TOY,
+            "--tasks",
+            TOY_TASKS,
+            "--episodes",
+            "2",
+            "--image-size",
+            "28",
+            "--workers",
+            "1",
+            "--out",
+            "{out}",
+        ),
+        {"commit-renamed": 2, "worker-episode": 15},
+        needs=("policy",),
+        label="collect (FabriVLA policy)",
+    ),
+    Scenario(
+        "collect",
+        (
+            "collect",
+            "--tasks",
+            "reach-v3,button-press-v3",
+            "--episodes",
+            "2",
+            "--image-size",
+            "32",
+            "--max-steps",
+            "60",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+        ),
+        {"commit-done": 2, "worker-episode": 10},
+        label="collect (MT50)",
+    ),
+    Scenario(
+        "jcac-design",
+        (
+            "jcac-design",
+            "--policy",
+            "{policy}",
+            "--tasks",
+            TOY_TASKS,
+            "--scale-fit",
+            "6",
+            "--dev",
+            "4",
+            "--alpha",
+            "0.2",
+            "--image-size",
+            "28",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+            "--decisions",
+            "{out}/decisions",
+        ),
+        {"commit-done": 3, "worker-episode": 40},
+        needs=("policy",),
+        quick=False,
+    ),
+    Scenario(
+        "jcac-study",
+        (
+            "jcac-study",
+            "--policy",
+            "{policy}",
+            "--calibration",
+            "5",
+            "--test",
+            "3",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+            "--decisions",
+            "{out}/decisions",
+        ),
+        {"commit-temp-written": 2, "worker-episode": 100},
+        needs=("policy", "design"),
+        start_from="design",
+        quick=False,
+    ),
+    Scenario(
+        "study",
+        ("study", "stress", "--plan", "{out}.plan.json"),
+        {"commit-done": 4, "worker-episode": 12},
+        needs=("policy", "calibrated"),
+        declare={
+            "out": "{out}",
+            "policy": "{policy}",
+            "jcac": "{calibrated}/calibration_transformer.json",
+            "tasks": "all",
+            "episodes": 2,
+            "conditions": ["nominal", "brightness@0.6"],
+            "image_size": 28,
+            "coverage_episodes": 2,
+            "n_boot": 200,
+            "workers": 2,
+        },
+        label="study stress",
+        quick=False,
+        atol=1e-5,
+    ),
+    Scenario(
+        "demo",
+        (
+            "demo",
+            "--tasks",
+            "reach-v3",
+            "--train",
+            "--config",
+            "tiny",
+            "--train-steps",
+            "5",
+            "--demo-episodes",
+            "2",
+            "--heldout-episodes",
+            "1",
+            "--scale-fit",
+            "10",
+            "--dev",
+            "9",
+            "--calibration",
+            "10",
+            "--test",
+            "5",
+            "--episodes",
+            "2",
+            "--image-size",
+            "28",
+            "--max-steps",
+            "40",
+            "--on-policy-episodes",
+            "9",
+            "--on-policy-window",
+            "4",
+            "--out",
+            "{out}",
+        ),
+        {"commit-done": 12, "checkpoint-swapping": 1, "worker-episode": 30},
+        label="demo (tiny)",
+        quick=False,
+        atol=1e-5,
+    ),
+    Scenario(
+        "eval",
+        (
+            "eval",
+            "--suite",
+            TOY,
+            "--tasks",
+            TOY_TASKS,
+            "--episodes",
+            "3",
+            "--image-size",
+            "28",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+        ),
+        {"commit-temp-written": 3, "worker-episode": 25},
+    ),
+)
+
+
+# -- the workspace: inputs built once, uninterrupted ---------------------------------------
+def _cli(argv, env=None, timeout=TIMEOUT_S) -> subprocess.CompletedProcess:
+    """Run one command in its own session; its output goes to files, not pipes (workers orphaned by a kill
+    would hold a pipe open), and whatever of the session is left afterwards is killed."""
+    cmd = [sys.executable, "-m", "fabrivla_rl.cli", *argv, "--no-progress"]
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=out, stderr=err, text=True)
+        try:
+            proc.wait(timeout=timeout)
+        finally:
+            try:  # workers a killed command left behind
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+        out.seek(0)
+        err.seek(0)
+        return subprocess.CompletedProcess(cmd, proc.returncode, out.read(), err.read())
+
+
+def _base_env() -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FABRIVLA_FAULT")}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    return env
+
+
+@dataclass
+class Workspace:
+    root: Path
+    inputs: dict[str, str] = field(default_factory=dict)
+
+    def need(self, name: str) -> str:
+        if name not in self.inputs:
+            out = self.root / "inputs" / name
+            if name == "demos":
+                argv = ["collect-demos", "--suite", TOY, "--tasks", TOY_TASKS, "--episodes", "3"]
+                argv += ["--image-size", "28", "--out", str(out)]
+                path = out
+            elif name == "design":  # a finished jcac-design, decisions inside
+                argv = ["jcac-design", "--policy", self.need("policy"), "--tasks", TOY_TASKS, "--scale-fit", "6"]
+                argv += ["--dev", "4", "--alpha", "0.2", "--image-size", "28", "--workers", "2", "--out", str(out)]
+                argv += ["--decisions", str(out / "decisions")]
+                path = out
+            elif name == "calibrated":  # the design, calibrated: a JCAC artifact
+                shutil.copytree(self.need("design"), out, ignore=shutil.ignore_patterns(".writer.lock"))
+                argv = ["jcac-study", "--policy", self.need("policy"), "--calibration", "5", "--test", "3"]
+                argv += ["--workers", "2", "--out", str(out), "--decisions", str(out / "decisions")]
+                path = out
+            elif name == "policy":
+                argv = ["train", "--data", self.need("demos"), "--config", "tiny", "--steps", "2"]
+                argv += ["--batch-size", "4", "--out", str(out)]
+                path = out / "checkpoint"
+            else:
+                raise KeyError(name)
+            result = _cli(argv, _base_env())
+            if result.returncode:
+                raise RuntimeError(f"building the harness input {name} failed: {result.stderr.strip()[-400:]}")
+            self.inputs[name] = str(path)
+        return self.inputs[name]
+
+    def start(self, scenario: Scenario, out: Path) -> None:
+        if scenario.start_from:
+            shutil.copytree(self.need(scenario.start_from), out, ignore=shutil.ignore_patterns(".writer.lock"))
+        if scenario.declare:
+            names = {n: self.need(n) for n in scenario.needs} | {"out": str(out)}
+            plan = {k: v.format(**names) if isinstance(v, str) else v for k, v in scenario.declare.items()}
+            path = Path(f"{out}.plan.json")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(plan))
+            result = _cli(["study", "declare", str(path)], _base_env())
+            if result.returncode:
+                raise RuntimeError(f"declaring the {scenario.name} plan failed: {result.stderr.strip()[-400:]}")
+
+    def argv(self, scenario: Scenario, out: Path) -> list[str]:
+        names = {n: self.need(n) for n in scenario.needs} | {"out": str(out)}
+        return [a.format(**names) for a in scenario.argv]
+
+
+# -- comparing two output trees -----------------------------------------------------------
+def _drop_timing(value):
+    if isinstance(value, dict):
+        return {k: _drop_timing(v) for k, v in value.items() if not TIMING_KEY.match(str(k))}
+    if isinstance(value, list):
+        return [_drop_timing(v) for v in value]
+    return value
+
+
+def _csv_log(path: Path) -> dict:
+    """``step -> value`` as the log reader sees it (the last line of a repeated step)."""
+    with path.open() as f:
+        return {row[0]: row[1] for row in csv.reader(f) if row}
+
+
+def _text(path: Path, root: Path) -> str:
+    """A file's text with its run directory's path replaced (artifacts may name paths inside it)."""
+    return path.read_text().replace(str(root), "<OUT>")
+
+
+def _untimed(text: str) -> list[str]:
+    return [line for line in text.splitlines() if not TIMING_LINE.search(line)]
+
+
+def _files(root: Path) -> dict[str, Path]:
+    out = {}
+    for path in root.rglob("*"):
+        rel = path.relative_to(root).as_posix()
+        if path.is_file() and not UNCOMPARED.search(rel):
+            out[rel] = path
+    return out
+
+
+NUMBER = re.compile(r"-?\d+(?:\.(\d+))?(?:e-?\d+)?")
+
+
+def _close(a, b, atol: float) -> bool:
+    """JSON values equal, numbers within ``atol`` (or a relative 1e-5)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], atol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y, atol) for x, y in zip(a, b))
+    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
+        return a == b or abs(a - b) <= max(atol, 1e-5 * abs(a))
+    return a == b
+
+
+def _close_text(a: list[str], b: list[str], atol: float) -> bool:
+    """Report lines equal but for printed numbers within ``atol`` or one unit of their last digit."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if NUMBER.sub("#", x) != NUMBER.sub("#", y):
+            return False
+        for mx, my in zip(NUMBER.finditer(x), NUMBER.finditer(y)):
+            unit = 10.0 ** -len(mx.group(1) or "")
+            if abs(float(mx.group()) - float(my.group())) > max(atol, 1.01 * unit):
+                return False
+    return True
+
+
+def _close_tensor(x: Path, y: Path, atol: float) -> bool:
+    import numpy as np
+
+    meta = json.loads((x.parent / "meta.json").read_text()).get(x.stem, {})
+    dtype = {"torch.float32": np.float32, "torch.float64": np.float64}.get(meta.get("dtype"))
+    if dtype is None:  # integers, booleans, images: exactly
+        return False
+    a, b = np.fromfile(x, dtype=dtype), np.fromfile(y, dtype=dtype)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-5, atol=atol, equal_nan=True))
+
+
+def differences(reference: Path, resumed: Path, atol: float | None = None) -> list[str]:
+    """What differs between two output trees, beyond time and process identity (empty: equal); with
+    ``atol``, float tensors and numbers within it, and figures are not compared (their data are)."""
+    a, b = _files(reference), _files(resumed)
+    diffs = [f"only in the uninterrupted run: {p}" for p in sorted(a.keys() - b.keys())]
+    diffs += [f"only in the resumed run: {p}" for p in sorted(b.keys() - a.keys())]
+    for rel in sorted(a.keys() & b.keys()):
+        x, y = a[rel], b[rel]
+        if rel.endswith(".json"):
+            u, v = (_drop_timing(json.loads(_text(p, r))) for p, r in ((x, reference), (y, resumed)))
+            same = u == v or (atol is not None and _close(u, v, atol))
+        elif rel.endswith(".csv") and "/logs/" in f"/{rel}":
+            same = _csv_log(x) == _csv_log(y)
+        elif rel.endswith((".md", ".html", ".txt")):
+            u, v = _untimed(_text(x, reference)), _untimed(_text(y, resumed))
+            same = u == v or (atol is not None and _close_text(u, v, atol))
+        elif atol is not None and rel.endswith((".png", ".mp4")):
+            same = True
+        else:
+            same = x.read_bytes() == y.read_bytes()
+            if not same and atol is not None and rel.endswith(".memmap"):
+                same = _close_tensor(x, y, atol)
+        if not same:
+            diffs.append(f"differs: {rel}")
+    return diffs
+
+
+def partial_reads(out: Path) -> list[str]:
+    """Committed directories (a ``.digest`` beside them) whose contents do not verify: what a reader could misread."""
+    from fabrivla_rl.data.atomic import DIGEST_FILE, verify_directory
+
+    bad = []
+    for digest in out.rglob(DIGEST_FILE):
+        if any(part.startswith((".tmp-", ".quarantine")) for part in digest.parent.relative_to(out).parts):
+            continue
+        problem = verify_directory(digest.parent)
+        if problem:
+            bad.append(f"{digest.parent.relative_to(out)}: {problem}")
+    for path in out.rglob("*.json"):
+        if not any(p.startswith(".") for p in path.relative_to(out).parts):
+            try:
+                json.loads(path.read_text())
+            except ValueError:
+                bad.append(f"{path.relative_to(out)}: not valid JSON")
+    return bad
+
+
+# -- one case ---------------------------------------------------------------------------------
+def run_case(ws: Workspace, scenario: Scenario, site: str, arrival: int, reference: Path) -> dict:
+    out = ws.root / "cases" / re.sub(r"\W+", "_", f"{scenario.name}_{site}")
+    shutil.rmtree(out, ignore_errors=True)
+    argv = ws.argv(scenario, out)
+    ws.start(scenario, out)
+    t0 = time.perf_counter()
+    killed = _cli(argv, _base_env() | {"FABRIVLA_FAULT": f"{site}@{arrival}"})
+    row = {"command": scenario.name, "site": site, "arrival": arrival, "killed_rc": killed.returncode}
+    row["killed"] = killed.returncode == -signal.SIGKILL
+    row["partial"] = partial_reads(out) if out.exists() else []
+    resume = argv + ([scenario.resume_flag] if scenario.resume_flag else [])
+    resumed = _cli(resume, _base_env())
+    row["resumed_rc"] = resumed.returncode
+    row["atol"] = scenario.atol
+    row["differences"] = (
+        differences(reference, out, scenario.atol) if resumed.returncode == 0 else [resumed.stderr.strip()[-300:]]
+    )
+    row["equal"] = row["killed"] and not row["partial"] and resumed.returncode == 0 and not row["differences"]
+    if killed.returncode not in (-signal.SIGKILL, 0):
+        row["differences"].insert(0, f"the faulted run failed instead: {killed.stderr.strip()[-300:]}")
+    row["seconds"] = round(time.perf_counter() - t0, 1)
+    return row
+
+
+def reference_run(ws: Workspace, scenario: Scenario) -> Path:
+    out = ws.root / "reference" / re.sub(r"\W+", "_", scenario.name)
+    if not out.exists():
+        argv = ws.argv(scenario, out)
+        ws.start(scenario, out)
+        result = _cli(argv, _base_env())
+        if result.returncode:
+            raise RuntimeError(f"the uninterrupted {scenario.name} failed: {result.stderr.strip()[-400:]}")
+    return out
+
+
+def all_cases(scenarios=SCENARIOS) -> list[tuple[Scenario, str, int]]:
+    return [(s, site, n) for s in scenarios for site, n in s.sites.items()]
+
+
+def sample_cases(k: int, seed: str | int, quick_only: bool = False) -> list[tuple[Scenario, str, int]]:
+    """``k`` cases drawn with ``seed`` (CI: the commit), at most one per scenario while they last."""
+    cases = all_cases([s for s in SCENARIOS if s.quick or not quick_only])
+    random.Random(str(seed)).shuffle(cases)
+    picked, seen = [], set()
+    for case in cases:
+        if case[0].name not in seen:
+            picked.append(case)
+            seen.add(case[0].name)
+    return picked[:k]
+
+
+def run(cases, root: Path, progress=print) -> list[dict]:
+    ws = Workspace(root)
+    rows = []
+    for scenario, site, arrival in cases:
+        reference = reference_run(ws, scenario)
+        row = run_case(ws, scenario, site, arrival, reference)
+        progress(f"{row['command']:28s} {site:24s} equal={'yes' if row['equal'] else 'NO'} ({row['seconds']} s)")
+        rows.append(row)
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        "| command | killed at (arrival) | killed | nothing partial read | resumed | equal to uninterrupted (tolerance) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['command']} | `{r['site']}` (#{r['arrival']}) | {'yes' if r['killed'] else 'no'} | "
+            f"{'yes' if not r['partial'] else 'no'} | {'yes' if r['resumed_rc'] == 0 else 'no'} | "
+            f"{('yes' if r['equal'] else 'no: ' + '; '.join(r['differences'][:2]))}"
+            f"{' (floats within ' + format(r['atol'], 'g') + ')' if r.get('atol') else ' (bit for bit)'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sample", type=int, default=0, help="run this many seeded cases (0: all)")
+    parser.add_argument("--seed", default="0", help="the sample's seed (CI: the commit)")
+    parser.add_argument("--only", default="", help="comma list of commands to run (default: all)")
+    parser.add_argument("--out", default="benchmarks/results/chaos.json")
+    parser.add_argument("--keep", action="store_true", help="keep the work directory (to inspect a difference)")
+    args = parser.parse_args()
+    cases = sample_cases(args.sample, args.seed) if args.sample else all_cases()
+    if args.only:
+        keep = set(args.only.split(","))
+        cases = [c for c in cases if c[0].command in keep or c[0].name in keep]
+    root = Path(tempfile.mkdtemp(prefix="chaos_", dir=ROOT / "runs" if (ROOT / "runs").exists() else None))
+    t0 = time.perf_counter()
+    try:
+        rows = run(cases, root)
+    finally:
+        if args.keep:
+            print(f"work directory kept: {root}")
+        else:
+            shutil.rmtree(root, ignore_errors=True)
+    result = {
+        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()},
+        "seconds": round(time.perf_counter() - t0, 1),
+        "rows": rows,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    print(markdown(rows))
+    sys.exit(0 if all(r["equal"] for r in rows) else 1)
+
+
+if __name__ == "__main__":
+    main()
