@@ -45,6 +45,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY = "tests.toy_suite:SUITE"
+sys.path.insert(0, str(ROOT))  # the toy suite and the tiny demo live in the tests
+from tests.tiny_demo import TINY_DEMO  # noqa: E402
+
 TOY_TASKS = "reach-left,reach-right"
 #: Files that record when or by whom, not what: never compared.
 UNCOMPARED = re.compile(r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap)$")
@@ -279,40 +282,7 @@ SCENARIOS = (
     ),
     Scenario(
         "demo",
-        (
-            "demo",
-            "--tasks",
-            "reach-v3",
-            "--train",
-            "--config",
-            "tiny",
-            "--train-steps",
-            "5",
-            "--demo-episodes",
-            "2",
-            "--heldout-episodes",
-            "1",
-            "--scale-fit",
-            "10",
-            "--dev",
-            "9",
-            "--calibration",
-            "10",
-            "--test",
-            "5",
-            "--episodes",
-            "2",
-            "--image-size",
-            "28",
-            "--max-steps",
-            "40",
-            "--on-policy-episodes",
-            "9",
-            "--on-policy-window",
-            "4",
-            "--out",
-            "{out}",
-        ),
+        ("demo", *TINY_DEMO, "--out", "{out}"),
         {"commit-done": 12, "checkpoint-swapping": 1, "worker-episode": 30},
         label="demo (tiny)",
         quick=False,

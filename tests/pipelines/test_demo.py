@@ -8,40 +8,10 @@ import torch
 from fabrivla_rl.cli import main
 from fabrivla_rl.data import RunBuffer
 from tests.golden.reports import check_report, reseed
+from tests.tiny_demo import TINY_DEMO
 
 pytestmark = pytest.mark.slow
-TINY = [
-    "--tasks",
-    "reach-v3",
-    "--train",
-    "--config",
-    "tiny",
-    "--train-steps",
-    "5",
-    "--demo-episodes",
-    "2",
-    "--heldout-episodes",
-    "1",
-    "--scale-fit",
-    "10",
-    "--dev",
-    "9",
-    "--calibration",
-    "10",
-    "--test",
-    "5",
-    "--episodes",
-    "2",
-    "--image-size",
-    "28",
-    "--max-steps",
-    "40",
-    "--on-policy-episodes",
-    "9",
-    "--on-policy-window",
-    "4",
-    "--no-progress",
-]
+TINY = [*TINY_DEMO, "--no-progress"]
 
 
 @pytest.fixture(scope="module")
