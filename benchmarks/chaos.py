@@ -317,8 +317,10 @@ def _cli(argv, env=None, timeout=TIMEOUT_S) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "fabrivla_rl.cli", *argv, "--no-progress"]
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=out, stderr=err, text=True)
+        left = 0
         try:
             proc.wait(timeout=timeout)
+            left = _left_after(proc.pid)
         finally:
             try:  # workers a killed command left behind
                 os.killpg(proc.pid, signal.SIGKILL)
@@ -327,7 +329,27 @@ def _cli(argv, env=None, timeout=TIMEOUT_S) -> subprocess.CompletedProcess:
             proc.wait()
         out.seek(0)
         err.seek(0)
-        return subprocess.CompletedProcess(cmd, proc.returncode, out.read(), err.read())
+        result = subprocess.CompletedProcess(cmd, proc.returncode, out.read(), err.read())
+        result.workers_left = left
+        return result
+
+
+def _left_after(session: int, grace_s: float = 5.0) -> int:
+    """How many processes of the command's session are still alive ``grace_s`` after it ended."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        left = [p for p in Path("/proc").iterdir() if p.name.isdigit() and _session_of(p) == session]
+        if not left or time.monotonic() > deadline:
+            return len(left)
+        time.sleep(0.2)
+
+
+def _session_of(proc: Path) -> int | None:
+    try:
+        fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+        return None if fields[0] == "Z" else int(fields[3])  # state, ppid, pgrp, session
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _base_env() -> dict:
@@ -517,6 +539,7 @@ def run_case(ws: Workspace, scenario: Scenario, site: str, arrival: int, referen
     killed = _cli(argv, _base_env() | {"FABRIVLA_FAULT": f"{site}@{arrival}"})
     row = {"command": scenario.name, "site": site, "arrival": arrival, "killed_rc": killed.returncode}
     row["killed"] = killed.returncode == -signal.SIGKILL
+    row["workers_left"] = killed.workers_left  # processes of the killed command still alive 5 s later
     row["partial"] = partial_reads(out) if out.exists() else []
     resume = argv + ([scenario.resume_flag] if scenario.resume_flag else [])
     resumed = _cli(resume, _base_env())
@@ -526,6 +549,7 @@ def run_case(ws: Workspace, scenario: Scenario, site: str, arrival: int, referen
         differences(reference, out, scenario.atol) if resumed.returncode == 0 else [resumed.stderr.strip()[-300:]]
     )
     row["equal"] = row["killed"] and not row["partial"] and resumed.returncode == 0 and not row["differences"]
+    row["equal"] = row["equal"] and not row["workers_left"]
     if killed.returncode not in (-signal.SIGKILL, 0):
         row["differences"].insert(0, f"the faulted run failed instead: {killed.stderr.strip()[-300:]}")
     row["seconds"] = round(time.perf_counter() - t0, 1)
@@ -572,12 +596,14 @@ def run(cases, root: Path, progress=print) -> list[dict]:
 
 def markdown(rows: list[dict]) -> str:
     lines = [
-        "| command | killed at (arrival) | killed | nothing partial read | resumed | equal to uninterrupted (tolerance) |",
-        "|---|---|---|---|---|---|",
+        "| command | killed at (arrival) | killed | no worker left | nothing partial read | resumed "
+        "| equal to uninterrupted (tolerance) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['command']} | `{r['site']}` (#{r['arrival']}) | {'yes' if r['killed'] else 'no'} | "
+            f"{'yes' if not r.get('workers_left') else 'no'} | "
             f"{'yes' if not r['partial'] else 'no'} | {'yes' if r['resumed_rc'] == 0 else 'no'} | "
             f"{('yes' if r['equal'] else 'no: ' + '; '.join(r['differences'][:2]))}"
             f"{' (floats within ' + format(r['atol'], 'g') + ')' if r.get('atol') else ' (bit for bit)'} |"
