@@ -60,28 +60,9 @@ def export_policy(checkpoint: str | Path, out: str | Path, dtype: str = "bfloat1
         if (source / "tokenizer").is_dir():
             shutil.copytree(source / "tokenizer", tmp / "tokenizer")
 
-    result: dict = {"dtype": dtype}
-    if heldout:
-        before, after = _heldout_error(source, heldout), None
-        staging = out.with_name(f".{out.name}.check")
-        shutil.rmtree(staging, ignore_errors=True)
-        commit_directory(staging, write)
-        try:
-            after = _heldout_error(staging, heldout)
-            if abs(after - before) > TOLERANCE * before:
-                raise DataError(
-                    f"the {dtype} export changes the held-out prefix error by more than "
-                    f"{TOLERANCE:.0%} ({before:.4f} -> {after:.4f}); export in float32"
-                )
-            staging.rename(out)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
-        result |= {"mae_before": before, "mae_after": after}
-    else:
-        commit_directory(out, write)
-    result["bytes"] = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    (out / "export.json").write_text(json.dumps(result | {"source": str(source)}, indent=2))
-    return result
+    return commit_export(
+        out, write, source, heldout, _heldout_error, TOLERANCE, {"dtype": dtype}, f"the {dtype} export"
+    )
 
 
 def _heldout_error(checkpoint: Path, heldout: str) -> float:
@@ -94,3 +75,29 @@ def _heldout_error(checkpoint: Path, heldout: str) -> float:
     cfg = model.config
     samples = build_samples(DemoDataset(heldout), cfg.head.horizon, cfg.cameras, cfg.state_dim)
     return policy_prefix_error(model, load_tokenizer(checkpoint / "tokenizer"), samples)
+
+
+def commit_export(out: Path, write, source: Path, heldout, heldout_error, tolerance: float, result: dict, what: str):
+    """Commit an export written by ``write(tmp)``; with ``heldout``, only if ``heldout_error`` (a
+    checkpoint directory's held-out prefix error) moves by at most ``tolerance``; ``export.json`` beside it."""
+    if heldout:
+        before = heldout_error(source, heldout)
+        staging = out.with_name(f".{out.name}.check")
+        shutil.rmtree(staging, ignore_errors=True)
+        commit_directory(staging, write)
+        try:
+            after = heldout_error(staging, heldout)
+            if abs(after - before) > tolerance * before:
+                raise DataError(
+                    f"{what} changes the held-out prefix error by more than "
+                    f"{tolerance:.0%} ({before:.4f} -> {after:.4f}); export in float32"
+                )
+            staging.rename(out)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        result |= {"mae_before": before, "mae_after": after}
+    else:
+        commit_directory(out, write)
+    result["bytes"] = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    (out / "export.json").write_text(json.dumps(result | {"source": str(source)}, indent=2))
+    return result

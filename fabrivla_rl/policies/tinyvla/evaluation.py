@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
 import torch
 
-from fabrivla_rl.data.atomic import commit_directory
-from fabrivla_rl.errors import DataError
 from fabrivla_rl.policies.tinyvla.adapter import stacked_frames
 from fabrivla_rl.policies.tinyvla.checkpoint import CONFIG, WEIGHTS, load_tinyvla
 
@@ -55,25 +52,7 @@ def export_tinyvla(source: Path, out: Path, dtype, tolerance: float, heldout: st
         save_file(compact, str(tmp / WEIGHTS), metadata={"format": "fabrivla-rl/tinyvla/1"})
         shutil.copy2(source / CONFIG, tmp / CONFIG)
 
-    result: dict = {"dtype": str(dtype).removeprefix("torch."), "policy_class": "tinyvla"}
-    if heldout:
-        before = heldout_error(source, heldout)
-        staging = out.with_name(f".{out.name}.check")
-        shutil.rmtree(staging, ignore_errors=True)
-        commit_directory(staging, write)
-        try:
-            after = heldout_error(staging, heldout)
-            if abs(after - before) > tolerance * before:
-                raise DataError(
-                    f"the export changes the held-out prefix error by more than {tolerance:.0%} "
-                    f"({before:.4f} -> {after:.4f}); export in float32"
-                )
-            staging.rename(out)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
-        result |= {"mae_before": before, "mae_after": after}
-    else:
-        commit_directory(out, write)
-    result["bytes"] = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    (out / "export.json").write_text(json.dumps(result | {"source": str(source)}, indent=2))
-    return result
+    from fabrivla_rl.policies.fabrivla.export import commit_export
+
+    result = {"dtype": str(dtype).removeprefix("torch."), "policy_class": "tinyvla"}
+    return commit_export(out, write, source, heldout, heldout_error, tolerance, result, "the export")
