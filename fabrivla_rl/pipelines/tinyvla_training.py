@@ -78,23 +78,14 @@ def train_tinyvla_policy(request, *, progress: bool = True, say=print) -> dict:
     )
     report |= {"suite": data.suite, "data": str(request.data), "policy_class": "tinyvla"}
     if request.heldout:
-        from fabrivla_rl.policies.fabrivla.train_logs import log_scalars, training_loggers
+        from fabrivla_rl.pipelines.training import record_heldout
         from fabrivla_rl.policies.tinyvla.checkpoint import load_tinyvla
 
         policy, _ = load_tinyvla(Path(request.out) / "checkpoint")
         test = build_samples(
             DemoDataset(request.heldout), horizon, cfg.cameras, cfg.state_dim, request.action_source, tasks
         )
-        report["heldout_prefix_mae_policy"] = tinyvla_prefix_error(policy, test)
-        report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, cfg.n_exec)
-        log_scalars(
-            training_loggers(request.out, request.launch.loggers),
-            {"heldout_prefix_mae": report["heldout_prefix_mae_policy"]},
-            report["step"],
-        )
-        say(
-            f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
-            f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}"
-        )
+        baseline = mean_chunk_baseline_error(samples, test, cfg.n_exec)
+        record_heldout(report, tinyvla_prefix_error(policy, test), baseline, request, say)
     (Path(request.out) / "train.json").write_text(json.dumps(report, indent=2))
     return report

@@ -166,19 +166,8 @@ def _train_fabrivla(request: TrainRequest, progress: bool, say) -> dict:
             request.action_source,
             tasks,
         )
-        report["heldout_prefix_mae_policy"] = policy_prefix_error(model, tokenizer, test)
-        report["heldout_prefix_mae_mean_chunk"] = mean_chunk_baseline_error(samples, test, config.n_exec)
-        from fabrivla_rl.policies.fabrivla.train_logs import log_scalars, training_loggers
-
-        log_scalars(
-            training_loggers(request.out, request.launch.loggers),
-            {"heldout_prefix_mae": report["heldout_prefix_mae_policy"]},
-            report["step"],
-        )
-        say(
-            f"held-out executed-prefix MAE (env units): policy {report['heldout_prefix_mae_policy']:.4f}, "
-            f"per-task mean chunk {report['heldout_prefix_mae_mean_chunk']:.4f}"
-        )
+        policy_error = policy_prefix_error(model, tokenizer, test)
+        record_heldout(report, policy_error, mean_chunk_baseline_error(samples, test, config.n_exec), request, say)
         report["steps_curve"] = validate_steps(model, tokenizer, test, checkpoint, request.heldout, say)
     if request.eval_episodes:
         from fabrivla_rl.collectors import CollectConfig, build_plan, collect
@@ -267,3 +256,17 @@ def success_rates(buffer: RunBuffer) -> dict[str, float]:
     for row in buffer.episode_rows():
         flags.setdefault(row.task, []).append(row.success)
     return {task: sum(f) / len(f) for task, f in flags.items()}
+
+
+def record_heldout(report: dict, policy_error: float, baseline_error: float, request, say) -> None:
+    """The held-out prefix errors into the report, the training log and one printed line."""
+    from fabrivla_rl.policies.fabrivla.train_logs import log_scalars, training_loggers
+
+    report["heldout_prefix_mae_policy"] = policy_error
+    report["heldout_prefix_mae_mean_chunk"] = baseline_error
+    log_scalars(
+        training_loggers(request.out, request.launch.loggers), {"heldout_prefix_mae": policy_error}, report["step"]
+    )
+    say(
+        f"held-out executed-prefix MAE (env units): policy {policy_error:.4f}, per-task mean chunk {baseline_error:.4f}"
+    )
