@@ -78,7 +78,7 @@ def train_tinyvla_policy(request, *, progress: bool = True, say=print) -> dict:
     )
     report |= {"suite": data.suite, "data": str(request.data), "policy_class": "tinyvla"}
     if request.heldout:
-        from fabrivla_rl.pipelines.training import record_heldout
+        from fabrivla_rl.policies.fabrivla.train_logs import record_heldout
         from fabrivla_rl.policies.tinyvla.checkpoint import load_tinyvla
 
         policy, _ = load_tinyvla(Path(request.out) / "checkpoint")

@@ -88,6 +88,7 @@ def _train_fabrivla(request: TrainRequest, progress: bool, say) -> dict:
     from fabrivla_rl.policies.fabrivla.evaluation import mean_chunk_baseline_error, policy_prefix_error
     from fabrivla_rl.policies.fabrivla.tokenizer import make_tokenizer
     from fabrivla_rl.policies.fabrivla.train import train
+    from fabrivla_rl.policies.fabrivla.train_logs import record_heldout
 
     data = DemoDataset(request.data)
     suite = get_suite(data.suite)
@@ -256,17 +257,3 @@ def success_rates(buffer: RunBuffer) -> dict[str, float]:
     for row in buffer.episode_rows():
         flags.setdefault(row.task, []).append(row.success)
     return {task: sum(f) / len(f) for task, f in flags.items()}
-
-
-def record_heldout(report: dict, policy_error: float, baseline_error: float, request, say) -> None:
-    """The held-out prefix errors into the report, the training log and one printed line."""
-    from fabrivla_rl.policies.fabrivla.train_logs import log_scalars, training_loggers
-
-    report["heldout_prefix_mae_policy"] = policy_error
-    report["heldout_prefix_mae_mean_chunk"] = baseline_error
-    log_scalars(
-        training_loggers(request.out, request.launch.loggers), {"heldout_prefix_mae": policy_error}, report["step"]
-    )
-    say(
-        f"held-out executed-prefix MAE (env units): policy {policy_error:.4f}, per-task mean chunk {baseline_error:.4f}"
-    )

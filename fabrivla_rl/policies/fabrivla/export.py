@@ -10,14 +10,13 @@ the source's, or nothing is written.
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
 import torch
 
-from fabrivla_rl.data.atomic import commit_directory
 from fabrivla_rl.errors import ConfigurationError, DataError
+from fabrivla_rl.policies.export_commit import commit_export
 from fabrivla_rl.policies.fabrivla.checkpoint import CONFIG, NORMS, WEIGHTS, load_policy
 
 DTYPES = {"bfloat16": torch.bfloat16, "float32": torch.float32}
@@ -75,29 +74,3 @@ def _heldout_error(checkpoint: Path, heldout: str) -> float:
     cfg = model.config
     samples = build_samples(DemoDataset(heldout), cfg.head.horizon, cfg.cameras, cfg.state_dim)
     return policy_prefix_error(model, load_tokenizer(checkpoint / "tokenizer"), samples)
-
-
-def commit_export(out: Path, write, source: Path, heldout, heldout_error, tolerance: float, result: dict, what: str):
-    """Commit an export written by ``write(tmp)``; with ``heldout``, only if ``heldout_error`` (a
-    checkpoint directory's held-out prefix error) moves by at most ``tolerance``; ``export.json`` beside it."""
-    if heldout:
-        before = heldout_error(source, heldout)
-        staging = out.with_name(f".{out.name}.check")
-        shutil.rmtree(staging, ignore_errors=True)
-        commit_directory(staging, write)
-        try:
-            after = heldout_error(staging, heldout)
-            if abs(after - before) > tolerance * before:
-                raise DataError(
-                    f"{what} changes the held-out prefix error by more than "
-                    f"{tolerance:.0%} ({before:.4f} -> {after:.4f}); export in float32"
-                )
-            staging.rename(out)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
-        result |= {"mae_before": before, "mae_after": after}
-    else:
-        commit_directory(out, write)
-    result["bytes"] = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    (out / "export.json").write_text(json.dumps(result | {"source": str(source)}, indent=2))
-    return result

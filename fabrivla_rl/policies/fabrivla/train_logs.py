@@ -73,3 +73,15 @@ def read_csv_scalars(out: str | Path, name: str) -> dict[int, float]:
         step, value = line.split(",")
         values[int(step)] = float(value)
     return values
+
+
+def record_heldout(report: dict, policy_error: float, baseline_error: float, request, say) -> None:
+    """The held-out prefix errors into the report, the training log and one printed line."""
+    report["heldout_prefix_mae_policy"] = policy_error
+    report["heldout_prefix_mae_mean_chunk"] = baseline_error
+    log_scalars(
+        training_loggers(request.out, request.launch.loggers), {"heldout_prefix_mae": policy_error}, report["step"]
+    )
+    say(
+        f"held-out executed-prefix MAE (env units): policy {policy_error:.4f}, per-task mean chunk {baseline_error:.4f}"
+    )

@@ -52,7 +52,7 @@ def export_tinyvla(source: Path, out: Path, dtype, tolerance: float, heldout: st
         save_file(compact, str(tmp / WEIGHTS), metadata={"format": "fabrivla-rl/tinyvla/1"})
         shutil.copy2(source / CONFIG, tmp / CONFIG)
 
-    from fabrivla_rl.policies.fabrivla.export import commit_export
+    from fabrivla_rl.policies.export_commit import commit_export
 
     result = {"dtype": str(dtype).removeprefix("torch."), "policy_class": "tinyvla"}
     return commit_export(out, write, source, heldout, heldout_error, tolerance, result, "the export")
