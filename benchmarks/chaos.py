@@ -55,7 +55,7 @@ UNCOMPARED = re.compile(r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_p
 TIMING_KEY = re.compile(r"^(seconds|started|elapsed|wall|.*_s|.*_per_s|.*_seconds|ran|already_done|first_batch_at)$")
 #: Lines of a Markdown / HTML report that state how long this invocation took.
 TIMING_LINE = re.compile(
-    r"(?i)(time on this machine|wall time|time of this run|\bin \d+(\.\d+)? ?(s|min)\b|\d s/ep|_per_s)"
+    r"(?i)(time on this machine|wall time|time of this run|\bin \d+(\.\d+)? ?(s|min)\b|\b\d+(\.\d+)? min\b|\d s/ep|_per_s)"
 )
 TIMEOUT_S = 300
 
@@ -281,6 +281,126 @@ SCENARIOS = (
         atol=1e-5,
     ),
     Scenario(
+        "study",
+        ("study", "closed-loop-coverage", "--plan", "{out}.plan.json"),
+        {"commit-done": 3, "worker-episode": 20},
+        needs=("policy", "calibrated"),
+        declare={
+            "study": "closed-loop-coverage",
+            "out": "{out}",
+            "policy": "{policy}",
+            "jcac": "{calibrated}/calibration_transformer.json",
+            "calibration_decisions": "{calibrated}/decisions/calibration",
+            "calibration_report": "{calibrated}/calibration_report.json",
+            "stress_report": None,
+            "context_monitor": None,
+            "tasks": "all",
+            "episodes": 2,
+            "conditions": ["nominal", "delay@1"],
+            "image_size": 28,
+            "dev_episodes": 2,
+            "dev_first_episode": 2,
+            "curve_quantiles": [0.5],
+            "workers": 2,
+        },
+        label="study closed-loop-coverage",
+        quick=False,
+        atol=1e-5,
+    ),
+    Scenario(
+        "study",
+        ("study", "on-policy-jcac", "--plan", "{out}.plan.json"),
+        {"commit-done": 4, "worker-episode": 20},
+        needs=("policy", "calibrated"),
+        declare={
+            "study": "on-policy-jcac",
+            "out": "{out}",
+            "policy": "{policy}",
+            "jcac": "{calibrated}/calibration_transformer.json",
+            "calibration_decisions": "{calibrated}/decisions/calibration",
+            "tasks": "all",
+            "split": "train",
+            "conditions": ["nominal", "delay@1"],
+            "window": 4,
+            "episodes": 1,
+            "first_episode": 0,
+            "calibration_episodes": 4,
+            "calibration_first_episode": 1,
+            "test_episodes": 2,
+            "test_first_episode": 6,
+            "image_size": 28,
+            "n_boot": 100,
+            "workers": 2,
+        },
+        label="study on-policy-jcac",
+        quick=False,
+        atol=1e-5,
+    ),
+    Scenario(
+        "study",
+        ("study", "libero-safety", "--plan", "{out}.plan.json"),
+        {"commit-done": 3, "worker-episode": 12},
+        needs=("policy", "calibrated"),
+        declare={
+            "study": "libero-safety",
+            "out": "{out}",
+            "policy": "{policy}",
+            "jcac": "{calibrated}/calibration_transformer.json",
+            "tasks": "all",
+            "episodes": 2,
+            "rollouts": 1,
+            "dev_episodes": 1,
+            "dev_rollouts": 1,
+            "windows": [5, 10],
+            "image_size": 28,
+            "n_boot": 100,
+            "workers": 2,
+        },
+        label="study libero-safety",
+        quick=False,
+        atol=1e-5,
+    ),
+    Scenario(
+        "study",
+        ("study", "d1t", "--plan", "{out}.plan.json"),
+        {"commit-done": 2, "worker-episode": 4},
+        needs=("d1t_policy", "d1t_calibrated"),
+        declare={
+            "study": "d1t",
+            "out": "{out}",
+            "policy": "{d1t_policy}",
+            "jcac": "{d1t_calibrated}/calibration_transformer.json",
+            "context_monitor": "{d1t_calibrated}/context_shift",
+            "episodes": 1,
+            "image_size": 28,
+            "n_boot": 100,
+            "workers": 2,
+        },
+        label="study d1t",
+        quick=False,
+        atol=1e-5,
+    ),
+    Scenario(
+        "study",
+        ("study", "ablation", "--plan", "{out}.plan.json"),
+        {"checkpoint-swapping": 3, "commit-done": 2},
+        needs=("demos", "heldout"),
+        declare={
+            "study": "ablation",
+            "out": "{out}",
+            "data": "{demos}",
+            "heldout": "{heldout}",
+            "config": "tiny",
+            "seeds": [0],
+            "steps": 4,
+            "batch_size": 4,
+            "eval_episodes": 1,
+            "n_boot": 100,
+        },
+        label="study ablation",
+        quick=False,
+    ),
+    Scenario(
         "demo",
         ("demo", *TINY_DEMO, "--out", "{out}"),
         {"commit-done": 12, "checkpoint-swapping": 1, "worker-episode": 30},
@@ -366,9 +486,36 @@ class Workspace:
     def need(self, name: str) -> str:
         if name not in self.inputs:
             out = self.root / "inputs" / name
-            if name == "demos":
+            if name in ("demos", "heldout"):
                 argv = ["collect-demos", "--suite", TOY, "--tasks", TOY_TASKS, "--episodes", "3"]
-                argv += ["--image-size", "28", "--out", str(out)]
+                argv += ["--image-size", "28", "--out", str(out)] + (["--split", "dev"] if name == "heldout" else [])
+                path = out
+            elif name == "d1t_demos":
+                argv = ["collect-demos", "--suite", "d1t", "--episodes", "2", "--image-size", "28"]
+                argv += ["--image-stride", "2", "--out", str(out)]
+                path = out
+            elif name == "d1t_policy":
+                argv = ["train", "--data", self.need("d1t_demos"), "--config", "tiny", "--steps", "2"]
+                argv += ["--batch-size", "4", "--out", str(out)]
+                path = out / "checkpoint"
+            elif name == "d1t_calibrated":  # design + calibration in one folder, context monitor included
+                policy = self.need("d1t_policy")
+                argv = ["jcac-design", "--policy", policy, "--scale-fit", "4", "--dev", "3", "--alpha", "0.2"]
+                argv += [
+                    "--image-size",
+                    "28",
+                    "--workers",
+                    "2",
+                    "--out",
+                    str(out),
+                    "--decisions",
+                    str(out / "decisions"),
+                ]
+                result = _cli(argv, _base_env())
+                if result.returncode:
+                    raise RuntimeError(f"building the harness input {name} failed: {result.stderr.strip()[-400:]}")
+                argv = ["jcac-study", "--policy", policy, "--calibration", "5", "--test", "2", "--workers", "2"]
+                argv += ["--out", str(out), "--decisions", str(out / "decisions")]
                 path = out
             elif name == "design":  # a finished jcac-design, decisions inside
                 argv = ["jcac-design", "--policy", self.need("policy"), "--tasks", TOY_TASKS, "--scale-fit", "6"]

@@ -214,7 +214,10 @@ def label_episodes(job: LabelJob, out: str | Path, *, progress: bool = True) -> 
 
 
 def _quiet_worker() -> None:
+    from fabrivla_rl.collectors.orphans import exit_with_parent
+
     torch.set_num_threads(1)
+    exit_with_parent()
 
 
 def episode_records(root: str | Path, job: LabelJob) -> list[dict]:

@@ -171,8 +171,13 @@ def _collect_demos(config: DemoConfig, out: str | Path, progress: bool) -> list[
             for task, seed in todo:
                 advance(collect_one(str(out), task, seed, settings))
         else:
+            from fabrivla_rl.collectors.orphans import exit_with_parent
+
             ctx = multiprocessing.get_context("spawn")
-            with render_threads_per_worker(config.workers), ProcessPoolExecutor(config.workers, mp_context=ctx) as pool:
+            with (
+                render_threads_per_worker(config.workers),
+                ProcessPoolExecutor(config.workers, mp_context=ctx, initializer=exit_with_parent) as pool,
+            ):
                 futures = [pool.submit(collect_one, str(out), t, s, settings) for t, s in todo]
                 try:
                     for future in as_completed(futures):

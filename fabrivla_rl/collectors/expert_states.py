@@ -294,6 +294,9 @@ class _Given:
 
 def _init_worker(factory, threads: int) -> None:
     import fabrivla_rl  # noqa: F401  (the GL backend before mujoco)
+    from fabrivla_rl.collectors.orphans import exit_with_parent
+
+    exit_with_parent()
 
     torch.set_num_threads(threads)
     _WORKER["policy"] = factory()

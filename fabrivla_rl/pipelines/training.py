@@ -8,6 +8,7 @@ success on the trained tasks (optional) -> ``train.json``, written once.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,7 +73,6 @@ def train_policy(request: TrainRequest, *, progress: bool = True, say=print) -> 
             settings=("action_noise",),
         )
     import contextlib
-    import os
 
     # one writer per run directory; under torchrun the first process holds it for all of them
     lock = exclusive_writer(request.out) if int(os.environ.get("RANK", "0")) == 0 else contextlib.nullcontext()
@@ -199,7 +199,10 @@ def _train_fabrivla(request: TrainRequest, progress: bool, say) -> dict:
 
 def validate_steps(model, tokenizer, test, checkpoint: Path, heldout: str, say=print) -> dict:
     """The held-out error by Euler step count N, recorded in the checkpoint's ``config.json``
-    (``training.validation``) with the N it samples at; warns when the error grows with N."""
+    (``training.validation``) with the N it samples at; warns when the error grows with N.
+
+    The checkpoint's fingerprint digests ``config.json``, so what is recorded here is the same
+    wherever the run directory is: the held-out path is relative to the checkpoint."""
     from fabrivla_rl.policies.fabrivla.checkpoint import CONFIG as CONFIG_FILE
     from fabrivla_rl.policies.fabrivla.config import FabriVLAConfig
     from fabrivla_rl.policies.fabrivla.evaluation import CURVE_STEPS, RAW_LIMIT, curve_rises, steps_curve
@@ -220,8 +223,8 @@ def validate_steps(model, tokenizer, test, checkpoint: Path, heldout: str, say=p
         )
     config = FabriVLAConfig.load(checkpoint / CONFIG_FILE)
     config.training = config.training | {
-        "validation": {
-            "heldout": str(heldout),
+        "validation": {  # the held-out path relative to the checkpoint: the fingerprint must not name the machine
+            "heldout": os.path.relpath(Path(heldout).resolve(), checkpoint.resolve()),
             "euler_steps": n,
             "rises_with_n": bool(rises),
             "prefix_mae_by_n": {str(k): row["prefix_mae"] for k, row in curve.items()},

@@ -244,7 +244,7 @@ def loaded_tinyvla(policy, suite: str, label: str = "TinyVLA", **fields) -> Load
 
 
 def jcac_head_dir(artifact: str, calibration) -> Path:
-    """The scale head directory an artifact names (as written, else ``heads/<name>`` beside it)."""
+    """The scale head directory an artifact names (relative to the artifact, as written, else ``heads/<name>`` beside it)."""
     head_dir = Path(calibration.head)
     if not head_dir.is_absolute() and not head_dir.exists():
         head_dir = Path(artifact).parent / "heads" / head_dir.name

@@ -1,6 +1,7 @@
 """Training-time image augmentation: ranges, reproducibility, and what a checkpoint records."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -103,6 +104,9 @@ def test_training_records_the_augmentation_and_the_steps_curve(demo_root, tmp_pa
     assert (training["augmentation"]["recipe"] == RECIPE) if augment else training["augmentation"] is None
     validation = training["validation"]
     assert validation["euler_steps"] == 10  # the tiny config's N
+    # relative to the checkpoint: its fingerprint digests this file and must not name the machine
+    assert not Path(validation["heldout"]).is_absolute()
+    assert (out / "checkpoint" / validation["heldout"]).resolve() == Path(demo_root).resolve()
     assert {str(n) for n in CURVE_STEPS} <= set(validation["prefix_mae_by_n"])
     assert all(0 <= v <= 1 for v in validation["raw_beyond_by_n"].values())
     record = json.loads((out / "train.json").read_text())

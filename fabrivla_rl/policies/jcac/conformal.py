@@ -12,8 +12,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 
@@ -193,13 +194,23 @@ class Calibration:
         return self.q_hat * sigma
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(asdict(self), indent=2, sort_keys=True))
+        """Write the artifact; a scale head that exists is named relative to the artifact's folder, so
+        the artifact's bytes (and the fingerprint a study locks) do not depend on where the run lives."""
+        record = asdict(self)
+        if self.head and Path(self.head).exists():
+            record["head"] = os.path.relpath(Path(self.head).resolve(), Path(path).parent.resolve())
+        Path(path).write_text(json.dumps(record, indent=2, sort_keys=True))
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         try:
             raw = json.loads(Path(path).read_text())
             artifact = cls(**raw)
+            beside = Path(path).parent / artifact.head
+            if artifact.head and not Path(artifact.head).is_absolute() and beside.exists():
+                artifact = replace(
+                    artifact, head=str(beside)
+                )  # named relative to the artifact (older ones: to where they were made)
         except (OSError, ValueError, TypeError) as err:
             raise DataError(f"cannot read calibration artifact {path}: {err}") from err
         if artifact.version == 1:

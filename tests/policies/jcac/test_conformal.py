@@ -1,4 +1,5 @@
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,3 +146,19 @@ def test_bad_inputs_and_artifact_round_trip(tmp_path):
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(DataError):
         Calibration.load(tmp_path / "bad.json")
+
+
+def test_an_artifact_names_its_head_relative_to_itself_so_its_bytes_do_not_name_the_run_directory(tmp_path):
+    """A study locks the artifact's digest: two runs in two directories must write the same bytes."""
+    written = []
+    for run in ("run-a", "run-b"):
+        head = tmp_path / run / "jcac" / "heads" / "transformer"
+        head.mkdir(parents=True)
+        art = calibrate(torch.arange(1.0, 20.0), 0.1, calibration_ids=range(19), head=str(head))  # absolute, as fitted
+        art.save(tmp_path / run / "jcac" / "calibration.json")
+        written.append((tmp_path / run / "jcac" / "calibration.json").read_bytes())
+    assert written[0] == written[1] and b"run-a" not in written[0]
+    moved = tmp_path / "moved"
+    (tmp_path / "run-a").rename(moved)  # the whole run moves: the artifact still finds its head
+    loaded = Calibration.load(moved / "jcac" / "calibration.json")
+    assert Path(loaded.head).resolve() == (moved / "jcac" / "heads" / "transformer").resolve()
