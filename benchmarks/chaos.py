@@ -28,7 +28,6 @@ Writes ``benchmarks/results/chaos.json`` and prints the markdown table.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -49,14 +48,6 @@ sys.path.insert(0, str(ROOT))  # the toy suite and the tiny demo live in the tes
 from tests.tiny_demo import TINY_DEMO  # noqa: E402
 
 TOY_TASKS = "reach-left,reach-right"
-#: Files that record when or by whom, not what: never compared.
-UNCOMPARED = re.compile(r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap)$")
-#: JSON fields that record time, or how much of a run this invocation did.
-TIMING_KEY = re.compile(r"^(seconds|started|elapsed|wall|.*_s|.*_per_s|.*_seconds|ran|already_done|first_batch_at)$")
-#: Lines of a Markdown / HTML report that state how long this invocation took.
-TIMING_LINE = re.compile(
-    r"(?i)(time on this machine|wall time|time of this run|\bin \d+(\.\d+)? ?(s|min)\b|\b\d+(\.\d+)? min\b|\d s/ep|_per_s)"
-)
 TIMEOUT_S = 300
 
 
@@ -430,6 +421,9 @@ SCENARIOS = (
 )
 
 
+from fabrivla_rl.reproduce.compare import differences, partial_reads  # noqa: E402
+
+
 # -- the workspace: inputs built once, uninterrupted ---------------------------------------
 def _cli(argv, env=None, timeout=TIMEOUT_S) -> subprocess.CompletedProcess:
     """Run one command in its own session; its output goes to files, not pipes (workers orphaned by a kill
@@ -555,125 +549,6 @@ class Workspace:
     def argv(self, scenario: Scenario, out: Path) -> list[str]:
         names = {n: self.need(n) for n in scenario.needs} | {"out": str(out)}
         return [a.format(**names) for a in scenario.argv]
-
-
-# -- comparing two output trees -----------------------------------------------------------
-def _drop_timing(value):
-    if isinstance(value, dict):
-        return {k: _drop_timing(v) for k, v in value.items() if not TIMING_KEY.match(str(k))}
-    if isinstance(value, list):
-        return [_drop_timing(v) for v in value]
-    return value
-
-
-def _csv_log(path: Path) -> dict:
-    """``step -> value`` as the log reader sees it (the last line of a repeated step)."""
-    with path.open() as f:
-        return {row[0]: row[1] for row in csv.reader(f) if row}
-
-
-def _text(path: Path, root: Path) -> str:
-    """A file's text with its run directory's path replaced (artifacts may name paths inside it)."""
-    return path.read_text().replace(str(root), "<OUT>")
-
-
-def _untimed(text: str) -> list[str]:
-    return [line for line in text.splitlines() if not TIMING_LINE.search(line)]
-
-
-def _files(root: Path) -> dict[str, Path]:
-    out = {}
-    for path in root.rglob("*"):
-        rel = path.relative_to(root).as_posix()
-        if path.is_file() and not UNCOMPARED.search(rel):
-            out[rel] = path
-    return out
-
-
-NUMBER = re.compile(r"-?\d+(?:\.(\d+))?(?:e-?\d+)?")
-
-
-def _close(a, b, atol: float) -> bool:
-    """JSON values equal, numbers within ``atol`` (or a relative 1e-5)."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_close(a[k], b[k], atol) for k in a)
-    if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_close(x, y, atol) for x, y in zip(a, b))
-    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
-        return a == b or abs(a - b) <= max(atol, 1e-5 * abs(a))
-    return a == b
-
-
-def _close_text(a: list[str], b: list[str], atol: float) -> bool:
-    """Report lines equal but for printed numbers within ``atol`` or one unit of their last digit."""
-    if len(a) != len(b):
-        return False
-    for x, y in zip(a, b):
-        if NUMBER.sub("#", x) != NUMBER.sub("#", y):
-            return False
-        for mx, my in zip(NUMBER.finditer(x), NUMBER.finditer(y)):
-            unit = 10.0 ** -len(mx.group(1) or "")
-            if abs(float(mx.group()) - float(my.group())) > max(atol, 1.01 * unit):
-                return False
-    return True
-
-
-def _close_tensor(x: Path, y: Path, atol: float) -> bool:
-    import numpy as np
-
-    meta = json.loads((x.parent / "meta.json").read_text()).get(x.stem, {})
-    dtype = {"torch.float32": np.float32, "torch.float64": np.float64}.get(meta.get("dtype"))
-    if dtype is None:  # integers, booleans, images: exactly
-        return False
-    a, b = np.fromfile(x, dtype=dtype), np.fromfile(y, dtype=dtype)
-    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-5, atol=atol, equal_nan=True))
-
-
-def differences(reference: Path, resumed: Path, atol: float | None = None) -> list[str]:
-    """What differs between two output trees, beyond time and process identity (empty: equal); with
-    ``atol``, float tensors and numbers within it, and figures are not compared (their data are)."""
-    a, b = _files(reference), _files(resumed)
-    diffs = [f"only in the uninterrupted run: {p}" for p in sorted(a.keys() - b.keys())]
-    diffs += [f"only in the resumed run: {p}" for p in sorted(b.keys() - a.keys())]
-    for rel in sorted(a.keys() & b.keys()):
-        x, y = a[rel], b[rel]
-        if rel.endswith(".json"):
-            u, v = (_drop_timing(json.loads(_text(p, r))) for p, r in ((x, reference), (y, resumed)))
-            same = u == v or (atol is not None and _close(u, v, atol))
-        elif rel.endswith(".csv") and "/logs/" in f"/{rel}":
-            same = _csv_log(x) == _csv_log(y)
-        elif rel.endswith((".md", ".html", ".txt")):
-            u, v = _untimed(_text(x, reference)), _untimed(_text(y, resumed))
-            same = u == v or (atol is not None and _close_text(u, v, atol))
-        elif atol is not None and rel.endswith((".png", ".mp4")):
-            same = True
-        else:
-            same = x.read_bytes() == y.read_bytes()
-            if not same and atol is not None and rel.endswith(".memmap"):
-                same = _close_tensor(x, y, atol)
-        if not same:
-            diffs.append(f"differs: {rel}")
-    return diffs
-
-
-def partial_reads(out: Path) -> list[str]:
-    """Committed directories (a ``.digest`` beside them) whose contents do not verify: what a reader could misread."""
-    from fabrivla_rl.data.atomic import DIGEST_FILE, verify_directory
-
-    bad = []
-    for digest in out.rglob(DIGEST_FILE):
-        if any(part.startswith((".tmp-", ".quarantine")) for part in digest.parent.relative_to(out).parts):
-            continue
-        problem = verify_directory(digest.parent)
-        if problem:
-            bad.append(f"{digest.parent.relative_to(out)}: {problem}")
-    for path in out.rglob("*.json"):
-        if not any(p.startswith(".") for p in path.relative_to(out).parts):
-            try:
-                json.loads(path.read_text())
-            except ValueError:
-                bad.append(f"{path.relative_to(out)}: not valid JSON")
-    return bad
 
 
 # -- one case ---------------------------------------------------------------------------------

@@ -481,6 +481,27 @@ def _migrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from fabrivla_rl.errors import DataError
+    from fabrivla_rl.reproduce import Manifest, check, dry_run, reproduce
+
+    manifest = Manifest.load(args.manifest)
+    if args.dry_run:
+        dry_run(manifest, args.names or None)
+        return 0
+    if args.check:
+        problems = check(manifest)
+        for line in problems[1:]:
+            print(line, file=sys.stderr)
+        if problems:
+            raise DataError(problems[0] + (f" (and {len(problems) - 1} more above)" if len(problems) > 1 else ""))
+        print(f"{len(manifest.entries)} manifest entries: every committed output and input digest as recorded")
+        return 0
+    done = reproduce(manifest, args.names or None, update=args.update, force=args.force)
+    print(f"reproduced {len(done)} step(s); everything else was current")
+    return 0
+
+
 def _add_collection_options(p: argparse.ArgumentParser) -> None:
     """The options of :class:`~fabrivla_rl.collectors.config.CollectConfig` a user sets (declared there)."""
     from fabrivla_rl.collectors.config import CollectConfig
@@ -788,6 +809,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-side", type=int, default=1024, help="largest image side a request may send (default 1024)")
     _add_device(p)
     p.set_defaults(run=_serve)
+
+    p = sub.add_parser("reproduce", help="regenerate committed results from the manifest, in dependency order")
+    p.add_argument("names", nargs="*", metavar="NAME", help="manifest entries (default: all)")
+    p.add_argument("--manifest", default="artifacts/manifest.json", help="the results manifest")
+    p.add_argument("--dry-run", action="store_true", help="print the steps and their expected times; run nothing")
+    p.add_argument("--check", action="store_true", help="verify every committed output and the digest chain")
+    p.add_argument("--update", action="store_true", help="record the regenerated digests instead of checking them")
+    p.add_argument("--force", action="store_true", help="rerun the named entries even when current")
+    p.set_defaults(run=_reproduce)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")
     p.add_argument("path")

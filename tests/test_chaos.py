@@ -58,6 +58,19 @@ def test_the_comparison_ignores_time_and_catches_everything_else(tmp_path):
     ]
 
 
+def test_reports_compare_without_their_timing_columns_and_nan_equals_nan(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    table = "| rule | success | policy s / episode |\n|---|---|---|\n| fixed | {} | {} |\n"
+    for root, success, seconds in ((a, "0.50", "0.21"), (b, "0.50", "0.33")):
+        root.mkdir()
+        (root / "report.md").write_text(table.format(success, seconds))
+        (root / "report.json").write_text(json.dumps({"coverage": float("nan"), "policy_s_per_episode": seconds}))
+    assert chaos.differences(a, b) == []  # a time column and a NaN cell are not differences
+    (b / "report.md").write_text(table.format("0.75", "0.33"))
+    (b / "report.json").write_text(json.dumps({"coverage": 0.5}))
+    assert chaos.differences(a, b) == ["differs: report.json", "differs: report.md"]
+
+
 def _commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()

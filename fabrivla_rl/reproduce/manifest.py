@@ -1,0 +1,161 @@
+"""The results manifest: every committed result, the command that makes it from its inputs, and its digest.
+
+One JSON file (``artifacts/manifest.json`` for this repository's results). An entry names
+
+* ``command``: the ``fabrivla-rl`` arguments that produce it; ``{out}`` is the entry's output
+  and ``{NAME}`` another entry's output (so no step asks a reader to copy files by hand);
+* ``out``: where the command writes (a committed folder under ``artifacts/``, or an ignored
+  one under ``runs/`` for what is not committed, such as demonstrations);
+* ``inputs``: the entries it reads, each with the digest it had when this one was produced;
+* ``digest``: the :func:`content_digest` of what it produced; ``seconds``: how long it took
+  on ``machine``; ``tolerance``: ``None`` where the step is deterministic on one machine
+  (bit for bit), else the float tolerance a regeneration must meet;
+* ``resume``: the flag that resumes the command after a kill (``train --resume``), if any.
+
+The digest ignores what records time or process identity (:mod:`fabrivla_rl.reproduce.compare`):
+a regeneration on the same machine matches it exactly where the step is deterministic.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from fabrivla_rl.errors import ConfigurationError, DataError
+
+VERSION = 1
+
+
+@dataclass
+class Entry:
+    """One result: how it is made, from what, and what it was.
+
+    Examples:
+        >>> Entry("demos", ["collect-demos", "--tasks", "reach-v3", "--out", "{out}"], "runs/demos", kind="data")
+        Entry(name='demos', command=['collect-demos', '--tasks', 'reach-v3', '--out', '{out}'], out='runs/demos', ...)
+    """
+
+    name: str
+    command: list[str]
+    out: str
+    kind: str = "result"
+    inputs: dict[str, str | None] = field(default_factory=dict)  # entry name -> its digest when this one was made
+    digest: str | None = None
+    seconds: float | None = None
+    tolerance: float | None = None
+    resume: str | None = None
+    machine: str | None = None
+
+    def __repr__(self) -> str:
+        return f"Entry(name={self.name!r}, command={self.command!r}, out={self.out!r}, ...)"
+
+    def argv(self, manifest: Manifest) -> list[str]:
+        """The command with ``{out}`` and ``{NAME}`` filled in from the manifest's outputs."""
+        names = {name: str(manifest.path(name)) for name in manifest.entries} | {"out": str(manifest.path(self.name))}
+        try:
+            return [part.format(**names) for part in self.command]
+        except (KeyError, IndexError) as err:
+            raise ConfigurationError(f"manifest entry {self.name}: its command names {err}, not an entry") from err
+
+
+@dataclass
+class Manifest:
+    """The entries of a manifest file, resolved against the folder the file lives in.
+
+    Examples:
+        >>> manifest = Manifest.load("artifacts/manifest.json")  # doctest: +SKIP
+        >>> [e.name for e in manifest.order(["demo"])]  # doctest: +SKIP
+        ['reference_policy_v3', 'demo']
+    """
+
+    root: Path
+    entries: dict[str, Entry]
+    path_: Path | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> Manifest:
+        path = Path(path)
+        try:
+            raw = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise DataError(f"cannot read the results manifest {path}: {err}") from err
+        if raw.get("version") != VERSION:
+            raise DataError(f"{path}: manifest version {raw.get('version')}, expected {VERSION}")
+        root = (path.parent / raw.get("root", ".")).resolve()
+        try:
+            entries = {name: Entry(name=name, **spec) for name, spec in raw["entries"].items()}
+        except (KeyError, TypeError) as err:
+            raise DataError(f"{path}: a manifest entry does not parse ({err})") from err
+        manifest = cls(root, entries, path)
+        for entry in entries.values():
+            unknown = sorted(set(entry.inputs) - set(entries))
+            if unknown:
+                raise DataError(f"{path}: entry {entry.name} reads {', '.join(unknown)}, which the manifest lacks")
+        manifest.order()  # refuses a cycle
+        return manifest
+
+    def save(self, path: str | Path | None = None) -> None:
+        path = Path(path or self.path_)
+        entries = {name: {k: v for k, v in asdict(e).items() if k != "name"} for name, e in self.entries.items()}
+        root = Path(_relative(self.root, path.parent))
+        path.write_text(json.dumps({"version": VERSION, "root": str(root), "entries": entries}, indent=2) + "\n")
+
+    def path(self, name: str) -> Path:
+        return self.root / self.entries[name].out
+
+    def order(self, names: list[str] | None = None) -> list[Entry]:
+        """``names`` (default: all) and everything they read, inputs first."""
+        unknown = sorted(set(names or ()) - set(self.entries))
+        if unknown:
+            raise ConfigurationError(f"no manifest entry {', '.join(unknown)}; entries: {', '.join(self.entries)}")
+        ordered, state = [], {}
+
+        def visit(name: str, chain: tuple[str, ...]) -> None:
+            if state.get(name) == "done":
+                return
+            if state.get(name) == "open":
+                raise DataError(f"the manifest's inputs form a cycle: {' -> '.join((*chain, name))}")
+            state[name] = "open"
+            for dependency in self.entries[name].inputs:
+                visit(dependency, (*chain, name))
+            state[name] = "done"
+            ordered.append(self.entries[name])
+
+        for name in names or list(self.entries):
+            visit(name, ())
+        return ordered
+
+    def digest(self, name: str) -> str | None:
+        """The current content digest of an entry's output (None: not there)."""
+        path = self.path(name)
+        return content_digest(path, self.root) if path.exists() else None
+
+
+def content_digest(path: str | Path, base: str | Path | None = None) -> str:
+    """SHA-256 over an output's files as :mod:`~fabrivla_rl.reproduce.compare` sees them (time and process
+    identity left out, the output's own path replaced), so two runs of a deterministic step agree."""
+    from fabrivla_rl.reproduce.compare import comparable_bytes, compared_files
+
+    root = Path(path)
+    h = hashlib.sha256()
+    for rel, file in sorted(compared_files(root).items()):
+        h.update(rel.encode() + b"\0" + comparable_bytes(file, root, Path(base) if base else None) + b"\0")
+    return h.hexdigest()[:16]
+
+
+def machine() -> str:
+    """This machine in a few words, recorded beside each step's time."""
+    import os
+
+    import torch
+
+    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}"
+
+
+def _relative(path: Path, start: Path) -> str:
+    import os
+
+    return os.path.relpath(Path(path).resolve(), Path(start).resolve())

@@ -1,0 +1,185 @@
+"""``fabrivla-rl reproduce``: regenerate what is missing or stale, in dependency order, and check the rest.
+
+A step runs its entry's command (a ``fabrivla-rl`` subprocess; a killed step resumes with the
+same command, or its ``resume`` flag, on the next ``reproduce``), then compares what it made
+with what the manifest recorded: the content digest where the step is deterministic, the
+previous output within the entry's tolerance where it is not. The first mismatch stops the run
+with one line naming the entry and what differs. ``--update`` records the new digests and times
+instead (new results on purpose: new policies, a changed recipe).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from fabrivla_rl.errors import DataError
+from fabrivla_rl.reproduce.manifest import Entry, Manifest, machine
+
+MISSING, CHANGED, INPUTS_CHANGED, CURRENT = "missing", "changed", "inputs changed", "current"
+INTERRUPTED = "interrupted"
+
+
+def _marker(out: Path) -> Path:
+    """Present while ``reproduce`` runs a step: a later ``reproduce`` resumes that output instead of redoing it."""
+    return out.with_name(f".{out.name}.reproducing")
+
+
+def status(manifest: Manifest, entry: Entry) -> str:
+    """Whether an entry's output is there and still what the manifest recorded, from the inputs it recorded."""
+    if _marker(manifest.path(entry.name)).exists():
+        return INTERRUPTED
+    digest = manifest.digest(entry.name)
+    if digest is None:
+        return MISSING
+    if entry.digest is not None and digest != entry.digest:
+        return CHANGED
+    for name, recorded in entry.inputs.items():
+        if recorded is not None and manifest.entries[name].digest != recorded:
+            return INPUTS_CHANGED
+    return CURRENT
+
+
+def steps(manifest: Manifest, names: list[str] | None = None, force: bool = False) -> list[tuple[Entry, str]]:
+    """The entries ``names`` need, inputs first, with their status (``force``: rerun current ones too)."""
+    order = manifest.order(names)
+    return [(e, s) for e in order if (s := status(manifest, e)) != CURRENT or force]
+
+
+def _minutes(seconds: float | None) -> str:
+    if seconds is None:
+        return "time unknown"
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
+
+
+def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> list[tuple[Entry, str]]:
+    """Print the plan: every step with its status and expected time, and the total."""
+    plan = manifest.order(names)
+    todo = 0.0
+    for i, entry in enumerate(plan, 1):
+        state = status(manifest, entry)
+        if state != CURRENT:
+            todo += entry.seconds or 0.0
+        say(
+            f"[{i}/{len(plan)}] {entry.name} ({entry.kind}, {state}): fabrivla-rl {' '.join(entry.argv(manifest))} "
+            f"-- expected {_minutes(entry.seconds)}{' on ' + entry.machine if entry.machine else ''}"
+        )
+    say(f"{sum(status(manifest, e) != CURRENT for e in plan)} of {len(plan)} steps to run, about {_minutes(todo)}")
+    return [(e, status(manifest, e)) for e in plan]
+
+
+def check(manifest: Manifest) -> list[str]:
+    """What no longer holds (empty: everything): each output's digest, and each recorded input digest
+    against that input's entry (the fingerprint chain). Outputs that are not there (``runs/``) are not checked."""
+    problems = []
+    for entry in manifest.order():
+        digest = manifest.digest(entry.name)
+        if digest is not None and entry.digest is not None and digest != entry.digest:
+            problems.append(
+                f"{entry.name}: {entry.out} is not what the manifest recorded (digest {entry.digest} -> {digest}); "
+                f"regenerate it with `fabrivla-rl reproduce {entry.name}`"
+            )
+        for name, recorded in entry.inputs.items():
+            current = manifest.entries[name].digest
+            if recorded is not None and current != recorded:
+                problems.append(
+                    f"{entry.name}: made from {name} at digest {recorded}, which the manifest now records "
+                    f"as {current}; regenerate it with `fabrivla-rl reproduce {entry.name} --update`"
+                )
+    return problems
+
+
+def reproduce(
+    manifest: Manifest,
+    names: list[str] | None = None,
+    *,
+    update: bool = False,
+    force: bool = False,
+    say=print,
+    runner=None,
+) -> list[dict]:
+    """Run the steps ``names`` need; returns one record per step run. Stops (DataError) on a mismatch.
+
+    Examples:
+        >>> reproduce(Manifest.load("artifacts/manifest.json"), ["demo"])  # doctest: +SKIP
+        [1/1] demo: fabrivla-rl demo --out artifacts/demo (expected 6 min) ... 5.8 min, digest 3f2a… as recorded
+    """
+    runner = runner or _run_command
+    plan = steps(manifest, names, force=force)
+    done = []
+    for i, (entry, state) in enumerate(plan, 1):
+        argv = entry.argv(manifest)
+        say(
+            f"[{i}/{len(plan)}] {entry.name} ({state}): fabrivla-rl {' '.join(argv)} (expected {_minutes(entry.seconds)})"
+        )
+        out = manifest.path(entry.name)
+        aside = out.with_name(f".{out.name}.previous")
+        if state == INTERRUPTED:  # resume the output a killed step left; what it replaces is still aside
+            previous = aside if aside.exists() else None
+        else:
+            previous = _set_aside(out, aside) if state in (CHANGED, INPUTS_CHANGED) or force else None
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _marker(out).touch()
+        t0 = time.perf_counter()
+        runner(argv + ([entry.resume] if entry.resume and out.exists() else []))
+        seconds = time.perf_counter() - t0
+        digest = manifest.digest(entry.name)
+        record = {"name": entry.name, "seconds": seconds, "digest": digest, "recorded": entry.digest}
+        if update or entry.digest is None:
+            _record(manifest, entry, digest, seconds)
+        elif entry.tolerance is not None and previous is not None:
+            _compare_within(entry, previous, out)
+        elif digest != entry.digest:
+            diff = _first_differences(previous, out, entry.tolerance) if previous is not None else []
+            raise DataError(
+                f"{entry.name}: the regenerated {entry.out} differs from the recorded one "
+                f"(digest {entry.digest} -> {digest}{'; ' + ', '.join(diff) if diff else ''})"
+                f"{'; the previous output is in ' + str(previous) if previous is not None else ''}"
+            )
+        _marker(out).unlink()
+        if previous is not None:
+            shutil.rmtree(previous, ignore_errors=True)
+        say(f"    {entry.name}: {_minutes(seconds)}, digest {digest} {'recorded' if update else 'as recorded'}")
+        done.append(record)
+    if update and done:
+        manifest.save()
+    return done
+
+
+def _record(manifest: Manifest, entry: Entry, digest: str | None, seconds: float) -> None:
+    entry.digest, entry.seconds, entry.machine = digest, round(seconds, 1), machine()
+    entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}
+
+
+def _compare_within(entry: Entry, previous: Path, out: Path) -> None:
+    diff = _first_differences(previous, out, entry.tolerance)
+    if diff:
+        raise DataError(
+            f"{entry.name}: the regenerated {entry.out} differs from the previous one beyond {entry.tolerance:g} "
+            f"({', '.join(diff)}); the previous output is in {previous}"
+        )
+
+
+def _first_differences(previous: Path, out: Path, tolerance: float | None, k: int = 3) -> list[str]:
+    from fabrivla_rl.reproduce.compare import differences
+
+    found = differences(previous, out, tolerance)
+    return found[:k] + ([f"{len(found) - k} more"] if len(found) > k else [])
+
+
+def _set_aside(out: Path, aside: Path) -> Path | None:
+    if not out.exists():
+        return None
+    shutil.rmtree(aside, ignore_errors=True)
+    out.rename(aside)
+    return aside
+
+
+def _run_command(argv: list[str]) -> None:
+    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", *argv], stderr=subprocess.PIPE, text=True)
+    if result.returncode:
+        last = (result.stderr.strip().splitlines() or ["(no message)"])[-1]
+        raise DataError(f"fabrivla-rl {argv[0]} exited {result.returncode}: {last}")
