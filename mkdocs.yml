@@ -46,6 +46,7 @@ nav:
   - Collection: collection.md
   - Serving a policy: serving.md
   - Reliability: reliability.md
+  - Reproducing the results: reproduce.md
   - Evaluation: evaluation.md
   - Studies:
       - Stress (§5.3): studies/stress.md

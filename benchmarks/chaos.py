@@ -67,6 +67,7 @@ class Scenario:
     #: over 2 workers: a resumed run batches other episodes together, float32 sums in another order).
     atol: float | None = None
     quick: bool = True  # a case in well under a minute here: CI draws from these
+    lockable: bool = True  # a declared plan is locked first (``study declare``); the ablation has no lock
 
     @property
     def name(self) -> str:
@@ -390,6 +391,7 @@ SCENARIOS = (
         },
         label="study ablation",
         quick=False,
+        lockable=False,
     ),
     Scenario(
         "demo",
@@ -485,7 +487,17 @@ class Workspace:
                 argv += ["--image-size", "28", "--out", str(out)] + (["--split", "dev"] if name == "heldout" else [])
                 path = out
             elif name == "d1t_demos":
-                argv = ["collect-demos", "--suite", "d1t", "--episodes", "2", "--image-size", "28"]
+                argv = [
+                    "collect-demos",
+                    "--suite",
+                    "d1t",
+                    "--tasks",
+                    "cube_to_tray",
+                    "--episodes",
+                    "2",
+                    "--image-size",
+                    "28",
+                ]
                 argv += ["--image-stride", "2", "--out", str(out)]
                 path = out
             elif name == "d1t_policy":
@@ -494,21 +506,13 @@ class Workspace:
                 path = out / "checkpoint"
             elif name == "d1t_calibrated":  # design + calibration in one folder, context monitor included
                 policy = self.need("d1t_policy")
-                argv = ["jcac-design", "--policy", policy, "--scale-fit", "4", "--dev", "3", "--alpha", "0.2"]
-                argv += [
-                    "--image-size",
-                    "28",
-                    "--workers",
-                    "2",
-                    "--out",
-                    str(out),
-                    "--decisions",
-                    str(out / "decisions"),
-                ]
+                argv = ["jcac-design", "--policy", policy, "--tasks", "cube_to_tray", "--scale-fit", "8", "--dev", "5"]
+                argv += ["--alpha", "0.2", "--image-size", "28", "--workers", "2", "--out", str(out)]
+                argv += ["--decisions", str(out / "decisions")]
                 result = _cli(argv, _base_env())
                 if result.returncode:
                     raise RuntimeError(f"building the harness input {name} failed: {result.stderr.strip()[-400:]}")
-                argv = ["jcac-study", "--policy", policy, "--calibration", "5", "--test", "2", "--workers", "2"]
+                argv = ["jcac-study", "--policy", policy, "--calibration", "8", "--test", "3", "--workers", "2"]
                 argv += ["--out", str(out), "--decisions", str(out / "decisions")]
                 path = out
             elif name == "design":  # a finished jcac-design, decisions inside
@@ -542,8 +546,8 @@ class Workspace:
             path = Path(f"{out}.plan.json")
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(plan))
-            result = _cli(["study", "declare", str(path)], _base_env())
-            if result.returncode:
+            result = _cli(["study", "declare", str(path)], _base_env()) if scenario.lockable else None
+            if result is not None and result.returncode:
                 raise RuntimeError(f"declaring the {scenario.name} plan failed: {result.stderr.strip()[-400:]}")
 
     def argv(self, scenario: Scenario, out: Path) -> list[str]:

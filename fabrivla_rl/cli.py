@@ -483,9 +483,12 @@ def _migrate(args: argparse.Namespace) -> int:
 
 def _reproduce(args: argparse.Namespace) -> int:
     from fabrivla_rl.errors import DataError
-    from fabrivla_rl.reproduce import Manifest, check, dry_run, reproduce
+    from fabrivla_rl.reproduce import Manifest, adopt, check, dry_run, reproduce
 
     manifest = Manifest.load(args.manifest)
+    if args.adopt:
+        print(f"recorded the digests of {adopt(manifest, args.names or None)} entries in {args.manifest}")
+        return 0
     if args.dry_run:
         dry_run(manifest, args.names or None)
         return 0
@@ -817,6 +820,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="verify every committed output and the digest chain")
     p.add_argument("--update", action="store_true", help="record the regenerated digests instead of checking them")
     p.add_argument("--force", action="store_true", help="rerun the named entries even when current")
+    p.add_argument("--adopt", action="store_true", help="record the digests of the outputs there now; run nothing")
     p.set_defaults(run=_reproduce)
 
     p = sub.add_parser("migrate", help="convert a storage-schema-1 run directory or demo dataset in place")

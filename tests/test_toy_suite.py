@@ -154,3 +154,27 @@ def test_spawned_per_env_workers_rebuild_the_suite_and_condition_from_the_plan(b
 @pytest.mark.slow
 def test_ray_workers_rebuild_the_suite_and_condition_from_the_plan(batched, tmp_path):
     same_tables(batched, run(tmp_path, "ray", workers=2, backend="ray"))
+
+
+def test_the_compact_tables_hold_the_buffers_scalars_without_time_and_rewrite_identically(batched, tmp_path):
+    from fabrivla_rl.data.tables import read_table, write_tables
+
+    first, second = write_tables(batched.root, tmp_path / "a"), write_tables(batched.root, tmp_path / "b")
+    assert [p.name for p in first] == ["run.episodes.parquet", "run.decisions.parquet"]
+    assert [p.read_bytes() for p in first] == [p.read_bytes() for p in second]  # same run, same bytes
+    episodes, decisions = (read_table(p) for p in first)
+    expected = batched.episodes_frame()
+    assert episodes[["item", "task", "condition", "success", "length", "decisions"]].equals(
+        expected[["item", "task", "condition", "success", "length", "decisions"]]
+    )
+    frame = batched.decisions_frame()
+    import numpy as np
+
+    from fabrivla_rl.data.tables import ARRAY_LIMIT
+
+    sizes = {c: np.size(frame[c].iloc[0]) for c in frame.columns}
+    kept = {c for c, n in sizes.items() if c != "latency_s" and n <= ARRAY_LIMIT}
+    assert set(decisions.columns) == kept  # scalars and small arrays; no time, no large arrays
+    assert np.array_equal(decisions["max_radius"].to_numpy(), frame["max_radius"].to_numpy(), equal_nan=True)
+    small = next(c for c in decisions if c not in frame.columns[:8] and getattr(decisions[c].iloc[0], "ndim", 0) > 0)
+    assert decisions[small].iloc[0].shape == frame[small].iloc[0].shape  # a small array comes back in its shape

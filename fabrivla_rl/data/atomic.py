@@ -75,9 +75,14 @@ def _reason(err: BaseException) -> str:
 
 def write_json_atomic(path: Path, payload: dict) -> None:
     """Write JSON so that readers see either the old file or the complete new one (durably)."""
+    atomic_write_bytes(path, json.dumps(payload, indent=2, sort_keys=True).encode())
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write a file so that readers see either the old file or the complete new one (durably)."""
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
-        tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
+        tmp.write_bytes(data)
         if DURABLE:
             _fsync(tmp)
         reach("commit-temp-written")

@@ -26,13 +26,13 @@ UNCOMPARED = re.compile(
 )
 #: JSON fields that record time, or how much of a run this invocation did.
 TIMING_KEY = re.compile(
-    r"^(seconds|timing|started|elapsed|wall|.*_s|.*_per_s|.*_s_per_.*|.*_seconds|ran|already_done|first_batch_at)$"
+    r"^(seconds|timing|latency_ms|.*_ms|started|elapsed|wall|.*_s|.*_per_s|.*_s_per_.*|.*_seconds|ran|already_done|first_batch_at)$"
 )
 #: Markdown table columns that hold a time (their cells are not compared).
 TIMING_COLUMN = re.compile(r"(?i)(\bs ?/ ?(ep|episode|decision)|\bseconds\b|\btime\b|/s\b|_s\b)")
 #: Lines of a Markdown / HTML report that state how long this invocation took.
 TIMING_LINE = re.compile(
-    r"(?i)(time on this machine|wall time|time of this run|\bin \d+(\.\d+)? ?(s|min)\b|\b\d+(\.\d+)? min\b|\d s/ep|_per_s)"
+    r"(?i)(time on this machine|wall time|time of this run|\bin \d+(\.\d+)? ?(s|min)\b|\b\d+(\.\d+)? min\b|\d s/ep|_per_s|\d ms\b)"
 )
 
 
@@ -147,6 +147,18 @@ def _close_tensor(x: Path, y: Path, atol: float) -> bool:
     return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-5, atol=atol, equal_nan=True))
 
 
+def _close_table(x: Path, y: Path, atol: float) -> bool:
+    """Two compact tables equal but for floats within ``atol`` (a relative 1e-5)."""
+    import pandas as pd
+
+    a, b = pd.read_parquet(x), pd.read_parquet(y)
+    try:
+        pd.testing.assert_frame_equal(a, b, check_exact=False, atol=atol, rtol=1e-5)
+    except AssertionError:
+        return False
+    return True
+
+
 def differences(reference: Path, resumed: Path, atol: float | None = None) -> list[str]:
     """What differs between two output trees, beyond time and process identity (empty: equal); with
     ``atol``, float tensors and numbers within it, and figures are not compared (their data are)."""
@@ -169,6 +181,8 @@ def differences(reference: Path, resumed: Path, atol: float | None = None) -> li
             same = x.read_bytes() == y.read_bytes()
             if not same and atol is not None and rel.endswith(".memmap"):
                 same = _close_tensor(x, y, atol)
+            if not same and atol is not None and rel.endswith(".parquet"):
+                same = _close_table(x, y, atol)
         if not same:
             diffs.append(f"differs: {rel}")
     return diffs

@@ -48,6 +48,7 @@ class Entry:
     tolerance: float | None = None
     resume: str | None = None
     machine: str | None = None
+    note: str = ""  # where the command comes from, what manual step it replaces
 
     def __repr__(self) -> str:
         return f"Entry(name={self.name!r}, command={self.command!r}, out={self.out!r}, ...)"

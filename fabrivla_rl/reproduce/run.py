@@ -149,6 +149,22 @@ def reproduce(
     return done
 
 
+def adopt(manifest: Manifest, names: list[str] | None = None, say=print) -> int:
+    """Record the digests of the outputs that are there now (and of their inputs), running nothing:
+    the first manifest of results made before it existed. Returns how many entries were recorded."""
+    recorded = 0
+    for entry in manifest.order(names):
+        digest = manifest.digest(entry.name)
+        if digest is None:
+            say(f"{entry.name}: {entry.out} is not there; left unrecorded")
+            continue
+        entry.digest = digest
+        entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}
+        recorded += 1
+    manifest.save()
+    return recorded
+
+
 def _record(manifest: Manifest, entry: Entry, digest: str | None, seconds: float) -> None:
     entry.digest, entry.seconds, entry.machine = digest, round(seconds, 1), machine()
     entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}

@@ -11,6 +11,7 @@ from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.studies.closed_loop.plan import ClosedLoopPlan
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
+from tests import tables_check
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -111,3 +112,8 @@ def test_the_report_is_the_golden_one(study):
     check_report(
         "closed_loop", out / "closed_loop_report.json", root, [root / "policy", root / "jcac"], out / "lock.json"
     )
+
+
+def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
+    out = study[0] / "study"
+    tables_check.check_closed_loop(out, json.loads((out / "closed_loop_report.json").read_text()))

@@ -18,6 +18,7 @@ from fabrivla_rl.policies.context_shift import ContextShiftMonitor
 from fabrivla_rl.policies.fabrivla.train import TrainConfig
 from fabrivla_rl.studies.d1t.plan import D1TDeploymentPlan
 from fabrivla_rl.studies.jcac.run import design_heads, run_study
+from tests import tables_check
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -153,3 +154,8 @@ def test_the_report_is_the_golden_one(study):
     root = study[0]
     out = root / "study"
     check_report("d1t", out / "d1t_report.json", root, [root], out / "lock.json")
+
+
+def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
+    out = study[0] / "study"
+    tables_check.check_d1t(out, json.loads((out / "d1t_report.json").read_text()))

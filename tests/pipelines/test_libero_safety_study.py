@@ -10,6 +10,7 @@ from fabrivla_rl.cli import main
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from fabrivla_rl.studies.libero_safety.plan import LiberoSafetyPlan
+from tests import tables_check
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -87,3 +88,8 @@ def test_the_report_is_the_golden_one(study):
         out / "lock.json",
         choices=("event_window.window",),
     )
+
+
+def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
+    out = study[0] / "study"
+    tables_check.check_libero_safety(out, json.loads((out / "libero_safety_report.json").read_text()))

@@ -13,6 +13,7 @@ from fabrivla_rl.policies.jcac.conformal import ON_POLICY, Calibration, conforma
 from fabrivla_rl.policies.jcac.on_policy import drawn_rows
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from fabrivla_rl.studies.on_policy.plan import OnPolicyPlan
+from tests import tables_check
 from tests.golden.reports import reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -153,3 +154,8 @@ def test_replanning_rules_run_on_the_clean_ranking_items_and_fire_where_they_say
     _, flags = ContextShiftMonitor.load(root / "monitor").flag(context["context"])
     assert flags.any() and (context["executed_steps"].numpy()[flags] == 1).all()
     assert rules["fixed"]["short_prefixes"] == 0
+
+
+def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
+    out = study[0] / "study"
+    tables_check.check_on_policy(out, json.loads((out / "on_policy_report.json").read_text()))

@@ -9,6 +9,7 @@ from fabrivla_rl.cli import main
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from fabrivla_rl.studies.stress.plan import StressPlan
 from fabrivla_rl.studies.stress.run import run_stress
+from tests import tables_check
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -55,6 +56,7 @@ def test_a_small_stress_run_reports_every_condition(declared):
     assert coverage["nominal"]["success_drop_points"] == 0
     assert (root / "study" / "stress_report.png").exists()
     assert "brightness@0.6" in (root / "study" / "stress_report.md").read_text()
+    tables_check.check_stress(root / "study", report)  # its headline figures, from its compact tables alone
 
 
 def test_the_report_is_the_golden_one(declared):

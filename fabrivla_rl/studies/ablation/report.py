@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from fabrivla_rl.analysis.paired import paired_difference, paired_outcomes
+from fabrivla_rl.data.tables import write_tables
 
 #: §5.4 of the paper: MT50 average success (mean of four tiers) at 80k steps, 500 initial conditions.
 PAPER = {
@@ -119,6 +120,7 @@ def ablation_report(plan) -> dict:
         "paper": PAPER,
     }
     (out / "ablation_report.json").write_text(json.dumps(report, indent=2))
+    write_tables(out)  # the compact tables it is computed from, beside it
     (out / "ablation_report.md").write_text(to_markdown(report))
     plot(report, out / "ablation_report.png")
     return report

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import coverage_by_group, wilson_interval
+from fabrivla_rl.data.tables import write_tables
 
 DECISION_BINS = (0, 1, 5, 10, 20, 40, 10_000)
 #: Context kNN-score bin edges, as multiples of the expert-state threshold (which flags 10% of expert states).
@@ -254,6 +255,7 @@ def closed_loop_report(
         "seconds": seconds,
     }
     (out / "closed_loop_report.json").write_text(json.dumps(report, indent=1))
+    write_tables(out)  # the compact tables it is computed from, beside it
     (out / "closed_loop_report.md").write_text(to_markdown(report))
     plot(report, out / "closed_loop_report.png")
     return report

@@ -19,6 +19,7 @@ import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.analysis.failure_ranking import failure_auroc
+from fabrivla_rl.data.tables import write_tables
 from fabrivla_rl.studies.table_cells import auroc_cell
 
 #: Table 4 of the paper (real D1-T, 10 trials per layout, matched night-time lighting) and §5.5's latency.
@@ -118,6 +119,7 @@ def d1t_report(plan, lock: dict, seconds: dict | None = None) -> dict:
         "paper": PAPER,
     }
     (out / "d1t_report.json").write_text(json.dumps(report, indent=2))
+    write_tables(out)  # the compact tables it is computed from, beside it
     (out / "d1t_report.md").write_text(to_markdown(report))
     plot(report, decisions, episodes, out / "d1t_report.png")
     return report

@@ -16,6 +16,7 @@ from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.analysis.event_windows import Rollout, event_windows
 from fabrivla_rl.analysis.failure_ranking import failure_auroc, within_task_concordance
 from fabrivla_rl.analysis.selective_risk import selective_risk_curve
+from fabrivla_rl.data.tables import write_tables
 
 #: §5.3, LIBERO-Safety (FabriVLA + JCAC, H5 execution).
 PAPER = {
@@ -139,6 +140,7 @@ def libero_safety_report(plan, lock: dict, window: dict, seconds: dict | None = 
         "paper": PAPER,
     }
     (out / "libero_safety_report.json").write_text(json.dumps(report, indent=2, default=_plain))
+    write_tables(out)  # the compact tables it is computed from, beside it
     (out / "libero_safety_report.md").write_text(to_markdown(report))
     plot(report, rollouts, out / "libero_safety_report.png")
     return report

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import wilson_interval
+from fabrivla_rl.data.tables import write_tables
 from fabrivla_rl.studies.on_policy.plan import run_path
 from fabrivla_rl.studies.table_cells import auroc_cell, difference_cell
 
@@ -328,6 +329,7 @@ def on_policy_report(
     if replanning:
         report["replanning"] = _replanning(plan, replanning, timing)
     (out / "on_policy_report.json").write_text(json.dumps(report, indent=2, default=_jsonable))
+    write_tables(out)  # the compact tables it is computed from, beside it
     (out / "on_policy_report.md").write_text(to_markdown(report))
     plot(report, out / "on_policy_report.png")
     return report

@@ -22,6 +22,7 @@ import numpy as np
 
 from fabrivla_rl.analysis.calibration_metrics import wilson_interval
 from fabrivla_rl.analysis.failure_ranking import failure_auroc, within_task_concordance
+from fabrivla_rl.data.tables import write_tables
 
 #: The paper's §5.3 numbers (FabriVLA-0.9B on MT50, an RTX 5090), shown beside ours.
 PAPER = {
@@ -81,6 +82,7 @@ def stress_report(plan, lock: dict, coverage: dict, seconds: float | None = None
         "seconds": seconds,
     }
     (out / "stress_report.json").write_text(json.dumps(report, indent=2))
+    write_tables(out)  # the compact tables it is computed from, beside it
     (out / "stress_report.md").write_text(to_markdown(report))
     plot(report, episodes, out / "stress_report.png")
     return report

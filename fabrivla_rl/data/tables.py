@@ -1,0 +1,114 @@
+"""Compact result tables: a study's episode and decision tables as Parquet, committed beside its report.
+
+A run buffer holds images, prefixes and per-step arrays (hundreds of MB for an MT10 study);
+what a report is computed from is far smaller: per episode its outcome, length and ranking
+scores, per decision its radii, score and small flags. :func:`write_tables` keeps every scalar
+column and arrays of at most :data:`ARRAY_LIMIT` values (stored flat, their shape in the file's
+metadata), leaves out thumbnails, policy contexts and per-step arrays, and leaves out what
+records time (``latency_s``), so the same run writes the same bytes. Anyone recomputes a figure
+with pandas alone::
+
+    import pandas as pd
+    episodes = pd.read_parquet("artifacts/stress_mt10/tables/run.episodes.parquet")
+    episodes.groupby("condition")["success"].mean()
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fabrivla_rl.data.decision_table import TIMING_COLUMNS  # they record time, not results
+
+#: Arrays with more values than this stay in the run buffer (per-step prefixes, contexts).
+ARRAY_LIMIT = 8
+TABLES = "tables"
+
+
+def run_buffers(root: str | Path) -> list[Path]:
+    """Every run buffer under ``root`` (a folder with ``run.json`` and ``episodes/``), in path order."""
+    root = Path(root)
+    found = [p.parent for p in root.rglob("run.json") if (p.parent / "episodes").is_dir()]
+    return sorted(p for p in found if not any(part.startswith(".") for part in p.relative_to(root).parts))
+
+
+def table_name(root: Path, run: Path) -> str:
+    """``runs/fixed-h5`` -> ``runs__fixed-h5``: one flat folder of tables per study."""
+    rel = run.relative_to(root).as_posix()
+    return "run" if rel == "." else rel.replace("/", "__")
+
+
+def write_tables(root: str | Path, dest: str | Path | None = None) -> list[Path]:
+    """Write ``<name>.episodes.parquet`` and ``<name>.decisions.parquet`` for every run buffer under ``root``
+    into ``dest`` (default ``root/tables``); returns the files written.
+
+    Examples:
+        >>> write_tables("artifacts/stress_mt10")  # doctest: +SKIP
+        [PosixPath('artifacts/stress_mt10/tables/run.decisions.parquet'), ...]
+    """
+    from fabrivla_rl.data import RunBuffer
+    from fabrivla_rl.data.atomic import atomic_write_bytes
+
+    root = Path(root)
+    dest = Path(dest) if dest is not None else root / TABLES
+    written = []
+    for run in run_buffers(root):
+        buffer = RunBuffer(run)
+        name = table_name(root, run)
+        for kind, frame in (("episodes", buffer.episodes_frame()), ("decisions", buffer.decisions_frame())):
+            path = dest / f"{name}.{kind}.parquet"
+            dest.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(path, _parquet_bytes(compact(frame)))
+            written.append(path)
+    return written
+
+
+def compact(frame):
+    """``frame`` without timing columns and large arrays; small arrays flattened to lists (shapes in ``attrs``)."""
+    shapes = {}
+    keep = {}
+    for column in frame.columns:
+        if column in TIMING_COLUMNS:
+            continue
+        values = frame[column]
+        first = values.iloc[0] if len(values) else None
+        if isinstance(first, np.ndarray):
+            if max(np.size(v) for v in values) > ARRAY_LIMIT:
+                continue
+            if len({np.shape(v) for v in values}) == 1:  # one shape: restored on reading; else (onsets) flat lists
+                shapes[column] = list(first.shape)
+            keep[column] = [np.asarray(v).ravel().tolist() for v in values]
+        else:
+            keep[column] = values.to_numpy()
+    out = frame.__class__(keep)
+    out.attrs["shapes"] = shapes
+    return out
+
+
+def read_table(path: str | Path):
+    """A compact table as a DataFrame, its small arrays back in their shapes."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    frame = table.to_pandas()
+    shapes = json.loads((table.schema.metadata or {}).get(b"fabrivla_shapes", b"{}"))
+    for column, shape in shapes.items():
+        frame[column] = [np.asarray(v).reshape(shape) for v in frame[column]]
+    return pd.DataFrame(frame)
+
+
+def _parquet_bytes(frame) -> bytes:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    metadata = dict(table.schema.metadata or {})
+    metadata.pop(b"pandas", None)  # pandas' own block records attrs and versions: not what the run holds
+    metadata[b"fabrivla_shapes"] = json.dumps(frame.attrs.get("shapes", {}), sort_keys=True).encode()
+    table = table.replace_schema_metadata(metadata)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    return sink.getvalue().to_pybytes()
