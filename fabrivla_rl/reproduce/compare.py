@@ -72,15 +72,18 @@ def _untimed(text: str) -> list[str]:
     return kept
 
 
-def comparable_bytes(path: Path, root: Path, base: Path | None = None) -> bytes:
+def comparable_bytes(path: Path, root: Path, bases: tuple[str, ...] = ()) -> bytes:
     """What of a file is compared, as bytes: JSON without its timing fields (canonical), a report
     without its timing lines and cells, a training log as its reader sees it, else the file's bytes.
-    ``root`` (the output) and ``base`` (e.g. the repository) are replaced in the text of JSON and reports."""
+    Each of ``bases`` (checkout paths: this one, the one a result was made in) reads ``<BASE>`` in the
+    text of JSON and reports, so a result that names its own paths digests the same in any checkout."""
     rel = path.relative_to(root).as_posix()
 
     def text() -> str:
-        out = path.read_text().replace(str(root.resolve()), "<OUT>").replace(str(root), "<OUT>")
-        return out.replace(str(base.resolve()), "<BASE>") if base is not None else out
+        out = path.read_text()
+        for base in sorted(bases, key=len, reverse=True):
+            out = out.replace(base, "<BASE>")
+        return out
 
     if rel.endswith(".json"):
         return json.dumps(_drop_timing(json.loads(text())), sort_keys=True).encode()

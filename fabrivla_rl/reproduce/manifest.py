@@ -10,7 +10,9 @@ One JSON file (``artifacts/manifest.json`` for this repository's results). An en
 * ``digest``: the :func:`content_digest` of what it produced; ``seconds``: how long it took
   on ``machine``; ``tolerance``: ``None`` where the step is deterministic on one machine
   (bit for bit), else the float tolerance a regeneration must meet;
-* ``resume``: the flag that resumes the command after a kill (``train --resume``), if any.
+* ``resume``: the flag that resumes the command after a kill (``train --resume``), if any;
+* ``made_in``: the checkout the output was made in (results name their own paths; the digest
+  reads that checkout's path and this one's as ``<BASE>``, so it is the same in any clone).
 
 The digest ignores what records time or process identity (:mod:`fabrivla_rl.reproduce.compare`):
 a regeneration on the same machine matches it exactly where the step is deterministic.
@@ -49,6 +51,7 @@ class Entry:
     resume: str | None = None
     machine: str | None = None
     note: str = ""  # where the command comes from, what manual step it replaces
+    made_in: str | None = None  # the checkout its output was made in: the paths it names start there
 
     def __repr__(self) -> str:
         return f"Entry(name={self.name!r}, command={self.command!r}, out={self.out!r}, ...)"
@@ -132,18 +135,19 @@ class Manifest:
     def digest(self, name: str) -> str | None:
         """The current content digest of an entry's output (None: not there)."""
         path = self.path(name)
-        return content_digest(path, self.root) if path.exists() else None
+        bases = tuple(dict.fromkeys(filter(None, (str(self.root), self.entries[name].made_in))))
+        return content_digest(path, bases) if path.exists() else None
 
 
-def content_digest(path: str | Path, base: str | Path | None = None) -> str:
+def content_digest(path: str | Path, bases: tuple[str, ...] = ()) -> str:
     """SHA-256 over an output's files as :mod:`~fabrivla_rl.reproduce.compare` sees them (time and process
-    identity left out, the output's own path replaced), so two runs of a deterministic step agree."""
+    identity left out, the checkout paths ``bases`` replaced), so two runs of a deterministic step agree."""
     from fabrivla_rl.reproduce.compare import comparable_bytes, compared_files
 
     root = Path(path)
     h = hashlib.sha256()
     for rel, file in sorted(compared_files(root).items()):
-        h.update(rel.encode() + b"\0" + comparable_bytes(file, root, Path(base) if base else None) + b"\0")
+        h.update(rel.encode() + b"\0" + comparable_bytes(file, root, bases) + b"\0")
     return h.hexdigest()[:16]
 
 

@@ -158,7 +158,7 @@ def adopt(manifest: Manifest, names: list[str] | None = None, say=print) -> int:
         if digest is None:
             say(f"{entry.name}: {entry.out} is not there; left unrecorded")
             continue
-        entry.digest = digest
+        entry.digest, entry.made_in = digest, entry.made_in or str(manifest.root)
         entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}
         recorded += 1
     manifest.save()
@@ -167,6 +167,7 @@ def adopt(manifest: Manifest, names: list[str] | None = None, say=print) -> int:
 
 def _record(manifest: Manifest, entry: Entry, digest: str | None, seconds: float) -> None:
     entry.digest, entry.seconds, entry.machine = digest, round(seconds, 1), machine()
+    entry.made_in = str(manifest.root)
     entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}
 
 

@@ -76,6 +76,9 @@ def test_check_names_the_entry_whose_output_was_edited_and_the_one_whose_input_c
 
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
+    # another checkout: the outputs name the paths they were made in, and still digest as recorded
+    assert "reproduce" in (copy / "artifacts" / "policy" / "train.json").read_text()
+    assert check(Manifest.load(copy / "manifest.json")) == []
     report = copy / "artifacts" / "policy" / "train.json"
     record = json.loads(report.read_text())
     record["final_loss_mean_last_50"] *= 0.5  # a report edited by hand
