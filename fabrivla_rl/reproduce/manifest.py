@@ -135,20 +135,45 @@ class Manifest:
     def digest(self, name: str) -> str | None:
         """The current content digest of an entry's output (None: not there)."""
         path = self.path(name)
+        if not path.exists():
+            return None
         bases = tuple(dict.fromkeys(filter(None, (str(self.root), self.entries[name].made_in))))
-        return content_digest(path, bases) if path.exists() else None
+        return content_digest(path, bases, not_ignored(self.root, path))
 
 
-def content_digest(path: str | Path, bases: tuple[str, ...] = ()) -> str:
+def content_digest(path: str | Path, bases: tuple[str, ...] = (), files: list[Path] | None = None) -> str:
     """SHA-256 over an output's files as :mod:`~fabrivla_rl.reproduce.compare` sees them (time and process
-    identity left out, the checkout paths ``bases`` replaced), so two runs of a deterministic step agree."""
+    identity left out, the checkout paths ``bases`` replaced), so two runs of a deterministic step agree.
+    ``path`` may be one file; ``files`` restricts a folder to these (what git tracks of it)."""
     from fabrivla_rl.reproduce.compare import comparable_bytes, compared_files
 
-    root = Path(path)
+    path = Path(path)
+    root, chosen = (path.parent, {path.name: path}) if path.is_file() else (path, compared_files(path))
+    if files is not None:
+        keep = {f.resolve() for f in files}
+        chosen = {rel: f for rel, f in chosen.items() if f.resolve() in keep}
     h = hashlib.sha256()
-    for rel, file in sorted(compared_files(root).items()):
+    for rel, file in sorted(chosen.items()):
         h.update(rel.encode() + b"\0" + comparable_bytes(file, root, bases) + b"\0")
     return h.hexdigest()[:16]
+
+
+def not_ignored(repo: Path, path: Path) -> list[Path] | None:
+    """The files under ``path`` that git does not ignore (tracked or not), or None where git does not
+    apply (no repository, or the whole output is ignored, as ``runs/`` is): then every file counts.
+    A committed result digests what a clone has of it, not the buffers a local run left beside it."""
+    import subprocess
+
+    try:
+        listed = subprocess.run(
+            ["git", "-C", str(repo), "ls-files", "-co", "--exclude-standard", "-z", "--", str(path)],
+            capture_output=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    names = [n for n in listed.decode().split("\0") if n]
+    return [repo / n for n in names] or None
 
 
 def machine() -> str:

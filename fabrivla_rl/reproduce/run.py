@@ -20,7 +20,7 @@ from fabrivla_rl.errors import DataError
 from fabrivla_rl.reproduce.manifest import Entry, Manifest, machine
 
 MISSING, CHANGED, INPUTS_CHANGED, CURRENT = "missing", "changed", "inputs changed", "current"
-INTERRUPTED = "interrupted"
+INTERRUPTED, BY_HAND = "interrupted", "made by hand"
 
 
 def _marker(out: Path) -> Path:
@@ -33,6 +33,8 @@ def status(manifest: Manifest, entry: Entry) -> str:
     if _marker(manifest.path(entry.name)).exists():
         return INTERRUPTED
     digest = manifest.digest(entry.name)
+    if not entry.command:  # no command makes it (its note says how it was made): checked, never run
+        return BY_HAND if digest is None or entry.digest in (None, digest) else CHANGED
     if digest is None:
         return MISSING
     if entry.digest is not None and digest != entry.digest:
@@ -46,7 +48,7 @@ def status(manifest: Manifest, entry: Entry) -> str:
 def steps(manifest: Manifest, names: list[str] | None = None, force: bool = False) -> list[tuple[Entry, str]]:
     """The entries ``names`` need, inputs first, with their status (``force``: rerun current ones too)."""
     order = manifest.order(names)
-    return [(e, s) for e in order if (s := status(manifest, e)) != CURRENT or force]
+    return [(e, s) for e in order if e.command and ((s := status(manifest, e)) != CURRENT or force)]
 
 
 def _minutes(seconds: float | None) -> str:
@@ -57,18 +59,21 @@ def _minutes(seconds: float | None) -> str:
 
 def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> list[tuple[Entry, str]]:
     """Print the plan: every step with its status and expected time, and the total."""
-    plan = manifest.order(names)
-    todo = 0.0
-    for i, entry in enumerate(plan, 1):
-        state = status(manifest, entry)
-        if state != CURRENT:
-            todo += entry.seconds or 0.0
+    plan = [(e, status(manifest, e)) for e in manifest.order(names)]
+    todo = [(e, s) for e, s in plan if e.command and s not in (CURRENT, BY_HAND)]
+    for i, (entry, state) in enumerate(plan, 1):
+        command = f"fabrivla-rl {' '.join(entry.argv(manifest))}" if entry.command else "no command (see its note)"
+        where = f" on {entry.machine}" if entry.machine else ""
         say(
-            f"[{i}/{len(plan)}] {entry.name} ({entry.kind}, {state}): fabrivla-rl {' '.join(entry.argv(manifest))} "
-            f"-- expected {_minutes(entry.seconds)}{' on ' + entry.machine if entry.machine else ''}"
+            f"[{i}/{len(plan)}] {entry.name} ({entry.kind}, {state}): {command} -- expected {_minutes(entry.seconds)}{where}"
         )
-    say(f"{sum(status(manifest, e) != CURRENT for e in plan)} of {len(plan)} steps to run, about {_minutes(todo)}")
-    return [(e, status(manifest, e)) for e in plan]
+    total = sum(e.seconds or 0.0 for e, _ in todo)
+    unknown = sum(e.seconds is None for e, _ in todo)
+    say(
+        f"{len(todo)} of {len(plan)} steps to run, about {_minutes(total)}"
+        + (f" (and {unknown} steps of unknown time)" if unknown else "")
+    )
+    return plan
 
 
 def check(manifest: Manifest) -> list[str]:
@@ -119,8 +124,8 @@ def reproduce(
         aside = out.with_name(f".{out.name}.previous")
         if state == INTERRUPTED:  # resume the output a killed step left; what it replaces is still aside
             previous = aside if aside.exists() else None
-        else:
-            previous = _set_aside(out, aside) if state in (CHANGED, INPUTS_CHANGED) or force else None
+        else:  # a copy to compare with: the command runs in place (a study reads the plan and lock it holds)
+            previous = _copy_aside(out, aside) if state in (CHANGED, INPUTS_CHANGED) or force else None
         out.parent.mkdir(parents=True, exist_ok=True)
         _marker(out).touch()
         t0 = time.perf_counter()
@@ -141,7 +146,7 @@ def reproduce(
             )
         _marker(out).unlink()
         if previous is not None:
-            shutil.rmtree(previous, ignore_errors=True)
+            shutil.rmtree(previous, ignore_errors=True) if previous.is_dir() else previous.unlink()
         say(f"    {entry.name}: {_minutes(seconds)}, digest {digest} {'recorded' if update else 'as recorded'}")
         done.append(record)
     if update and done:
@@ -187,11 +192,14 @@ def _first_differences(previous: Path, out: Path, tolerance: float | None, k: in
     return found[:k] + ([f"{len(found) - k} more"] if len(found) > k else [])
 
 
-def _set_aside(out: Path, aside: Path) -> Path | None:
+def _copy_aside(out: Path, aside: Path) -> Path | None:
     if not out.exists():
         return None
     shutil.rmtree(aside, ignore_errors=True)
-    out.rename(aside)
+    if out.is_dir():
+        shutil.copytree(out, aside)
+    else:
+        shutil.copy2(out, aside)
     return aside
 
 
