@@ -20,7 +20,7 @@ from fabrivla_rl.errors import DataError
 from fabrivla_rl.reproduce.manifest import Entry, Manifest, machine
 
 MISSING, CHANGED, INPUTS_CHANGED, CURRENT = "missing", "changed", "inputs changed", "current"
-INTERRUPTED, BY_HAND = "interrupted", "made by hand"
+INTERRUPTED, BY_HAND, UNRECORDED = "interrupted", "made by hand", "not recorded yet"
 
 
 def _marker(out: Path) -> Path:
@@ -37,7 +37,9 @@ def status(manifest: Manifest, entry: Entry) -> str:
         return BY_HAND if digest is None or entry.digest in (None, digest) else CHANGED
     if digest is None:
         return MISSING
-    if entry.digest is not None and digest != entry.digest:
+    if entry.digest is None:  # there (a study's folder holds its plan) but never produced and recorded
+        return UNRECORDED
+    if digest != entry.digest:
         return CHANGED
     for name, recorded in entry.inputs.items():
         if recorded is not None and manifest.entries[name].digest != recorded:
@@ -46,9 +48,22 @@ def status(manifest: Manifest, entry: Entry) -> str:
 
 
 def steps(manifest: Manifest, names: list[str] | None = None, force: bool = False) -> list[tuple[Entry, str]]:
-    """The entries ``names`` need, inputs first, with their status (``force``: rerun current ones too)."""
-    order = manifest.order(names)
-    return [(e, s) for e in order if e.command and ((s := status(manifest, e)) != CURRENT or force)]
+    """What ``names`` (default: all) need run, inputs first, with their status: an entry that is not current
+    (or forced), and the inputs of such an entry that are not current themselves. A current entry's
+    inputs are not needed: a fresh clone has the committed policy, not the ``runs/`` it was trained in."""
+    needed: dict[str, str] = {}
+
+    def visit(name: str, forced: bool) -> None:
+        entry, state = manifest.entries[name], status(manifest, manifest.entries[name])
+        if name in needed or not entry.command or (state in (CURRENT, BY_HAND) and not forced):
+            return
+        for dependency in entry.inputs:
+            visit(dependency, False)
+        needed[name] = state
+
+    for name in names or list(manifest.entries):
+        visit(name, force)
+    return [(e, needed[e.name]) for e in manifest.order(names) if e.name in needed]
 
 
 def _minutes(seconds: float | None) -> str:
@@ -58,22 +73,25 @@ def _minutes(seconds: float | None) -> str:
 
 
 def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> list[tuple[Entry, str]]:
-    """Print the plan: every step with its status and expected time, and the total."""
-    plan = [(e, status(manifest, e)) for e in manifest.order(names)]
-    todo = [(e, s) for e, s in plan if e.command and s not in (CURRENT, BY_HAND)]
-    for i, (entry, state) in enumerate(plan, 1):
+    """Print the plan: every entry ``names`` reads with its status, whether it runs, its expected time."""
+    todo = dict((e.name, state) for e, state in steps(manifest, names))
+    plan = manifest.order(names)
+    for i, entry in enumerate(plan, 1):
+        state = todo.get(entry.name) or status(manifest, entry)
         command = f"fabrivla-rl {' '.join(entry.argv(manifest))}" if entry.command else "no command (see its note)"
         where = f" on {entry.machine}" if entry.machine else ""
+        verb = "run" if entry.name in todo else "keep"
         say(
-            f"[{i}/{len(plan)}] {entry.name} ({entry.kind}, {state}): {command} -- expected {_minutes(entry.seconds)}{where}"
+            f"[{i}/{len(plan)}] {verb} {entry.name} ({entry.kind}, {state}): {command} "
+            f"-- expected {_minutes(entry.seconds)}{where}"
         )
-    total = sum(e.seconds or 0.0 for e, _ in todo)
-    unknown = sum(e.seconds is None for e, _ in todo)
+    runs = [manifest.entries[name] for name in todo]
+    total, unknown = sum(e.seconds or 0.0 for e in runs), sum(e.seconds is None for e in runs)
     say(
-        f"{len(todo)} of {len(plan)} steps to run, about {_minutes(total)}"
-        + (f" (and {unknown} steps of unknown time)" if unknown else "")
+        f"{len(runs)} of {len(plan)} steps to run, about {_minutes(total)}"
+        + (f" (and {unknown} of unknown time)" if unknown else "")
     )
-    return plan
+    return [(e, todo.get(e.name) or status(manifest, e)) for e in plan]
 
 
 def check(manifest: Manifest) -> list[str]:

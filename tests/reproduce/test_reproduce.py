@@ -49,8 +49,8 @@ def test_the_dry_run_prints_every_step_in_dependency_order_with_its_time(made, c
     _, path = made
     assert main(["reproduce", "--manifest", str(path), "--dry-run", "policy"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("[1/2] demos (demonstrations, current): fabrivla-rl collect-demos")
-    assert lines[1].startswith("[2/2] policy (policy, current): fabrivla-rl train --data ")
+    assert lines[0].startswith("[1/2] keep demos (demonstrations, current): fabrivla-rl collect-demos")
+    assert lines[1].startswith("[2/2] keep policy (policy, current): fabrivla-rl train --data ")
     assert all("expected " in line and " s" in line for line in lines[:2])  # recorded times
     assert lines[2].startswith("0 of 2 steps to run")
 

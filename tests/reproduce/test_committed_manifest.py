@@ -1,0 +1,33 @@
+"""The committed results manifest: every committed output and digest chain as recorded (what CI checks),
+and a plan a fresh clone can print."""
+
+from pathlib import Path
+
+from fabrivla_rl.cli import main
+from fabrivla_rl.reproduce import Manifest, check, status
+from fabrivla_rl.reproduce.run import UNRECORDED
+
+ROOT = Path(__file__).resolve().parents[2]
+MANIFEST = ROOT / "artifacts" / "manifest.json"
+
+
+def test_every_committed_output_and_input_digest_is_as_recorded():
+    manifest = Manifest.load(MANIFEST)
+    assert check(manifest) == []
+    committed = [e for e in manifest.entries.values() if not e.out.startswith("runs/")]
+    # nothing committed goes unchecked but a declared study not run yet (its folder holds only its plan)
+    assert committed and all(e.digest or status(manifest, e) == UNRECORDED for e in committed)
+    for entry in (e for e in committed if not e.digest):
+        assert sorted(p.name for p in manifest.path(entry.name).iterdir()) == ["plan.json"], entry.name
+    assert all(manifest.path(e.name).exists() for e in committed)
+
+
+def test_the_dry_run_prints_every_step_with_its_expected_time(capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the commands name repository paths (plans under artifacts/)
+    assert main(["reproduce", "--manifest", str(MANIFEST), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    entries = Manifest.load(MANIFEST).entries
+    assert len(lines) == len(entries) + 1 and lines[-1].split()[1:3] == ["of", str(len(entries))]
+    assert all(" -- expected " in line for line in lines[:-1])
+    studies = [line for line in lines if "(study, " in line]
+    assert studies and all("fabrivla-rl study " in line for line in studies)
