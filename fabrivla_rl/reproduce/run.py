@@ -105,6 +105,10 @@ def check(manifest: Manifest) -> list[str]:
                 f"{entry.name}: {entry.out} is not what the manifest recorded (digest {entry.digest} -> {digest}); "
                 f"regenerate it with `fabrivla-rl reproduce {entry.name}`"
             )
+        if digest is not None and (digest == entry.digest or entry.digest is None):
+            from fabrivla_rl.reproduce.rerender import rerender_problems
+
+            problems += rerender_problems(entry, manifest.path(entry.name))
         for name, recorded in entry.inputs.items():
             current = manifest.entries[name].digest
             if recorded is not None and current != recorded:

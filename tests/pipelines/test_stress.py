@@ -57,6 +57,20 @@ def test_a_small_stress_run_reports_every_condition(declared):
     assert (root / "study" / "stress_report.png").exists()
     assert "brightness@0.6" in (root / "study" / "stress_report.md").read_text()
     tables_check.check_stress(root / "study", report)  # its headline figures, from its compact tables alone
+    from fabrivla_rl.reproduce import Entry
+    from fabrivla_rl.reproduce.rerender import rerender_problems
+
+    entry = Entry("stress", ["study", "stress", "--plan", str(path)], "study")
+    assert rerender_problems(entry, root / "study") == []  # the report follows from its tables, re-rendered
+    edited = json.loads((root / "study" / "stress_report.json").read_text())
+    edited["conditions"]["nominal"]["successes"] += 1
+    (root / "study" / "stress_report.json").write_text(json.dumps(edited))
+    try:
+        assert rerender_problems(entry, root / "study") == [
+            "stress: its report does not follow from its committed tables (re-rendered with the stress study's code)"
+        ]
+    finally:
+        (root / "study" / "stress_report.json").write_text(json.dumps(report, indent=2))
 
 
 def test_the_report_is_the_golden_one(declared):

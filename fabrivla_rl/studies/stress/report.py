@@ -34,13 +34,23 @@ PAPER = {
 
 
 def stress_report(plan, lock: dict, coverage: dict, seconds: float | None = None) -> dict:
-    """Write ``stress_report.json``, ``.md`` and ``.png`` into ``plan.out``; return the report."""
+    """Write ``stress_report.json``, ``.md`` and ``.png`` into ``plan.out``, and the compact tables it is
+    computed from beside them; return the report."""
     from fabrivla_rl.data import RunBuffer
 
     out = Path(plan.out)
     run = RunBuffer(out / "run")
     episodes = run.episodes_frame()
-    decisions = run.decisions_frame()
+    report = build_stress_report(plan, lock, coverage, episodes, run.decisions_frame(), seconds)
+    (out / "stress_report.json").write_text(json.dumps(report, indent=2))
+    write_tables(out)
+    (out / "stress_report.md").write_text(to_markdown(report))
+    plot(report, episodes, out / "stress_report.png")
+    return report
+
+
+def build_stress_report(plan, lock: dict, coverage: dict, episodes, decisions, seconds: float | None = None) -> dict:
+    """The report from the episode and decision tables (a run buffer's, or the committed compact tables)."""
     clean = None
     conditions = {}
     for condition in plan.conditions:
@@ -81,10 +91,6 @@ def stress_report(plan, lock: dict, coverage: dict, seconds: float | None = None
         "first_k": plan.first_k,
         "seconds": seconds,
     }
-    (out / "stress_report.json").write_text(json.dumps(report, indent=2))
-    write_tables(out)  # the compact tables it is computed from, beside it
-    (out / "stress_report.md").write_text(to_markdown(report))
-    plot(report, episodes, out / "stress_report.png")
     return report
 
 
