@@ -1,0 +1,120 @@
+"""What changed from the previous policies to the current ones: one Markdown table, old -> new, with CIs.
+
+Reads pairs of committed reports (the previous policy's study, the current policy's re-run of
+the same plan) and prints one row per headline figure. A pair whose new report is not there yet
+is listed as pending.
+
+Usage:
+    .venv/bin/python scripts/changes_table.py            # prints the table (docs/reproduce.md pastes it)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "artifacts"
+
+
+def _ci(value, ci) -> str:
+    if value is None:
+        return "—"
+    if ci is None or ci[0] is None:
+        return f"{value:.3f}"
+    return f"{value:.3f} ({ci[0]:.3f}–{ci[1]:.3f})"
+
+
+def _auroc(cell) -> str:
+    return _ci(cell.get("auroc"), cell.get("ci95")) if cell and cell.get("defined") else "not defined (one class)"
+
+
+def stress_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    rows = []
+    for condition, after in new["conditions"].items():
+        before = old["conditions"].get(condition)
+        if before is None:
+            continue
+        rows.append(
+            (
+                f"{label}: success, `{condition}`",
+                _ci(before["success"], before["success_wilson95"]),
+                _ci(after["success"], after["success_wilson95"]),
+            )
+        )
+        rows.append(
+            (
+                f"{label}: failure AUROC of the max radius, `{condition}`",
+                _auroc(before.get("auroc_max_radius")),
+                _auroc(after.get("auroc_max_radius")),
+            )
+        )
+    return rows
+
+
+def jcac_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    a, b = old["methods"]["JCAC"], new["methods"]["JCAC"]
+    return [
+        (
+            f"{label}: JCAC coverage at α = {new['alpha']}",
+            _ci(a["coverage"], a["coverage_wilson95"]),
+            _ci(b["coverage"], b["coverage_wilson95"]),
+        ),
+        (f"{label}: JCAC mean radius (env units)", f"{a['mean_radius']:.3f}", f"{b['mean_radius']:.3f}"),
+    ]
+
+
+def d1t_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    def cell(row: dict) -> str:
+        rate = row["successes"] / row["trials"] if row["trials"] else None
+        return f"{row['successes']}/{row['trials']} = {_ci(rate, row.get('success_wilson95'))}"
+
+    return [
+        (f"{label}: success, {layout}", cell(old["rows"][layout]), cell(after))
+        for layout, after in new["rows"].items()
+        if layout in old["rows"]
+    ]
+
+
+#: (label, kind, previous policy's report, current policy's report)
+PAIRS = (
+    (
+        "MT10 Table 2 (v1 → v3 reference)",
+        jcac_rows,
+        "jcac_mt10/calibration_report.json",
+        "jcac_mt10_v3/calibration_report.json",
+    ),
+    (
+        "MT10 stress (v1 → v3 reference)",
+        stress_rows,
+        "stress_mt10/stress_report.json",
+        "stress_mt10_v3/stress_report.json",
+    ),
+    (
+        "MT10 clean ranking (v1 → v3 reference)",
+        stress_rows,
+        "ranking_mt10/stress_report.json",
+        "ranking_mt10_v3/stress_report.json",
+    ),
+    (
+        "D1-T deployment (v1 → v2 policy)",
+        d1t_rows,
+        "d1t_deployment/d1t_report.json",
+        "d1t_deployment_v2/d1t_report.json",
+    ),
+)
+
+
+def table() -> str:
+    lines = ["| figure | previous policy | current policy |", "|---|---|---|"]
+    for label, rows, old, new in PAIRS:
+        if not (ARTIFACTS / new).exists():
+            lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
+            continue
+        before, after = (json.loads((ARTIFACTS / p).read_text()) for p in (old, new))
+        lines += [f"| {a} | {b} | {c} |" for a, b, c in rows(before, after, label)]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(table())
