@@ -94,7 +94,7 @@ def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> li
     return [(e, todo.get(e.name) or status(manifest, e)) for e in plan]
 
 
-def check(manifest: Manifest) -> list[str]:
+def check(manifest: Manifest, recollect: bool = True) -> list[str]:
     """What no longer holds (empty: everything): each output's digest, and each recorded input digest
     against that input's entry (the fingerprint chain). Outputs that are not there (``runs/``) are not checked."""
     problems = []
@@ -109,6 +109,10 @@ def check(manifest: Manifest) -> list[str]:
             from fabrivla_rl.reproduce.rerender import rerender_problems
 
             problems += rerender_problems(entry, manifest.path(entry.name))
+            if recollect:
+                from fabrivla_rl.reproduce.recollect import recollect_problems
+
+                problems += recollect_problems(entry, manifest.path(entry.name))
         for name, recorded in entry.inputs.items():
             current = manifest.entries[name].digest
             if recorded is not None and current != recorded:

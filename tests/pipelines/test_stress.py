@@ -71,6 +71,21 @@ def test_a_small_stress_run_reports_every_condition(declared):
         ]
     finally:
         (root / "study" / "stress_report.json").write_text(json.dumps(report, indent=2))
+    from fabrivla_rl.reproduce.recollect import recollect_problems
+
+    assert recollect_problems(entry, root / "study") == []  # two plan items re-collected: the committed rows
+    table = root / "study" / "tables" / "run.episodes.parquet"
+    kept = table.read_bytes()
+    import pandas as pd
+
+    episodes = pd.read_parquet(table)
+    episodes.loc[episodes["item"] == 0, "length"] += 1  # what a changed executor would do to a row
+    episodes.to_parquet(table)
+    try:
+        [problem] = recollect_problems(entry, root / "study")
+        assert problem.startswith("stress: episode ") and ": length re-collected " in problem
+    finally:
+        table.write_bytes(kept)
 
 
 def test_the_report_is_the_golden_one(declared):
