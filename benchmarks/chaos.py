@@ -186,6 +186,30 @@ SCENARIOS = (
         "collect",
         (
             "collect",
+            "--policy",
+            "{server}",
+            "--suite",
+            TOY,
+            "--tasks",
+            TOY_TASKS,
+            "--episodes",
+            "2",
+            "--image-size",
+            "28",
+            "--workers",
+            "2",
+            "--out",
+            "{out}",
+        ),
+        {"commit-done": 2, "worker-episode": 15},
+        needs=("server",),
+        label="collect (serve client: ws://)",
+        quick=False,
+    ),
+    Scenario(
+        "collect",
+        (
+            "collect",
             "--tasks",
             "reach-v3,button-press-v3",
             "--episodes",
@@ -478,8 +502,36 @@ def _base_env() -> dict:
 class Workspace:
     root: Path
     inputs: dict[str, str] = field(default_factory=dict)
+    servers: list = field(default_factory=list)
+
+    def serve(self) -> str:
+        """``fabrivla-rl serve`` of the toy policy + JCAC on a free loopback port, for the remote-policy cases."""
+        argv = [
+            "serve",
+            "--policy",
+            self.need("policy"),
+            "--jcac",
+            f"{self.need('calibrated')}/calibration_transformer.json",
+        ]
+        cmd = [sys.executable, "-m", "fabrivla_rl.cli", *argv, "--port", "0"]
+        server = subprocess.Popen(
+            cmd, cwd=ROOT, env=_base_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        line = server.stdout.readline()
+        if not line.startswith("serving "):
+            server.kill()
+            raise RuntimeError(f"the harness's policy server did not start: {line}{server.stdout.read()[-400:]}")
+        self.servers.append(server)
+        return line.split(" on ", 1)[1].split()[0]
+
+    def close(self) -> None:
+        for server in self.servers:
+            server.terminate()
+            server.wait(timeout=30)
 
     def need(self, name: str) -> str:
+        if name == "server" and name not in self.inputs:
+            self.inputs[name] = self.serve()
         if name not in self.inputs:
             out = self.root / "inputs" / name
             if name in ("demos", "heldout"):
@@ -612,11 +664,14 @@ def sample_cases(k: int, seed: str | int, quick_only: bool = False) -> list[tupl
 def run(cases, root: Path, progress=print) -> list[dict]:
     ws = Workspace(root)
     rows = []
-    for scenario, site, arrival in cases:
-        reference = reference_run(ws, scenario)
-        row = run_case(ws, scenario, site, arrival, reference)
-        progress(f"{row['command']:28s} {site:24s} equal={'yes' if row['equal'] else 'NO'} ({row['seconds']} s)")
-        rows.append(row)
+    try:
+        for scenario, site, arrival in cases:
+            reference = reference_run(ws, scenario)
+            row = run_case(ws, scenario, site, arrival, reference)
+            progress(f"{row['command']:28s} {site:24s} equal={'yes' if row['equal'] else 'NO'} ({row['seconds']} s)")
+            rows.append(row)
+    finally:
+        ws.close()
     return rows
 
 

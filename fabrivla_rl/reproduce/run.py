@@ -138,7 +138,7 @@ def reproduce(
         >>> reproduce(Manifest.load("artifacts/manifest.json"), ["demo"])  # doctest: +SKIP
         [1/1] demo: fabrivla-rl demo --out artifacts/demo (expected 6 min) ... 5.8 min, digest 3f2a… as recorded
     """
-    runner = runner or _run_command
+    runner = runner or (lambda argv: _run_command(argv, manifest.root))
     plan = steps(manifest, names, force=force)
     done = []
     for i, (entry, state) in enumerate(plan, 1):
@@ -229,8 +229,26 @@ def _copy_aside(out: Path, aside: Path) -> Path | None:
     return aside
 
 
-def _run_command(argv: list[str]) -> None:
-    result = subprocess.run([sys.executable, "-m", "fabrivla_rl.cli", *argv], stderr=subprocess.PIPE, text=True)
-    if result.returncode:
-        last = (result.stderr.strip().splitlines() or ["(no message)"])[-1]
-        raise DataError(f"fabrivla-rl {argv[0]} exited {result.returncode}: {last}")
+def _run_command(argv: list[str], cwd: Path) -> None:
+    """Run one step in the repository root; its output (progress bars included) streams through, and
+    a failure ends in one line: the step's last error line."""
+    import os
+    import threading
+
+    process = subprocess.Popen([sys.executable, "-m", "fabrivla_rl.cli", *argv], cwd=cwd, stderr=subprocess.PIPE)
+    tail = bytearray()
+
+    def relay() -> None:
+        while chunk := os.read(process.stderr.fileno(), 4096):
+            sys.stderr.buffer.write(chunk)
+            sys.stderr.flush()
+            tail.extend(chunk)
+            del tail[:-4096]
+
+    reader = threading.Thread(target=relay, daemon=True)
+    reader.start()
+    returncode = process.wait()
+    reader.join()
+    if returncode:
+        lines = [ln for ln in tail.decode(errors="replace").replace("\r", "\n").splitlines() if ln.strip()]
+        raise DataError(f"fabrivla-rl {argv[0]} exited {returncode}: {(lines or ['(no message)'])[-1].strip()}")
