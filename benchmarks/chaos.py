@@ -205,6 +205,7 @@ SCENARIOS = (
         needs=("server",),
         label="collect (serve client: ws://)",
         quick=False,
+        atol=1e-5,  # two workers' queries go to the server in one batch: other rows beside it after a resume
     ),
     Scenario(
         "collect",

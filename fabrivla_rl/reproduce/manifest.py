@@ -107,6 +107,11 @@ class Manifest:
         root = Path(_relative(self.root, path.parent))
         path.write_text(json.dumps({"version": VERSION, "root": str(root), "entries": entries}, indent=2) + "\n")
 
+    def committed(self) -> list[str]:
+        """The entries whose output is committed (not under ``runs/``): what a plain ``reproduce`` aims at;
+        the demonstrations and training runs under ``runs/`` run only where one of them needs them."""
+        return [name for name, e in self.entries.items() if not e.out.startswith("runs/")]
+
     def path(self, name: str) -> Path:
         return self.root / self.entries[name].out
 

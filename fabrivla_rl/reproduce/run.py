@@ -48,7 +48,7 @@ def status(manifest: Manifest, entry: Entry) -> str:
 
 
 def steps(manifest: Manifest, names: list[str] | None = None, force: bool = False) -> list[tuple[Entry, str]]:
-    """What ``names`` (default: all) need run, inputs first, with their status: an entry that is not current
+    """What ``names`` (default: every committed result) need run, inputs first, with their status: an entry that is not current
     (or forced), and the inputs of such an entry that are not current themselves. A current entry's
     inputs are not needed: a fresh clone has the committed policy, not the ``runs/`` it was trained in."""
     needed: dict[str, str] = {}
@@ -61,7 +61,7 @@ def steps(manifest: Manifest, names: list[str] | None = None, force: bool = Fals
             visit(dependency, False)
         needed[name] = state
 
-    for name in names or list(manifest.entries):
+    for name in names or manifest.committed():
         visit(name, force)
     return [(e, needed[e.name]) for e in manifest.order(names) if e.name in needed]
 
