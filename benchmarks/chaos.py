@@ -327,7 +327,7 @@ SCENARIOS = (
     Scenario(
         "study",
         ("study", "on-policy-jcac", "--plan", "{out}.plan.json"),
-        {"commit-done": 4, "worker-episode": 20},
+        {"commit-done": 4, "worker-episode": 8},
         needs=("policy", "calibrated"),
         declare={
             "study": "on-policy-jcac",
