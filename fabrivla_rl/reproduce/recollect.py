@@ -24,7 +24,6 @@ TOLERANCE = 1e-4
 
 def recollect_stress(out: Path, episodes: int = 2, progress: bool = False) -> list[str]:
     """Differences between ``episodes`` re-collected plan items of a stress study and its tables."""
-    from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.data import RunBuffer, RunPlan
     from fabrivla_rl.data.tables import compact, read_table
     from fabrivla_rl.pipelines.collection import run_plan
@@ -34,14 +33,7 @@ def recollect_stress(out: Path, episodes: int = 2, progress: bool = False) -> li
     lock = json.loads((out / "lock.json").read_text())
     plan = StressPlan.load(out / "lock.json", lock["plan"])
     loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
-    full = build_plan(
-        loaded.suite,
-        plan.tasks,
-        plan.episodes,
-        splits=(plan.split,),
-        conditions=plan.conditions,
-        first_episode=plan.first_episode,
-    )
+    full = plan.run_plan(loaded.suite)
     picked = [full[i] for i in sorted({0, len(full) // 2, len(full) - 1})][:episodes]
     sample = RunPlan(replace(item, item=i) for i, item in enumerate(picked))
     committed_episodes = read_table(out / "tables" / "run.episodes.parquet")

@@ -145,6 +145,19 @@ class DeclaredPlan:
         """Digests of further frozen artifacts the study reads (locked beside policy and calibration)."""
         return {}
 
+    def run_plan(self, suite: str):
+        """The plan's closed-loop episodes: its tasks x episodes x conditions on its split, in order."""
+        from fabrivla_rl.collectors import build_plan
+
+        return build_plan(
+            suite,
+            self.tasks,
+            self.episodes,
+            splits=(self.split,),
+            conditions=self.conditions,
+            first_episode=self.first_episode,
+        )
+
     def collect_config(self, **overrides):
         """How this plan's closed-loop episodes are collected (every study kind runs through this)."""
         from fabrivla_rl.collectors import CollectConfig

@@ -136,7 +136,11 @@ def test_sigkill_mid_run_leaves_complete_episodes_and_resumes(tmp_path):
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
-    while time.time() < deadline and len(list(out.glob("episodes/*/*/meta.json"))) < 2:
+
+    def committed() -> int:  # a commit's temporary sibling (``.tmp-*``, being fsync-ed) holds a meta.json too
+        return sum(not p.parent.name.startswith(".") for p in out.glob("episodes/*/*/meta.json"))
+
+    while time.time() < deadline and committed() < 2:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()

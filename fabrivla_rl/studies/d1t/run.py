@@ -11,21 +11,13 @@ from fabrivla_rl.studies.declared import lock_and_load
 
 def run_d1t_deployment(plan: D1TDeploymentPlan, *, progress: bool = True, say=print) -> dict:
     """Declare (or check) the study, run every layout's trials (resumable), write the report."""
-    from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.pipelines.collection import run_plan
     from fabrivla_rl.studies.d1t.report import d1t_report
 
     t0 = time.perf_counter()
     study = lock_and_load(plan, say, suite="d1t")  # the monitor is locked too
     loaded, record = study.policy, study.record
-    run_plan_ = build_plan(
-        loaded.suite,
-        plan.tasks,
-        plan.episodes,
-        splits=(plan.split,),
-        conditions=plan.conditions,
-        first_episode=plan.first_episode,
-    )
+    run_plan_ = plan.run_plan(loaded.suite)
     config = plan.collect_config()
     t_run = time.perf_counter()
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)

@@ -12,7 +12,6 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     """Declare (or check) the study, collect every condition (resumable), write the report."""
     import time
 
-    from fabrivla_rl.collectors import build_plan
     from fabrivla_rl.pipelines.collection import run_plan
     from fabrivla_rl.studies.stress.coverage import coverage_under_conditions
     from fabrivla_rl.studies.stress.report import stress_report
@@ -20,14 +19,7 @@ def run_stress(plan: StressPlan, *, progress: bool = True, say=print) -> dict:
     t0 = time.perf_counter()
     study = lock_and_load(plan, say)
     loaded = study.policy
-    run_plan_ = build_plan(
-        loaded.suite,
-        plan.tasks,
-        plan.episodes,
-        splits=(plan.split,),
-        conditions=plan.conditions,
-        first_episode=plan.first_episode,
-    )
+    run_plan_ = plan.run_plan(loaded.suite)
     config = plan.collect_config()
     run_plan(run_plan_, Path(plan.out) / "run", loaded, config, progress=progress, say=say)
     coverage = coverage_under_conditions(plan, study.frozen, progress=progress, say=say)
