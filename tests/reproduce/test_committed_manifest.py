@@ -15,10 +15,11 @@ def test_every_committed_output_and_input_digest_is_as_recorded():
     manifest = Manifest.load(MANIFEST)
     assert check(manifest) == []
     committed = [e for e in manifest.entries.values() if not e.out.startswith("runs/")]
-    # nothing committed goes unchecked but a declared study not run yet (its folder holds only its plan)
+    # nothing committed goes unchecked but a study declared and not run yet (its folder: its plan, its lock)
     assert committed and all(e.digest or status(manifest, e) == UNRECORDED for e in committed)
     for entry in (e for e in committed if not e.digest):
-        assert sorted(p.name for p in manifest.path(entry.name).iterdir()) == ["plan.json"], entry.name
+        kept = {p.name for p in manifest.path(entry.name).iterdir() if p.name not in ("run", "expert_states")}
+        assert kept <= {"plan.json", "lock.json"}, entry.name  # the run buffers are ignored
     assert all(manifest.path(e.name).exists() for e in committed)
 
 
