@@ -5,6 +5,7 @@ from pathlib import Path
 
 from fabrivla_rl.cli import main
 from fabrivla_rl.reproduce import Manifest, check, status
+from fabrivla_rl.reproduce.manifest import not_ignored
 from fabrivla_rl.reproduce.run import INTERRUPTED, UNRECORDED
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -18,8 +19,8 @@ def test_every_committed_output_and_input_digest_is_as_recorded():
     # nothing committed goes unchecked but a study declared and not run yet (its folder: its plan, its lock)
     assert committed and all(e.digest or status(manifest, e) in (UNRECORDED, INTERRUPTED) for e in committed)
     for entry in (e for e in committed if not e.digest):
-        kept = {p.name for p in manifest.path(entry.name).iterdir() if p.name not in ("run", "expert_states")}
-        assert kept <= {"plan.json", "lock.json"}, entry.name  # the run buffers are ignored
+        kept = {p.name for p in not_ignored(ROOT, manifest.path(entry.name)) or ()}  # what a clone has of it
+        assert kept <= {"plan.json", "lock.json"}, entry.name
     assert all(manifest.path(e.name).exists() for e in committed)
 
 
