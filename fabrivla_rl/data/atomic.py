@@ -11,6 +11,7 @@ records read back into dataclasses, and the settings check of a resumed run.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
@@ -81,7 +82,7 @@ def write_json_atomic(path: Path, payload: dict) -> None:
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write a file so that readers see either the old file or the complete new one (durably)."""
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
+    with _removed_on_error(tmp, path, lambda: tmp.unlink(missing_ok=True)):
         tmp.write_bytes(data)
         if DURABLE:
             _fsync(tmp)
@@ -90,10 +91,17 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         reach("commit-renamed")
         fsync_parent(path)
         reach("commit-done")
+
+
+@contextlib.contextmanager
+def _removed_on_error(tmp: Path, final: Path, remove: Callable[[], None]):
+    """A failed write removes its temporary copy; a full disk ends in the one-line :func:`no_space` error."""
+    try:
+        yield
     except OSError as err:
-        tmp.unlink(missing_ok=True)
+        remove()
         if is_no_space(err):
-            raise no_space(err, path) from None
+            raise no_space(err, final) from None
         raise
 
 
@@ -181,7 +189,7 @@ def replace_checkpoint(ckpt: Path, write: Callable[[Path], None]) -> None:
     """
     tmp, old = ckpt.with_name(f".{ckpt.name}.tmp"), ckpt.with_name(f".{ckpt.name}.old")
     shutil.rmtree(tmp, ignore_errors=True)
-    try:
+    with _removed_on_error(tmp, ckpt, lambda: shutil.rmtree(tmp, ignore_errors=True)):
         write(tmp)
         fsync_tree(tmp)
         reach("commit-temp-written")
@@ -193,11 +201,6 @@ def replace_checkpoint(ckpt: Path, write: Callable[[Path], None]) -> None:
         reach("commit-renamed")
         fsync_parent(ckpt)
         reach("commit-done")
-    except OSError as err:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if is_no_space(err):
-            raise no_space(err, ckpt) from None
-        raise
     shutil.rmtree(old, ignore_errors=True)
 
 

@@ -36,11 +36,11 @@ TIMING_LINE = re.compile(
 )
 
 
-def _drop_timing(value):
+def drop_timing(value):
     if isinstance(value, dict):
-        return {k: _drop_timing(v) for k, v in value.items() if not TIMING_KEY.match(str(k))}
+        return {k: drop_timing(v) for k, v in value.items() if not TIMING_KEY.match(str(k))}
     if isinstance(value, list):
-        return [_drop_timing(v) for v in value]
+        return [drop_timing(v) for v in value]
     return value
 
 
@@ -86,7 +86,7 @@ def comparable_bytes(path: Path, root: Path, bases: tuple[str, ...] = ()) -> byt
         return out
 
     if rel.endswith(".json"):
-        return json.dumps(_drop_timing(json.loads(text())), sort_keys=True).encode()
+        return json.dumps(drop_timing(json.loads(text())), sort_keys=True).encode()
     if rel.endswith(".csv") and "/logs/" in f"/{rel}":
         return json.dumps(_csv_log(path), sort_keys=True).encode()
     if rel.endswith((".md", ".html", ".txt")):
@@ -111,13 +111,13 @@ def _files(root: Path) -> dict[str, Path]:
 NUMBER = re.compile(r"-?\d+(?:\.(\d+))?(?:e-?\d+)?")
 
 
-def _close(a, b, atol: float | None) -> bool:
+def close_values(a, b, atol: float | None) -> bool:
     """JSON values equal (NaN equals NaN: a report writes NaN where a cell is undefined); with ``atol``,
     numbers within it (or a relative 1e-5)."""
     if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_close(a[k], b[k], atol) for k in a)
+        return a.keys() == b.keys() and all(close_values(a[k], b[k], atol) for k in a)
     if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_close(x, y, atol) for x, y in zip(a, b))
+        return len(a) == len(b) and all(close_values(x, y, atol) for x, y in zip(a, b))
     if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
         if a == b or (a != a and b != b):
             return True
@@ -171,8 +171,8 @@ def differences(reference: Path, resumed: Path, atol: float | None = None) -> li
     for rel in sorted(a.keys() & b.keys()):
         x, y = a[rel], b[rel]
         if rel.endswith(".json"):
-            u, v = (_drop_timing(json.loads(_text(p, r))) for p, r in ((x, reference), (y, resumed)))
-            same = _close(u, v, atol)
+            u, v = (drop_timing(json.loads(_text(p, r))) for p, r in ((x, reference), (y, resumed)))
+            same = close_values(u, v, atol)
         elif rel.endswith(".csv") and "/logs/" in f"/{rel}":
             same = _csv_log(x) == _csv_log(y)
         elif rel.endswith((".md", ".html", ".txt")):

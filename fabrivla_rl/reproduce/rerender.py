@@ -34,14 +34,14 @@ RERENDERERS = {"stress": rerender_stress}
 
 def rerender_problems(entry, out: Path, tolerance: float = 1e-9) -> list[str]:
     """One line per study entry whose report does not follow from its tables (empty: it does, or no tables)."""
-    from fabrivla_rl.reproduce.compare import _close, _drop_timing
+    from fabrivla_rl.reproduce.compare import close_values, drop_timing
 
     kind = entry.command[1] if entry.command[:1] == ["study"] and len(entry.command) > 1 else None
     if kind not in RERENDERERS or not (out / "tables").is_dir():
         return []
     rebuilt, committed = RERENDERERS[kind](out)
     rebuilt = json.loads(json.dumps(rebuilt))  # what the JSON file holds (tuples as lists, NaN kept)
-    if _close(_drop_timing(rebuilt), _drop_timing(committed), tolerance):
+    if close_values(drop_timing(rebuilt), drop_timing(committed), tolerance):
         return []
     return [
         f"{entry.name}: its report does not follow from its committed tables (re-rendered with the {kind} study's code)"
