@@ -68,8 +68,6 @@ nav:
       - MT10 JCAC of the v3 reference: results/jcac_mt10_v3/calibration_report.md
       - LIBERO-safety study: results/libero_safety/libero_safety_report.md
       - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla/libero_safety_report.md
-      - D1-T deployment: results/d1t_deployment/d1t_report.md
-      - D1-T deployment (day): results/d1t_deployment_day/d1t_report.md
       - D1-T deployment (v2 policy): results/d1t_deployment_v2/d1t_report.md
       - Ablation (small): results/ablation_small/ablation_report.md
       - Calibration (small): results/calibration_small/calibration_report.md
@@ -85,8 +83,6 @@ nav:
       - LIBERO policy JCAC head design: results/libero_policy/jcac/head_design.md
       - LIBERO TinyVLA JCAC: results/libero_tinyvla/jcac/calibration_report.md
       - LIBERO TinyVLA JCAC head design: results/libero_tinyvla/jcac/head_design.md
-      - D1-T policy JCAC: results/d1t_policy/jcac/calibration_report.md
-      - D1-T policy JCAC head design: results/d1t_policy/jcac/head_design.md
       - D1-T v2 policy JCAC: results/d1t_policy_v2/jcac/calibration_report.md
       - D1-T v2 policy JCAC head design: results/d1t_policy_v2/jcac/head_design.md
       - MT10 reference v3, eval split: results/reference_policy_v3/eval/eval.md

@@ -18,7 +18,7 @@ render), which bounds what concurrency can take off a decision.
 
     python benchmarks/bench_async.py [--suite mt50] [--policy artifacts/reference_policy/checkpoint] [--latencies 0,2,4]
         [--tasks reach-v3] [--episodes 2] [--max-steps 60] [--rounds 2] [--workers 1] [--threads 1]
-    python benchmarks/bench_async.py --suite d1t --policy artifacts/d1t_policy/checkpoint --tasks cube_to_tray \
+    python benchmarks/bench_async.py --suite d1t --policy artifacts/d1t_policy_v2/checkpoint --tasks cube_to_tray \
         --control-hz 10   # a robot's clock: every control step lasts 100 ms of wall time
 
 ``--control-hz HZ`` paces every control step of the suite env to ``1/HZ`` seconds of wall time (the

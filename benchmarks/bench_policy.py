@@ -245,9 +245,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the sampler comparison (c)")
     parser.add_argument("--parts", default="abcde", help="which measurements to run (subset of 'abcde')")
-    parser.add_argument("--d1t-policy", default="artifacts/d1t_policy/checkpoint", help="(e): a D1-T checkpoint")
+    parser.add_argument("--d1t-policy", default="artifacts/d1t_policy_v2/checkpoint", help="(e): a D1-T checkpoint")
     parser.add_argument(
-        "--d1t-jcac", default="artifacts/d1t_policy/jcac/calibration_transformer.json", help="(e): its JCAC artifact"
+        "--d1t-jcac", default="artifacts/d1t_policy_v2/jcac/calibration_transformer.json", help="(e): its JCAC artifact"
     )
     parser.add_argument("--out", default="benchmarks/results/bench_policy.json")
     args = parser.parse_args()

@@ -493,7 +493,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         dry_run(manifest, args.names or None)
         return 0
     if args.check:
-        problems = check(manifest)
+        problems = check(manifest, say=lambda line: print(line, file=sys.stderr))
         for line in problems[1:]:
             print(line, file=sys.stderr)
         if problems:

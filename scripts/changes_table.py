@@ -2,7 +2,8 @@
 
 Reads pairs of committed reports (the previous policy's study, the current policy's re-run of
 the same plan) and prints one row per headline figure. A pair whose new report is not there yet
-is listed as pending.
+is listed as pending; a previous report pruned from the tree is read from git at
+:data:`PRUNED_AT`, the last commit that held it.
 
 Usage:
     .venv/bin/python scripts/changes_table.py            # prints the table (docs/reproduce.md pastes it)
@@ -11,10 +12,20 @@ Usage:
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
+PRUNED_AT = "6b2a644"  # the last commit with the superseded D1-T v1 studies (and their policy)
+
+
+def _report(path: str) -> dict:
+    """A committed report, from the tree or, once pruned, from git at :data:`PRUNED_AT`."""
+    if (ARTIFACTS / path).exists():
+        return json.loads((ARTIFACTS / path).read_text())
+    shown = subprocess.run(["git", "show", f"{PRUNED_AT}:artifacts/{path}"], cwd=ROOT, capture_output=True, text=True)
+    return json.loads(shown.stdout)
 
 
 def _ci(value, ci) -> str:
@@ -76,6 +87,31 @@ def d1t_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
     ]
 
 
+def closed_loop_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    def cover(c: dict) -> str:
+        return f"{c['covered']}/{c['n']} = {_ci(c['coverage'], c['wilson95'])}"
+
+    rows = []
+    for condition, after in new["conditions"].items():
+        before = old["conditions"].get(condition)
+        if before is not None:
+            rows.append(
+                (f"{label}: on-policy coverage, `{condition}`", cover(before["on_policy"]), cover(after["on_policy"]))
+            )
+    for rule, result in new["replanning"].items():
+        for condition, after in result["conditions"].items():
+            before = old["replanning"].get(rule, {}).get("conditions", {}).get(condition)
+            if before is not None:
+                rows.append(
+                    (
+                        f"{label}: success, {rule}, `{condition}`",
+                        _ci(before["success"], before["success_wilson95"]),
+                        _ci(after["success"], after["success_wilson95"]),
+                    )
+                )
+    return rows
+
+
 #: (label, kind, previous policy's report, current policy's report)
 PAIRS = (
     (
@@ -97,6 +133,12 @@ PAIRS = (
         "ranking_mt10_v3/stress_report.json",
     ),
     (
+        "MT10 closed-loop coverage (v1 → v3 reference)",
+        closed_loop_rows,
+        "closed_loop_mt10/closed_loop_report.json",
+        "closed_loop_mt10_v3/closed_loop_report.json",
+    ),
+    (
         "D1-T deployment (v1 → v2 policy)",
         d1t_rows,
         "d1t_deployment/d1t_report.json",
@@ -111,7 +153,7 @@ def table() -> str:
         if not (ARTIFACTS / new).exists():
             lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
             continue
-        before, after = (json.loads((ARTIFACTS / p).read_text()) for p in (old, new))
+        before, after = _report(old), _report(new)
         lines += [f"| {a} | {b} | {c} |" for a, b, c in rows(before, after, label)]
     return "\n".join(lines) + "\n"
 

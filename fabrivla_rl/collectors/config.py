@@ -226,6 +226,29 @@ class CollectConfig:
             out["latency_steps"] = self.latency_steps
         return out
 
+    @classmethod
+    def from_identity(cls, identity: dict, **overrides) -> CollectConfig:
+        """The config a run with this :meth:`identity` (its ``run.json`` settings) was collected with.
+
+        A context-monitor rule is kept in the identity as a digest only: it cannot be rebuilt.
+
+        Examples:
+            >>> config = CollectConfig(image_size=64, replan_threshold=0.3, replan_steps=2).for_suite("mt50")
+            >>> CollectConfig.from_identity(config.identity()) == config
+            True
+        """
+        if "monitor" in identity.get("replan", {}):
+            raise ConfigurationError("a run with a context-monitor replanning rule records the monitor's digest only")
+        fields = {k: identity[k] for k in ("n_exec", "image_size", "max_episode_steps", "policy", "render_preset")}
+        fields["cameras"] = tuple(identity["cameras"])
+        fields["reference_fraction"] = identity.get("reference_fraction", 0.0)
+        if "drawn" in identity:
+            fields |= {"drawn_window": identity["drawn"]["window"], "stop_at_drawn": identity["drawn"]["stop"]}
+        if "replan" in identity:
+            fields |= {"replan_threshold": identity["replan"]["threshold"], "replan_steps": identity["replan"]["steps"]}
+        fields["latency_steps"] = identity.get("latency_steps", 0)
+        return cls(**(fields | overrides))
+
     def policy_source(self, policy, factory) -> tuple:
         """``(policy, factory)`` with the replanning rule appended when this run replans, and the
         latency offset put where the prefix is made (before JCAC) when it has a latency budget."""

@@ -57,12 +57,32 @@ def write_tables(root: str | Path, dest: str | Path | None = None) -> list[Path]
     for run in run_buffers(root):
         buffer = RunBuffer(run)
         name = table_name(root, run)
-        for kind, frame in (("episodes", buffer.episodes_frame()), ("decisions", buffer.decisions_frame())):
+        episodes = _with_rollouts(buffer.episodes_frame(), buffer)
+        for kind, frame in (("episodes", episodes), ("decisions", buffer.decisions_frame())):
             path = dest / f"{name}.{kind}.parquet"
             dest.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(path, _parquet_bytes(compact(frame)))
+            table = compact(frame)
+            if kind == "episodes":  # what re-collecting an episode needs: its run's settings (reproduce --check)
+                table.attrs["run"] = buffer.record()
+            atomic_write_bytes(path, _parquet_bytes(table))
             written.append(path)
     return written
+
+
+def _with_rollouts(episodes, buffer):
+    """Episode rows with their plan item's ``rollout`` (its policy-noise seed), so that a row names its episode."""
+    if len(episodes) and "rollout" not in episodes:
+        rollouts = {item.item: item.rollout for item in buffer.plan()}
+        episodes = episodes.assign(rollout=[rollouts.get(i, 0) for i in episodes["item"]])
+    return episodes
+
+
+def run_record(path: str | Path) -> dict | None:
+    """The run settings an episode table was written with (``None``: a table from before they were kept)."""
+    import pyarrow.parquet as pq
+
+    raw = (pq.read_schema(path).metadata or {}).get(b"fabrivla_run")
+    return None if raw is None else json.loads(raw)
 
 
 def compact(frame):
@@ -83,6 +103,7 @@ def compact(frame):
         else:
             keep[column] = values.to_numpy()
     out = frame.__class__(keep)
+    out.attrs.update(frame.attrs)
     out.attrs["shapes"] = shapes
     return out
 
@@ -108,6 +129,8 @@ def _parquet_bytes(frame) -> bytes:
     metadata = dict(table.schema.metadata or {})
     metadata.pop(b"pandas", None)  # pandas' own block records attrs and versions: not what the run holds
     metadata[b"fabrivla_shapes"] = json.dumps(frame.attrs.get("shapes", {}), sort_keys=True).encode()
+    if "run" in frame.attrs:
+        metadata[b"fabrivla_run"] = json.dumps(frame.attrs["run"], sort_keys=True).encode()
     table = table.replace_schema_metadata(metadata)
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, compression="zstd")

@@ -125,6 +125,34 @@ def load_collection_policy(
     return loaded
 
 
+_EXPERT_LABEL = re.compile(r"scripted expert \+ N\(0, (?P<std>[\d.e+-]+)²\) noise, H_e=\d+")
+
+
+def policy_from_label(label: str) -> dict | None:
+    """The :func:`load_collection_policy` arguments a run's policy label was made from (``None``: not known).
+
+    A run records its policy by label (``run.json``); re-collecting one of its episodes
+    (``fabrivla-rl reproduce --check``) loads the policy again from it.
+
+    Examples:
+        >>> policy_from_label("FabriVLA artifact:reference_policy_v3/checkpoint + JCAC cal.json")
+        {'spec': 'artifact:reference_policy_v3/checkpoint', 'jcac': 'cal.json'}
+        >>> policy_from_label("scripted expert + N(0, 0.1²) noise, H_e=5")
+        {'spec': 'expert', 'noise_std': 0.1}
+    """
+    head, _, jcac = label.partition(" + JCAC ")
+    found = {"jcac": jcac} if jcac else {}
+    expert = _EXPERT_LABEL.fullmatch(head)
+    if expert:
+        return {"spec": "expert", "noise_std": float(expert["std"])} | found
+    name, _, spec = head.partition(" ")
+    if name in ("FabriVLA", "TinyVLA") and spec:
+        return {"spec": spec} | found
+    if head and " " not in head and (is_artifact(head) or Path(head).is_dir()):  # a bare checkpoint path
+        return {"spec": head} | found
+    return None
+
+
 def policy_factory(spec: str):
     """The factory a built-in name or a ``package.module:factory`` spec names; ``None`` for a checkpoint path."""
     if spec in BUILT_IN_POLICIES:

@@ -162,12 +162,15 @@ def _close_table(x: Path, y: Path, atol: float) -> bool:
     return True
 
 
-def differences(reference: Path, resumed: Path, atol: float | None = None) -> list[str]:
+def differences(
+    reference: Path, resumed: Path, atol: float | None = None, names=("the uninterrupted run", "the resumed run")
+) -> list[str]:
     """What differs between two output trees, beyond time and process identity (empty: equal); with
-    ``atol``, float tensors and numbers within it, and figures are not compared (their data are)."""
+    ``atol``, float tensors and numbers within it, and figures are not compared (their data are).
+    ``names`` say which tree a file is only in."""
     a, b = _files(reference), _files(resumed)
-    diffs = [f"only in the uninterrupted run: {p}" for p in sorted(a.keys() - b.keys())]
-    diffs += [f"only in the resumed run: {p}" for p in sorted(b.keys() - a.keys())]
+    diffs = [f"only in {names[0]}: {p}" for p in sorted(a.keys() - b.keys())]
+    diffs += [f"only in {names[1]}: {p}" for p in sorted(b.keys() - a.keys())]
     for rel in sorted(a.keys() & b.keys()):
         x, y = a[rel], b[rel]
         if rel.endswith(".json"):

@@ -2,66 +2,106 @@
 
 Re-rendering a report from its tables catches an edited report; it cannot catch code that now
 collects something else (a changed executor, perturbation, policy loader or simulator
-version). ``fabrivla-rl reproduce --check`` therefore re-runs a few of the study's own plan
-items — the same tasks, seeds and conditions, the same locked policy and JCAC set — in a
-scratch folder and compares their episode rows (outcome, length, decisions, radii) and decision
-rows with the committed tables.
+version). ``fabrivla-rl reproduce --check`` therefore re-runs a few of the episodes a study's
+tables hold — the same task, layout, condition and policy-noise seed, the same policy and JCAC
+set, the run's own settings (kept in each episode table's metadata, :func:`run_record`) — in a
+scratch folder, and compares their episode rows (outcome, length, decisions, radii) and
+decision rows with the committed ones. This works alike for every study kind: what a study
+collects is a set of run buffers, and each table says how its run was collected.
 """
 
 from __future__ import annotations
 
-import json
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 #: Columns compared per episode and per decision (floats within the tolerance; the rest exactly).
-EPISODE_COLUMNS = ("success", "length", "decisions", "max_radius", "max_radius_first_k", "failed")
+EPISODE_COLUMNS = ("success", "length", "decisions", "max_radius", "max_radius_first_k", "failed", "constraint_events")
 DECISION_COLUMNS = ("decision", "step", "max_radius", "mean_radius", "score")
 #: A learned policy batched over other workers sums float32 in another order (docs/reliability.md).
 TOLERANCE = 1e-4
+ITEM_FIELDS = ("suite", "task", "split", "episode", "seed", "condition", "rollout")
 
 
-def recollect_stress(out: Path, episodes: int = 2, progress: bool = False) -> list[str]:
-    """Differences between ``episodes`` re-collected plan items of a stress study and its tables."""
-    from fabrivla_rl.data import RunBuffer, RunPlan
+def recollectable(out: Path) -> tuple[list[tuple[Path, dict]], list[str]]:
+    """``([(episode table, its run record)], [why a table is not re-collectable])`` of a study folder."""
+    from fabrivla_rl.data.tables import run_record
+    from fabrivla_rl.policies.loading import policy_from_label
+
+    found, skipped = [], []
+    for table in sorted((out / "tables").glob("*.episodes.parquet")):
+        record = run_record(table)
+        if record is None:
+            skipped.append(f"{table.name}: written before tables kept their run's settings")
+        elif "monitor" in record["settings"].get("replan", {}):
+            skipped.append(f"{table.name}: its context-monitor rule is recorded by digest only")
+        elif (source := policy_from_label(record["settings"]["policy"])) is None or not _exists(source["spec"]):
+            skipped.append(f"{table.name}: its policy ({record['settings']['policy']}) is not committed")
+        else:
+            found.append((table, record))
+    return found, skipped
+
+
+def pick(out: Path, episodes: int = 2) -> tuple[list[tuple[Path, dict, int]], list[str]]:
+    """``episodes`` episodes spread evenly over the study's re-collectable tables: ``[(table, record, row)]``
+    (with two: the first table's first episode and the last table's last)."""
+    from fabrivla_rl.data.tables import read_table
+
+    found, skipped = recollectable(out)
+    rows = [(table, record, row) for table, record in found for row in range(len(read_table(table)))]
+    if len(rows) <= episodes:
+        return rows, skipped
+    spread = sorted({round(k * (len(rows) - 1) / max(episodes - 1, 1)) for k in range(episodes)})
+    return [rows[i] for i in spread], skipped
+
+
+def recollect_study(out: Path, episodes: int = 2, progress: bool = False, say=None) -> tuple[list[str], list[str]]:
+    """``(differences, skipped)`` of ``episodes`` re-collected episodes of a study against its tables."""
+    picks, skipped = pick(out, episodes)
+    problems = []
+    for table, record, row in picks:
+        if say is not None:
+            say(f"{out.name}: re-collecting episode {row} of {table.name} ({record['settings']['policy']})")
+        problems += _recollect_one(table, record, row, progress)
+    return problems, skipped
+
+
+def _recollect_one(table: Path, record: dict, row: int, progress: bool) -> list[str]:
+    from fabrivla_rl.collectors.config import CollectConfig
+    from fabrivla_rl.data import PlanItem, RunBuffer, RunPlan
     from fabrivla_rl.data.tables import compact, read_table
     from fabrivla_rl.pipelines.collection import run_plan
-    from fabrivla_rl.policies.loading import load_collection_policy
-    from fabrivla_rl.studies.stress.plan import StressPlan
+    from fabrivla_rl.policies.loading import load_collection_policy, policy_from_label
 
-    lock = json.loads((out / "lock.json").read_text())
-    plan = StressPlan.load(out / "lock.json", lock["plan"])
-    loaded = load_collection_policy(plan.policy, jcac=plan.jcac)
-    full = plan.run_plan(loaded.suite)
-    picked = [full[i] for i in sorted({0, len(full) // 2, len(full) - 1})][:episodes]
-    sample = RunPlan(replace(item, item=i) for i, item in enumerate(picked))
-    committed_episodes = read_table(out / "tables" / "run.episodes.parquet")
-    committed_decisions = read_table(out / "tables" / "run.decisions.parquet")
+    settings = record["settings"]
+    episodes = read_table(table)
+    committed = episodes.iloc[row]
+    fields = {
+        k: committed[k].item() if hasattr(committed[k], "item") else committed[k] for k in ITEM_FIELDS if k in committed
+    }
+    item = PlanItem(item=0, **fields)
+    loaded = load_collection_policy(n_exec=settings["n_exec"], **policy_from_label(settings["policy"]))
+    config = CollectConfig.from_identity(settings, workers=1)
+    decisions = read_table(table.with_name(table.name.replace(".episodes.", ".decisions.")))
+    what = f"{table.name.split('.')[0]}: episode {item.task} seed {item.seed} under {item.condition}"
     with tempfile.TemporaryDirectory(prefix="fabrivla-recollect-") as scratch:
-        run_plan(
-            sample,
-            Path(scratch) / "run",
-            loaded,
-            plan.collect_config(workers=1),
-            progress=progress,
-            say=lambda *a, **k: None,
-        )
+        run_plan(RunPlan([item]), Path(scratch) / "run", loaded, config, progress=progress, say=lambda *a, **k: None)
         buffer = RunBuffer(Path(scratch) / "run")
         fresh_episodes, fresh_decisions = buffer.episodes_frame(), compact(buffer.decisions_frame())
-    problems = []
-    for new_id, item in enumerate(picked):
-        old = committed_episodes[committed_episodes["item"] == item.item]
-        new = fresh_episodes[fresh_episodes["item"] == new_id]
-        what = f"episode {item.task} seed {item.seed} under {item.condition}"
-        problems += _rows_differ(old, new, EPISODE_COLUMNS, what)
-        old_d = committed_decisions[committed_decisions["item"] == item.item]
-        new_d = fresh_decisions[fresh_decisions["item"] == new_id]
-        problems += _rows_differ(old_d, new_d, DECISION_COLUMNS, f"the decisions of the {what}")
-    return problems
+    old = episodes[episodes["item"] == committed["item"]]
+    problems = rows_differ(old, fresh_episodes, EPISODE_COLUMNS, what)
+    old_d = decisions[decisions["item"] == committed["item"]]
+    return problems + rows_differ(old_d, fresh_decisions, DECISION_COLUMNS, f"the decisions of the {what}")
 
 
-def _rows_differ(old, new, columns, what: str) -> list[str]:
+def _exists(spec: str) -> bool:
+    from fabrivla_rl.artifacts import is_artifact, resolve
+
+    return spec in ("expert", "random") or (is_artifact(spec) and resolve(spec).exists()) or Path(spec).is_dir()
+
+
+def rows_differ(old, new, columns, what: str) -> list[str]:
+    """One line naming the first column where two tables' rows differ (empty: they agree)."""
     import numpy as np
 
     if len(old) != len(new):
@@ -80,14 +120,12 @@ def _rows_differ(old, new, columns, what: str) -> list[str]:
     return []
 
 
-#: study kind (the command's second word) -> its re-collector
-RECOLLECTORS = {"stress": recollect_stress}
-
-
-def recollect_problems(entry, out: Path) -> list[str]:
+def recollect_problems(entry, out: Path, say=None) -> list[str]:
     """One line per study entry whose re-collected episodes differ from its committed tables."""
-    kind = entry.command[1] if entry.command[:1] == ["study"] and len(entry.command) > 1 else None
-    if kind not in RECOLLECTORS or not (out / "tables").is_dir():
+    if entry.command[:1] != ["study"] or not (out / "tables").is_dir():
         return []
-    found = RECOLLECTORS[kind](out)
+    found, skipped = recollect_study(out, say=say)
+    if say is not None:
+        for reason in skipped:
+            say(f"{entry.name}: not re-collected: {reason}")
     return [f"{entry.name}: {found[0]}" + (f" (and {len(found) - 1} more)" if len(found) > 1 else "")] if found else []

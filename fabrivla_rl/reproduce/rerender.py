@@ -1,9 +1,13 @@
 """Re-render a committed study report from its committed compact tables and compare it with the committed JSON.
 
-What ``fabrivla-rl reproduce --check`` does for every study whose folder holds tables: the
+What ``fabrivla-rl reproduce --check`` does for every study whose folder holds tables: its
+headline figures are recomputed with pandas (:mod:`fabrivla_rl.reproduce.headlines`, every
+study kind) and, where a report is a function of its tables alone (the stress study), the whole
 report is rebuilt by the study's own code from ``tables/*.parquet`` (no simulator, no policy:
 seconds), so a report edited by hand, tables that no longer say what the report says, or
-report code that changed what it computes all fail, naming the entry.
+report code that changed what it computes all fail, naming the entry. The other kinds' reports
+also draw on what the tables leave out (per-step prefixes for on-policy refits, held-out
+errors of trained variants), so their headline figures are what is re-derived.
 """
 
 from __future__ import annotations
@@ -35,9 +39,16 @@ RERENDERERS = {"stress": rerender_stress}
 def rerender_problems(entry, out: Path, tolerance: float = 1e-9) -> list[str]:
     """One line per study entry whose report does not follow from its tables (empty: it does, or no tables)."""
     from fabrivla_rl.reproduce.compare import close_values, drop_timing
+    from fabrivla_rl.reproduce.headlines import CHECKS
 
     kind = entry.command[1] if entry.command[:1] == ["study"] and len(entry.command) > 1 else None
-    if kind not in RERENDERERS or not (out / "tables").is_dir():
+    if kind not in CHECKS or not (out / "tables").is_dir():
+        return []
+    report_file, headline_check = CHECKS[kind]
+    found = headline_check(out, json.loads((out / report_file).read_text()))
+    if found:
+        return [f"{entry.name}: {found[0]}" + (f" (and {len(found) - 1} more)" if len(found) > 1 else "")]
+    if kind not in RERENDERERS:
         return []
     rebuilt, committed = RERENDERERS[kind](out)
     rebuilt = json.loads(json.dumps(rebuilt))  # what the JSON file holds (tuples as lists, NaN kept)

@@ -94,9 +94,13 @@ def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> li
     return [(e, todo.get(e.name) or status(manifest, e)) for e in plan]
 
 
-def check(manifest: Manifest, recollect: bool = True) -> list[str]:
+def check(manifest: Manifest, recollect: bool | set[str] = True, say=None) -> list[str]:
     """What no longer holds (empty: everything): each output's digest, and each recorded input digest
-    against that input's entry (the fingerprint chain). Outputs that are not there (``runs/``) are not checked."""
+    against that input's entry (the fingerprint chain). Outputs that are not there (``runs/``) are not checked.
+
+    A study's report is also re-rendered from its compact tables and (``recollect``: every study,
+    or the names in it) two of its episodes are collected again and compared with them; ``say``
+    hears what was skipped and why."""
     problems = []
     for entry in manifest.order():
         digest = manifest.digest(entry.name)
@@ -109,10 +113,10 @@ def check(manifest: Manifest, recollect: bool = True) -> list[str]:
             from fabrivla_rl.reproduce.rerender import rerender_problems
 
             problems += rerender_problems(entry, manifest.path(entry.name))
-            if recollect:
+            if recollect is True or (recollect and entry.name in recollect):
                 from fabrivla_rl.reproduce.recollect import recollect_problems
 
-                problems += recollect_problems(entry, manifest.path(entry.name))
+                problems += recollect_problems(entry, manifest.path(entry.name), say=say)
         for name, recorded in entry.inputs.items():
             current = manifest.entries[name].digest
             if recorded is not None and current != recorded:
@@ -160,6 +164,9 @@ def reproduce(
         digest = manifest.digest(entry.name)
         record = {"name": entry.name, "seconds": seconds, "digest": digest, "recorded": entry.digest}
         if update or entry.digest is None:
+            if previous is not None:  # regenerated on purpose: say what moved
+                moved = _first_differences(previous, out, entry.tolerance)
+                say(f"    {entry.name}: {'; '.join(moved) if moved else 'the same as the previous output'}")
             _record(manifest, entry, digest, seconds)
         elif entry.tolerance is not None and previous is not None:
             _compare_within(entry, previous, out)
@@ -214,7 +221,7 @@ def _compare_within(entry: Entry, previous: Path, out: Path) -> None:
 def _first_differences(previous: Path, out: Path, tolerance: float | None, k: int = 3) -> list[str]:
     from fabrivla_rl.reproduce.compare import differences
 
-    found = differences(previous, out, tolerance)
+    found = differences(previous, out, tolerance, names=("the previous output", "the new output"))
     return found[:k] + ([f"{len(found) - k} more"] if len(found) > k else [])
 
 

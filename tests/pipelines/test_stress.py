@@ -6,10 +6,10 @@ import shutil
 import pytest
 
 from fabrivla_rl.cli import main
+from fabrivla_rl.reproduce import headlines
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from fabrivla_rl.studies.stress.plan import StressPlan
 from fabrivla_rl.studies.stress.run import run_stress
-from tests import tables_check
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -56,7 +56,7 @@ def test_a_small_stress_run_reports_every_condition(declared):
     assert coverage["nominal"]["success_drop_points"] == 0
     assert (root / "study" / "stress_report.png").exists()
     assert "brightness@0.6" in (root / "study" / "stress_report.md").read_text()
-    tables_check.check_stress(root / "study", report)  # its headline figures, from its compact tables alone
+    assert headlines.check_stress(root / "study", report) == []  # its headline figures, from its tables alone
     from fabrivla_rl.reproduce import Entry
     from fabrivla_rl.reproduce.rerender import rerender_problems
 
@@ -67,6 +67,13 @@ def test_a_small_stress_run_reports_every_condition(declared):
     (root / "study" / "stress_report.json").write_text(json.dumps(edited))
     try:
         assert rerender_problems(entry, root / "study") == [
+            f"stress: nominal (episodes, successes): (6, {report['conditions']['nominal']['successes']}) from the "
+            f"tables, (6, {edited['conditions']['nominal']['successes']}) in the report"
+        ]  # the headline figure that changed, named
+        edited["conditions"]["nominal"]["successes"] -= 1
+        edited["conditions"]["nominal"]["decision_max_radius"]["p90"] += 1.0  # not a headline: re-rendered
+        (root / "study" / "stress_report.json").write_text(json.dumps(edited))
+        assert rerender_problems(entry, root / "study") == [
             "stress: its report does not follow from its committed tables (re-rendered with the stress study's code)"
         ]
     finally:
@@ -76,14 +83,17 @@ def test_a_small_stress_run_reports_every_condition(declared):
     assert recollect_problems(entry, root / "study") == []  # two plan items re-collected: the committed rows
     table = root / "study" / "tables" / "run.episodes.parquet"
     kept = table.read_bytes()
-    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
 
-    episodes = pd.read_parquet(table)
+    committed = pq.read_table(table)
+    episodes = committed.to_pandas()
     episodes.loc[episodes["item"] == 0, "length"] += 1  # what a changed executor would do to a row
-    episodes.to_parquet(table)
+    edited = pa.Table.from_pandas(episodes, preserve_index=False).replace_schema_metadata(committed.schema.metadata)
+    pq.write_table(edited, table)
     try:
         [problem] = recollect_problems(entry, root / "study")
-        assert problem.startswith("stress: episode ") and ": length re-collected " in problem
+        assert problem.startswith("stress: run: episode ") and ": length re-collected " in problem
     finally:
         table.write_bytes(kept)
 

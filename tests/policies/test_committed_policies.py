@@ -17,7 +17,7 @@ from fabrivla_rl.policies.fabrivla.evaluation import RAW_LIMIT, steps_curve
 from fabrivla_rl.policies.fabrivla.tokenizer import load_tokenizer
 
 ROOT = Path(__file__).resolve().parents[2]
-D1T_NEW, D1T_OLD = ROOT / "artifacts/d1t_policy_v2/checkpoint", ROOT / "artifacts/d1t_policy/checkpoint"
+D1T_NEW = ROOT / "artifacts/d1t_policy_v2/checkpoint"
 STEPS = (5, 10, 20, 50)
 
 
@@ -57,16 +57,11 @@ def _ratio(curve) -> float:
 def test_the_new_d1t_policy_samples_at_n50_and_its_flow_does_not_drift(d1t_heldout):
     cfg, curve = _curve(D1T_NEW, d1t_heldout)
     assert cfg.euler_steps == 50 and cfg.head.prediction == "clean"
-    # measured on its 388 dev chunks: 1.108 (the target is 1.10); the old policy: 5.4
+    # measured on its 388 dev chunks: 1.108 (the target is 1.10); the first policy (velocity output,
+    # pruned; in history at 6b2a644): 5.4
     assert _ratio(curve) < 1.25, curve
     # the binary gripper's clean output overshoots ±1 (docs/policies_v2.md); every other dim stays inside
     assert curve[50]["raw_beyond"] < 0.10, f"{curve[50]['raw_beyond']:.2%} of raw entries beyond ±{RAW_LIMIT}"
-
-
-def test_the_d1t_policy_trained_with_the_velocity_output_drifts_with_n(d1t_heldout):
-    cfg, curve = _curve(D1T_OLD, d1t_heldout)
-    assert cfg.head.prediction == "velocity"  # trained before the fix
-    assert _ratio(curve) > 2.0, curve  # what the fix removes
 
 
 def test_the_mt10_reference_samples_at_n50_with_a_bounded_clean_output_and_converges(tmp_path):

@@ -1,6 +1,8 @@
 """The committed results manifest: every committed output and digest chain as recorded (what CI checks),
 and a plan a fresh clone can print."""
 
+import subprocess
+import zlib
 from pathlib import Path
 
 from fabrivla_rl.cli import main
@@ -12,9 +14,22 @@ ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = ROOT / "artifacts" / "manifest.json"
 
 
-def test_every_committed_output_and_input_digest_is_as_recorded():
+def _sampled_study(manifest: Manifest) -> set[str]:
+    """One committed study with tables, drawn by the commit (CI covers them all over commits; the CLI's
+    ``--check`` re-collects every one)."""
+    from fabrivla_rl.reproduce.recollect import recollectable
+
+    with_tables = [e.name for e in manifest.entries.values() if (manifest.path(e.name) / "tables").is_dir()]
+    studies = sorted(name for name in with_tables if recollectable(manifest.path(name))[0])
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
+    return {studies[zlib.crc32(head.encode()) % len(studies)]} if studies else set()
+
+
+def test_every_committed_output_and_input_digest_is_as_recorded(monkeypatch):
     manifest = Manifest.load(MANIFEST)
-    assert check(manifest) == []
+    monkeypatch.chdir(ROOT)  # the runs' policy labels name repository paths
+    recollected = _sampled_study(manifest)
+    assert check(manifest, recollect=recollected) == []
     committed = [e for e in manifest.entries.values() if not e.out.startswith("runs/")]
     # nothing committed goes unchecked but a study declared and not run yet (its folder: its plan, its lock)
     assert committed and all(e.digest or status(manifest, e) in (UNRECORDED, INTERRUPTED) for e in committed)

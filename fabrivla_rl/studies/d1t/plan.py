@@ -29,8 +29,8 @@ class D1TDeploymentPlan(DeclaredPlan):
     """A declared D1-T deployment study.
 
     Examples:
-        >>> plan = D1TDeploymentPlan("artifacts/d1t_deployment", "artifacts/d1t_policy/checkpoint",
-        ...                          "artifacts/d1t_policy/jcac/calibration_transformer.json")
+        >>> plan = D1TDeploymentPlan("artifacts/d1t_deployment_v2", "artifacts/d1t_policy_v2/checkpoint",
+        ...                          "artifacts/d1t_policy_v2/jcac/calibration_transformer.json")
         >>> plan.layouts()
         {'clean': 'lighting@night', 'obstacle': 'lighting@night+layout@obstacle', 'reference: nominal': 'nominal'}
     """
@@ -43,7 +43,7 @@ class D1TDeploymentPlan(DeclaredPlan):
     clean: str = "lighting@night"
     obstacle: str = "lighting@night+layout@obstacle"
     reference: tuple[str, ...] = ("nominal",)  # more trials, outside the comparison (day, clean: the training scene)
-    context_monitor: str = "artifacts/d1t_policy/jcac/context_shift"
+    context_monitor: str = "artifacts/d1t_policy_v2/jcac/context_shift"
     coverage_episodes: int = 0
     conditions: tuple[str, ...] = ()  # derived: clean, obstacle, then the references
 
