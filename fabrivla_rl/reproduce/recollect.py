@@ -43,35 +43,43 @@ def recollectable(out: Path) -> tuple[list[tuple[Path, dict]], list[str]]:
 
 
 def pick(out: Path, episodes: int = 2) -> tuple[list[tuple[Path, dict, int]], list[str]]:
-    """``episodes`` episodes spread evenly over the study's re-collectable tables: ``[(table, record, row)]``
-    (with two: the first table's first episode and the last table's last)."""
+    """``episodes`` episodes spread over the study's re-collectable tables (the first table, the last,
+    evenly between), the shortest episode of each: ``[(table, record, row)]``.
+
+    The shortest, because a learned policy's batched float32 sums depend on which episodes share
+    its batch (docs/reliability.md): a long episode amplifies a 1e-7 difference into another
+    trajectory, which is not the code drift this looks for; short ones are also quick."""
     from fabrivla_rl.data.tables import read_table
 
     found, skipped = recollectable(out)
-    rows = [(table, record, row) for table, record in found for row in range(len(read_table(table)))]
-    if len(rows) <= episodes:
-        return rows, skipped
-    spread = sorted({round(k * (len(rows) - 1) / max(episodes - 1, 1)) for k in range(episodes)})
-    return [rows[i] for i in spread], skipped
+    if not found:
+        return [], skipped
+    chosen = sorted({round(k * (len(found) - 1) / max(episodes - 1, 1)) for k in range(episodes)})
+    picks = []
+    for i in chosen:
+        table, record = found[i]
+        lengths = read_table(table)["length"].reset_index(drop=True)
+        share = 1 + (episodes - len(chosen) if i == chosen[0] else 0)  # fewer tables than episodes: more from the first
+        picks += [(table, record, int(row)) for row in lengths.sort_values(kind="stable").index[:share]]
+    return picks, skipped
 
 
 def recollect_study(out: Path, episodes: int = 2, progress: bool = False, say=None) -> tuple[list[str], list[str]]:
     """``(differences, skipped)`` of ``episodes`` re-collected episodes of a study against its tables."""
     picks, skipped = pick(out, episodes)
-    problems = []
+    problems, policies = [], {}
     for table, record, row in picks:
         if say is not None:
             say(f"{out.name}: re-collecting episode {row} of {table.name} ({record['settings']['policy']})")
-        problems += _recollect_one(table, record, row, progress)
+        problems += _recollect_one(table, record, row, progress, policies)
     return problems, skipped
 
 
-def _recollect_one(table: Path, record: dict, row: int, progress: bool) -> list[str]:
+def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies: dict) -> list[str]:
     from fabrivla_rl.collectors.config import CollectConfig
     from fabrivla_rl.data import PlanItem, RunBuffer, RunPlan
     from fabrivla_rl.data.tables import compact, read_table
     from fabrivla_rl.pipelines.collection import run_plan
-    from fabrivla_rl.policies.loading import load_collection_policy, policy_from_label
 
     settings = record["settings"]
     episodes = read_table(table)
@@ -80,7 +88,7 @@ def _recollect_one(table: Path, record: dict, row: int, progress: bool) -> list[
         k: committed[k].item() if hasattr(committed[k], "item") else committed[k] for k in ITEM_FIELDS if k in committed
     }
     item = PlanItem(item=0, **fields)
-    loaded = load_collection_policy(n_exec=settings["n_exec"], **policy_from_label(settings["policy"]))
+    loaded = _policy(settings["policy"], settings["n_exec"], policies)
     config = CollectConfig.from_identity(settings, workers=1)
     decisions = read_table(table.with_name(table.name.replace(".episodes.", ".decisions.")))
     what = f"{table.name.split('.')[0]}: episode {item.task} seed {item.seed} under {item.condition}"
@@ -92,6 +100,15 @@ def _recollect_one(table: Path, record: dict, row: int, progress: bool) -> list[
     problems = rows_differ(old, fresh_episodes, EPISODE_COLUMNS, what)
     old_d = decisions[decisions["item"] == committed["item"]]
     return problems + rows_differ(old_d, fresh_decisions, DECISION_COLUMNS, f"the decisions of the {what}")
+
+
+def _policy(label: str, n_exec: int, loaded: dict):
+    """The policy (and JCAC set) a run's label names, loaded once per study check (``loaded``)."""
+    from fabrivla_rl.policies.loading import load_collection_policy, policy_from_label
+
+    if (label, n_exec) not in loaded:
+        loaded[label, n_exec] = load_collection_policy(n_exec=n_exec, **policy_from_label(label))
+    return loaded[label, n_exec]
 
 
 def _exists(spec: str) -> bool:

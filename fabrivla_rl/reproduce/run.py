@@ -167,7 +167,9 @@ def reproduce(
             if previous is not None:  # regenerated on purpose: say what moved
                 moved = _first_differences(previous, out, entry.tolerance)
                 say(f"    {entry.name}: {'; '.join(moved) if moved else 'the same as the previous output'}")
-            _record(manifest, entry, digest, seconds)
+            # a forced re-run of a current output redoes little (a study resumes its done episodes): keep its time
+            kept = entry.seconds if state == CURRENT and entry.seconds is not None else seconds
+            _record(manifest, entry, digest, kept)
         elif entry.tolerance is not None and previous is not None:
             _compare_within(entry, previous, out)
         elif digest != entry.digest:
