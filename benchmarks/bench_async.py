@@ -16,7 +16,7 @@ serial per d (the median of the per-round ratios: the two runs of a pair are adj
 each setting / d=0. Also the cost of a tail alone (d control steps of the suite env, no
 render), which bounds what concurrency can take off a decision.
 
-    python benchmarks/bench_async.py [--suite mt50] [--policy artifacts/reference_policy/checkpoint] [--latencies 0,2,4]
+    python benchmarks/bench_async.py [--suite mt50] [--policy artifact:reference_policy_v3/checkpoint] [--latencies 0,2,4]
         [--tasks reach-v3] [--episodes 2] [--max-steps 60] [--rounds 2] [--workers 1] [--threads 1]
     python benchmarks/bench_async.py --suite d1t --policy artifacts/d1t_policy_v2/checkpoint --tasks cube_to_tray \
         --control-hz 10   # a robot's clock: every control step lasts 100 ms of wall time
@@ -46,7 +46,13 @@ import fabrivla_rl  # noqa: F401
 from fabrivla_rl.collectors import CollectConfig, RunBuffer, build_plan, collect
 from fabrivla_rl.policies.loading import load_collection_policy
 
-DEFAULT_POLICY = "artifacts/reference_policy/checkpoint"
+DEFAULT_POLICY = "artifact:reference_policy_v3/checkpoint"
+
+
+def _committed(spec: str) -> bool:
+    from fabrivla_rl.artifacts import resolve
+
+    return resolve(spec).is_dir()
 
 
 def pace_control_steps(suite: str, hz: float) -> None:
@@ -136,7 +142,7 @@ def main() -> None:
     parser.add_argument("--suite", default="mt50")
     parser.add_argument(
         "--policy",
-        default=DEFAULT_POLICY if Path(DEFAULT_POLICY).is_dir() else None,
+        default=DEFAULT_POLICY if _committed(DEFAULT_POLICY) else None,
         help=f"a checkpoint of a chunking policy (default {DEFAULT_POLICY})",
     )
     parser.add_argument("--latencies", default="0,2,4", help="comma list of d (0 is the synchronous baseline)")

@@ -10,7 +10,7 @@ def test_names_resolve_in_search_order_and_plain_paths_stay_paths(tmp_path, monk
     monkeypatch.chdir(tmp_path)  # not the checkout: the lookup does not depend on the working directory
     assert (resolve(REFERENCE_POLICY) / "config.json").is_file()
     assert (
-        resolve("artifact:reference_policy/checkpoint").parent.parent.name == "artifacts"
+        resolve("artifact:libero_policy/checkpoint").parent.parent.name == "artifacts"
     )  # the checkout's artifacts folder
     own = tmp_path / "mine" / "reference_policy_v3" / "checkpoint"
     own.mkdir(parents=True)

@@ -9,7 +9,7 @@ records time (``latency_s``), so the same run writes the same bytes. Anyone reco
 with pandas alone::
 
     import pandas as pd
-    episodes = pd.read_parquet("artifacts/stress_mt10/tables/run.episodes.parquet")
+    episodes = pd.read_parquet("artifacts/stress_mt10_v3/tables/run.episodes.parquet")
     episodes.groupby("condition")["success"].mean()
 """
 
@@ -45,8 +45,8 @@ def write_tables(root: str | Path, dest: str | Path | None = None) -> list[Path]
     into ``dest`` (default ``root/tables``); returns the files written.
 
     Examples:
-        >>> write_tables("artifacts/stress_mt10")  # doctest: +SKIP
-        [PosixPath('artifacts/stress_mt10/tables/run.decisions.parquet'), ...]
+        >>> write_tables("artifacts/stress_mt10_v3")  # doctest: +SKIP
+        [PosixPath('artifacts/stress_mt10_v3/tables/run.episodes.parquet'), ...]
     """
     from fabrivla_rl.data import RunBuffer
     from fabrivla_rl.data.atomic import atomic_write_bytes

@@ -88,8 +88,8 @@ class DeclaredPlan:
     ``artifact_fingerprints`` for further frozen inputs).
 
     Examples:
-        >>> plan = DeclaredPlan("runs/stress", "artifact:reference_policy/checkpoint",
-        ...                     "artifact:jcac_mt10/calibration_transformer.json", conditions=("nominal", "delay@1"))
+        >>> plan = DeclaredPlan("runs/stress", "artifact:reference_policy_v3/checkpoint",
+        ...                     "artifacts/jcac_mt10_v3/calibration_transformer.json", conditions=("nominal", "delay@1"))
         >>> plan.fingerprint() == DeclaredPlan(**{**plan.to_dict(), "workers": 1}).fingerprint()  # how to run
         True
         >>> plan.fingerprint() == DeclaredPlan(**{**plan.to_dict(), "out": "elsewhere"}).fingerprint()  # where

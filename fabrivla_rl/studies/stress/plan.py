@@ -22,8 +22,8 @@ class StressPlan(DeclaredPlan):
     """A declared stress study: the shared plan, nothing added.
 
     Examples:
-        >>> plan = StressPlan("runs/stress", "artifact:reference_policy/checkpoint",
-        ...                   "artifact:jcac_mt10/calibration_transformer.json", episodes=4, conditions=("nominal", "delay@1"))
+        >>> plan = StressPlan("runs/stress", "artifact:reference_policy_v3/checkpoint",
+        ...                   "artifacts/jcac_mt10_v3/calibration_transformer.json", episodes=4, conditions=("nominal", "delay@1"))
         >>> plan.fingerprint() == StressPlan(**{**plan.to_dict(), "workers": 1}).fingerprint()  # workers do not count
         True
     """

@@ -139,7 +139,7 @@ PAPER_TABLE1 = {
 
 
 #: Meta-World's MT10 benchmark (``metaworld.MT10``): ten tasks across the tiers, the
-#: reference policy's training set (``artifacts/reference_policy/``).
+#: reference policies' training set (``artifact:reference_policy_v3/checkpoint``).
 MT10: tuple[str, ...] = (
     "reach-v3",
     "push-v3",
