@@ -58,14 +58,13 @@ nav:
   - Known limits: limits.md
   - Tests that guard the architecture: tests.md
   - Results (committed reports):
-      - MT10 JCAC, Table 2: results/jcac_mt10/calibration_report.md
-      - MT10 JCAC head design: results/jcac_mt10/head_design.md
-      - Stress study: results/stress_mt10/stress_report.md
-      - Stress study, expert displacement: results/stress_mt10/expert_displacement.md
-      - Clean ranking: results/ranking_mt10/stress_report.md
-      - Closed-loop coverage: results/closed_loop_mt10/closed_loop_report.md
+      - MT10 JCAC, Table 2: results/jcac_mt10_v3/calibration_report.md
+      - MT10 JCAC head design: results/jcac_mt10_v3/head_design.md
+      - Stress study: results/stress_mt10_v3/stress_report.md
+      - Stress study, expert displacement: results/expert_displacement/expert_displacement.md
+      - Clean ranking: results/ranking_mt10_v3/stress_report.md
+      - Closed-loop coverage: results/closed_loop_mt10_v3/closed_loop_report.md
       - On-policy JCAC: results/on_policy_mt10/on_policy_report.md
-      - MT10 JCAC of the v3 reference: results/jcac_mt10_v3/calibration_report.md
       - LIBERO-safety study: results/libero_safety/libero_safety_report.md
       - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla/libero_safety_report.md
       - D1-T deployment (v2 policy): results/d1t_deployment_v2/d1t_report.md
@@ -75,7 +74,6 @@ nav:
       - MT50 expert evaluation: results/mt50_expert/eval.md
       - MT50 small policy (4 tasks): results/mt50_small_policy_4tasks/eval.md
       - MT50 small policy (quick): results/mt50_small_policy_quick/eval.md
-      - MT10 reference evaluation: results/reference_policy/eval/eval.md
       - MT10 reference v2 evaluation: results/reference_policy_v2/eval/eval.md
       - MT10 reference v2 under brightness: results/reference_policy_v2/brightness/summary.md
       - LIBERO policy JCAC: results/libero_policy/jcac/calibration_report.md
