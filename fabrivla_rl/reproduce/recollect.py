@@ -18,8 +18,12 @@ from pathlib import Path
 #: Columns compared per episode and per decision (floats within the tolerance; the rest exactly).
 EPISODE_COLUMNS = ("success", "length", "decisions", "max_radius", "max_radius_first_k", "failed", "constraint_events")
 DECISION_COLUMNS = ("decision", "step", "max_radius", "mean_radius", "score")
-#: A learned policy batched over other workers sums float32 in another order (docs/reliability.md).
-TOLERANCE = 1e-4
+#: Floats compare within 1 % (relative; 1e-3 absolute near 0). A learned policy's batched float32
+#: sums depend on which episodes share its batch (docs/reliability.md); N = 50 Euler steps and the
+#: closed loop amplify that: re-collecting the v3 reference's episodes alone moved decision radii by
+#: up to 0.11 % (same steps, same outcome). What code drift changes (an executor, a perturbation, a
+#: loader) moves lengths, outcomes and integers, which compare exactly, or radii by far more.
+RTOL, ATOL = 1e-2, 1e-3
 ITEM_FIELDS = ("suite", "task", "split", "episode", "seed", "condition", "rollout")
 
 
@@ -129,7 +133,7 @@ def rows_differ(old, new, columns, what: str) -> list[str]:
         a, b = old[column].to_numpy(), new[column].to_numpy()
         if a.dtype.kind == "f" or b.dtype.kind == "f":
             a, b = a.astype(float), b.astype(float)
-            same = np.allclose(a, b, rtol=TOLERANCE, atol=TOLERANCE, equal_nan=True)
+            same = np.allclose(a, b, rtol=RTOL, atol=ATOL, equal_nan=True)
         else:
             same = [None if x != x else x for x in a] == [None if y != y else y for y in b]
         if not same:
