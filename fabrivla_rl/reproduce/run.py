@@ -170,6 +170,7 @@ def reproduce(
             # a forced re-run of a current output redoes little (a study resumes its done episodes): keep its time
             kept = entry.seconds if state == CURRENT and entry.seconds is not None else seconds
             _record(manifest, entry, digest, kept)
+            manifest.save()  # a later step that fails keeps what this one recorded
         elif entry.tolerance is not None and previous is not None:
             _compare_within(entry, previous, out)
         elif digest != entry.digest:
