@@ -298,6 +298,7 @@ def _jcac_study(args: argparse.Namespace) -> int:
         args.decisions,
         per_task=_per_task(args, ("calibration", "test")),
         workers=args.workers,
+        design_from=args.design,
         progress=not args.no_progress,
     )
     print((Path(args.out) / "calibration_report.md").read_text())
@@ -633,6 +634,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, help="the checkpoint the design was selected on")
     p.add_argument("--calibration", type=int, default=100, help="calibration episodes per task (default 100)")
     p.add_argument("--test", type=int, default=75, help="test episodes per task (default 75)")
+    p.add_argument(
+        "--design",
+        metavar="DIR",
+        help="the folder jcac-design wrote the frozen design into, when it is not --out (copied into --out)",
+    )
     _add_study_dirs(p)
     _add_device(p)
     p.set_defaults(run=_jcac_study)

@@ -6,6 +6,7 @@ import pytest
 
 from fabrivla_rl.errors import DataError
 from fabrivla_rl.policies.jcac.decisions import load_decisions
+from fabrivla_rl.policies.jcac.design import HeadDesign
 from fabrivla_rl.studies.jcac.run import design_heads, run_study
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -48,6 +49,17 @@ def test_design_is_frozen_first_and_the_study_reports_per_task_coverage(toy_chec
     assert 0 <= report["context_shift"]["test_flagged"] <= 1
     assert (out / "radius_by_task.png").exists() and (out / "context_shift.png").exists()
     assert "Coverage per task" in (out / "calibration_report.md").read_text()
+
+    # the study in another folder, reading the frozen design where stage 1 wrote it (jcac-study --design)
+    elsewhere = tmp_path / "artifact"
+    again = run_study(toy_checkpoints[0], elsewhere, decisions, per_task=PER_TASK, workers=1, design_from=out, **QUIET)
+    assert (elsewhere / "head_design.json").read_bytes() == (out / "head_design.json").read_bytes()
+    assert again["methods"]["JCAC"]["coverage"] == report["methods"]["JCAC"]["coverage"]
+    other = HeadDesign.load(elsewhere / "head_design.json")
+    other.heads["transformer"]["standardize"] = not other.heads["transformer"]["standardize"]
+    other.save(elsewhere / "head_design.json")  # a valid design, other choices
+    with pytest.raises(DataError, match="another design"):  # an artifact keeps the design it was calibrated under
+        run_study(toy_checkpoints[0], elsewhere, decisions, per_task=PER_TASK, workers=1, design_from=out, **QUIET)
 
     edited = json.loads((out / "head_design.json").read_text())
     edited["heads"]["transformer"]["standardize"] = not edited["heads"]["transformer"]["standardize"]

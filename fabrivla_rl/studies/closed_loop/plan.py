@@ -51,7 +51,9 @@ class ClosedLoopPlan(DeclaredPlan):
     coverage_episodes: int = 0  # expert-state coverage comes from the reports named below
     calibration_decisions: str = "runs/jcac_mt10_v3_decisions/calibration"  # the artifact's calibration split
     calibration_report: str | None = "artifacts/jcac_mt10_v3/calibration_report.json"  # clean expert-state coverage
-    stress_report: str | None = "artifacts/stress_mt10_v3/stress_report.json"  # expert-state coverage per static condition
+    stress_report: str | None = (
+        "artifacts/stress_mt10_v3/stress_report.json"  # expert-state coverage per static condition
+    )
     context_monitor: str | None = "artifacts/jcac_mt10_v3/context_shift"
     reference_fraction: float = 1.0
     aci_gamma: float = 0.02

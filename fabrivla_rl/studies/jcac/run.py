@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from fabrivla_rl.collectors.expert_states import ExpertStateBuild, build_expert_state_decisions
+from fabrivla_rl.data.atomic import atomic_write_bytes
 from fabrivla_rl.errors import ConfigurationError, DataError
 
 #: Episodes (= decisions) per task: with MT10's ten tasks, the paper's 2,000 / 250 / 1,000 / 750.
@@ -123,14 +124,27 @@ def design_heads(
 
 
 def run_study(
-    policy: str, out, decisions, *, per_task: dict | None = None, workers: int = 2, progress: bool = True, say=print
+    policy: str,
+    out,
+    decisions,
+    *,
+    per_task: dict | None = None,
+    workers: int = 2,
+    design_from=None,
+    progress: bool = True,
+    say=print,
 ) -> dict:
-    """Stage 2: calibration and test decisions under the frozen design, Table 2, per-task coverage, context shift."""
+    """Stage 2: calibration and test decisions under the frozen design, Table 2, per-task coverage, context shift.
+
+    ``design_from``: the folder stage 1 wrote its design into, when it is not ``out`` (the design
+    is copied into ``out``, so the artifact holds the design it was calibrated under)."""
     from fabrivla_rl.policies.jcac.design import HeadDesign
     from fabrivla_rl.studies.jcac.report import run_calibration_study
 
     t0 = time.perf_counter()
     out = Path(out)
+    if design_from is not None:
+        adopt_design(Path(design_from), out)
     if not (out / DESIGN_FILE).exists():
         raise DataError(f"{out / DESIGN_FILE} does not exist: run 'fabrivla-rl jcac-design' first")
     design = HeadDesign.load(out / DESIGN_FILE)
@@ -167,6 +181,24 @@ def run_study(
     (out / "calibration_report.md").write_text(study_markdown(report))
     say(f"study done in {time.perf_counter() - t0:.0f} s (design stage: {design.selection.get('seconds', 0):.0f} s)")
     return report
+
+
+def adopt_design(source: Path, out: Path) -> None:
+    """Copy stage 1's frozen design from ``source`` into ``out``, unless ``out`` holds the same choices
+    already (its file, selection record and times included, is kept); another design there is refused."""
+    from fabrivla_rl.policies.jcac.design import HeadDesign
+
+    if not (source / DESIGN_FILE).exists():
+        raise DataError(f"{source / DESIGN_FILE} does not exist: run 'fabrivla-rl jcac-design --out {source}' first")
+    frozen = HeadDesign.load(source / DESIGN_FILE).fingerprint()
+    if (out / DESIGN_FILE).exists():
+        if HeadDesign.load(out / DESIGN_FILE).fingerprint() != frozen:
+            raise DataError(f"{out / DESIGN_FILE} is another design than {source / DESIGN_FILE}; use a new --out")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (DESIGN_FILE, Path(DESIGN_FILE).with_suffix(".md").name):
+        if (source / name).exists():
+            atomic_write_bytes(out / name, (source / name).read_bytes())
 
 
 #: The paper's Table 2 (FabriVLA-0.9B on MT50; 1,000 calibration and 750 test decisions), shown beside ours.
