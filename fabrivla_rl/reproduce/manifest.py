@@ -12,7 +12,9 @@ One JSON file (``artifacts/manifest.json`` for this repository's results). An en
   (bit for bit), else the float tolerance a regeneration must meet;
 * ``resume``: the flag that resumes the command after a kill (``train --resume``), if any;
 * ``made_in``: the checkout the output was made in (results name their own paths; the digest
-  reads that checkout's path and this one's as ``<BASE>``, so it is the same in any clone).
+  reads that checkout's path and this one's as ``<BASE>``, so it is the same in any clone);
+* ``environment``: the versions of what decides a result (Python, torch, NumPy, MuJoCo,
+  Meta-World, TorchRL, …), the CPU and GPU, where ``fabrivla-rl reproduce`` made the output.
 
 The digest ignores what records time or process identity (:mod:`fabrivla_rl.reproduce.compare`):
 a regeneration on the same machine matches it exactly where the step is deterministic.
@@ -52,6 +54,7 @@ class Entry:
     machine: str | None = None
     note: str = ""  # where the command comes from, what manual step it replaces
     made_in: str | None = None  # the checkout its output was made in: the paths it names start there
+    environment: dict | None = None  # versions, CPU and GPU where reproduce made it (:func:`environment`)
 
     def __repr__(self) -> str:
         return f"Entry(name={self.name!r}, command={self.command!r}, out={self.out!r}, ...)"
@@ -103,7 +106,10 @@ class Manifest:
 
     def save(self, path: str | Path | None = None) -> None:
         path = Path(path or self.path_)
-        entries = {name: {k: v for k, v in asdict(e).items() if k != "name"} for name, e in self.entries.items()}
+        entries = {
+            name: {k: v for k, v in asdict(e).items() if k != "name" and not (k == "environment" and v is None)}
+            for name, e in self.entries.items()
+        }
         root = Path(_relative(self.root, path.parent))
         path.write_text(json.dumps({"version": VERSION, "root": str(root), "entries": entries}, indent=2) + "\n")
 
@@ -188,6 +194,57 @@ def machine() -> str:
     import torch
 
     return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}"
+
+
+#: The packages whose versions decide a result (a simulator's contact solver, a kernel's sum order).
+DECIDING_PACKAGES = (
+    "torch",
+    "numpy",
+    "mujoco",
+    "metaworld",
+    "gymnasium",
+    "torchrl",
+    "tensordict",
+    "transformers",
+    "robosuite",
+    "scipy",
+)
+
+
+def environment() -> dict:
+    """What a result was made with: Python and the :data:`DECIDING_PACKAGES` versions, the CPU and the GPU.
+
+    Examples:
+        >>> sorted(environment())[:3]
+        ['cpu', 'gpu', 'packages']
+    """
+    import os
+    from importlib.metadata import PackageNotFoundError, version
+
+    packages = {}
+    for name in DECIDING_PACKAGES:
+        try:
+            packages[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(
+            ln.split(":", 1)[1].strip()
+            for ln in Path("/proc/cpuinfo").read_text().splitlines()
+            if ln.startswith("model name")
+        )
+    except (OSError, StopIteration):
+        pass
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {
+        "cpu": f"{cpu} ({os.cpu_count()} CPUs)",
+        "gpu": gpu,
+        "packages": packages,
+        "python": platform.python_version(),
+    }
 
 
 def _relative(path: Path, start: Path) -> str:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from fabrivla_rl.errors import DataError
-from fabrivla_rl.reproduce.manifest import Entry, Manifest, machine
+from fabrivla_rl.reproduce.manifest import Entry, Manifest, environment, machine
 
 MISSING, CHANGED, INPUTS_CHANGED, CURRENT = "missing", "changed", "inputs changed", "current"
 INTERRUPTED, BY_HAND, UNRECORDED = "interrupted", "made by hand", "not recorded yet"
@@ -208,6 +208,7 @@ def adopt(manifest: Manifest, names: list[str] | None = None, say=print) -> int:
 
 def _record(manifest: Manifest, entry: Entry, digest: str | None, seconds: float) -> None:
     entry.digest, entry.seconds, entry.machine = digest, round(seconds, 1), machine()
+    entry.environment = environment()
     entry.made_in = str(manifest.root)
     entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}
 

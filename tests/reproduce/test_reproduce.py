@@ -60,6 +60,8 @@ def test_a_regenerated_entry_matches_its_recorded_digest_and_the_chain_holds(mad
     manifest = Manifest.load(path)
     recorded = manifest.entries["policy"].digest
     assert recorded and manifest.entries["policy"].inputs == {"demos": manifest.entries["demos"].digest}
+    made_with = manifest.entries["policy"].environment  # what decides a result, where it was made
+    assert {"torch", "numpy", "mujoco"} <= set(made_with["packages"]) and made_with["cpu"] and "python" in made_with
     import shutil
 
     shutil.rmtree(root / "artifacts" / "policy")  # what a fresh clone lacks
