@@ -15,14 +15,18 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-#: Columns compared per episode and per decision (floats within the tolerance; the rest exactly).
-EPISODE_COLUMNS = ("success", "length", "decisions", "max_radius", "max_radius_first_k", "failed", "constraint_events")
-DECISION_COLUMNS = ("decision", "step", "max_radius", "mean_radius", "score")
-#: Floats compare within 1 % (relative; 1e-3 absolute near 0). A learned policy's batched float32
-#: sums depend on which episodes share its batch (docs/reliability.md); N = 50 Euler steps and the
-#: closed loop amplify that: re-collecting the v3 reference's episodes alone moved decision radii by
-#: up to 0.11 % (same steps, same outcome). What code drift changes (an executor, a perturbation, a
-#: loader) moves lengths, outcomes and integers, which compare exactly, or radii by far more.
+#: What is compared. Every decision's index and control step, and an episode's outcome, length
+#: and decision count, exactly; the radii and scores of its first :data:`FIRST_K` decisions (and
+#: the episode's first-k max radius) within :data:`RTOL`. Past them only steps: a learned policy's
+#: batched float32 sums depend on which episodes shared its batch (docs/reliability.md), and N = 50
+#: Euler steps and the closed loop amplify that — collected alone, a v3 reference episode's first
+#: decision radius moved by 5e-5, its fifth by 0.03 %, its tenth by 1.6 % (same steps, same outcome).
+#: What code drift changes (an executor, a perturbation, a loader, a renderer) moves steps,
+#: outcomes and the first decisions' radii by far more.
+EPISODE_COLUMNS = ("success", "length", "decisions", "max_radius_first_k", "failed", "constraint_events")
+STEP_COLUMNS = ("decision", "step")
+DECISION_COLUMNS = (*STEP_COLUMNS, "max_radius", "mean_radius", "score")
+FIRST_K = 5
 RTOL, ATOL = 1e-2, 1e-3
 ITEM_FIELDS = ("suite", "task", "split", "episode", "seed", "condition", "rollout")
 
@@ -102,8 +106,11 @@ def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies
         fresh_episodes, fresh_decisions = buffer.episodes_frame(), compact(buffer.decisions_frame())
     old = episodes[episodes["item"] == committed["item"]]
     problems = rows_differ(old, fresh_episodes, EPISODE_COLUMNS, what)
-    old_d = decisions[decisions["item"] == committed["item"]]
-    return problems + rows_differ(old_d, fresh_decisions, DECISION_COLUMNS, f"the decisions of the {what}")
+    old_d = decisions[decisions["item"] == committed["item"]].sort_values("decision")
+    new_d = fresh_decisions.sort_values("decision")
+    problems += rows_differ(old_d, new_d, STEP_COLUMNS, f"the decisions of the {what}")
+    first = f"the first {FIRST_K} decisions of the {what}"
+    return problems + rows_differ(old_d.head(FIRST_K), new_d.head(FIRST_K), DECISION_COLUMNS, first)
 
 
 def _policy(label: str, n_exec: int, loaded: dict):
