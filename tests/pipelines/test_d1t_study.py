@@ -16,9 +16,9 @@ from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.pipelines.training import TrainRequest, train_policy
 from fabrivla_rl.policies.context_shift import ContextShiftMonitor
 from fabrivla_rl.policies.fabrivla.train import TrainConfig
-from fabrivla_rl.reproduce import headlines
 from fabrivla_rl.studies.d1t.plan import D1TDeploymentPlan
 from fabrivla_rl.studies.jcac.run import design_heads, run_study
+from tests import study_tables
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -157,14 +157,8 @@ def test_the_report_is_the_golden_one(study):
 
 
 def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
-    out = study[0] / "study"
-    assert headlines.check_d1t(out, json.loads((out / "d1t_report.json").read_text())) == []
+    study_tables.assert_headlines_recompute(study[0] / "study", "d1t")
 
 
 def test_two_of_its_episodes_recollect_as_its_tables_hold_them(study):
-    from fabrivla_rl.reproduce.recollect import pick, recollect_study
-
-    out = study[0] / "study"
-    assert len(pick(out)[0]) == 2  # two episodes of its runs, collected again from their tables' settings
-    problems, _skipped = recollect_study(out)
-    assert problems == []
+    study_tables.assert_two_episodes_recollect(study[0] / "study")

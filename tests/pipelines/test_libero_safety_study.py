@@ -8,9 +8,9 @@ import pytest
 
 from fabrivla_rl.cli import main
 from fabrivla_rl.errors import ConfigurationError
-from fabrivla_rl.reproduce import headlines
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from fabrivla_rl.studies.libero_safety.plan import LiberoSafetyPlan
+from tests import study_tables
 from tests.golden.reports import check_report, reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -91,14 +91,8 @@ def test_the_report_is_the_golden_one(study):
 
 
 def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
-    out = study[0] / "study"
-    assert headlines.check_libero_safety(out, json.loads((out / "libero_safety_report.json").read_text())) == []
+    study_tables.assert_headlines_recompute(study[0] / "study", "libero-safety")
 
 
 def test_two_of_its_episodes_recollect_as_its_tables_hold_them(study):
-    from fabrivla_rl.reproduce.recollect import pick, recollect_study
-
-    out = study[0] / "study"
-    assert len(pick(out)[0]) == 2  # two episodes of its runs, collected again from their tables' settings
-    problems, _skipped = recollect_study(out)
-    assert problems == []
+    study_tables.assert_two_episodes_recollect(study[0] / "study")

@@ -11,9 +11,9 @@ from fabrivla_rl.data import RunBuffer
 from fabrivla_rl.errors import ConfigurationError
 from fabrivla_rl.policies.jcac.conformal import ON_POLICY, Calibration, conformal_quantile
 from fabrivla_rl.policies.jcac.on_policy import drawn_rows
-from fabrivla_rl.reproduce import headlines
 from fabrivla_rl.studies.jcac.calibrate import calibrate_policy
 from fabrivla_rl.studies.on_policy.plan import OnPolicyPlan
+from tests import study_tables
 from tests.golden.reports import reseed
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
@@ -157,14 +157,8 @@ def test_replanning_rules_run_on_the_clean_ranking_items_and_fire_where_they_say
 
 
 def test_the_headline_figures_recompute_from_the_compact_tables_with_pandas_alone(study):
-    out = study[0] / "study"
-    assert headlines.check_on_policy(out, json.loads((out / "on_policy_report.json").read_text())) == []
+    study_tables.assert_headlines_recompute(study[0] / "study", "on-policy-jcac")
 
 
 def test_two_of_its_episodes_recollect_as_its_tables_hold_them(study):
-    from fabrivla_rl.reproduce.recollect import pick, recollect_study
-
-    out = study[0] / "study"
-    assert len(pick(out)[0]) == 2  # two episodes of its runs, collected again from their tables' settings
-    problems, _skipped = recollect_study(out)
-    assert problems == []
+    study_tables.assert_two_episodes_recollect(study[0] / "study")

@@ -7,6 +7,7 @@ import pytest
 from fabrivla_rl.cli import main
 from fabrivla_rl.collectors import DemoConfig, collect_demos
 from fabrivla_rl.policies.fabrivla import load_policy
+from tests import study_tables
 from tests.golden.reports import check_report
 
 pytestmark = pytest.mark.slow
@@ -72,6 +73,7 @@ def test_ablation_study_pairs_variants_reports_the_gates_and_the_golden_report(
     # six steps leave the gates near their initial 0: the report must say the two models are nearly the same
     assert full["max_abs_gate"] < 0.05 and any("nearly the same model" in n for n in report["notes"])
     check_report("ablation", out / "ablation_report.json", tmp_path, [out / "runs"])
+    study_tables.assert_headlines_recompute(out, "ablation")  # its success counts, from its tables alone
     md = (out / "ablation_report.md").read_text()
     assert (
         "nearly the same model" in md and "| no_fusion |" in md and (out / "ablation_report.png").stat().st_size > 5000
