@@ -78,7 +78,7 @@ def test_a_small_stress_run_reports_every_condition(declared):
         ]
     finally:
         (root / "study" / "stress_report.json").write_text(json.dumps(report, indent=2))
-    from fabrivla_rl.reproduce.recollect import recollect_problems
+    from fabrivla_rl.reproduce.recollect import pick, recollect_problems
 
     assert recollect_problems(entry, root / "study") == []  # two plan items re-collected: the committed rows
     table = root / "study" / "tables" / "run.episodes.parquet"
@@ -88,12 +88,13 @@ def test_a_small_stress_run_reports_every_condition(declared):
 
     committed = pq.read_table(table)
     episodes = committed.to_pandas()
-    episodes.loc[episodes["item"] == 0, "length"] += 1  # what a changed executor would do to a row
+    [(_, _, row), _] = pick(root / "study")[0]  # the episodes --check re-collects (the shortest)
+    episodes.loc[row, "decisions"] += 1  # what a changed executor would do to a row
     edited = pa.Table.from_pandas(episodes, preserve_index=False).replace_schema_metadata(committed.schema.metadata)
     pq.write_table(edited, table)
     try:
         [problem] = recollect_problems(entry, root / "study")
-        assert problem.startswith("stress: run: episode ") and ": length re-collected " in problem
+        assert problem.startswith("stress: run: episode ") and ": decisions re-collected " in problem
     finally:
         table.write_bytes(kept)
 
