@@ -124,8 +124,9 @@ def _policy(label: str, n_exec: int, loaded: dict):
 
 def _exists(spec: str) -> bool:
     from fabrivla_rl.artifacts import is_artifact, resolve
+    from fabrivla_rl.policies.loading import BUILT_IN_POLICIES
 
-    return spec in ("expert", "random") or (is_artifact(spec) and resolve(spec).exists()) or Path(spec).is_dir()
+    return spec in BUILT_IN_POLICIES or (is_artifact(spec) and resolve(spec).exists()) or Path(spec).is_dir()
 
 
 def rows_differ(old, new, columns, what: str) -> list[str]:
