@@ -251,14 +251,24 @@ def _import_lerobot(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from fabrivla_rl.errors import ConfigurationError
     from fabrivla_rl.studies.demo.plan import DemoRequest
     from fabrivla_rl.studies.demo.run import clear, run_demo
 
+    if args.publish is not None:
+        check_output_dir(args.publish, "--publish")
+        if Path(args.publish).resolve() == Path(args.out).resolve():
+            raise ConfigurationError("--publish must be another folder than --out (it replaces what is there)")
     if args.fresh:
         clear(args.out)
     request = request_from(DemoRequest, args)
     run_demo(request, progress=not args.no_progress)
     print((Path(args.out) / "report" / "report.md").read_text())
+    if args.publish is not None:
+        from fabrivla_rl.studies.demo.publish import publish_report
+
+        names = publish_report(Path(args.out) / "report", args.publish)
+        print(f"published {', '.join(names)} into {args.publish}")
     return 0
 
 
@@ -711,6 +721,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_options(p, DemoRequest)
     p.add_argument("--fresh", action="store_true", help="delete OUT first instead of resuming")
+    p.add_argument(
+        "--publish",
+        metavar="DIR",
+        help="then copy the report, its plots, its compact tables and a review-page screenshot into DIR "
+        "(how artifacts/demo is made)",
+    )
     p.add_argument("--no-progress", action="store_true")
     _add_device(p)
     add_config_file_options(p)
@@ -851,8 +867,8 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (--help for the usage)\n")
 
 
-def check_output_dir(path) -> None:
-    """Refuse an output directory that cannot be created or written, before anything is."""
+def check_output_dir(path, flag: str = "--out") -> None:
+    """Refuse an output directory (given as ``flag``) that cannot be created or written, before anything is."""
     import os
     from pathlib import Path
 
@@ -860,14 +876,14 @@ def check_output_dir(path) -> None:
 
     target = Path(path)
     if target.exists() and not target.is_dir():
-        raise ConfigurationError(f"--out {path} is a file, not a directory")
+        raise ConfigurationError(f"{flag} {path} is a file, not a directory")
     ancestor = target
     while not ancestor.exists():
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise ConfigurationError(f"--out {path} cannot be created: {ancestor} is not a directory")
+        raise ConfigurationError(f"{flag} {path} cannot be created: {ancestor} is not a directory")
     if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ConfigurationError(f"--out {path} cannot be written: no write permission in {ancestor}")
+        raise ConfigurationError(f"{flag} {path} cannot be written: no write permission in {ancestor}")
 
 
 def _parse(argv: list[str] | None) -> tuple[argparse.Namespace, argparse.ArgumentParser | None]:

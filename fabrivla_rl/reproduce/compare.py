@@ -194,6 +194,11 @@ def differences(
     return diffs
 
 
+def first_of(name: str, found: list[str]) -> list[str]:
+    """``found`` as one line for entry ``name``: the first problem and how many more (empty: none)."""
+    return [f"{name}: {found[0]}" + (f" (and {len(found) - 1} more)" if len(found) > 1 else "")] if found else []
+
+
 def partial_reads(out: Path) -> list[str]:
     """Committed directories (a ``.digest`` beside them) whose contents do not verify: what a reader could misread."""
     from fabrivla_rl.data.atomic import DIGEST_FILE, verify_directory

@@ -132,7 +132,22 @@ def check_ablation(out, report: dict) -> list[str]:
     return p
 
 
-#: study kind (the ``study`` command's second word) -> (report file, its headline check)
+def check_demo(out, report: dict) -> list[str]:
+    """The demo's published report (``demo --publish``): its closed loop's outcomes and rankings, per task too."""
+    p = _Problems()
+    episodes = tables(out, "closed_loop/run.episodes")
+    for condition, row in report["closed_loop"].items():
+        ep = episodes[episodes["condition"] == condition]
+        p.same(f"{condition} (episodes, successes)", _outcomes(ep), (row["episodes"], row["successes"]))
+        p.auroc(condition, row.get("auroc_max_radius"), ep, "max_radius")
+    for task, conditions in report["per_task"].items():
+        for condition, row in conditions.items():
+            ep = episodes[(episodes["task"] == task) & (episodes["condition"] == condition)]
+            p.same(f"{task} {condition} (episodes, successes)", _outcomes(ep), (row["episodes"], row["successes"]))
+    return p
+
+
+#: study kind (the ``study`` command's second word; ``demo`` for the demo) -> (report file, its headline check)
 CHECKS = {
     "stress": ("stress_report.json", check_stress),
     "closed-loop-coverage": ("closed_loop_report.json", check_closed_loop),
@@ -140,4 +155,12 @@ CHECKS = {
     "libero-safety": ("libero_safety_report.json", check_libero_safety),
     "d1t": ("d1t_report.json", check_d1t),
     "ablation": ("ablation_report.json", check_ablation),
+    "demo": ("report.json", check_demo),
 }
+
+
+def kind_of(command: list[str]) -> str | None:
+    """The headline kind of a manifest entry's command: a study's kind, ``demo``, or ``None``."""
+    if command[:1] == ["study"]:
+        return command[1] if len(command) > 1 else None
+    return "demo" if command[:1] == ["demo"] else None

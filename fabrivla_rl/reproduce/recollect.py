@@ -15,6 +15,8 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+from fabrivla_rl.reproduce.compare import first_of
+
 #: What is compared. Every decision's index and control step, and an episode's outcome, length
 #: and decision count, exactly; the radii and scores of its first :data:`FIRST_K` decisions (and
 #: the episode's first-k max radius) within :data:`RTOL`. Past them only steps: a learned policy's
@@ -50,15 +52,14 @@ def recollectable(out: Path) -> tuple[list[tuple[Path, dict]], list[str]]:
     return found, skipped
 
 
-def pick(out: Path, episodes: int = 2) -> tuple[list[tuple[Path, dict, int]], list[str]]:
+def pick(out: Path, episodes: int = 2, frames: dict | None = None) -> tuple[list[tuple[Path, dict, int]], list[str]]:
     """``episodes`` episodes spread over the study's re-collectable tables (the first table, the last,
     evenly between), the shortest episode of each: ``[(table, record, row)]``.
 
     The shortest, because a learned policy's batched float32 sums depend on which episodes share
     its batch (docs/reliability.md): a long episode amplifies a 1e-7 difference into another
-    trajectory, which is not the code drift this looks for; short ones are also quick."""
-    from fabrivla_rl.data.tables import read_table
-
+    trajectory, which is not the code drift this looks for; short ones are also quick. ``frames``
+    keeps the tables read (path -> frame) for the caller that re-collects them."""
     found, skipped = recollectable(out)
     if not found:
         return [], skipped
@@ -66,7 +67,7 @@ def pick(out: Path, episodes: int = 2) -> tuple[list[tuple[Path, dict, int]], li
     picks = []
     for i in chosen:
         table, record = found[i]
-        lengths = read_table(table)["length"].reset_index(drop=True)
+        lengths = _read(table, frames)["length"].reset_index(drop=True)
         share = 1 + (episodes - len(chosen) if i == chosen[0] else 0)  # fewer tables than episodes: more from the first
         picks += [(table, record, int(row)) for row in lengths.sort_values(kind="stable").index[:share]]
     return picks, skipped
@@ -74,23 +75,34 @@ def pick(out: Path, episodes: int = 2) -> tuple[list[tuple[Path, dict, int]], li
 
 def recollect_study(out: Path, episodes: int = 2, progress: bool = False, say=None) -> tuple[list[str], list[str]]:
     """``(differences, skipped)`` of ``episodes`` re-collected episodes of a study against its tables."""
-    picks, skipped = pick(out, episodes)
+    frames = {}
+    picks, skipped = pick(out, episodes, frames)
     problems, policies = [], {}
     for table, record, row in picks:
         if say is not None:
             say(f"{out.name}: re-collecting episode {row} of {table.name} ({record['settings']['policy']})")
-        problems += _recollect_one(table, record, row, progress, policies)
+        problems += _recollect_one(table, record, row, progress, policies, frames)
     return problems, skipped
 
 
-def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies: dict) -> list[str]:
+def _read(table: Path, frames: dict | None):
+    from fabrivla_rl.data.tables import read_table
+
+    if frames is None:
+        return read_table(table)
+    if table not in frames:
+        frames[table] = read_table(table)
+    return frames[table]
+
+
+def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies: dict, frames: dict) -> list[str]:
     from fabrivla_rl.collectors.config import CollectConfig
     from fabrivla_rl.data import PlanItem, RunBuffer, RunPlan
-    from fabrivla_rl.data.tables import compact, read_table
+    from fabrivla_rl.data.tables import compact
     from fabrivla_rl.pipelines.collection import run_plan
 
     settings = record["settings"]
-    episodes = read_table(table)
+    episodes = _read(table, frames)
     committed = episodes.iloc[row]
     fields = {
         k: committed[k].item() if hasattr(committed[k], "item") else committed[k] for k in ITEM_FIELDS if k in committed
@@ -98,7 +110,7 @@ def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies
     item = PlanItem(item=0, **fields)
     loaded = _policy(settings["policy"], settings["n_exec"], policies)
     config = CollectConfig.from_identity(settings, workers=1)
-    decisions = read_table(table.with_name(table.name.replace(".episodes.", ".decisions.")))
+    decisions = _read(table.with_name(table.name.replace(".episodes.", ".decisions.")), None)
     what = f"{table.name.split('.')[0]}: episode {item.task} seed {item.seed} under {item.condition}"
     with tempfile.TemporaryDirectory(prefix="fabrivla-recollect-") as scratch:
         run_plan(RunPlan([item]), Path(scratch) / "run", loaded, config, progress=progress, say=lambda *a, **k: None)
@@ -157,4 +169,4 @@ def recollect_problems(entry, out: Path, say=None) -> list[str]:
     if say is not None:
         for reason in skipped:
             say(f"{entry.name}: not re-collected: {reason}")
-    return [f"{entry.name}: {found[0]}" + (f" (and {len(found) - 1} more)" if len(found) > 1 else "")] if found else []
+    return first_of(entry.name, found)

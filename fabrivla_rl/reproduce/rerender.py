@@ -38,16 +38,16 @@ RERENDERERS = {"stress": rerender_stress}
 
 def rerender_problems(entry, out: Path, tolerance: float = 1e-9) -> list[str]:
     """One line per study entry whose report does not follow from its tables (empty: it does, or no tables)."""
-    from fabrivla_rl.reproduce.compare import close_values, drop_timing
-    from fabrivla_rl.reproduce.headlines import CHECKS
+    from fabrivla_rl.reproduce.compare import close_values, drop_timing, first_of
+    from fabrivla_rl.reproduce.headlines import CHECKS, kind_of
 
-    kind = entry.command[1] if entry.command[:1] == ["study"] and len(entry.command) > 1 else None
+    kind = kind_of(entry.command)
     if kind not in CHECKS or not (out / "tables").is_dir():
         return []
     report_file, headline_check = CHECKS[kind]
     found = headline_check(out, json.loads((out / report_file).read_text()))
     if found:
-        return [f"{entry.name}: {found[0]}" + (f" (and {len(found) - 1} more)" if len(found) > 1 else "")]
+        return first_of(entry.name, found)
     if kind not in RERENDERERS:
         return []
     rebuilt, committed = RERENDERERS[kind](out)

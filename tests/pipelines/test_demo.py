@@ -1,6 +1,7 @@
 """`fabrivla-rl demo` end to end at tiny size: every stage, a report that agrees with the buffers, resume."""
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -90,11 +91,16 @@ def test_demo_runs_every_stage_and_its_report_agrees_with_the_buffers(demo, caps
         assert frames.shape[0] == lengths[v["item"]] + 1 and f"[mp4]({v['video']})" in md
     for png in ("calibration_report.png", "stress_report.png", "loss.png"):
         assert (out / "report" / png).stat().st_size > 1000
-    # a rerun resumes: every completed stage is skipped and the counts do not change
+    # a rerun resumes: every completed stage is skipped and the counts do not change; the report's
+    # time stays the whole demo's (each stage's longest run), not the seconds the resume took
+    stage_seconds = report["stage_seconds"]
+    assert len(stage_seconds) == 6 and report["seconds"] == pytest.approx(sum(stage_seconds.values()))
     assert main(["demo", "--out", str(out), *TINY]) == 0
     again = capsys.readouterr().out
     assert again.count("done already, skipped") == 4
-    assert json.loads((out / "report" / "report.json").read_text())["closed_loop"] == report["closed_loop"]
+    resumed = json.loads((out / "report" / "report.json").read_text())
+    assert resumed["closed_loop"] == report["closed_loop"]
+    assert all(resumed["stage_seconds"][k] >= v for k, v in stage_seconds.items())
     # other settings on the same directory are refused in one line
     assert main(["demo", "--out", str(out), *TINY[:-1], "--episodes", "3", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -174,6 +180,30 @@ def test_demo_settings_are_checked_before_anything_runs(tmp_path, capsys):
     assert "at least 9 decisions" in capsys.readouterr().err
     assert main(["demo", "--out", str(tmp_path / "d"), "--perturbation", "sunshine@2"]) == 2
     assert not (tmp_path / "d").exists()
+
+
+def test_the_published_report_recomputes_from_its_tables_with_pandas_alone(demo, tmp_path, capsys):
+    from tests.study_tables import assert_headlines_recompute
+
+    out, _ = demo
+    dest = tmp_path / "results" / "demo"
+    (dest / "stale").mkdir(parents=True)  # what a previous publish left is replaced, not merged
+    assert main(["demo", "--out", str(out), *TINY, "--publish", str(dest)]) == 0
+    assert f"into {dest}" in capsys.readouterr().out and not (dest / "stale").exists()
+    assert (dest / "report.json").read_bytes() == (out / "report" / "report.json").read_bytes()
+    assert sorted(p.name for p in (dest / "tables").iterdir()) == ["closed_loop", "on_policy"]
+    assert_headlines_recompute(dest, "demo")
+    if shutil.which("chromium") and shutil.which("chromedriver"):  # the review page, as a screenshot
+        assert (dest / "review_page.png").stat().st_size > 5000
+    report = json.loads((dest / "report.json").read_text())
+    report["closed_loop"]["nominal"]["successes"] += 1  # edited by hand: the check names the figure
+    (dest / "report.json").write_text(json.dumps(report))
+    from fabrivla_rl.reproduce.headlines import check_demo
+
+    assert any(line.startswith("nominal (episodes, successes)") for line in check_demo(dest, report))
+    # --publish into --out itself is refused before anything runs
+    assert main(["demo", "--out", str(out), *TINY, "--publish", str(out)]) == 2
+    assert "another folder than --out" in capsys.readouterr().err
 
 
 def test_the_report_is_the_golden_one(demo):

@@ -130,4 +130,5 @@ class DemoRequest:
             "on_policy": out / "on_policy",
             "replays": out / "replays",
             "report": out / "report",
+            "stage_times": out / "stage_times.json",
         }

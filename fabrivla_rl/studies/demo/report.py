@@ -68,8 +68,13 @@ def _on_policy_summary(on_policy: dict, run_dir, n_boot: int) -> dict:
 
 
 def demo_report(
-    request, policy: str, paths: dict, stress: dict, on_policy: dict, videos: list[dict], seconds: float
+    request, policy: str, paths: dict, stress: dict, on_policy: dict, videos: list[dict], stage_seconds: dict
 ) -> dict:
+    """Write ``report.md`` / ``report.json``, the review page, the plots and the compact tables of
+    the demo's closed-loop runs (``tables/``) into ``paths["report"]``; ``stage_seconds`` is each
+    computing stage's time as last run (a resumed demo keeps the time of the stages it skipped)."""
+    from fabrivla_rl.data.tables import write_tables
+
     out = paths["report"]
     out.mkdir(parents=True, exist_ok=True)
     check = json.loads((paths["policy_run"] / "train.json").read_text())
@@ -83,7 +88,8 @@ def demo_report(
         "request": {k: v for k, v in vars(request).items()},
         "policy": policy,
         "machine": _machine(),
-        "seconds": seconds,
+        "seconds": sum(stage_seconds.values()),
+        "stage_seconds": stage_seconds,
         "model": f"FabriVLA {request.config + ' trained here' if request.train else 'reference policy (small, MT10)'}",
         "heldout_prefix_mae": check.get("heldout_prefix_mae_policy"),
         "heldout_prefix_mae_mean_chunk": check.get("heldout_prefix_mae_mean_chunk"),
@@ -113,6 +119,8 @@ def demo_report(
         calibration=on_policy["expert"],
         risk_calibration=on_policy["artifact"],
     )
+    for run in ("closed_loop", "on_policy"):  # what its figures are computed from, as every study keeps them
+        write_tables(paths[run], out / "tables" / run)
     (out / "report.json").write_text(json.dumps(report, indent=2))
     (out / "report.md").write_text(to_markdown(report))
     for src in (

@@ -32,18 +32,51 @@ from fabrivla_rl.studies.demo.plan import DEMO_GRID, DemoRequest
 
 
 class Stages:
-    """Numbered stage headers with elapsed time, and the remaining stages' rough estimate."""
+    """Numbered stage headers with elapsed time, the remaining stages' rough estimate, and each
+    stage's measured time, kept in ``record`` across resumed runs: a stage keeps its longest run (a
+    resumed stage that finds its work done takes seconds), so the report states what the whole
+    demo cost, not only this invocation.
 
-    def __init__(self, names: list[tuple[str, float]], say):
+    Examples:
+        >>> stages = Stages([("demonstrations", 20.0), ("report", 5.0)], print, record=Path("t.json"))  # doctest: +SKIP
+        >>> stages.next()  # doctest: +SKIP
+        [1/2] demonstrations (0.0 min in; about 0 min left in all)
+        >>> stages.next(); stages.finish()  # doctest: +SKIP
+        {'demonstrations': 0.4, 'report': 0.0}
+    """
+
+    def __init__(self, names: list[tuple[str, float]], say, record: Path | None = None):
         self.names, self.say, self.t0, self.i = names, say, time.perf_counter(), 0
+        self.record, self.current = record, None
+        self.times: dict[str, float] = {}
 
     def next(self, skipped: bool = False) -> None:
+        self._close()
         name, _ = self.names[self.i]
         left = sum(s for _, s in self.names[self.i :])
         self.i += 1
         elapsed = time.perf_counter() - self.t0
         note = "done already, skipped" if skipped else f"about {left / 60:.0f} min left in all"
         self.say(f"[{self.i}/{len(self.names)}] {name} ({elapsed / 60:.1f} min in; {note})")
+        self.current = (name, time.perf_counter())
+
+    def finish(self) -> dict[str, float]:
+        """Close the last stage; ``{stage: seconds}`` of every stage, as last run."""
+        self._close()
+        return dict(self.times)
+
+    def _close(self) -> None:
+        if self.record is not None and not self.times and self.record.exists():
+            self.times = json.loads(self.record.read_text())
+        if self.current is None:
+            return
+        name, started = self.current
+        self.current = None
+        self.times[name] = max(self.times.get(name, 0.0), time.perf_counter() - started)
+        if self.record is not None:
+            from fabrivla_rl.data.atomic import atomic_write_bytes
+
+            atomic_write_bytes(self.record, json.dumps(self.times, indent=2).encode())
 
 
 def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
@@ -76,6 +109,7 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
             ("report", 5),
         ],
         say,
+        record=p["stage_times"],
     )
     from fabrivla_rl.data.writer_lock import exclusive_writer
 
@@ -113,7 +147,9 @@ def _run_demo(request: DemoRequest, p, tasks, stages, progress: bool, say) -> di
     stages.next()
     from fabrivla_rl.studies.demo.report import demo_report
 
-    report = demo_report(request, policy, p, stress, on_policy, videos, seconds=time.perf_counter() - t0)
+    computed = {name: t for name, t in stages.times.items() if name != "report"}  # the report's own seconds: after it
+    report = demo_report(request, policy, p, stress, on_policy, videos, stage_seconds=computed)
+    stages.finish()
     say(f"demo done in {(time.perf_counter() - t0) / 60:.1f} min; report in {p['report'] / 'report.md'}")
     return report
 
