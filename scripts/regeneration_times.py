@@ -31,14 +31,17 @@ def table(manifest: Manifest) -> str:
     for entry in manifest.order():
         if not entry.command:  # written by a script or by hand: not a regeneration step
             continue
-        if entry.seconds is None:
+        seconds, timed_as = manifest.expected(entry.name)
+        timed = manifest.entries[timed_as] if timed_as else entry
+        if seconds is None:
             unknown.append(entry.name)
-        elif entry.machine:
-            measured += entry.seconds
+        elif timed.machine:
+            measured += seconds
         else:
-            stated += entry.seconds
-        source = f"`reproduce` on {entry.machine}" if entry.machine else "its docs / training record"
-        lines.append(f"| `{entry.name}` | {entry.kind} | {_minutes(entry.seconds)} | {source} |")
+            stated += seconds
+        source = f"`reproduce` on {timed.machine}" if timed.machine else "its docs / training record"
+        source += f", as `{timed_as}` (the same command)" if timed_as else ""
+        lines.append(f"| `{entry.name}` | {entry.kind} | {_minutes(seconds)} | {source} |")
     lines.append(
         f"\n**Sum**: {(measured + stated) / 3600:.1f} h ({measured / 3600:.1f} h timed by `reproduce`, "
         f"{stated / 3600:.1f} h as stated); {len(unknown)} step(s) without a time "

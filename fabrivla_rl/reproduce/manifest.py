@@ -143,6 +143,16 @@ class Manifest:
             visit(name, ())
         return ordered
 
+    def expected(self, name: str) -> tuple[float | None, str | None]:
+        """``(seconds, timed_as)``: an entry's recorded time or, where it has none, that of an entry
+        with the same command (``timed_as`` names it; ``None``: its own time): two datasets
+        collected alike take alike."""
+        entry = self.entries[name]
+        if entry.seconds is not None or not entry.command:
+            return entry.seconds, None
+        same = [e for e in self.entries.values() if e.command == entry.command and e.seconds is not None]
+        return (same[0].seconds, same[0].name) if same else (None, None)
+
     def digest(self, name: str) -> str | None:
         """The current content digest of an entry's output (None: not there)."""
         path = self.path(name)

@@ -79,16 +79,19 @@ def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> li
     for i, entry in enumerate(plan, 1):
         state = todo.get(entry.name) or status(manifest, entry)
         command = f"fabrivla-rl {' '.join(entry.argv(manifest))}" if entry.command else "no command (see its note)"
-        where = f" on {entry.machine}" if entry.machine else ""
+        seconds, timed_as = manifest.expected(entry.name)
+        timed = manifest.entries[timed_as] if timed_as else entry
+        where = f" on {timed.machine}" if timed.machine else ""
+        where += f" (as {timed_as}, the same command)" if timed_as else ""
         verb = "run" if entry.name in todo else "keep"
         say(
             f"[{i}/{len(plan)}] {verb} {entry.name} ({entry.kind}, {state}): {command} "
-            f"-- expected {_minutes(entry.seconds)}{where}"
+            f"-- expected {_minutes(seconds)}{where}"
         )
-    runs = [manifest.entries[name] for name in todo]
-    total, unknown = sum(e.seconds or 0.0 for e in runs), sum(e.seconds is None for e in runs)
+    times = [manifest.expected(name)[0] for name in todo]
+    total, unknown = sum(t or 0.0 for t in times), sum(t is None for t in times)
     say(
-        f"{len(runs)} of {len(plan)} steps to run, about {_minutes(total)}"
+        f"{len(todo)} of {len(plan)} steps to run, about {_minutes(total)}"
         + (f" (and {unknown} of unknown time)" if unknown else "")
     )
     return [(e, todo.get(e.name) or status(manifest, e)) for e in plan]

@@ -55,6 +55,21 @@ def test_the_dry_run_prints_every_step_in_dependency_order_with_its_time(made, c
     assert lines[2].startswith("0 of 2 steps to run")
 
 
+def test_a_step_without_a_time_is_expected_to_take_what_the_same_command_took(made, tmp_path, capsys):
+    _, path = made
+    raw = json.loads(path.read_text())
+    raw["entries"]["demos_again"] = {**raw["entries"]["demos"], "out": "runs/demos_again", "seconds": None}
+    raw["entries"]["demos_again"].pop("digest")
+    raw["root"] = str(path.parent)
+    (tmp_path / "manifest.json").write_text(json.dumps(raw))
+    manifest = Manifest.load(tmp_path / "manifest.json")
+    assert manifest.expected("demos_again") == (manifest.entries["demos"].seconds, "demos")
+    assert manifest.expected("policy") == (manifest.entries["policy"].seconds, None)
+    assert main(["reproduce", "--manifest", str(tmp_path / "manifest.json"), "--dry-run", "demos_again"]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert "run demos_again" in line and "(as demos, the same command)" in line and "time unknown" not in line
+
+
 def test_a_regenerated_entry_matches_its_recorded_digest_and_the_chain_holds(made, monkeypatch, capsys):
     root, path = made
     manifest = Manifest.load(path)
