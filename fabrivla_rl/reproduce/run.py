@@ -170,8 +170,9 @@ def reproduce(
             if previous is not None:  # regenerated on purpose: say what moved
                 moved = _first_differences(previous, out, entry.tolerance)
                 say(f"    {entry.name}: {'; '.join(moved) if moved else 'the same as the previous output'}")
-            # a forced re-run of a current output redoes little (a study resumes its done episodes): keep its time
-            kept = entry.seconds if state == CURRENT and entry.seconds is not None else seconds
+            # a forced re-run of a current output may redo little (a study resumes its done episodes) or all
+            # of it (its run buffers are gone): the longer of the two times is what a regeneration takes
+            kept = max(entry.seconds, seconds) if state == CURRENT and entry.seconds is not None else seconds
             _record(manifest, entry, digest, kept)
             manifest.save()  # a later step that fails keeps what this one recorded
         elif entry.tolerance is not None and previous is not None:
