@@ -20,11 +20,15 @@ ARTIFACTS = ROOT / "artifacts"
 PRUNED_AT = "6b2a644"  # the last commit with the superseded D1-T v1 studies (and their policy)
 
 
-def _report(path: str) -> dict:
-    """A committed report, from the tree or, once pruned, from git at :data:`PRUNED_AT`."""
-    if (ARTIFACTS / path).exists():
+RERUN_FROM = "28bfd5a"  # the last commit with the first runs of the studies re-run with their tables since
+
+
+def _report(path: str, at: str | None = None) -> dict:
+    """A committed report: at commit ``at``, or from the tree or, once pruned, from git at :data:`PRUNED_AT`."""
+    if at is None and (ARTIFACTS / path).exists():
         return json.loads((ARTIFACTS / path).read_text())
-    shown = subprocess.run(["git", "show", f"{PRUNED_AT}:artifacts/{path}"], cwd=ROOT, capture_output=True, text=True)
+    commit = at or PRUNED_AT
+    shown = subprocess.run(["git", "show", f"{commit}:artifacts/{path}"], cwd=ROOT, capture_output=True, text=True)
     return json.loads(shown.stdout)
 
 
@@ -112,7 +116,57 @@ def closed_loop_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, s
     return rows
 
 
-#: (label, kind, previous policy's report, current policy's report)
+def libero_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    def window(r: dict) -> str:
+        w = r["event_windows"][str(r["event_window"]["window"])]
+        return f"{_auroc(w['auroc'])}, {w['valid_events']} events, {w['window']} steps"
+
+    return [
+        (
+            f"{label}: success",
+            _ci(old["success"], old["success_wilson95"]),
+            _ci(new["success"], new["success_wilson95"]),
+        ),
+        (
+            f"{label}: episodes with a constraint event",
+            f"{old['episodes_with_event']:.3f}",
+            f"{new['episodes_with_event']:.3f}",
+        ),
+        (f"{label}: event-window AUROC, frozen window", window(old), window(new)),
+    ]
+
+
+def on_policy_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    def cover(population: dict) -> str:
+        return f"{population['covered']}/{population['n']} = {_ci(population['coverage'], population['wilson95'])}"
+
+    rows = []
+    for condition, after in new["conditions"].items():
+        before = old["conditions"].get(condition)
+        for name in ("expert-state", "on-policy") if before else ():  # the study's headline pair
+            if name in before["sets"] and name in after["sets"]:
+                rows.append(
+                    (
+                        f"{label}: held-out coverage of the {name} set, `{condition}`",
+                        cover(before["sets"][name]["population"]),
+                        cover(after["sets"][name]["population"]),
+                    )
+                )
+    return rows
+
+
+def ablation_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    def cell(row: dict) -> str:
+        return f"{row['successes']}/{row['episodes']}" if row["episodes"] else "—"
+
+    return [
+        (f"{label}: success, `{variant}`", cell(old["variants"][variant]), cell(after))
+        for variant, after in new["variants"].items()
+        if variant in old["variants"]
+    ]
+
+
+#: (label, kind, previous policy's report, current policy's report[, the commit the previous one is read at])
 PAIRS = (
     (
         "MT10 Table 2 (v1 → v3 reference)",
@@ -144,16 +198,44 @@ PAIRS = (
         "d1t_deployment/d1t_report.json",
         "d1t_deployment_v2/d1t_report.json",
     ),
+    (
+        "LIBERO-safety, FabriVLA (the same policy, re-run)",
+        libero_rows,
+        "libero_safety/libero_safety_report.json",
+        "libero_safety/libero_safety_report.json",
+        RERUN_FROM,
+    ),
+    (
+        "MT10 on-policy JCAC (the same v3 reference, re-run)",
+        on_policy_rows,
+        "on_policy_mt10/on_policy_report.json",
+        "on_policy_mt10/on_policy_report.json",
+        RERUN_FROM,
+    ),
+    (
+        "Ablation, 4 MT50 tasks (the same plan, re-run)",
+        ablation_rows,
+        "ablation_small/ablation_report.json",
+        "ablation_small/ablation_report.json",
+        RERUN_FROM,
+    ),
+    (
+        "LIBERO-safety, TinyVLA (the same policy, resumed)",
+        libero_rows,
+        "libero_safety_tinyvla/libero_safety_report.json",
+        "libero_safety_tinyvla/libero_safety_report.json",
+        RERUN_FROM,
+    ),
 )
 
 
 def table() -> str:
     lines = ["| figure | previous policy | current policy |", "|---|---|---|"]
-    for label, rows, old, new in PAIRS:
+    for label, rows, old, new, *at in PAIRS:
         if not (ARTIFACTS / new).exists():
             lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
             continue
-        before, after = _report(old), _report(new)
+        before, after = _report(old, *at), _report(new)
         lines += [f"| {a} | {b} | {c} |" for a, b, c in rows(before, after, label)]
     return "\n".join(lines) + "\n"
 
