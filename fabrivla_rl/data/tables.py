@@ -40,9 +40,10 @@ def table_name(root: Path, run: Path) -> str:
     return "run" if rel == "." else rel.replace("/", "__")
 
 
-def write_tables(root: str | Path, dest: str | Path | None = None) -> list[Path]:
-    """Write ``<name>.episodes.parquet`` and ``<name>.decisions.parquet`` for every run buffer under ``root``
-    into ``dest`` (default ``root/tables``); returns the files written.
+def write_tables(root: str | Path, dest: str | Path | None = None, prefix: str = "") -> list[Path]:
+    """Write ``<prefix><name>.episodes.parquet`` and ``<prefix><name>.decisions.parquet`` for every run
+    buffer under ``root`` into ``dest`` (default ``root/tables``); returns the files written. A study
+    whose runs live outside its folder names them with ``prefix`` as if they were inside it.
 
     Examples:
         >>> write_tables("artifacts/stress_mt10_v3")  # doctest: +SKIP
@@ -56,7 +57,7 @@ def write_tables(root: str | Path, dest: str | Path | None = None) -> list[Path]
     written = []
     for run in run_buffers(root):
         buffer = RunBuffer(run)
-        name = table_name(root, run)
+        name = prefix + table_name(root, run)
         episodes = _with_rollouts(buffer.episodes_frame(), buffer)
         for kind, frame in (("episodes", episodes), ("decisions", buffer.decisions_frame())):
             path = dest / f"{name}.{kind}.parquet"

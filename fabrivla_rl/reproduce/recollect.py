@@ -17,19 +17,29 @@ from pathlib import Path
 
 from fabrivla_rl.reproduce.compare import first_of
 
-#: What is compared. Every decision's index and control step, and an episode's outcome, length
-#: and decision count, exactly; the radii and scores of its first :data:`FIRST_K` decisions (and
-#: the episode's first-k max radius) within :data:`RTOL`. Past them only steps: a learned policy's
-#: batched float32 sums depend on which episodes shared its batch (docs/reliability.md), and N = 50
-#: Euler steps and the closed loop amplify that — collected alone, a v3 reference episode's first
-#: decision radius moved by 5e-5, its fifth by 0.03 %, its tenth by 1.6 % (same steps, same outcome).
-#: What code drift changes (an executor, a perturbation, a loader, a renderer) moves steps,
-#: outcomes and the first decisions' radii by far more.
-EPISODE_COLUMNS = ("success", "length", "decisions", "max_radius_first_k", "failed", "constraint_events")
+#: What is compared, and why not more. A learned policy's batched float32 sums depend on which
+#: episodes shared its batch (docs/reliability.md), so an episode collected alone is the committed
+#: one plus float noise, and the closed loop amplifies that noise: in the simulator state slowly
+#: (LIBERO, FabriVLA: 5e-8 at decision 4, past 1e-4 by decision 5 in another episode), in the radius fast (the same
+#: episode's radius 8 % off at decision 4; an MT10 v3 episode's 1.6 % at decision 10). So:
+#:
+#: * the first decision, which sees only the reset observation: its radii and score within
+#:   :data:`FIRST_RTOL` (a policy, JCAC, observation, renderer or reset change moves them more);
+#: * the trajectory: each decision's simulator state (``true_state``, else ``observed_state``)
+#:   within :data:`STATE_ATOL` of the committed one for the first :data:`FIRST_K` decisions
+#:   (float noise stays far below it; a changed executor, perturbation or dynamics does not), and
+#:   the control step of every decision whose state still agrees;
+#: * the episode's outcome, length, decision count and events, exactly, when its state agreed at
+#:   every decision (the same trajectory); an episode that float noise took elsewhere later on is
+#:   reported as such, not as a difference.
+EPISODE_COLUMNS = ("success", "length", "decisions", "failed", "constraint_events")
 STEP_COLUMNS = ("decision", "step")
-DECISION_COLUMNS = (*STEP_COLUMNS, "max_radius", "mean_radius", "score")
-FIRST_K = 5
-RTOL, ATOL = 1e-2, 1e-3
+FIRST_COLUMNS = (*STEP_COLUMNS, "max_radius", "mean_radius", "score")
+STATE_COLUMNS = ("true_state", "observed_state")
+FIRST_K = 3
+FIRST_RTOL = 1e-3
+STATE_ATOL = 1e-3
+RTOL, ATOL = FIRST_RTOL, 1e-6
 ITEM_FIELDS = ("suite", "task", "split", "episode", "seed", "condition", "rollout")
 
 
@@ -81,7 +91,7 @@ def recollect_study(out: Path, episodes: int = 2, progress: bool = False, say=No
     for table, record, row in picks:
         if say is not None:
             say(f"{out.name}: re-collecting episode {row} of {table.name} ({record['settings']['policy']})")
-        problems += _recollect_one(table, record, row, progress, policies, frames)
+        problems += _recollect_one(table, record, row, progress, policies, frames, say)
     return problems, skipped
 
 
@@ -95,7 +105,9 @@ def _read(table: Path, frames: dict | None):
     return frames[table]
 
 
-def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies: dict, frames: dict) -> list[str]:
+def _recollect_one(
+    table: Path, record: dict, row: int, progress: bool, policies: dict, frames: dict, say=None
+) -> list[str]:
     from fabrivla_rl.collectors.config import CollectConfig
     from fabrivla_rl.data import PlanItem, RunBuffer, RunPlan
     from fabrivla_rl.data.tables import compact
@@ -117,12 +129,39 @@ def _recollect_one(table: Path, record: dict, row: int, progress: bool, policies
         buffer = RunBuffer(Path(scratch) / "run")
         fresh_episodes, fresh_decisions = buffer.episodes_frame(), compact(buffer.decisions_frame())
     old = episodes[episodes["item"] == committed["item"]]
-    problems = rows_differ(old, fresh_episodes, EPISODE_COLUMNS, what)
-    old_d = decisions[decisions["item"] == committed["item"]].sort_values("decision")
-    new_d = fresh_decisions.sort_values("decision")
-    problems += rows_differ(old_d, new_d, STEP_COLUMNS, f"the decisions of the {what}")
-    first = f"the first {FIRST_K} decisions of the {what}"
-    return problems + rows_differ(old_d.head(FIRST_K), new_d.head(FIRST_K), DECISION_COLUMNS, first)
+    old_d = decisions[decisions["item"] == committed["item"]].sort_values("decision").reset_index(drop=True)
+    new_d = fresh_decisions.sort_values("decision").reset_index(drop=True)
+    problems = rows_differ(old_d.head(1), new_d.head(1), FIRST_COLUMNS, f"the first decision of the {what}")
+    shared = _shared_prefix(old_d, new_d)
+    if shared < min(FIRST_K, len(old_d), len(new_d)):
+        column = next(c for c in STATE_COLUMNS if c in old_d)
+        problems.append(
+            f"the {what} left the committed trajectory at decision {shared}: its {column} differs by more "
+            f"than {STATE_ATOL:g} (float noise stays far below that in the first {FIRST_K} decisions)"
+        )
+    problems += rows_differ(old_d.head(shared), new_d.head(shared), STEP_COLUMNS, f"the decisions of the {what}")
+    if shared == len(old_d) == len(new_d):  # the same trajectory throughout: the same episode
+        problems += rows_differ(old, fresh_episodes, EPISODE_COLUMNS, what)
+    elif say is not None and not problems:
+        say(
+            f"{what}: the same trajectory for {shared} decisions, then float noise took it elsewhere; outcome not compared"
+        )
+    return problems
+
+
+def _shared_prefix(old, new) -> int:
+    """How many leading decisions the two collections of an episode share: their simulator states within
+    :data:`STATE_ATOL` (without a state column: all of them, compared row by row)."""
+    import numpy as np
+
+    column = next((c for c in STATE_COLUMNS if c in old and c in new), None)
+    n = min(len(old), len(new))
+    if column is None:
+        return n
+    a = np.stack([np.asarray(v, dtype=float).ravel() for v in old[column].head(n)]) if n else np.zeros((0, 0))
+    b = np.stack([np.asarray(v, dtype=float).ravel() for v in new[column].head(n)]) if n else np.zeros((0, 0))
+    agree = np.all(np.abs(a - b) <= STATE_ATOL, axis=1) if n else np.zeros(0, bool)
+    return n if agree.all() else int(np.argmin(agree))
 
 
 def _policy(label: str, n_exec: int, loaded: dict):

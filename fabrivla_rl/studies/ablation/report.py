@@ -120,7 +120,11 @@ def ablation_report(plan) -> dict:
         "paper": PAPER,
     }
     (out / "ablation_report.json").write_text(json.dumps(report, indent=2))
-    write_tables(out)  # the compact tables it is computed from, beside it
+    # the compact tables it is computed from, beside it; named runs__<variant>-seed<k>__closed_loop wherever
+    # the plan trains its variants (its own folder, or runs/ for a committed study: checkpoints stay out of git)
+    runs = Path(plan.runs) if plan.runs else out / "runs"
+    if runs.exists():
+        write_tables(runs, out / "tables", prefix="runs__")
     (out / "ablation_report.md").write_text(to_markdown(report))
     plot(report, out / "ablation_report.png")
     return report
