@@ -159,11 +159,14 @@ def ablation_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]
     def cell(row: dict) -> str:
         return f"{row['successes']}/{row['episodes']}" if row["episodes"] else "—"
 
-    return [
-        (f"{label}: success, `{variant}`", cell(old["variants"][variant]), cell(after))
-        for variant, after in new["variants"].items()
-        if variant in old["variants"]
-    ]
+    rows = []
+    for variant, after in new["variants"].items():
+        before = old["variants"].get(variant)
+        if before is not None:
+            mae = (f"{r['heldout_prefix_mae']:.4f}" for r in (before, after))
+            rows += [(f"{label}: success, `{variant}`", cell(before), cell(after))]
+            rows += [(f"{label}: held-out prefix MAE, `{variant}`", *mae)]
+    return rows
 
 
 #: (label, kind, previous policy's report, current policy's report[, the commit the previous one is read at])
@@ -236,6 +239,11 @@ def table() -> str:
             lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
             continue
         before, after = _report(old, *at), _report(new)
+        if at and before == after:  # a re-run of the same report that has not happened yet
+            lines.append(
+                f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]} --force` |"
+            )
+            continue
         lines += [f"| {a} | {b} | {c} |" for a, b, c in rows(before, after, label)]
     return "\n".join(lines) + "\n"
 

@@ -3,8 +3,8 @@
 A run buffer holds images, prefixes and per-step arrays (hundreds of MB for an MT10 study);
 what a report is computed from is far smaller: per episode its outcome, length and ranking
 scores, per decision its radii, score and small flags. :func:`write_tables` keeps every scalar
-column and arrays of at most :data:`ARRAY_LIMIT` values (stored flat, their shape in the file's
-metadata), leaves out thumbnails, policy contexts and per-step arrays, and leaves out what
+column and arrays of at most :data:`ARRAY_LIMIT` values (stored flat, float32 for floats, their
+shape in the file's metadata), leaves out thumbnails, policy contexts and per-step arrays, and leaves out what
 records time (``latency_s``), so the same run writes the same bytes. Anyone recomputes a figure
 with pandas alone::
 
@@ -78,6 +78,12 @@ def _with_rollouts(episodes, buffer):
     return episodes
 
 
+def _flat(value):
+    """A small array as stored: float32 if it holds floats (what the buffers keep; half the bytes), else a list."""
+    flat = np.asarray(value).ravel()
+    return flat.astype(np.float32) if flat.dtype.kind == "f" else flat.tolist()
+
+
 def run_record(path: str | Path) -> dict | None:
     """The run settings an episode table was written with (``None``: a table from before they were kept)."""
     import pyarrow.parquet as pq
@@ -100,7 +106,7 @@ def compact(frame):
                 continue
             if len({np.shape(v) for v in values}) == 1:  # one shape: restored on reading; else (onsets) flat lists
                 shapes[column] = list(first.shape)
-            keep[column] = [np.asarray(v).ravel().tolist() for v in values]
+            keep[column] = [_flat(v) for v in values]
         else:
             keep[column] = values.to_numpy()
     out = frame.__class__(keep)

@@ -190,7 +190,11 @@ def test_the_published_report_recomputes_from_its_tables_with_pandas_alone(demo,
     (dest / "stale").mkdir(parents=True)  # what a previous publish left is replaced, not merged
     assert main(["demo", "--out", str(out), *TINY, "--publish", str(dest)]) == 0
     assert f"into {dest}" in capsys.readouterr().out and not (dest / "stale").exists()
-    assert (dest / "report.json").read_bytes() == (out / "report" / "report.json").read_bytes()
+    published, made = (json.loads(p.read_text()) for p in (dest / "report.json", out / "report" / "report.json"))
+    assert published["videos"] and all((dest / v["video"]).stat().st_size > 1000 for v in published["videos"])
+    assert {**published, "videos": None} == {**made, "videos": None}  # the same report, its video links moved
+    markdown = (dest / "report.md").read_text()
+    assert all(f"]({v['video']})" in markdown for v in published["videos"]) and "](../" not in markdown
     assert sorted(p.name for p in (dest / "tables").iterdir()) == ["closed_loop", "on_policy"]
     assert_headlines_recompute(dest, "demo")
     if shutil.which("chromium") and shutil.which("chromedriver"):  # the review page, as a screenshot

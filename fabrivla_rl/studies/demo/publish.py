@@ -2,7 +2,8 @@
 
 What the committed ``artifacts/demo`` holds, made by a command instead of by hand: the report
 (``report.md`` / ``report.json``), its plots, the compact tables its figures are computed from
-(``tables/``), and a screenshot of the review page in headless Chromium (``review_page.png``;
+(``tables/``), the videos of its replayed top- and bottom-ranked episodes (``videos/``, the
+report's links pointed there), and a screenshot of the review page in headless Chromium (``review_page.png``;
 skipped, with a line saying why, where Chromium or Selenium is not installed). The review page
 itself stays in the demo folder: its video links point into it.
 
@@ -19,6 +20,7 @@ from pathlib import Path
 #: The report's files that a results folder keeps (the plots are the ``*.png`` beside them).
 REPORT_FILES = ("report.md", "report.json")
 SCREENSHOT = "review_page.png"
+VIDEOS = "videos"
 
 
 def publish_report(report: str | Path, dest: str | Path, say=print) -> list[str]:
@@ -41,6 +43,8 @@ def publish_report(report: str | Path, dest: str | Path, say=print) -> list[str]
         for src in [*(report / n for n in REPORT_FILES), *sorted(report.glob("*.png"))]:
             shutil.copy2(src, staging / src.name)
             names.append(src.name)
+        if _copy_videos(report, staging):
+            names.append(VIDEOS)
         if (report / "tables").is_dir():
             shutil.copytree(report / "tables", staging / "tables")
             names.append("tables")
@@ -53,6 +57,30 @@ def publish_report(report: str | Path, dest: str | Path, say=print) -> list[str]
         staging.rename(dest)
         shutil.rmtree(old, ignore_errors=True)
     return names
+
+
+def _copy_videos(report: Path, staging: Path) -> bool:
+    """Copy the replayed episodes' videos the report links (paths into the demo folder) into
+    ``staging/videos`` and point the report's links there, so that they open from the results folder."""
+    import json
+
+    record = json.loads((staging / "report.json").read_text())
+    linked = [v for v in record.get("videos", []) if v.get("video")]
+    if not linked:
+        return False
+    markdown = (staging / "report.md").read_text()
+    (staging / VIDEOS).mkdir()
+    for v in linked:
+        src = (report / v["video"]).resolve()
+        if not src.exists():
+            continue
+        published = f"{VIDEOS}/{v['item']:06d}{src.suffix}"
+        shutil.copy2(src, staging / published)
+        markdown = markdown.replace(f"]({v['video']})", f"]({published})")
+        v["video"] = published
+    (staging / "report.json").write_text(json.dumps(record, indent=2))
+    (staging / "report.md").write_text(markdown)
+    return True
 
 
 def screenshot(page: Path, png: Path, size: tuple[int, int] = (1400, 1000)) -> str | None:
