@@ -22,7 +22,7 @@ from pathlib import Path
 
 #: Files that record when or by whom, not what: never compared.
 UNCOMPARED = re.compile(
-    r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap|timing\.json)$"
+    r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap|timing\.json|stage_times\.json)$"
 )
 #: JSON fields that record time, or how much of a run this invocation did.
 TIMING_KEY = re.compile(
