@@ -1,7 +1,7 @@
 """MkDocs hook: the committed study reports in ``artifacts/`` become the site's ``results/`` pages.
 
 The artifacts stay where the library finds them (``artifacts/``, outside ``docs/``); the site
-shows their Markdown reports and figures under ``results/<study>/`` without copying them.
+shows their Markdown reports, figures and videos under ``results/<study>/`` without copying them.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 from mkdocs.structure.files import File
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
-SHOWN = {".md", ".png"}
+SHOWN = {".md", ".png", ".mp4"}  # a report links its figures and videos
 
 
 def on_files(files, config):
