@@ -91,16 +91,18 @@ def d1t_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
     ]
 
 
-def closed_loop_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
-    def cover(c: dict) -> str:
-        return f"{c['covered']}/{c['n']} = {_ci(c['coverage'], c['wilson95'])}"
+def _cover(c: dict) -> str:
+    """A coverage count with its Wilson interval: ``covered/n = coverage (low–high)``."""
+    return f"{c['covered']}/{c['n']} = {_ci(c['coverage'], c['wilson95'])}"
 
+
+def closed_loop_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
     rows = []
     for condition, after in new["conditions"].items():
         before = old["conditions"].get(condition)
         if before is not None:
             rows.append(
-                (f"{label}: on-policy coverage, `{condition}`", cover(before["on_policy"]), cover(after["on_policy"]))
+                (f"{label}: on-policy coverage, `{condition}`", _cover(before["on_policy"]), _cover(after["on_policy"]))
             )
     for rule, result in new["replanning"].items():
         for condition, after in result["conditions"].items():
@@ -137,9 +139,6 @@ def libero_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
 
 
 def on_policy_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
-    def cover(population: dict) -> str:
-        return f"{population['covered']}/{population['n']} = {_ci(population['coverage'], population['wilson95'])}"
-
     rows = []
     for condition, after in new["conditions"].items():
         before = old["conditions"].get(condition)
@@ -148,8 +147,8 @@ def on_policy_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str
                 rows.append(
                     (
                         f"{label}: held-out coverage of the {name} set, `{condition}`",
-                        cover(before["sets"][name]["population"]),
-                        cover(after["sets"][name]["population"]),
+                        _cover(before["sets"][name]["population"]),
+                        _cover(after["sets"][name]["population"]),
                     )
                 )
     return rows

@@ -156,11 +156,10 @@ def _shared_prefix(old, new) -> int:
 
     column = next((c for c in STATE_COLUMNS if c in old and c in new), None)
     n = min(len(old), len(new))
-    if column is None:
+    if column is None or n == 0:
         return n
-    a = np.stack([np.asarray(v, dtype=float).ravel() for v in old[column].head(n)]) if n else np.zeros((0, 0))
-    b = np.stack([np.asarray(v, dtype=float).ravel() for v in new[column].head(n)]) if n else np.zeros((0, 0))
-    agree = np.all(np.abs(a - b) <= STATE_ATOL, axis=1) if n else np.zeros(0, bool)
+    a, b = (np.stack([np.asarray(v, dtype=float).ravel() for v in t[column].head(n)]) for t in (old, new))
+    agree = np.all(np.abs(a - b) <= STATE_ATOL, axis=1)
     return n if agree.all() else int(np.argmin(agree))
 
 
