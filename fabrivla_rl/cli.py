@@ -386,6 +386,8 @@ def _collection_config(args: argparse.Namespace):
 def _collect(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.collection import PlanRequest, run_collection
 
+    if args.summary_to is not None:
+        _check_summary_file(args.summary_to)
     request = PlanRequest(
         suite=args.suite,
         tasks=args.tasks,
@@ -417,7 +419,13 @@ def _collect(args: argparse.Namespace) -> int:
     from fabrivla_rl.pipelines.evaluation_report import run_summary_markdown
 
     table = run_summary_markdown(RunBuffer(args.out))
-    (Path(args.out) / "summary.md").write_text(f"## Success per task and condition ({args.policy})\n\n{table}")
+    markdown = f"## Success per task and condition ({args.policy})\n\n{table}"
+    (Path(args.out) / "summary.md").write_text(markdown)
+    if args.summary_to is not None:  # a results folder of its own: the table without the buffers beside it
+        from fabrivla_rl.data.atomic import atomic_write_bytes
+
+        Path(args.summary_to).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(Path(args.summary_to), markdown.encode())
     print(table)
     print(f"buffers in {args.out} (load with fabrivla_rl.data.RunBuffer); this table in {args.out}/summary.md")
     return 0
@@ -687,6 +695,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--noise-std", type=float, default=None, help="noise of the expert policy, per action entry (0.1)")
     p.add_argument("--out", required=True, help="run directory (created, or resumed)")
+    p.add_argument(
+        "--summary-to",
+        default=None,
+        metavar="FILE",
+        help="also write the success table (OUT/summary.md) to FILE, e.g. into a results folder without the buffers",
+    )
     _add_collection_options(p)
     _add_device(p)
     add_config_file_options(p)
@@ -865,6 +879,17 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (--help for the usage)\n")
+
+
+def _check_summary_file(path: str) -> None:
+    """``--summary-to`` names a file whose folder can be written (before the run starts)."""
+    from pathlib import Path
+
+    from fabrivla_rl.errors import ConfigurationError
+
+    if Path(path).is_dir() or not Path(path).name:
+        raise ConfigurationError(f"--summary-to {path} is a directory; name the Markdown file to write")
+    check_output_dir(Path(path).parent, "--summary-to")
 
 
 def check_output_dir(path, flag: str = "--out") -> None:

@@ -238,7 +238,7 @@ def table() -> str:
             lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
             continue
         before, after = _report(old, *at), _report(new)
-        if at and before == after:  # a re-run of the same report that has not happened yet
+        if at and not (ARTIFACTS / new.split("/")[0] / "tables").is_dir():  # a re-run writes its tables
             lines.append(
                 f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]} --force` |"
             )

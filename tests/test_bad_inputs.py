@@ -44,6 +44,8 @@ CASES = [
     ("sizes", [*D, "--image-size", "0"], "--image-size must be at least 8"),
     ("paths", [*C, "--out", "/dev/null/x"], "cannot be created: /dev/null is not a directory"),
     ("paths", [*C, "--out", "AFILE"], "is a file, not a directory"),
+    ("paths", [*C, "--summary-to", "/dev/null/x/summary.md"], "--summary-to /dev/null/x cannot be created"),
+    ("paths", [*C, "--summary-to", "."], "is a directory; name the Markdown file"),
     ("paths", [*D, "--out", "/dev/null/x"], "cannot be created"),
     ("paths", ["train", "--data", "missing", "--out", "OUT"], "is not a demonstration dataset"),
     ("paths", [*T, "--heldout", "missing"], "is not a demonstration dataset"),

@@ -95,10 +95,12 @@ def test_collect_cli_writes_buffers_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "estimated at most" in out.splitlines()[0] and "ran 1 episodes" in out
-    assert main(args) == 0
+    summary = tmp_path / "results" / "brightness" / "summary.md"  # a results folder without the buffers
+    assert main([*args, "--summary-to", str(summary)]) == 0
     assert "1 of 1 episodes were already on disk" in capsys.readouterr().out
     assert main([*args, "--n-exec", "3"]) == 2  # other settings than the run on disk
     assert (tmp_path / "run" / "summary.md").read_text().count("| reach-v3 | 1/1 |") == 1  # success per condition
+    assert summary.read_text() == (tmp_path / "run" / "summary.md").read_text()
 
 
 @pytest.mark.parametrize(

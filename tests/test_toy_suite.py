@@ -178,3 +178,12 @@ def test_the_compact_tables_hold_the_buffers_scalars_without_time_and_rewrite_id
     assert np.array_equal(decisions["max_radius"].to_numpy(), frame["max_radius"].to_numpy(), equal_nan=True)
     small = next(c for c in decisions if c not in frame.columns[:8] and getattr(decisions[c].iloc[0], "ndim", 0) > 0)
     assert decisions[small].iloc[0].shape == frame[small].iloc[0].shape  # a small array comes back in its shape
+    import pandas as pd
+
+    stored = pd.read_parquet(first[1])["observed_state"]  # unperturbed: the simulator's own state, not stored twice
+    same = [np.array_equal(a, b) for a, b in zip(frame["observed_state"], frame["true_state"])]
+    assert stored.isna().tolist() == same and any(same)
+    assert all(
+        np.array_equal(a, np.asarray(b, dtype=np.float32))
+        for a, b in zip(decisions["observed_state"], frame["observed_state"])
+    )  # filled back on reading

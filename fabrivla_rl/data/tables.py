@@ -11,6 +11,9 @@ with pandas alone::
     import pandas as pd
     episodes = pd.read_parquet("artifacts/stress_mt10_v3/tables/run.episodes.parquet")
     episodes.groupby("condition")["success"].mean()
+
+A decision's ``observed_state`` is null where it equals its ``true_state`` (no observation
+perturbation acted); :func:`read_table` fills it back.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from fabrivla_rl.data.decision_table import TIMING_COLUMNS  # they record time, 
 #: Arrays with more values than this stay in the run buffer (per-step prefixes, contexts).
 ARRAY_LIMIT = 8
 TABLES = "tables"
+#: A column stored as null where it equals another (the observed state is the simulator's own unless
+#: an observation perturbation acts: two thirds of a table's bytes twice), filled back by :func:`read_table`.
+SAME_AS = {"observed_state": "true_state"}
 
 
 def run_buffers(root: str | Path) -> list[Path]:
@@ -109,10 +115,20 @@ def compact(frame):
             keep[column] = [_flat(v) for v in values]
         else:
             keep[column] = values.to_numpy()
+    same_as = {}
+    for column, other in SAME_AS.items():
+        if column in keep and other in keep:
+            keep[column] = [None if _equal(a, b) else a for a, b in zip(keep[column], keep[other])]
+            same_as[column] = other
     out = frame.__class__(keep)
     out.attrs.update(frame.attrs)
     out.attrs["shapes"] = shapes
+    out.attrs["same_as"] = same_as
     return out
+
+
+def _equal(a, b) -> bool:
+    return a is not None and b is not None and np.array_equal(np.asarray(a), np.asarray(b))
 
 
 def read_table(path: str | Path):
@@ -122,7 +138,10 @@ def read_table(path: str | Path):
 
     table = pq.read_table(path)
     frame = table.to_pandas()
-    shapes = json.loads((table.schema.metadata or {}).get(b"fabrivla_shapes", b"{}"))
+    metadata = table.schema.metadata or {}
+    for column, other in json.loads(metadata.get(b"fabrivla_same_as", b"{}")).items():
+        frame[column] = [b if a is None else a for a, b in zip(frame[column], frame[other])]
+    shapes = json.loads(metadata.get(b"fabrivla_shapes", b"{}"))
     for column, shape in shapes.items():
         frame[column] = [np.asarray(v).reshape(shape) for v in frame[column]]
     return pd.DataFrame(frame)
@@ -136,6 +155,8 @@ def _parquet_bytes(frame) -> bytes:
     metadata = dict(table.schema.metadata or {})
     metadata.pop(b"pandas", None)  # pandas' own block records attrs and versions: not what the run holds
     metadata[b"fabrivla_shapes"] = json.dumps(frame.attrs.get("shapes", {}), sort_keys=True).encode()
+    if frame.attrs.get("same_as"):
+        metadata[b"fabrivla_same_as"] = json.dumps(frame.attrs["same_as"], sort_keys=True).encode()
     if "run" in frame.attrs:
         metadata[b"fabrivla_run"] = json.dumps(frame.attrs["run"], sort_keys=True).encode()
     table = table.replace_schema_metadata(metadata)

@@ -204,7 +204,12 @@ def adopt(manifest: Manifest, names: list[str] | None = None, say=print) -> int:
             say(f"{entry.name}: {entry.out} is not there; left unrecorded")
             continue
         entry.digest, entry.made_in = digest, entry.made_in or str(manifest.root)
-        entry.inputs = {name: manifest.entries[name].digest for name in entry.inputs}
+        # a committed input is the one it was made from; what lies under runs/ now may be a later
+        # regeneration, so an input left open there stays open (only a step run from it pins it)
+        entry.inputs = {
+            name: recorded if manifest.entries[name].out.startswith("runs/") else manifest.entries[name].digest
+            for name, recorded in entry.inputs.items()
+        }
         recorded += 1
     manifest.save()
     return recorded

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from fabrivla_rl.cli import main
-from fabrivla_rl.reproduce import Manifest, check
+from fabrivla_rl.reproduce import Manifest, adopt, check
 
 ROOT = Path(__file__).resolve().parents[2]
 TOY = ["--suite", "tests.toy_suite:SUITE", "--tasks", "reach-left,reach-right"]
@@ -111,6 +111,19 @@ def test_check_names_the_entry_whose_output_was_edited_and_the_one_whose_input_c
     problems = check(Manifest.load(copy / "manifest.json"))
     assert any(p.startswith("demos: runs/demos is not what") for p in problems)
     assert any(p.startswith("policy: made from demos at digest") for p in problems)
+
+
+def test_adopt_pins_committed_inputs_and_leaves_an_open_input_under_runs_open(made, tmp_path):
+    root, path = made
+    raw = json.loads(path.read_text())
+    raw["root"] = str(root)
+    raw["entries"]["policy_copy"] = {**raw["entries"]["policy"], "inputs": {"demos": None, "policy": None}}
+    raw["entries"]["policy_copy"].pop("digest")
+    (tmp_path / "manifest.json").write_text(json.dumps(raw))
+    manifest = Manifest.load(tmp_path / "manifest.json")
+    assert adopt(manifest, ["policy_copy"], say=lambda _: None) == 3  # its inputs too: demos, policy
+    inputs = Manifest.load(tmp_path / "manifest.json").entries["policy_copy"].inputs
+    assert inputs == {"demos": None, "policy": manifest.entries["policy"].digest}
 
 
 def test_a_manifest_with_a_cycle_or_an_unknown_input_is_refused_in_one_line(tmp_path, capsys):
