@@ -76,6 +76,16 @@ def write_tables(root: str | Path, dest: str | Path | None = None, prefix: str =
     return written
 
 
+def write_table(frame, path: str | Path) -> Path:
+    """One compact table (a frame of scalars and small arrays) as Parquet at ``path``, atomically."""
+    from fabrivla_rl.data.atomic import atomic_write_bytes
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, _parquet_bytes(compact(frame)))
+    return path
+
+
 def _with_rollouts(episodes, buffer):
     """Episode rows with their plan item's ``rollout`` (its policy-noise seed), so that a row names its episode."""
     if len(episodes) and "rollout" not in episodes:

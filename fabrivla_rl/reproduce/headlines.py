@@ -147,7 +147,34 @@ def check_demo(out, report: dict) -> list[str]:
     return p
 
 
-#: study kind (the ``study`` command's second word; ``demo`` for the demo) -> (report file, its headline check)
+def check_jcac(out, report: dict) -> list[str]:
+    """Table 2: per method q̂ (the ⌈(n+1)(1−α)⌉-th smallest calibration score), test coverage (score <= q̂),
+    mean and p90 max radius (q̂ times the scales), and coverage per task."""
+    p = _Problems()
+    scores = tables(out, "scores")
+    for label, row in report["methods"].items():
+        mine = scores[scores["method"] == label]
+        calibration, test = (mine[mine["split"] == s] for s in ("calibration", "test"))
+        p.same(
+            f"{label} (calibration, test) decisions",
+            (len(calibration), len(test)),
+            (report["n"]["calibration"], report["n"]["test"]),
+        )
+        rank = int(np.ceil((len(calibration) + 1) * (1 - report["alpha"])))
+        q_hat = float(np.sort(calibration["score"].to_numpy())[rank - 1])
+        p.same(f"{label} q̂", q_hat, row["q_hat"])
+        covered = test["score"] <= q_hat
+        p.same(f"{label} coverage", float(covered.mean()), row["coverage"])
+        p.same(f"{label} mean radius", q_hat * float(test["sigma_mean"].mean()), row["mean_radius"])
+        p.same(f"{label} p90 max radius", float(np.percentile(q_hat * test["sigma_max"], 90)), row["p90_max_radius"])
+        for task, cell in row["per_task"].items():
+            hits = covered[test["task"] == task]
+            p.same(f"{label} {task} (n, covered)", (len(hits), int(hits.sum())), (cell["n"], cell["covered"]))
+    return p
+
+
+#: study kind (the ``study`` command's second word; ``demo`` for the demo; ``jcac`` for Table 2)
+#: -> (report file, its headline check)
 CHECKS = {
     "stress": ("stress_report.json", check_stress),
     "closed-loop-coverage": ("closed_loop_report.json", check_closed_loop),
@@ -156,11 +183,14 @@ CHECKS = {
     "d1t": ("d1t_report.json", check_d1t),
     "ablation": ("ablation_report.json", check_ablation),
     "demo": ("report.json", check_demo),
+    "jcac": ("calibration_report.json", check_jcac),
 }
 
 
 def kind_of(command: list[str]) -> str | None:
-    """The headline kind of a manifest entry's command: a study's kind, ``demo``, or ``None``."""
+    """The headline kind of a manifest entry's command: a study's kind, ``demo``, ``jcac``, or ``None``."""
     if command[:1] == ["study"]:
         return command[1] if len(command) > 1 else None
+    if command[:1] in (["jcac-study"], ["calibrate"]):
+        return "jcac"
     return "demo" if command[:1] == ["demo"] else None

@@ -8,6 +8,7 @@ from fabrivla_rl.errors import DataError
 from fabrivla_rl.policies.jcac.decisions import load_decisions
 from fabrivla_rl.policies.jcac.design import HeadDesign
 from fabrivla_rl.studies.jcac.run import design_heads, run_study
+from tests import study_tables
 
 QUIET = {"progress": False, "say": lambda *a, **k: None}
 GRID = {"transformer": {"standardize": [False, True]}, "mlp": {"sigma_min": [1e-3, 1e-2]}}
@@ -49,6 +50,7 @@ def test_design_is_frozen_first_and_the_study_reports_per_task_coverage(toy_chec
     assert 0 <= report["context_shift"]["test_flagged"] <= 1
     assert (out / "radius_by_task.png").exists() and (out / "context_shift.png").exists()
     assert "Coverage per task" in (out / "calibration_report.md").read_text()
+    study_tables.assert_headlines_recompute(out, "jcac")  # Table 2 from its committed-form table
 
     # the study in another folder, reading the frozen design where stage 1 wrote it (jcac-study --design)
     elsewhere = tmp_path / "artifact"

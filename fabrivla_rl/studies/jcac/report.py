@@ -15,15 +15,19 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import torch
 
 from fabrivla_rl.analysis.calibration_metrics import coverage_by_group, coverage_curve, joint_inside, table2_row
+from fabrivla_rl.data.tables import write_table
 from fabrivla_rl.policies.jcac.calibrated import fit_calibrated_head
 from fabrivla_rl.policies.jcac.conformal import conformal_quantile, joint_scores
 from fabrivla_rl.policies.jcac.decisions import as_decisions, episode_ids
 from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
 
 METHODS = {"global": "Global radius", "mlp": "MLP head", "transformer": "JCAC"}
+#: per method and decision of the calibration and test splits: score, scales, largest residual
+SCORES_TABLE = "scores.parquet"
 ALPHA_GRID = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5]
 
 
@@ -57,7 +61,7 @@ def run_calibration_study(
         "methods": {},
     }
     curves, scatter = {}, {}
-    sigmas = {}
+    sigmas, score_rows = {}, []
     test_tasks = [tasks[i] for i in tables["test"]["task_index"].tolist()]
     for kind, label in METHODS.items():
         cfg = replace(base, kind=kind) if design is None else design.config(kind, base)
@@ -81,6 +85,8 @@ def run_calibration_study(
         sigmas[kind] = (art, sigma_test)
         test_scores = joint_scores(test.reference, test.prefix, sigma_test).numpy()
         curves[label] = coverage_curve(test_scores, cal_scores.numpy(), ALPHA_GRID, conformal_quantile)
+        for split, scores in (("calibration", cal_scores.numpy()), ("test", test_scores)):
+            score_rows.append(_score_rows(head, data[split], scores, split, label, tables[split], tasks))
         report["methods"][label] = {
             "q_hat": art.q_hat,
             "head_parameters": sum(p.numel() for p in head.parameters()),
@@ -97,12 +103,36 @@ def run_calibration_study(
         report["methods"][label]["per_task"] = coverage_by_group(joint_inside(radius, residual), test_tasks, 1 - alpha)
         scatter[label] = (radius.reshape(len(radius), -1).max(1), residual.reshape(len(residual), -1).max(1))
     report["coverage_vs_alpha"] = {"alphas": ALPHA_GRID, **curves}
+    write_table(pd.concat(score_rows, ignore_index=True), out / "tables" / SCORES_TABLE)
     (out / "calibration_report.json").write_text(json.dumps(report, indent=2))
     (out / "calibration_report.md").write_text(to_markdown(report))
     plot(scatter, curves, out)
     if len(set(test_tasks)) > 1:
         plot_by_task(*scatter[METHODS["transformer"]], test_tasks, global_radius, out / "radius_by_task.png")
     return report
+
+
+def _score_rows(head, decisions, scores, split: str, label: str, table, tasks: list[str]):
+    """One row per decision of ``split`` under one method: what Table 2 is computed from, without the prefixes.
+
+    A decision is covered iff its score <= q̂; its radii are q̂ times its scales, so coverage, q̂ and
+    the radius columns of Table 2 follow from these rows (``fabrivla_rl.reproduce.headlines``).
+    """
+    with torch.no_grad():
+        sigma = head(decisions.prefix, decisions.context, decisions.state).flatten(1)
+    residual = (decisions.reference - decisions.prefix).abs().flatten(1)
+    return pd.DataFrame(
+        {
+            "split": split,
+            "method": label,
+            "task": [tasks[i] for i in table["task_index"].tolist()],
+            "seed": table["seed"].tolist(),  # the episode's layout seed: (task, seed) names it
+            "score": np.asarray(scores, dtype=np.float64),
+            "sigma_mean": sigma.double().mean(1).numpy(),
+            "sigma_max": sigma.max(1).values.double().numpy(),
+            "max_residual": residual.max(1).values.double().numpy(),
+        }
+    )
 
 
 def to_markdown(report: dict) -> str:

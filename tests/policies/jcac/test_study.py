@@ -75,6 +75,14 @@ def test_calibration_study_writes_table2(tmp_path):
     ):
         assert (tmp_path / name).stat().st_size > 100
     assert "| JCAC |" in (tmp_path / "calibration_report.md").read_text()
+    from tests.study_tables import assert_headlines_recompute
+
+    assert_headlines_recompute(tmp_path, "jcac")  # Table 2 from tables/scores.parquet, with pandas alone
+    report_edited = json.loads((tmp_path / "calibration_report.json").read_text())
+    report_edited["methods"]["JCAC"]["coverage"] -= 0.01
+    from fabrivla_rl.reproduce.headlines import check_jcac
+
+    assert any(line.startswith("JCAC coverage") for line in check_jcac(tmp_path, report_edited))
     assert json.loads((tmp_path / "calibration_report.json").read_text())["units"] == "env action units"
     tables["test"] = _table(400, 120_000, rng)  # the same episodes as calibration
     with pytest.raises(CalibrationError, match="both the calibration and the test"):
