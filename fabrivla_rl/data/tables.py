@@ -56,7 +56,6 @@ def write_tables(root: str | Path, dest: str | Path | None = None, prefix: str =
         [PosixPath('artifacts/stress_mt10_v3/tables/run.episodes.parquet'), ...]
     """
     from fabrivla_rl.data import RunBuffer
-    from fabrivla_rl.data.atomic import atomic_write_bytes
 
     root = Path(root)
     dest = Path(dest) if dest is not None else root / TABLES
@@ -65,14 +64,9 @@ def write_tables(root: str | Path, dest: str | Path | None = None, prefix: str =
         buffer = RunBuffer(run)
         name = prefix + table_name(root, run)
         episodes = _with_rollouts(buffer.episodes_frame(), buffer)
+        episodes.attrs["run"] = buffer.record()  # what re-collecting an episode needs (reproduce --check)
         for kind, frame in (("episodes", episodes), ("decisions", buffer.decisions_frame())):
-            path = dest / f"{name}.{kind}.parquet"
-            dest.mkdir(parents=True, exist_ok=True)
-            table = compact(frame)
-            if kind == "episodes":  # what re-collecting an episode needs: its run's settings (reproduce --check)
-                table.attrs["run"] = buffer.record()
-            atomic_write_bytes(path, _parquet_bytes(table))
-            written.append(path)
+            written.append(write_table(frame, dest / f"{name}.{kind}.parquet"))
     return written
 
 
@@ -128,17 +122,13 @@ def compact(frame):
     same_as = {}
     for column, other in SAME_AS.items():
         if column in keep and other in keep:
-            keep[column] = [None if _equal(a, b) else a for a, b in zip(keep[column], keep[other])]
+            keep[column] = [None if np.array_equal(a, b) else a for a, b in zip(keep[column], keep[other])]
             same_as[column] = other
     out = frame.__class__(keep)
     out.attrs.update(frame.attrs)
     out.attrs["shapes"] = shapes
     out.attrs["same_as"] = same_as
     return out
-
-
-def _equal(a, b) -> bool:
-    return a is not None and b is not None and np.array_equal(np.asarray(a), np.asarray(b))
 
 
 def read_table(path: str | Path):

@@ -23,12 +23,14 @@ from fabrivla_rl.policies.jcac.heads import ScaleHeadConfig
 
 @dataclass
 class CalibratedHead:
-    """A fitted scale head, its calibration artifact, its training history and calibration scores."""
+    """A fitted scale head, its calibration artifact, its training history, and the calibration
+    decisions' scores and scales σ (what Table 2's scores table records)."""
 
     head: torch.nn.Module
     artifact: Calibration
     history: dict
     calibration_scores: torch.Tensor
+    calibration_sigma: torch.Tensor
 
 
 def fit_calibrated_head(
@@ -69,4 +71,4 @@ def fit_calibrated_head(
         tasks=calibration_tasks,
         max_sigma=None if calibration_tasks is None else sigma.flatten(1).amax(1),
     )
-    return CalibratedHead(head, artifact, history, scores)
+    return CalibratedHead(head, artifact, history, scores, sigma)

@@ -63,6 +63,8 @@ def run_calibration_study(
     curves, scatter = {}, {}
     sigmas, score_rows = {}, []
     test_tasks = [tasks[i] for i in tables["test"]["task_index"].tolist()]
+    scored = ("calibration", "test")
+    largest_residual = {s: (data[s].reference - data[s].prefix).abs().flatten(1).max(1).values for s in scored}
     for kind, label in METHODS.items():
         cfg = replace(base, kind=kind) if design is None else design.config(kind, base)
         fit = {"epochs": epochs} if design is None else design.fit
@@ -85,8 +87,12 @@ def run_calibration_study(
         sigmas[kind] = (art, sigma_test)
         test_scores = joint_scores(test.reference, test.prefix, sigma_test).numpy()
         curves[label] = coverage_curve(test_scores, cal_scores.numpy(), ALPHA_GRID, conformal_quantile)
-        for split, scores in (("calibration", cal_scores.numpy()), ("test", test_scores)):
-            score_rows.append(_score_rows(head, data[split], scores, split, label, tables[split], tasks))
+        for split, scores, sigma in (
+            ("calibration", cal_scores, fitted.calibration_sigma),
+            ("test", test_scores, sigma_test),
+        ):
+            rows = _score_rows(scores, sigma, largest_residual[split], tables[split], tasks)
+            score_rows.append(rows.assign(split=split, method=label)[["split", "method", *rows.columns]])
         report["methods"][label] = {
             "q_hat": art.q_hat,
             "head_parameters": sum(p.numel() for p in head.parameters()),
@@ -112,25 +118,21 @@ def run_calibration_study(
     return report
 
 
-def _score_rows(head, decisions, scores, split: str, label: str, table, tasks: list[str]):
-    """One row per decision of ``split`` under one method: what Table 2 is computed from, without the prefixes.
+def _score_rows(scores, sigma, largest_residual, table, tasks: list[str]) -> pd.DataFrame:
+    """One row per decision of a split under one method: what Table 2 is computed from, without the prefixes.
 
     A decision is covered iff its score <= q̂; its radii are q̂ times its scales, so coverage, q̂ and
     the radius columns of Table 2 follow from these rows (``fabrivla_rl.reproduce.headlines``).
     """
-    with torch.no_grad():
-        sigma = head(decisions.prefix, decisions.context, decisions.state).flatten(1)
-    residual = (decisions.reference - decisions.prefix).abs().flatten(1)
+    sigma = sigma.flatten(1)
     return pd.DataFrame(
         {
-            "split": split,
-            "method": label,
             "task": [tasks[i] for i in table["task_index"].tolist()],
             "seed": table["seed"].tolist(),  # the episode's layout seed: (task, seed) names it
             "score": np.asarray(scores, dtype=np.float64),
             "sigma_mean": sigma.double().mean(1).numpy(),
             "sigma_max": sigma.max(1).values.double().numpy(),
-            "max_residual": residual.max(1).values.double().numpy(),
+            "max_residual": largest_residual.double().numpy(),
         }
     )
 
