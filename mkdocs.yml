@@ -58,13 +58,12 @@ nav:
   - Known limits: limits.md
   - Tests that guard the architecture: tests.md
   - Results (committed reports):
-      - MT10 JCAC, Table 2: results/jcac_mt10_v3/calibration_report.md
-      - MT10 JCAC head design: results/jcac_mt10_v3/head_design.md
-      - Stress study: results/stress_mt10_v3/stress_report.md
+      - MT10 JCAC, Table 2: results/jcac_mt10_v3_mw312/calibration_report.md
+      - MT10 JCAC head design: results/jcac_mt10_v3_mw312/head_design.md
+      - Stress study: results/stress_mt10_v3_mw312/stress_report.md
       - Stress study, expert displacement: results/expert_displacement/expert_displacement.md
-      - Clean ranking: results/ranking_mt10_v3/stress_report.md
-      - Closed-loop coverage: results/closed_loop_mt10_v3/closed_loop_report.md
-      - On-policy JCAC: results/on_policy_mt10/on_policy_report.md
+      - Clean ranking: results/ranking_mt10_v3_mw312/stress_report.md
+      - On-policy JCAC: results/on_policy_mt10_mw312/on_policy_report.md
       - LIBERO-safety study: results/libero_safety/libero_safety_report.md
       - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla/libero_safety_report.md
       - D1-T deployment (v2 policy): results/d1t_deployment_v2/d1t_report.md

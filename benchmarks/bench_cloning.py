@@ -27,7 +27,7 @@ import fabrivla_rl  # noqa: F401
 from fabrivla_rl.collectors import CollectConfig, build_plan, collect
 from fabrivla_rl.policies.loading import load_collection_policy
 
-POLICY, JCAC = "artifact:reference_policy_v3/checkpoint", "artifacts/jcac_mt10_v3/calibration_transformer.json"
+POLICY, JCAC = "artifact:reference_policy_v3/checkpoint", "artifacts/jcac_mt10_v3_mw312/calibration_transformer.json"
 
 
 def run(setting: str, threshold: float, loaded, args) -> dict:
@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--first-episode", type=int, default=300, help="eval episodes outside every study's")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--thresholds", default="artifacts/closed_loop_mt10_v3/thresholds.json")
+    parser.add_argument("--thresholds", default="artifacts/closed_loop_mt10_v3_mw312/thresholds.json")
     parser.add_argument("--out", default="benchmarks/results/bench_cloning.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

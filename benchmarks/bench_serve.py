@@ -114,7 +114,7 @@ def in_process(policy: str, jcac: str, td, repeats: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--policy", default="artifact:reference_policy_v3/checkpoint")
-    parser.add_argument("--jcac", default="artifacts/jcac_mt10_v3/calibration_transformer.json")
+    parser.add_argument("--jcac", default="artifacts/jcac_mt10_v3_mw312/calibration_transformer.json")
     parser.add_argument("--requests", type=int, default=8, help="requests per client")
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the server and of this process")
     parser.add_argument("--batch-wait-ms", type=float, default=20.0)

@@ -6,7 +6,7 @@ is listed as pending; a previous report pruned from the tree is read from git at
 :data:`PRUNED_AT`, the last commit that held it.
 
 Usage:
-    .venv/bin/python scripts/changes_table.py            # prints the table (docs/reproduce.md pastes it)
+    .venv/bin/python scripts/changes_table.py            # prints the two tables (docs/reproduce.md pastes them)
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ PRUNED_AT = "6b2a644"  # the last commit with the superseded D1-T v1 studies (an
 
 
 RERUN_FROM = "28bfd5a"  # the last commit with the first runs of the studies re-run with their tables since
+MW311_AT = "694c62e"  # the last commit with the MT10 v3 chain on its Meta-World 3.1.1 JCAC set
 
 
 def _report(path: str, at: str | None = None) -> dict:
@@ -174,25 +175,25 @@ PAIRS = (
         "MT10 Table 2 (v1 → v3 reference)",
         jcac_rows,
         "jcac_mt10/calibration_report.json",
-        "jcac_mt10_v3/calibration_report.json",
+        "jcac_mt10_v3_mw312/calibration_report.json",
     ),
     (
         "MT10 stress (v1 → v3 reference)",
         stress_rows,
         "stress_mt10/stress_report.json",
-        "stress_mt10_v3/stress_report.json",
+        "stress_mt10_v3_mw312/stress_report.json",
     ),
     (
         "MT10 clean ranking (v1 → v3 reference)",
         stress_rows,
         "ranking_mt10/stress_report.json",
-        "ranking_mt10_v3/stress_report.json",
+        "ranking_mt10_v3_mw312/stress_report.json",
     ),
     (
         "MT10 closed-loop coverage (v1 → v3 reference)",
         closed_loop_rows,
         "closed_loop_mt10/closed_loop_report.json",
-        "closed_loop_mt10_v3/closed_loop_report.json",
+        "closed_loop_mt10_v3_mw312/closed_loop_report.json",
     ),
     (
         "D1-T deployment (v1 → v2 policy)",
@@ -208,10 +209,10 @@ PAIRS = (
         RERUN_FROM,
     ),
     (
-        "MT10 on-policy JCAC (the same v3 reference, re-run)",
+        "MT10 on-policy JCAC (the same v3 reference, first run → re-declared on the 3.1.2 JCAC set)",
         on_policy_rows,
         "on_policy_mt10/on_policy_report.json",
-        "on_policy_mt10/on_policy_report.json",
+        "on_policy_mt10_mw312/on_policy_report.json",
         RERUN_FROM,
     ),
     (
@@ -231,9 +232,22 @@ PAIRS = (
 )
 
 
-def table() -> str:
-    lines = ["| figure | previous policy | current policy |", "|---|---|---|"]
-    for label, rows, old, new, *at in PAIRS:
+#: the MT10 chain on the v3 reference: its JCAC set built under Meta-World 3.1.1 -> rebuilt under 3.1.2
+MW312_PAIRS = tuple(
+    (f"{what} (3.1.1 → 3.1.2 set)", rows, f"{name}/{report}", f"{name}_mw312/{report}", MW311_AT)
+    for what, rows, name, report in (
+        ("MT10 Table 2", jcac_rows, "jcac_mt10_v3", "calibration_report.json"),
+        ("MT10 stress", stress_rows, "stress_mt10_v3", "stress_report.json"),
+        ("MT10 clean ranking", stress_rows, "ranking_mt10_v3", "stress_report.json"),
+        ("MT10 closed-loop coverage", closed_loop_rows, "closed_loop_mt10_v3", "closed_loop_report.json"),
+        ("MT10 on-policy JCAC", on_policy_rows, "on_policy_mt10", "on_policy_report.json"),
+    )
+)
+
+
+def table(pairs=PAIRS, columns: tuple[str, str] = ("previous policy", "current policy")) -> str:
+    lines = [f"| figure | {columns[0]} | {columns[1]} |", "|---|---|---|"]
+    for label, rows, old, new, *at in pairs:
         if not (ARTIFACTS / new).exists():
             lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
             continue
@@ -249,3 +263,4 @@ def table() -> str:
 
 if __name__ == "__main__":
     print(table())
+    print(table(MW312_PAIRS, ("JCAC set under Meta-World 3.1.1", "under 3.1.2")))

@@ -9,7 +9,7 @@ records time (``latency_s``), so the same run writes the same bytes. Anyone reco
 with pandas alone::
 
     import pandas as pd
-    episodes = pd.read_parquet("artifacts/stress_mt10_v3/tables/run.episodes.parquet")
+    episodes = pd.read_parquet("artifacts/stress_mt10_v3_mw312/tables/run.episodes.parquet")
     episodes.groupby("condition")["success"].mean()
 
 A decision's ``observed_state`` is null where it equals its ``true_state`` (no observation
@@ -52,8 +52,8 @@ def write_tables(root: str | Path, dest: str | Path | None = None, prefix: str =
     whose runs live outside its folder names them with ``prefix`` as if they were inside it.
 
     Examples:
-        >>> write_tables("artifacts/stress_mt10_v3")  # doctest: +SKIP
-        [PosixPath('artifacts/stress_mt10_v3/tables/run.episodes.parquet'), ...]
+        >>> write_tables("artifacts/stress_mt10_v3_mw312")  # doctest: +SKIP
+        [PosixPath('artifacts/stress_mt10_v3_mw312/tables/run.episodes.parquet'), ...]
     """
     from fabrivla_rl.data import RunBuffer
 

@@ -71,7 +71,7 @@ class ContextTriggeredReplanning(TensorDictModuleBase):
     """Writes ``prefix_length``: ``short_steps`` where the context monitor flags the query, else H_e.
 
     Examples:
-        >>> rule = ContextTriggeredReplanning("artifacts/jcac_mt10_v3/context_shift", n_exec=5)  # doctest: +SKIP
+        >>> rule = ContextTriggeredReplanning("artifacts/jcac_mt10_v3_mw312/context_shift", n_exec=5)  # doctest: +SKIP
         >>> rule(td)["prefix_length"]  # 1 where the kNN score exceeds the monitor's threshold  # doctest: +SKIP
     """
 

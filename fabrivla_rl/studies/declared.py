@@ -89,7 +89,7 @@ class DeclaredPlan:
 
     Examples:
         >>> plan = DeclaredPlan("runs/stress", "artifact:reference_policy_v3/checkpoint",
-        ...                     "artifacts/jcac_mt10_v3/calibration_transformer.json", conditions=("nominal", "delay@1"))
+        ...                     "artifacts/jcac_mt10_v3_mw312/calibration_transformer.json", conditions=("nominal", "delay@1"))
         >>> plan.fingerprint() == DeclaredPlan(**{**plan.to_dict(), "workers": 1}).fingerprint()  # how to run
         True
         >>> plan.fingerprint() == DeclaredPlan(**{**plan.to_dict(), "out": "elsewhere"}).fingerprint()  # where

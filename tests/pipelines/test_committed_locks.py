@@ -72,6 +72,6 @@ def test_paths_leave_the_fingerprint_and_settings_change_it(tmp_path):
 
 
 def test_an_unset_horizon_leaves_the_fingerprint_and_a_set_one_changes_it():
-    plan = load_study_plan(ROOT / "artifacts" / "stress_mt10_v3" / "plan.json")
+    plan = load_study_plan(ROOT / "artifacts" / "stress_mt10_v3_mw312" / "plan.json")
     assert replace(plan, max_episode_steps=None).fingerprint() == plan.fingerprint()
     assert replace(plan, max_episode_steps=200).fingerprint() != plan.fingerprint()

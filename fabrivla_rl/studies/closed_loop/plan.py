@@ -39,8 +39,8 @@ class ClosedLoopPlan(DeclaredPlan):
     """A declared closed-loop coverage study (a :class:`~fabrivla_rl.studies.declared.DeclaredPlan` plus what this study adds).
 
     Examples:
-        >>> plan = ClosedLoopPlan("artifacts/closed_loop_mt10_v3", "artifact:reference_policy_v3/checkpoint",
-        ...                       "artifacts/jcac_mt10_v3/calibration_transformer.json", episodes=3,
+        >>> plan = ClosedLoopPlan("artifacts/closed_loop_mt10_v3_mw312", "artifact:reference_policy_v3/checkpoint",
+        ...                       "artifacts/jcac_mt10_v3_mw312/calibration_transformer.json", episodes=3,
         ...                       conditions=("nominal", "delay@1"), curve_quantiles=(0.5,))
         >>> [name for name, _, _ in plan.rules()]
         ['fixed-h5', 'replan-q75', 'replan-q50']
@@ -50,11 +50,13 @@ class ClosedLoopPlan(DeclaredPlan):
 
     coverage_episodes: int = 0  # expert-state coverage comes from the reports named below
     calibration_decisions: str = "runs/jcac_mt10_v3_decisions/calibration"  # the artifact's calibration split
-    calibration_report: str | None = "artifacts/jcac_mt10_v3/calibration_report.json"  # clean expert-state coverage
-    stress_report: str | None = (
-        "artifacts/stress_mt10_v3/stress_report.json"  # expert-state coverage per static condition
+    calibration_report: str | None = (
+        "artifacts/jcac_mt10_v3_mw312/calibration_report.json"  # clean expert-state coverage
     )
-    context_monitor: str | None = "artifacts/jcac_mt10_v3/context_shift"
+    stress_report: str | None = (
+        "artifacts/stress_mt10_v3_mw312/stress_report.json"  # expert-state coverage per static condition
+    )
+    context_monitor: str | None = "artifacts/jcac_mt10_v3_mw312/context_shift"
     reference_fraction: float = 1.0
     aci_gamma: float = 0.02
     tracking_lr: float = 0.5  # quantile tracking of the multiplier (score units per step)

@@ -23,7 +23,7 @@ class StressPlan(DeclaredPlan):
 
     Examples:
         >>> plan = StressPlan("runs/stress", "artifact:reference_policy_v3/checkpoint",
-        ...                   "artifacts/jcac_mt10_v3/calibration_transformer.json", episodes=4, conditions=("nominal", "delay@1"))
+        ...                   "artifacts/jcac_mt10_v3_mw312/calibration_transformer.json", episodes=4, conditions=("nominal", "delay@1"))
         >>> plan.fingerprint() == StressPlan(**{**plan.to_dict(), "workers": 1}).fingerprint()  # workers do not count
         True
     """
