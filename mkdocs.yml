@@ -63,6 +63,7 @@ nav:
       - Stress study: results/stress_mt10_v3_mw312/stress_report.md
       - Stress study, expert displacement: results/expert_displacement/expert_displacement.md
       - Clean ranking: results/ranking_mt10_v3_mw312/stress_report.md
+      - Closed-loop coverage: results/closed_loop_mt10_v3_mw312/closed_loop_report.md
       - On-policy JCAC: results/on_policy_mt10_mw312/on_policy_report.md
       - LIBERO-safety study: results/libero_safety/libero_safety_report.md
       - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla/libero_safety_report.md
