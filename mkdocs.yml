@@ -67,7 +67,7 @@ nav:
       - On-policy JCAC: results/on_policy_mt10_mw312/on_policy_report.md
       - LIBERO-safety study: results/libero_safety/libero_safety_report.md
       - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla/libero_safety_report.md
-      - D1-T deployment (v2 policy): results/d1t_deployment_v2/d1t_report.md
+      - D1-T deployment (v2 policy): results/d1t_deployment_v2_rebuilt/d1t_report.md
       - Ablation (small): results/ablation_small/ablation_report.md
       - Calibration (small): results/calibration_small/calibration_report.md
       - The demo's report: results/demo/report.md

@@ -22,6 +22,7 @@ PRUNED_AT = "6b2a644"  # the last commit with the superseded D1-T v1 studies (an
 
 RERUN_FROM = "28bfd5a"  # the last commit with the first runs of the studies re-run with their tables since
 MW311_AT = "694c62e"  # the last commit with the MT10 v3 chain on its Meta-World 3.1.1 JCAC set
+UNSEEDED_AT = "99d95a9"  # the last commit with the D1-T and LIBERO JCAC sets fitted before head fits were seeded
 
 
 def _report(path: str, at: str | None = None) -> dict:
@@ -77,6 +78,14 @@ def jcac_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
             _ci(b["coverage"], b["coverage_wilson95"]),
         ),
         (f"{label}: JCAC mean radius (env units)", f"{a['mean_radius']:.3f}", f"{b['mean_radius']:.3f}"),
+    ] + [
+        (
+            f"{label}: {name} coverage",
+            _ci(old["methods"][name]["coverage"], old["methods"][name]["coverage_wilson95"]),
+            _ci(new["methods"][name]["coverage"], new["methods"][name]["coverage_wilson95"]),
+        )
+        for name in ("MLP head",)
+        if name in old["methods"] and name in new["methods"]
     ]
 
 
@@ -199,13 +208,13 @@ PAIRS = (
         "D1-T deployment (v1 → v2 policy)",
         d1t_rows,
         "d1t_deployment/d1t_report.json",
-        "d1t_deployment_v2/d1t_report.json",
+        "d1t_deployment_v2_rebuilt/d1t_report.json",
     ),
     (
         "LIBERO-safety, FabriVLA (the same policy, re-run)",
         libero_rows,
         "libero_safety/libero_safety_report.json",
-        "libero_safety/libero_safety_report.json",
+        "libero_safety_rebuilt/libero_safety_report.json",
         RERUN_FROM,
     ),
     (
@@ -226,7 +235,7 @@ PAIRS = (
         "LIBERO-safety, TinyVLA (the same policy, resumed)",
         libero_rows,
         "libero_safety_tinyvla/libero_safety_report.json",
-        "libero_safety_tinyvla/libero_safety_report.json",
+        "libero_safety_tinyvla_rebuilt/libero_safety_report.json",
         RERUN_FROM,
     ),
 )
@@ -245,17 +254,42 @@ MW312_PAIRS = tuple(
 )
 
 
+#: the D1-T and LIBERO sets rebuilt in place by reproduce (seeded head fits, a scores table), their studies re-declared
+REBUILT_PAIRS = tuple(
+    (f"{what} (earlier → rebuilt set)", rows, old, new, UNSEEDED_AT)
+    for what, rows, old, new in (
+        ("D1-T JCAC set", jcac_rows, "d1t_policy_v2/jcac/calibration_report.json", None),
+        ("D1-T deployment", d1t_rows, "d1t_deployment_v2/d1t_report.json", "d1t_deployment_v2_rebuilt/d1t_report.json"),
+        ("LIBERO FabriVLA JCAC set", jcac_rows, "libero_policy/jcac/calibration_report.json", None),
+        (
+            "LIBERO-safety, FabriVLA",
+            libero_rows,
+            "libero_safety/libero_safety_report.json",
+            "libero_safety_rebuilt/libero_safety_report.json",
+        ),
+        ("LIBERO TinyVLA JCAC set", jcac_rows, "libero_tinyvla/jcac/calibration_report.json", None),
+        (
+            "LIBERO-safety, TinyVLA",
+            libero_rows,
+            "libero_safety_tinyvla/libero_safety_report.json",
+            "libero_safety_tinyvla_rebuilt/libero_safety_report.json",
+        ),
+    )
+    for new in [new or old]  # a set rebuilt in place: the same path, read from the tree
+)
+
+
 def table(pairs=PAIRS, columns: tuple[str, str] = ("previous policy", "current policy")) -> str:
     lines = [f"| figure | {columns[0]} | {columns[1]} |", "|---|---|---|"]
     for label, rows, old, new, *at in pairs:
+        folder = Path(new).parent  # the entry's output: a study's folder, or a JCAC set's
+        name = str(folder).replace("/", "_")  # its manifest entry
         if not (ARTIFACTS / new).exists():
-            lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]}` |")
+            lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {name}` |")
             continue
         before, after = _report(old, *at), _report(new)
-        if at and not (ARTIFACTS / new.split("/")[0] / "tables").is_dir():  # a re-run writes its tables
-            lines.append(
-                f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {new.split('/')[0]} --force` |"
-            )
+        if at and not (ARTIFACTS / folder / "tables").is_dir():  # a re-run writes its tables
+            lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {name} --force` |")
             continue
         lines += [f"| {a} | {b} | {c} |" for a, b, c in rows(before, after, label)]
     return "\n".join(lines) + "\n"
@@ -264,3 +298,4 @@ def table(pairs=PAIRS, columns: tuple[str, str] = ("previous policy", "current p
 if __name__ == "__main__":
     print(table())
     print(table(MW312_PAIRS, ("JCAC set under Meta-World 3.1.1", "under 3.1.2")))
+    print(table(REBUILT_PAIRS, ("earlier JCAC set", "rebuilt set")))

@@ -33,6 +33,10 @@ from fabrivla_rl.errors import ConfigurationError, DataError
 VERSION = 1
 
 
+def _spec(entry: Entry) -> dict:
+    return {k: v for k, v in asdict(entry).items() if k != "name" and not (k == "environment" and v is None)}
+
+
 @dataclass
 class Entry:
     """One result: how it is made, from what, and what it was.
@@ -104,12 +108,16 @@ class Manifest:
         manifest.order()  # refuses a cycle
         return manifest
 
-    def save(self, path: str | Path | None = None) -> None:
+    def save(self, path: str | Path | None = None, only: list[str] | None = None) -> None:
+        """Write the manifest; with ``only``, write those entries into the file as it is now.
+
+        A long ``reproduce`` records each step with ``only`` = that step, so an entry declared or
+        pruned in the file while it runs (hours, for a study) survives its writes."""
         path = Path(path or self.path_)
-        entries = {
-            name: {k: v for k, v in asdict(e).items() if k != "name" and not (k == "environment" and v is None)}
-            for name, e in self.entries.items()
-        }
+        entries = {name: _spec(e) for name, e in self.entries.items()}
+        if only is not None and path.exists():
+            current = json.loads(path.read_text())["entries"]
+            entries = current | {name: entries[name] for name in only}
         root = Path(_relative(self.root, path.parent))
         path.write_text(json.dumps({"version": VERSION, "root": str(root), "entries": entries}, indent=2) + "\n")
 

@@ -174,7 +174,7 @@ def reproduce(
             # of it (its run buffers are gone): the longer of the two times is what a regeneration takes
             kept = max(entry.seconds, seconds) if state == CURRENT and entry.seconds is not None else seconds
             _record(manifest, entry, digest, kept)
-            manifest.save()  # a later step that fails keeps what this one recorded
+            manifest.save(only=[entry.name])  # a later step that fails keeps what this one recorded
         elif entry.tolerance is not None and previous is not None:
             _compare_within(entry, previous, out)
         elif digest != entry.digest:
@@ -189,8 +189,6 @@ def reproduce(
             shutil.rmtree(previous, ignore_errors=True) if previous.is_dir() else previous.unlink()
         say(f"    {entry.name}: {_minutes(seconds)}, digest {digest} {'recorded' if update else 'as recorded'}")
         done.append(record)
-    if update and done:
-        manifest.save()
     return done
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from fabrivla_rl.cli import main
-from fabrivla_rl.reproduce import Manifest, adopt, check
+from fabrivla_rl.reproduce import Manifest, adopt, check, reproduce
 
 ROOT = Path(__file__).resolve().parents[2]
 TOY = ["--suite", "tests.toy_suite:SUITE", "--tasks", "reach-left,reach-right"]
@@ -137,3 +137,21 @@ def test_a_manifest_with_a_cycle_or_an_unknown_input_is_refused_in_one_line(tmp_
         assert main(["reproduce", "--manifest", str(path), "--dry-run"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
+
+
+def test_an_entry_declared_in_the_file_while_a_step_runs_survives_the_step_s_record(tmp_path):
+    path = tmp_path / "manifest.json"
+    step = {"kind": "result", "command": ["demo", "--out", "{out}"], "out": "artifacts/made"}
+    path.write_text(json.dumps({"version": 1, "root": ".", "entries": {"made": step}}))
+
+    def runner(argv):  # the step writes its output; meanwhile a user declares another entry in the file
+        Path(argv[-1]).mkdir(parents=True, exist_ok=True)
+        (Path(argv[-1]) / "report.json").write_text('{"x": 1}')
+        raw = json.loads(path.read_text())
+        raw["entries"]["declared"] = {**step, "out": "artifacts/declared"}
+        path.write_text(json.dumps(raw))
+
+    reproduce(Manifest.load(path), ["made"], update=True, say=lambda line: None, runner=runner)
+    saved = json.loads(path.read_text())["entries"]
+    assert saved["declared"]["out"] == "artifacts/declared" and "digest" not in saved["declared"]
+    assert saved["made"]["digest"] == Manifest.load(path).digest("made") is not None

@@ -29,7 +29,7 @@ class D1TDeploymentPlan(DeclaredPlan):
     """A declared D1-T deployment study.
 
     Examples:
-        >>> plan = D1TDeploymentPlan("artifacts/d1t_deployment_v2", "artifacts/d1t_policy_v2/checkpoint",
+        >>> plan = D1TDeploymentPlan("artifacts/d1t_deployment_v2_rebuilt", "artifacts/d1t_policy_v2/checkpoint",
         ...                          "artifacts/d1t_policy_v2/jcac/calibration_transformer.json")
         >>> plan.layouts()
         {'clean': 'lighting@night', 'obstacle': 'lighting@night+layout@obstacle', 'reference: nominal': 'nominal'}
