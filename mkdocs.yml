@@ -65,8 +65,8 @@ nav:
       - Clean ranking: results/ranking_mt10_v3_mw312/stress_report.md
       - Closed-loop coverage: results/closed_loop_mt10_v3_mw312/closed_loop_report.md
       - On-policy JCAC: results/on_policy_mt10_mw312/on_policy_report.md
-      - LIBERO-safety study: results/libero_safety/libero_safety_report.md
-      - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla/libero_safety_report.md
+      - LIBERO-safety study: results/libero_safety_rebuilt/libero_safety_report.md
+      - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla_rebuilt/libero_safety_report.md
       - D1-T deployment (v2 policy): results/d1t_deployment_v2_rebuilt/d1t_report.md
       - Ablation (small): results/ablation_small/ablation_report.md
       - Calibration (small): results/calibration_small/calibration_report.md
@@ -76,11 +76,11 @@ nav:
       - MT50 small policy (quick): results/mt50_small_policy_quick/eval.md
       - MT10 reference v2 evaluation: results/reference_policy_v2/eval/eval.md
       - MT10 reference v2 under brightness: results/reference_policy_v2/brightness/summary.md
-      - LIBERO policy JCAC: results/libero_policy/jcac/calibration_report.md
+      - LIBERO policy JCAC: results/libero_policy/jcac_rebuilt/calibration_report.md
       - LIBERO-safety DAgger rounds: results/libero_policy_v2/dagger.md
-      - LIBERO policy JCAC head design: results/libero_policy/jcac/head_design.md
-      - LIBERO TinyVLA JCAC: results/libero_tinyvla/jcac/calibration_report.md
-      - LIBERO TinyVLA JCAC head design: results/libero_tinyvla/jcac/head_design.md
+      - LIBERO policy JCAC head design: results/libero_policy/jcac_rebuilt/head_design.md
+      - LIBERO TinyVLA JCAC: results/libero_tinyvla/jcac_rebuilt/calibration_report.md
+      - LIBERO TinyVLA JCAC head design: results/libero_tinyvla/jcac_rebuilt/head_design.md
       - D1-T v2 policy JCAC: results/d1t_policy_v2/jcac/calibration_report.md
       - D1-T v2 policy JCAC head design: results/d1t_policy_v2/jcac/head_design.md
       - MT10 reference v3, eval split: results/reference_policy_v3/eval/eval.md

@@ -133,6 +133,10 @@ def libero_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
         w = r["event_windows"][str(r["event_window"]["window"])]
         return f"{_auroc(w['auroc'])}, {w['valid_events']} events, {w['window']} steps"
 
+    def every(r: dict) -> str:
+        cells = r["event_windows"].values()
+        return " / ".join(f"{w['auroc']['auroc']:.3f}" if w["auroc"].get("defined") else "—" for w in cells)
+
     return [
         (
             f"{label}: success",
@@ -145,6 +149,7 @@ def libero_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
             f"{new['episodes_with_event']:.3f}",
         ),
         (f"{label}: event-window AUROC, frozen window", window(old), window(new)),
+        (f"{label}: event-window AUROC at 10 / 25 / 50 steps", every(old), every(new)),
     ]
 
 
@@ -254,20 +259,31 @@ MW312_PAIRS = tuple(
 )
 
 
-#: the D1-T and LIBERO sets rebuilt in place by reproduce (seeded head fits, a scores table), their studies re-declared
+#: the D1-T and LIBERO sets rebuilt by reproduce (seeded head fits, a scores table; D1-T in place, the LIBERO sets,
+#: whose frozen designs changed, in new folders), their studies re-declared
 REBUILT_PAIRS = tuple(
     (f"{what} (earlier → rebuilt set)", rows, old, new, UNSEEDED_AT)
     for what, rows, old, new in (
         ("D1-T JCAC set", jcac_rows, "d1t_policy_v2/jcac/calibration_report.json", None),
         ("D1-T deployment", d1t_rows, "d1t_deployment_v2/d1t_report.json", "d1t_deployment_v2_rebuilt/d1t_report.json"),
-        ("LIBERO FabriVLA JCAC set", jcac_rows, "libero_policy/jcac/calibration_report.json", None),
+        (
+            "LIBERO FabriVLA JCAC set",
+            jcac_rows,
+            "libero_policy/jcac/calibration_report.json",
+            "libero_policy/jcac_rebuilt/calibration_report.json",
+        ),
         (
             "LIBERO-safety, FabriVLA",
             libero_rows,
             "libero_safety/libero_safety_report.json",
             "libero_safety_rebuilt/libero_safety_report.json",
         ),
-        ("LIBERO TinyVLA JCAC set", jcac_rows, "libero_tinyvla/jcac/calibration_report.json", None),
+        (
+            "LIBERO TinyVLA JCAC set",
+            jcac_rows,
+            "libero_tinyvla/jcac/calibration_report.json",
+            "libero_tinyvla/jcac_rebuilt/calibration_report.json",
+        ),
         (
             "LIBERO-safety, TinyVLA",
             libero_rows,

@@ -150,7 +150,7 @@ def test_a_refused_collect_leaves_an_existing_run_directory_byte_identical(argv,
 
 @pytest.mark.parametrize(("change", "message"), PLAN_FIELDS, ids=[next(iter(c)) for c, _ in PLAN_FIELDS])
 def test_a_bad_plan_field_is_refused_in_one_line_with_nothing_written(change, message, tmp_path, capsys):
-    plan = json.loads(Path("artifacts/libero_safety/plan.json").read_text()) | {"out": str(tmp_path / "study")}
+    plan = json.loads(Path("artifacts/libero_safety_rebuilt/plan.json").read_text()) | {"out": str(tmp_path / "study")}
     path = tmp_path / "plan.json"
     path.write_text(json.dumps(plan | change))
     _refused(["study", "libero-safety", "--plan", str(path)], capsys, message)

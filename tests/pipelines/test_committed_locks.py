@@ -2,9 +2,9 @@
 
 A plan fingerprint hashes the settings that decide a result, never paths (what a path names is
 locked by content: the policy's and the calibration's fingerprints, a monitor's digest), so moving
-a study changes no lock. The committed locks were declared under the first rule (paths
-included); ``artifacts/lock_migration.json`` lists each one's old -> new fingerprint, and each
-old one must recompute, under the old rule, from the plan its lock recorded.
+a study changes no lock. Locks declared under the first rule (paths included) move on their next
+check; the studies that were moved so have all been re-declared (their old -> new table is in git
+at 99d95a9), so every committed lock is under the content rule.
 """
 
 import json
@@ -19,13 +19,10 @@ from fabrivla_rl.studies.stress import StressPlan
 
 ROOT = Path(__file__).resolve().parents[2]
 LOCKS = sorted((ROOT / "artifacts").glob("*/lock.json"))
-TABLE = json.loads((ROOT / "artifacts" / "lock_migration.json").read_text())["locks"]
 
 
-def test_there_are_committed_locks_and_each_moved_one_is_in_the_migration_table():
-    # a lock declared after the move (under the content rule from the start) records no migration
-    moved = [p.parent.name for p in LOCKS if "migration" in json.loads(p.read_text())]
-    assert LOCKS and moved and sorted(TABLE) == moved
+def test_there_are_committed_locks_and_none_carries_a_migration():
+    assert LOCKS and not [p.parent.name for p in LOCKS if "migration" in json.loads(p.read_text())]
 
 
 @pytest.mark.parametrize("lock", LOCKS, ids=lambda p: p.parent.name)
@@ -33,17 +30,6 @@ def test_the_committed_plan_fingerprints_to_its_lock(lock):
     record = json.loads(lock.read_text())
     assert record["rule"] == CONTENT_RULE
     assert load_study_plan(lock.parent / "plan.json").fingerprint() == record["fingerprints"]["plan"]
-
-
-@pytest.mark.parametrize("name", sorted(TABLE))
-def test_each_migration_verifies_old_and_new(name):
-    entry, record = TABLE[name], json.loads((ROOT / "artifacts" / name / "lock.json").read_text())
-    kind = json.loads((ROOT / "artifacts" / name / "plan.json").read_text()).get("study", "stress")
-    declared = load_study_plan(ROOT / "artifacts" / name / "plan.json", kind)
-    recorded = type(declared).load("recorded", {"study": kind, **record["migration"]["recorded_plan"]})
-    assert path_fingerprint(recorded) == entry["old"] == record["migration"]["plan"]["from"]
-    assert recorded.fingerprint() == entry["new"] == record["fingerprints"]["plan"] == declared.fingerprint()
-    assert all(record["fingerprints"][k] == v for k, v in entry["added"].items())
 
 
 def _plan(tmp_path, **changes):

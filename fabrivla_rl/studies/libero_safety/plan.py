@@ -32,8 +32,8 @@ class LiberoSafetyPlan(DeclaredPlan):
     """A declared LIBERO-Safety-style study.
 
     Examples:
-        >>> plan = LiberoSafetyPlan("artifacts/libero_safety", "artifacts/libero_policy/checkpoint",
-        ...                         "artifacts/libero_policy/jcac/calibration_transformer.json", episodes=30, rollouts=2)
+        >>> plan = LiberoSafetyPlan("artifacts/libero_safety_rebuilt", "artifacts/libero_policy/checkpoint",
+        ...                         "artifacts/libero_policy/jcac_rebuilt/calibration_transformer.json", episodes=30, rollouts=2)
         >>> plan.windows, plan.first_k
         ((10, 25, 50), 5)
     """
