@@ -94,11 +94,17 @@ def d1t_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
         rate = row["successes"] / row["trials"] if row["trials"] else None
         return f"{row['successes']}/{row['trials']} = {_ci(rate, row.get('success_wilson95'))}"
 
-    return [
+    rows = [
         (f"{label}: success, {layout}", cell(old["rows"][layout]), cell(after))
         for layout, after in new["rows"].items()
         if layout in old["rows"]
     ]
+    for key, what in (("auroc_context", "context score"), ("auroc_radius", "max radius")):
+        if key in old and key in new:
+            rows.append(
+                (f"{label}: obstacle-vs-clean AUROC of the episode-mean {what}", _auroc(old[key]), _auroc(new[key]))
+            )
+    return rows
 
 
 def _cover(c: dict) -> str:
