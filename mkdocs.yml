@@ -69,7 +69,6 @@ nav:
       - LIBERO-safety study (TinyVLA): results/libero_safety_tinyvla_rebuilt/libero_safety_report.md
       - D1-T deployment (v2 policy): results/d1t_deployment_v2_rebuilt/d1t_report.md
       - Ablation (small): results/ablation_small/ablation_report.md
-      - Calibration (small): results/calibration_small/calibration_report.md
       - The demo's report: results/demo/report.md
       - MT50 expert evaluation: results/mt50_expert/eval.md
       - MT50 small policy (4 tasks): results/mt50_small_policy_4tasks/eval.md
