@@ -70,23 +70,18 @@ def stress_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
 
 
 def jcac_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
+    def coverage(report: dict, method: str) -> str:
+        row = report["methods"][method]
+        return _ci(row["coverage"], row["coverage_wilson95"])
+
     a, b = old["methods"]["JCAC"], new["methods"]["JCAC"]
-    return [
-        (
-            f"{label}: JCAC coverage at α = {new['alpha']}",
-            _ci(a["coverage"], a["coverage_wilson95"]),
-            _ci(b["coverage"], b["coverage_wilson95"]),
-        ),
+    rows = [
+        (f"{label}: JCAC coverage at α = {new['alpha']}", coverage(old, "JCAC"), coverage(new, "JCAC")),
         (f"{label}: JCAC mean radius (env units)", f"{a['mean_radius']:.3f}", f"{b['mean_radius']:.3f}"),
-    ] + [
-        (
-            f"{label}: {name} coverage",
-            _ci(old["methods"][name]["coverage"], old["methods"][name]["coverage_wilson95"]),
-            _ci(new["methods"][name]["coverage"], new["methods"][name]["coverage_wilson95"]),
-        )
-        for name in ("MLP head",)
-        if name in old["methods"] and name in new["methods"]
     ]
+    if "MLP head" in old["methods"] and "MLP head" in new["methods"]:
+        rows.append((f"{label}: MLP head coverage", coverage(old, "MLP head"), coverage(new, "MLP head")))
+    return rows
 
 
 def d1t_rows(old: dict, new: dict, label: str) -> list[tuple[str, str, str]]:
@@ -270,7 +265,12 @@ MW312_PAIRS = tuple(
 REBUILT_PAIRS = tuple(
     (f"{what} (earlier → rebuilt set)", rows, old, new, UNSEEDED_AT)
     for what, rows, old, new in (
-        ("D1-T JCAC set", jcac_rows, "d1t_policy_v2/jcac/calibration_report.json", None),
+        (  # rebuilt in place: the same path, the earlier set read from git
+            "D1-T JCAC set",
+            jcac_rows,
+            "d1t_policy_v2/jcac/calibration_report.json",
+            "d1t_policy_v2/jcac/calibration_report.json",
+        ),
         ("D1-T deployment", d1t_rows, "d1t_deployment_v2/d1t_report.json", "d1t_deployment_v2_rebuilt/d1t_report.json"),
         (
             "LIBERO FabriVLA JCAC set",
@@ -297,15 +297,18 @@ REBUILT_PAIRS = tuple(
             "libero_safety_tinyvla_rebuilt/libero_safety_report.json",
         ),
     )
-    for new in [new or old]  # a set rebuilt in place: the same path, read from the tree
 )
+
+
+#: manifest entry by output folder, for the pending lines
+ENTRY_OF = {e["out"]: name for name, e in json.loads((ARTIFACTS / "manifest.json").read_text())["entries"].items()}
 
 
 def table(pairs=PAIRS, columns: tuple[str, str] = ("previous policy", "current policy")) -> str:
     lines = [f"| figure | {columns[0]} | {columns[1]} |", "|---|---|---|"]
     for label, rows, old, new, *at in pairs:
         folder = Path(new).parent  # the entry's output: a study's folder, or a JCAC set's
-        name = str(folder).replace("/", "_")  # its manifest entry
+        name = ENTRY_OF.get(f"artifacts/{folder}", folder)  # its manifest entry
         if not (ARTIFACTS / new).exists():
             lines.append(f"| {label} | `artifacts/{old}` | pending: `fabrivla-rl reproduce {name}` |")
             continue

@@ -33,10 +33,6 @@ from fabrivla_rl.errors import ConfigurationError, DataError
 VERSION = 1
 
 
-def _spec(entry: Entry) -> dict:
-    return {k: v for k, v in asdict(entry).items() if k != "name" and not (k == "environment" and v is None)}
-
-
 @dataclass
 class Entry:
     """One result: how it is made, from what, and what it was.
@@ -70,6 +66,11 @@ class Entry:
             return [part.format(**names) for part in self.command]
         except (KeyError, IndexError) as err:
             raise ConfigurationError(f"manifest entry {self.name}: its command names {err}, not an entry") from err
+
+
+def _spec(entry: Entry) -> dict:
+    """An entry as the manifest file holds it (its name is the key; an unknown environment is left out)."""
+    return {k: v for k, v in asdict(entry).items() if k != "name" and not (k == "environment" and v is None)}
 
 
 @dataclass
@@ -114,10 +115,9 @@ class Manifest:
         A long ``reproduce`` records each step with ``only`` = that step, so an entry declared or
         pruned in the file while it runs (hours, for a study) survives its writes."""
         path = Path(path or self.path_)
-        entries = {name: _spec(e) for name, e in self.entries.items()}
+        entries = {name: _spec(e) for name, e in self.entries.items() if only is None or name in only}
         if only is not None and path.exists():
-            current = json.loads(path.read_text())["entries"]
-            entries = current | {name: entries[name] for name in only}
+            entries = json.loads(path.read_text())["entries"] | entries
         root = Path(_relative(self.root, path.parent))
         path.write_text(json.dumps({"version": VERSION, "root": str(root), "entries": entries}, indent=2) + "\n")
 
