@@ -31,7 +31,7 @@ DROPPED = {"seconds", "timing", "machine", "train_seconds", "latency_ms"}
 #: names its decision tables): the weights they hold are in the golden's inputs instead.
 DROPPED_IN = {"fingerprints": {"calibration"}, "lock": {"calibration"}}
 TIMES = ("_seconds", "_s_per_episode", "_s")  # wall-clock measurements
-TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-[0-9]+/")
+TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-[0-9]+/(popen-gw[0-9]+/)?")  # xdist workers add popen-gwN/
 
 
 def reseed() -> None:
