@@ -37,14 +37,19 @@ PYTHON=${PYTHON:-python3}
 # The LIBERO extra (robosuite, LIBERO's scenes and initial states) and the ManiSkill3 extra are part of
 # the test set-up; torch stays the CPU build installed above (neither extra asks for another).
 # uv installs the rest (about 1 min here, against 4 with pip; it does not look where the CPU torch
-# wheel lies, hence pip above); pip does it where uv cannot be installed.
+# wheel lies, hence pip above); pip does it where uv cannot be installed. Both write the bytecode
+# (uv only when asked): where PYTHONDONTWRITEBYTECODE is set, as on this machine, a process would
+# otherwise compile TorchRL, SciPy, pandas, transformers ... from source each time it starts
+# (measured: importing the stack 16 s without, 8 s with; every spawned worker and CLI test pays it).
 PACKAGE=(-e ".[test,serve,libero,maniskill]" torch==2.13.0)
 if ! { .venv/bin/pip install -q --disable-pip-version-check uv 2>/dev/null \
-  && .venv/bin/uv pip install -q --python .venv/bin/python "${PACKAGE[@]}"; }; then
+  && .venv/bin/uv pip install -q --compile-bytecode --python .venv/bin/python "${PACKAGE[@]}"; }; then
   echo "setup: uv could not install the package; installing with pip (slower)" >&2
   .venv/bin/pip install -q --disable-pip-version-check "${PACKAGE[@]}"
 fi
 # openpi's own client, for the test that calls `fabrivla-rl serve` with it: its metadata pins
 # numpy<2, which its websocket client does not need (it imports msgpack, websockets and numpy only)
 .venv/bin/pip install -q --disable-pip-version-check --no-deps openpi-client==0.1.2
+# this package's own modules too (an edited module is recompiled in memory, as without them)
+.venv/bin/python -m compileall -q fabrivla_rl >/dev/null || true
 echo "setup: ready (.venv)"

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -178,9 +179,11 @@ def content_digest(path: str | Path, bases: tuple[str, ...] = (), files: list[Pa
 
     path = Path(path)
     root, chosen = (path.parent, {path.name: path}) if path.is_file() else (path, compared_files(path))
-    if files is not None:
-        keep = {f.resolve() for f in files}
-        chosen = {rel: f for rel, f in chosen.items() if f.resolve() in keep}
+    if (
+        files is not None
+    ):  # absolute, not resolved: both lists name the same checkout (a realpath per file cost seconds)
+        keep = {os.path.abspath(f) for f in files}
+        chosen = {rel: f for rel, f in chosen.items() if os.path.abspath(f) in keep}
     h = hashlib.sha256()
     for rel, file in sorted(chosen.items()):
         h.update(rel.encode() + b"\0" + comparable_bytes(file, root, bases) + b"\0")

@@ -47,14 +47,17 @@ def status(manifest: Manifest, entry: Entry) -> str:
     return CURRENT
 
 
-def steps(manifest: Manifest, names: list[str] | None = None, force: bool = False) -> list[tuple[Entry, str]]:
+def steps(
+    manifest: Manifest, names: list[str] | None = None, force: bool = False, state_of=None
+) -> list[tuple[Entry, str]]:
     """What ``names`` (default: every committed result) need run, inputs first, with their status: an entry that is not current
     (or forced), and the inputs of such an entry that are not current themselves. A current entry's
     inputs are not needed: a fresh clone has the committed policy, not the ``runs/`` it was trained in."""
     needed: dict[str, str] = {}
+    state_of = state_of or (lambda entry: status(manifest, entry))
 
     def visit(name: str, forced: bool) -> None:
-        entry, state = manifest.entries[name], status(manifest, manifest.entries[name])
+        entry, state = manifest.entries[name], state_of(manifest.entries[name])
         if name in needed or not entry.command or (state in (CURRENT, BY_HAND) and not forced):
             return
         for dependency in entry.inputs:
@@ -74,10 +77,17 @@ def _minutes(seconds: float | None) -> str:
 
 def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> list[tuple[Entry, str]]:
     """Print the plan: every entry ``names`` reads with its status, whether it runs, its expected time."""
-    todo = dict((e.name, state) for e, state in steps(manifest, names))
+    known: dict[str, str] = {}  # each output digested once: a digest reads every file of a result
+
+    def state_of(entry: Entry) -> str:
+        if entry.name not in known:
+            known[entry.name] = status(manifest, entry)
+        return known[entry.name]
+
+    todo = dict((e.name, state) for e, state in steps(manifest, names, state_of=state_of))
     plan = manifest.order(names)
     for i, entry in enumerate(plan, 1):
-        state = todo.get(entry.name) or status(manifest, entry)
+        state = todo.get(entry.name) or state_of(entry)
         command = f"fabrivla-rl {' '.join(entry.argv(manifest))}" if entry.command else "no command (see its note)"
         seconds, timed_as = manifest.expected(entry.name)
         timed = manifest.entries[timed_as] if timed_as else entry
@@ -94,7 +104,7 @@ def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> li
         f"{len(todo)} of {len(plan)} steps to run, about {_minutes(total)}"
         + (f" (and {unknown} of unknown time)" if unknown else "")
     )
-    return [(e, todo.get(e.name) or status(manifest, e)) for e in plan]
+    return [(e, todo.get(e.name) or state_of(e)) for e in plan]
 
 
 def check(manifest: Manifest, recollect: bool | set[str] = True, say=None) -> list[str]:

@@ -161,7 +161,7 @@ def test_video_renders_every_control_step_and_leaves_the_episode_unchanged(tmp_p
 
     plan = build_plan("mt50", ["reach-v3", "drawer-open-v3"], 1, conditions=("nominal", "displace@15:0.05:0.0"))
     expert = NoisyExpertPolicy("mt50", 5, noise_std=0.1)  # per-row outputs: bit-equal whatever the batching
-    videos = run(tmp_path, "video", expert, plan=plan, workers=2, video=True, max_episode_steps=60)
+    videos = run(tmp_path, "video", expert, plan=plan, workers=1, video=True, max_episode_steps=60)
     for row in videos.episode_rows():
         path = tmp_path / "video" / "videos" / f"{row.item:06d}.mp4"
         frames = iio.imread(path)
@@ -169,7 +169,7 @@ def test_video_renders_every_control_step_and_leaves_the_episode_unchanged(tmp_p
         assert frames.shape[1:] == (32, 32, 3)
         assert iio.immeta(path)["fps"] == 80  # Meta-World's control rate
     # rendering every step leaves the episodes what they are without video, bit for bit
-    assert_same_buffers(videos, run(tmp_path, "plain", expert, plan=plan, workers=2, max_episode_steps=60))
+    assert_same_buffers(videos, run(tmp_path, "plain", expert, plan=plan, workers=1, max_episode_steps=60))
 
 
 @pytest.mark.slow

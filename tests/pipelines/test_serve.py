@@ -221,6 +221,22 @@ def _collect(policy, jcac, out, workers, episodes=2):
     )
 
 
+@pytest.fixture(scope="module")
+def local_run(served, tmp_path_factory):
+    """``local_run(workers, episodes)``: the local collection the remote ones are compared with, made once."""
+    policy, jcac, _ = served
+    made = {}
+
+    def get(workers: int, episodes: int = 2):
+        if (workers, episodes) not in made:
+            out = tmp_path_factory.mktemp(f"local_{workers}w_{episodes}e") / "run"
+            assert _collect(policy, jcac, out, workers, episodes=episodes) == 0
+            made[workers, episodes] = out
+        return made[workers, episodes]
+
+    return get
+
+
 def _same_rows(a, b):
     from fabrivla_rl.data import RunBuffer
 
@@ -236,26 +252,24 @@ def _same_rows(a, b):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
-def test_a_collection_through_the_server_equals_the_local_one_row_for_row(served, server, tmp_path, workers):
-    policy, jcac, _ = served
-    assert _collect(policy, jcac, tmp_path / "local", workers) == 0
+def test_a_collection_through_the_server_equals_the_local_one_row_for_row(served, server, local_run, tmp_path, workers):
+    _, jcac, _ = served
     assert _collect(server.uri, jcac, tmp_path / "remote", workers) == 0
-    _same_rows(tmp_path / "local", tmp_path / "remote")
+    _same_rows(local_run(workers), tmp_path / "remote")
 
 
 @pytest.mark.slow
-def test_a_collection_through_a_batching_server_has_the_local_episode_outcomes(served, tmp_path):
+def test_a_collection_through_a_batching_server_has_the_local_episode_outcomes(served, local_run, tmp_path):
     """Two workers' frames share the server's policy calls: the same outcomes, decisions within 1e-4."""
     from fabrivla_rl.data import RunBuffer
 
     policy, jcac, _ = served
     s = Server("--policy", policy, "--jcac", jcac, "--batch-wait-ms", "100", "--max-batch", "8")
     try:
-        assert _collect(s.uri, jcac, tmp_path / "remote", 2, episodes=1) == 0
+        assert _collect(s.uri, jcac, tmp_path / "remote", 2) == 0
     finally:
         s.stop()
-    assert _collect(policy, jcac, tmp_path / "local", 2, episodes=1) == 0
-    local, remote = RunBuffer(tmp_path / "local"), RunBuffer(tmp_path / "remote")
+    local, remote = RunBuffer(local_run(2)), RunBuffer(tmp_path / "remote")
     outcome = lambda run: [(e.item, e.success, e.first_success_step, e.length, e.decisions) for e in run.episode_rows()]  # noqa: E731
     assert outcome(local) == outcome(remote)
     a, b = local.decisions(), remote.decisions()
@@ -265,7 +279,7 @@ def test_a_collection_through_a_batching_server_has_the_local_episode_outcomes(s
 
 
 @pytest.mark.slow
-def test_a_server_that_goes_away_keeps_complete_episodes_and_the_run_resumes(served, tmp_path, capsys):
+def test_a_server_that_goes_away_keeps_complete_episodes_and_the_run_resumes(served, local_run, tmp_path, capsys):
     from fabrivla_rl.data import RunBuffer
 
     policy, jcac, _ = served
@@ -291,5 +305,4 @@ def test_a_server_that_goes_away_keeps_complete_episodes_and_the_run_resumes(ser
         assert _collect(again.uri, jcac, out, 1, episodes=4) == 0
     finally:
         again.stop()
-    assert _collect(policy, jcac, tmp_path / "local", 1, episodes=4) == 0
-    _same_rows(tmp_path / "local", out)
+    _same_rows(local_run(1, episodes=4), out)
