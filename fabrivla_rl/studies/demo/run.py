@@ -86,7 +86,8 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
     p = request.paths()
     tasks = get_suite("mt50").resolve_tasks(request.tasks)
     n = len(tasks)
-    # rough costs on a 2-core CPU (s), measured on the default demo
+    # rough costs on a 2-core CPU (s), measured on the default demo from a fresh clone (2026-12-24:
+    # 15, 7, 64, 114, 46, 50 and 5 s for the seven stages)
     decisions = n * (request.scale_fit + request.dev + request.calibration + request.test)
     stages = Stages(
         [
@@ -98,14 +99,14 @@ def run_demo(request: DemoRequest, *, progress: bool = True, say=print) -> dict:
                 "policy" + (" training" if request.train else ": the reference policy"),
                 (0.15 * request.train_steps if request.train else 0) + 10,
             ),
-            # about 2.2 expert-state decisions a second with two workers, then the head fits
-            ("JCAC: expert-state decisions, scale head, calibration", 0.45 * decisions + 40),
-            # about 2.5 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
-            ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 2.5 + 20),
-            # about 4 decisions a second; an episode stopped at D ~ U{0..K-1} makes about K / 2 + 1
-            ("on-policy JCAC", 2 * n * request.on_policy_episodes * (request.on_policy_window / 2 + 1) / 4 + 20),
-            # one episode alone, every control step rendered: about 25 s each
-            ("videos: the top- and bottom-ranked episodes, replayed by seed", 25 * 2 * request.videos),
+            # about 5 expert-state decisions a second with two workers, then the head fits
+            ("JCAC: expert-state decisions, scale head, calibration", 0.2 * decisions + 15),
+            # about 5.5 closed-loop decisions a second; an episode runs about 60 % of its horizon on average
+            ("closed loop, clean and perturbed", 2 * n * request.episodes * 0.6 * request.max_steps / 5 / 5.5 + 10),
+            # about 5 decisions a second; an episode stopped at D ~ U{0..K-1} makes about K / 2 + 1
+            ("on-policy JCAC", 2 * n * request.on_policy_episodes * (request.on_policy_window / 2 + 1) / 5 + 5),
+            # one episode alone, every control step rendered: about 12 s each
+            ("videos: the top- and bottom-ranked episodes, replayed by seed", 12 * 2 * request.videos + 2),
             ("report", 5),
         ],
         say,
