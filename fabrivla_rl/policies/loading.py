@@ -139,7 +139,11 @@ def policy_from_label(label: str) -> dict | None:
         {'spec': 'artifact:reference_policy_v3/checkpoint', 'jcac': 'cal.json'}
         >>> policy_from_label("scripted expert + N(0, 0.1²) noise, H_e=5")
         {'spec': 'expert', 'noise_std': 0.1}
+        >>> policy_from_label("served by ws://127.0.0.1:8000 (FabriVLA ckpt with JCAC a.json) + JCAC b.json") is None
+        True
     """
+    if label.startswith("served by "):  # a policy server: what it served is not on this machine's record
+        return None
     head, _, jcac = label.partition(" + JCAC ")
     found = {"jcac": jcac} if jcac else {}
     expert = _EXPERT_LABEL.fullmatch(head)

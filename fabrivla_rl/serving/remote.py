@@ -113,6 +113,20 @@ def connect(uri: str, timeout_s: float = 30.0):
         raise EnvError(f"no policy server answers at {uri} ({err}); start one with `fabrivla-rl serve`") from err
 
 
+def served_label(spec: str, policy: str) -> str:
+    """A remote policy's label: the server's own label in brackets, its " + JCAC " renamed.
+
+    The client may attach its own JCAC set (appended as " + JCAC ..."), so the server's must
+    not read as one; :func:`~fabrivla_rl.policies.loading.policy_from_label` knows a served
+    policy is not re-loadable from its label.
+
+    Examples:
+        >>> served_label("ws://127.0.0.1:8000", "FabriVLA ckpt + JCAC cal.json")
+        'served by ws://127.0.0.1:8000 (FabriVLA ckpt with JCAC cal.json)'
+    """
+    return f"served by {spec} ({policy.replace(' + JCAC ', ' with JCAC ')})"
+
+
 def remote_policy(spec: str, *, suite=None, n_exec=None, noise_std=None, cameras=None):
     """The :class:`~fabrivla_rl.policies.loading.LoadedPolicy` of the server at ``spec`` (``ws://HOST:PORT``)."""
     from fabrivla_rl.policies.loading import LoadedPolicy
@@ -128,7 +142,7 @@ def remote_policy(spec: str, *, suite=None, n_exec=None, noise_std=None, cameras
         raise ConfigurationError(f"the served policy reads cameras {', '.join(meta['cameras'])}")
     return LoadedPolicy(
         RemotePolicy(spec, meta),
-        f"{meta['policy']} @ {spec}",
+        served_label(spec, meta["policy"]),
         meta["suite"],
         int(meta["n_exec"]),
         tuple(meta["cameras"]),

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from fabrivla_rl import keys
+from fabrivla_rl.policies.loading import policy_from_label
 from fabrivla_rl.serving import PolicyServer, RequestError, wire
 from tests.toy_suite import REFERENCE, TASKS
 
@@ -256,6 +257,11 @@ def test_a_collection_through_the_server_equals_the_local_one_row_for_row(served
     _, jcac, _ = served
     assert _collect(server.uri, jcac, tmp_path / "remote", workers) == 0
     _same_rows(local_run(workers), tmp_path / "remote")
+    from fabrivla_rl.data import RunBuffer
+
+    label = RunBuffer(tmp_path / "remote").settings()["policy"]
+    assert label.startswith(f"served by {server.uri} (") and label.count(" + JCAC ") == 1, label
+    assert policy_from_label(label) is None  # reproduce cannot load a served policy from its label
 
 
 @pytest.mark.slow
