@@ -118,7 +118,12 @@ def test_tinyvla_trains_from_the_cli_resumes_exactly_and_runs_as_a_policy(toy_de
     assert sorted(read_csv_scalars(whole, "loss")) == list(range(1, 31))
     # killed after its step-10 checkpoint and resumed: the same weights as the run that was never stopped
     assert _train_tinyvla(toy_demos, cut, "--steps", "10") == 0
+    loss_log = cut / "logs" / "train" / "scalars" / "loss.csv"
+    with loss_log.open("a") as log:  # what a run killed after step 12 logged past its checkpoint, torn
+        log.write("11,9.5\n12,9.5\n13,")
     assert _train_tinyvla(toy_demos, cut, "--steps", "30", "--resume") == 0
+    steps = [int(line.split(",")[0]) for line in loss_log.read_text().splitlines()]
+    assert steps == list(range(1, 31)) and read_csv_scalars(cut, "loss")[11] != 9.5  # each step once
     a, b = (
         load_file(str(whole / "checkpoint" / "model.safetensors")),
         load_file(str(cut / "checkpoint" / "model.safetensors")),

@@ -288,7 +288,8 @@ def train(
     bar = tqdm(
         total=cfg.steps, initial=summary["step"], desc="train", unit="step", disable=not (progress and procs.main)
     )
-    loggers = training_loggers(out, launch.loggers) if procs.main else []
+    resumed_at = summary["step"] if resume else None
+    loggers = training_loggers(out, launch.loggers, resumed_at) if procs.main else []
     t0 = time.perf_counter() - summary["seconds"]
     while summary["step"] < cfg.steps:
         t_step = time.perf_counter()

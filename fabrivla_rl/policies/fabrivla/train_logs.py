@@ -3,13 +3,14 @@
 Scalars per optimiser step: ``loss``, ``lr``, ``samples_per_s``; after training, the held-out
 executed-prefix MAE (``heldout_prefix_mae``, at the policy's N) at the last step. The CSV logger
 writes ``OUT/logs/train/scalars/<name>.csv`` (``step,value`` lines, appended: a resumed run
-goes on in the same files, so steps between the last checkpoint and a kill appear twice — read
-the last value of each step, as :func:`read_csv_scalars` does).
+goes on in the same files after dropping what was logged past its checkpoint, so each step
+appears once).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
 from pathlib import Path
 
 from fabrivla_rl.errors import ConfigurationError
@@ -32,11 +33,13 @@ def check_loggers(kinds) -> None:
             )
 
 
-def training_loggers(out: str | Path, kinds=("csv",)) -> list:
+def training_loggers(out: str | Path, kinds=("csv",), resumed_at: int | None = None) -> list:
     """TorchRL loggers under ``OUT/logs`` (CSV is always among them).
 
     None where TorchRL is not installed: training runs without the simulation stack (the GPU
     check's environment), and then ``train.json`` and ``loss.png`` are its record.
+    ``resumed_at``: the checkpoint's step a resumed run goes on from; the CSV lines after it
+    (steps the killed run logged but did not checkpoint, a torn last line) are dropped.
     """
     check_loggers(kinds)
     try:
@@ -44,6 +47,8 @@ def training_loggers(out: str | Path, kinds=("csv",)) -> list:
     except ImportError:
         return []
     log_dir = Path(out) / "logs"
+    if resumed_at is not None:
+        drop_csv_steps_after(log_dir / EXPERIMENT / "scalars", resumed_at)
     loggers = [CSVLogger(EXPERIMENT, log_dir=str(log_dir))]
     for kind in ("tensorboard", "wandb"):
         if kind not in kinds:
@@ -59,6 +64,29 @@ def training_loggers(out: str | Path, kinds=("csv",)) -> list:
     return loggers
 
 
+def drop_csv_steps_after(scalars: Path, step: int) -> None:
+    """Keep only the complete ``step,value`` lines up to ``step`` in each CSV scalar file."""
+    for path in sorted(scalars.glob("*.csv")):
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if _csv_step(line) is not None and _csv_step(line) <= step]
+        if kept != lines:
+            tmp = path.with_name(f".{path.name}.tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, path)
+
+
+def _csv_step(line: str) -> int | None:
+    """The step of a complete ``step,value`` line (``None``: torn or malformed)."""
+    step, comma, value = line.rstrip("\n").partition(",")
+    if not (line.endswith("\n") and comma and step.isdigit()):
+        return None
+    try:
+        float(value)
+    except ValueError:
+        return None
+    return int(step)
+
+
 def log_scalars(loggers, scalars: dict, step: int) -> None:
     for logger in loggers:
         for name, value in scalars.items():
@@ -66,7 +94,7 @@ def log_scalars(loggers, scalars: dict, step: int) -> None:
 
 
 def read_csv_scalars(out: str | Path, name: str) -> dict[int, float]:
-    """One scalar's CSV log: step -> value (the last one written where a resume repeated a step)."""
+    """One scalar's CSV log: step -> value (the last one written where a step repeats)."""
     path = Path(out) / "logs" / EXPERIMENT / "scalars" / f"{name}.csv"
     values = {}
     for line in path.read_text().splitlines():

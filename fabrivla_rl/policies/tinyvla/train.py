@@ -118,7 +118,7 @@ def train_tinyvla(
     optimizer = torch.optim.AdamW(policy.vla.parameters(), lr=train.lr, weight_decay=train.weight_decay)
     if resume:
         _load_optimizer(optimizer, ckpt)
-    loggers = training_loggers(out, (launch or Launch()).loggers)
+    loggers = training_loggers(out, (launch or Launch()).loggers, summary["step"] if resume else None)
     bar = tqdm(total=train.steps, initial=summary["step"], desc="train tinyvla", unit="step", disable=not progress)
     t0 = time.perf_counter() - summary["seconds"]
     while summary["step"] < train.steps:
