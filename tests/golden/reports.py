@@ -4,7 +4,8 @@ Recorded on the code before the studies moved to ``fabrivla_rl/studies/<name>/``
 ``FABRIVLA_RECORD_GOLDEN=1`` to record again) and compared exactly afterwards, after a
 projection that drops what legitimately differs between two runs: wall-clock times, the
 machine line, latencies, the temporary directories the test ran in, the calibration
-artifact's digest (it records where its decisions were written), and the plan fingerprint (its rule
+artifact's digest (it records where its decisions were written), the byte digests of trained
+weights in a lock (the weights themselves compare up to rounding), and the plan fingerprint (its rule
 changed on purpose: content digests instead of paths; tests/pipelines/test_committed_locks.py
 verifies that migration).
 
@@ -30,6 +31,11 @@ DROPPED = {"seconds", "timing", "machine", "train_seconds", "latency_ms"}
 #: Digests of files that record where and when they were written (the calibration artifact
 #: names its decision tables): the weights they hold are in the golden's inputs instead.
 DROPPED_IN = {"fingerprints": {"calibration"}, "lock": {"calibration"}}
+#: Digests of the trained files' bytes (a policy checkpoint, a context-shift fit): two runs whose
+#: weights agree up to float rounding digest differently, so the digest is masked and the
+#: weights compare in the golden's inputs instead (the ``n_exec`` suffix still compares).
+WEIGHT_DIGESTS_IN = {"lock": {"policy", "context_monitor"}}
+WEIGHT_DIGEST = re.compile(r"\b[0-9a-f]{16}\b")
 TIMES = ("_seconds", "_s_per_episode", "_s")  # wall-clock measurements
 TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-[0-9]+/(popen-gw[0-9]+/)?")  # xdist workers add popen-gwN/
 
@@ -69,7 +75,12 @@ def project(report, root: Path, plan_fingerprint: str | None = None):
     def walk(x, key=None):
         if isinstance(x, dict):
             skip = DROPPED | DROPPED_IN.get(key, set())
-            return {k: walk(v, k) for k, v in x.items() if k not in skip and not k.endswith(TIMES)}
+            masked = WEIGHT_DIGESTS_IN.get(key, set())
+            return {
+                k: WEIGHT_DIGEST.sub("<weights digest>", v) if k in masked and isinstance(v, str) else walk(v, k)
+                for k, v in x.items()
+                if k not in skip and not k.endswith(TIMES)
+            }
         if isinstance(x, list):
             return [walk(v) for v in x]
         if isinstance(x, str):
