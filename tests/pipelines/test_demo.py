@@ -210,6 +210,28 @@ def test_the_published_report_recomputes_from_its_tables_with_pandas_alone(demo,
     assert "another folder than --out" in capsys.readouterr().err
 
 
+def test_a_screenshot_chromium_keeps_failing_is_skipped_in_one_line_after_its_tries(tmp_path, monkeypatch):
+    """The published report does not depend on the browser: a chromedriver that times out is retried, then named."""
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install -e .[test])")
+    from selenium.common.exceptions import TimeoutException
+
+    from fabrivla_rl.studies.demo import publish
+
+    tries = []
+
+    def timing_out(*args, **kwargs):
+        tries.append(1)
+        raise TimeoutException("timeout\nfrom aborted by navigation")
+
+    monkeypatch.setattr(publish.shutil, "which", lambda name: f"/usr/bin/{name}")
+    monkeypatch.setattr(webdriver, "Chrome", timing_out)
+    page = tmp_path / "review.html"
+    page.write_text("<html><body>review</body></html>")
+    why_not = publish.screenshot(page, tmp_path / "shot.png")
+    assert why_not == f"Chromium failed {publish.SCREENSHOT_TRIES} times (timeout)" and "\n" not in why_not
+    assert len(tries) == publish.SCREENSHOT_TRIES > 1 and not (tmp_path / "shot.png").exists()
+
+
 def test_the_report_is_the_golden_one(demo):
     out = demo[0]
     check_report("demo", out / "report" / "report.json", out, [out / "policy"])

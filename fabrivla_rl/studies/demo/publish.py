@@ -20,6 +20,7 @@ from pathlib import Path
 #: The report's files that a results folder keeps (the plots are the ``*.png`` beside them).
 REPORT_FILES = ("report.md", "report.json")
 SCREENSHOT = "review_page.png"
+SCREENSHOT_TRIES = 3
 VIDEOS = "videos"
 
 
@@ -94,16 +95,24 @@ def screenshot(page: Path, png: Path, size: tuple[int, int] = (1400, 1000)) -> s
         )
     try:
         from selenium import webdriver
+        from selenium.common.exceptions import WebDriverException
     except ImportError:
         return "selenium is not installed (pip install selenium)"
     options = webdriver.ChromeOptions()
     options.binary_location = chromium
     for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", f"--window-size={size[0]},{size[1]}"):
         options.add_argument(flag)
-    browser = webdriver.Chrome(options=options, service=webdriver.ChromeService(driver))
-    try:
-        browser.get(page.resolve().as_uri())
-        browser.save_screenshot(str(png))
-    finally:
-        browser.quit()
-    return None
+    failed = None
+    for _ in range(SCREENSHOT_TRIES):  # a loaded machine can time chromedriver out once ("aborted by navigation")
+        browser = None
+        try:
+            browser = webdriver.Chrome(options=options, service=webdriver.ChromeService(driver))
+            browser.get(page.resolve().as_uri())
+            browser.save_screenshot(str(png))
+            return None
+        except WebDriverException as err:
+            failed = (err.msg or type(err).__name__).splitlines()[0]
+        finally:
+            if browser is not None:
+                browser.quit()
+    return f"Chromium failed {SCREENSHOT_TRIES} times ({failed})"
