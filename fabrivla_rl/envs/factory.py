@@ -119,11 +119,28 @@ class LeanParallelEnv(ParallelEnv):
             dead = [i for i in waiting if not self._workers[i].is_alive() and not flags[index[i]]]
             if dead:
                 try:
+                    self._stop_live_workers()
                     self._shutdown_workers()
                 finally:
                     raise RuntimeError(f"Cannot proceed, worker {dead[0]} dead.")  # TorchRL's wording
         for i in workers_range:
             flags[index[i]] = 0
+
+    def _stop_live_workers(self, timeout_s: float = 10.0) -> None:
+        """Terminate and join the workers still alive once one died.
+
+        TorchRL's own clean-up terminates them, waits 0.1 s and then closes them: on a loaded
+        machine a worker is still exiting then and ``close()`` raises ``ValueError``, hiding
+        which worker died (measured once in a fresh-clone suite under two test processes).
+        """
+        alive = [w for w in self._workers if not w._closed and w.is_alive()]
+        for worker in alive:
+            worker.terminate()
+        for worker in alive:
+            worker.join(timeout_s)
+            if worker.is_alive():
+                worker.kill()
+                worker.join(timeout_s)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self._use_buffers:
