@@ -457,7 +457,7 @@ def _eval(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     try:
         from fabrivla_rl.serving.launch import build_server, check_bind
-        from fabrivla_rl.serving.server import serve
+        from fabrivla_rl.serving.server import policy_thread, serve
     except ImportError as err:
         from fabrivla_rl.errors import ConfigurationError
 
@@ -469,9 +469,15 @@ def _serve(args: argparse.Namespace) -> int:
         from fabrivla_rl.errors import ConfigurationError
 
         raise ConfigurationError("--batch-wait-ms must be >= 0 and --max-batch >= 1")
-    server = build_server(
-        args.policy, jcac=args.jcac, risk_jcac=args.risk_calibration, monitor=args.monitor, max_side=args.max_side
-    )
+    thread = policy_thread()  # built and queried on one thread (serving/server.py says why)
+    server = thread.submit(
+        build_server,
+        args.policy,
+        jcac=args.jcac,
+        risk_jcac=args.risk_calibration,
+        monitor=args.monitor,
+        max_side=args.max_side,
+    ).result()
 
     def ready(port: int) -> None:
         batching = (
@@ -481,7 +487,13 @@ def _serve(args: argparse.Namespace) -> int:
 
     try:
         serve(
-            server, args.host, args.port, batch_wait_s=args.batch_wait_ms / 1000, max_batch=args.max_batch, ready=ready
+            server,
+            args.host,
+            args.port,
+            batch_wait_s=args.batch_wait_ms / 1000,
+            max_batch=args.max_batch,
+            ready=ready,
+            thread=thread,
         )
     except OSError as err:
         from fabrivla_rl.errors import ConfigurationError

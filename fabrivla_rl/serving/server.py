@@ -7,11 +7,18 @@ on serving). Everything is packed by :mod:`fabrivla_rl.serving.wire`.
 
 One worker runs the policy, so queries never overlap; with ``batch_wait_s > 0`` the requests that
 arrive within that window (at most ``max_batch``) go to the policy as one batch.
+
+Every policy call runs on one thread, the one that loaded the policy where the caller can
+arrange it (the CLI builds the server on :func:`policy_thread`): each thread that runs torch's
+parallel kernels gets its own OpenMP team, and two teams on this 2-core machine made every
+query ~4x slower (reference v3 + JCAC: 270 ms a query against 70 ms on the loading thread;
+``asyncio.to_thread`` spread the calls over its pool's threads).
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import http
 import math
 import threading
@@ -136,7 +143,12 @@ class PolicyServer:
         return None if math.isnan(risk) else risk
 
 
-async def _batches(server: PolicyServer, queue: asyncio.Queue, batch_wait_s: float, max_batch: int):
+def policy_thread() -> concurrent.futures.ThreadPoolExecutor:
+    """The one thread a server's policy is built on and queried from (see the module docstring)."""
+    return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+
+
+async def _batches(server: PolicyServer, queue: asyncio.Queue, batch_wait_s: float, max_batch: int, thread):
     """The one policy worker: takes a request, waits up to ``batch_wait_s`` for more, answers all."""
     loop = asyncio.get_running_loop()
     while True:
@@ -151,7 +163,9 @@ async def _batches(server: PolicyServer, queue: asyncio.Queue, batch_wait_s: flo
             except TimeoutError:
                 break
         try:
-            answers = await asyncio.to_thread(server.run_exclusive, [q for q, _, _ in items], [t for _, t, _ in items])
+            answers = await loop.run_in_executor(
+                thread, server.run_exclusive, [q for q, _, _ in items], [t for _, t, _ in items]
+            )
         except Exception as err:  # noqa: BLE001 - the clients get the reason, the server keeps serving
             for _, _, future in items:
                 future.set_exception(err)
@@ -169,14 +183,20 @@ async def run_server(
     max_batch: int = 8,
     ready=None,
     stop: asyncio.Event | None = None,
+    thread: concurrent.futures.Executor | None = None,
 ):
-    """Serve until ``stop`` is set (or forever); ``ready(port)`` is called once listening."""
+    """Serve until ``stop`` is set (or forever); ``ready(port)`` is called once listening.
+
+    ``thread``: the :func:`policy_thread` the server was built on (default: a new one).
+    """
     import websockets
     from websockets.asyncio.server import serve as ws_serve
 
     queue: asyncio.Queue = asyncio.Queue()
     metadata = wire.packb(server.metadata())
-    worker = asyncio.create_task(_batches(server, queue, batch_wait_s, max_batch))
+    own_thread = thread is None
+    thread = policy_thread() if own_thread else thread
+    worker = asyncio.create_task(_batches(server, queue, batch_wait_s, max_batch, thread))
 
     async def handle(connection):
         await connection.send(metadata)
@@ -196,7 +216,11 @@ async def run_server(
                 else:  # a collector's batch: one policy call, as a local policy makes
                     queries = [server.spec.query(row) for row in rows]
                     tasks = [row.get(TASK) for row in rows]
-                    answer = {"batch": await asyncio.to_thread(server.run_exclusive, queries, tasks)}
+                    answer = {
+                        "batch": await asyncio.get_running_loop().run_in_executor(
+                            thread, server.run_exclusive, queries, tasks
+                        )
+                    }
             except RequestError as err:
                 await connection.send(f"bad request: {err}")
                 continue
@@ -223,6 +247,8 @@ async def run_server(
                 await stop.wait()
         finally:
             worker.cancel()
+            if own_thread:
+                thread.shutdown(wait=False)
 
 
 def serve(server: PolicyServer, host: str = "127.0.0.1", port: int = 8000, **kwargs) -> None:

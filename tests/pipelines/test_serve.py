@@ -186,6 +186,42 @@ def test_requests_are_checked_in_process_too():
     assert server.metadata()["calibration"] is None
 
 
+@pytest.mark.parametrize("batch_wait_s", [0.0, 0.01])
+def test_every_query_runs_on_the_thread_the_policy_was_built_on(served, batch_wait_s):
+    """A second thread running torch's kernels made every query ~3.5x slower (benchmarks/bench_policy_thread.py)."""
+    import asyncio
+
+    from fabrivla_rl.policies.loading import load_collection_policy
+    from fabrivla_rl.serving.server import policy_thread, run_server
+
+    thread = policy_thread()
+    server = thread.submit(lambda: PolicyServer(load_collection_policy("random", suite=REFERENCE))).result()
+    built_on = thread.submit(threading.get_ident).result()
+    ran_on, answer_exclusive = [], server.run_exclusive
+    server.run_exclusive = lambda *a: ran_on.append(threading.get_ident()) or answer_exclusive(*a)
+    loop, stop, ports = asyncio.new_event_loop(), None, []
+
+    async def main():
+        nonlocal stop
+        stop = asyncio.Event()
+        await run_server(server, port=0, batch_wait_s=batch_wait_s, ready=ports.append, stop=stop, thread=thread)
+
+    background = threading.Thread(target=loop.run_until_complete, args=(main(),))
+    background.start()
+    try:
+        deadline = time.time() + 60
+        while not ports and time.time() < deadline:
+            time.sleep(0.05)
+        client = openpi.WebsocketClientPolicy(f"ws://127.0.0.1:{ports[0]}")
+        for seed in (1, 2, 3):
+            assert client.infer(_request(served[2], seed=seed))["actions"].ndim == 2
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        background.join(timeout=60)
+        thread.shutdown()
+    assert len(ran_on) == 3 and set(ran_on) == {built_on} != {threading.get_ident()}
+
+
 def test_serve_refuses_a_public_address_and_bad_settings_in_one_line(capsys):
     from fabrivla_rl.cli import main
 
