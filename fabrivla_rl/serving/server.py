@@ -187,7 +187,9 @@ async def run_server(
 ):
     """Serve until ``stop`` is set (or forever); ``ready(port)`` is called once listening.
 
-    ``thread``: the :func:`policy_thread` the server was built on (default: a new one).
+    ``thread``: the :func:`policy_thread` the server was built on (default: a new one, which
+    answers correctly but, for a server built on another thread, at the slower speed the module
+    docstring measures).
     """
     import websockets
     from websockets.asyncio.server import serve as ws_serve
