@@ -11,8 +11,8 @@ arrive within that window (at most ``max_batch``) go to the policy as one batch.
 Every policy call runs on one thread, the one that loaded the policy where the caller can
 arrange it (the CLI builds the server on :func:`policy_thread`): each thread that runs torch's
 parallel kernels gets its own OpenMP team, and two teams on this 2-core machine made every
-query ~4x slower (reference v3 + JCAC: 270 ms a query against 70 ms on the loading thread;
-``asyncio.to_thread`` spread the calls over its pool's threads).
+query ~3.5x slower (reference v3 + JCAC: 262-286 ms a query against 75 ms on the loading thread,
+``benchmarks/bench_policy_thread.py``; ``asyncio.to_thread`` spread the calls over its pool's threads).
 """
 
 from __future__ import annotations
@@ -148,8 +148,9 @@ def policy_thread() -> concurrent.futures.ThreadPoolExecutor:
     return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
 
 
-async def _batches(server: PolicyServer, queue: asyncio.Queue, batch_wait_s: float, max_batch: int, thread):
-    """The one policy worker: takes a request, waits up to ``batch_wait_s`` for more, answers all."""
+async def _batches(queue: asyncio.Queue, run_policy, batch_wait_s: float, max_batch: int):
+    """The one policy worker: takes a request, waits up to ``batch_wait_s`` for more, answers all
+    (``run_policy(queries, tasks)``: the policy call on the policy thread)."""
     loop = asyncio.get_running_loop()
     while True:
         items = [await queue.get()]
@@ -163,9 +164,7 @@ async def _batches(server: PolicyServer, queue: asyncio.Queue, batch_wait_s: flo
             except TimeoutError:
                 break
         try:
-            answers = await loop.run_in_executor(
-                thread, server.run_exclusive, [q for q, _, _ in items], [t for _, t, _ in items]
-            )
+            answers = await run_policy([q for q, _, _ in items], [t for _, t, _ in items])
         except Exception as err:  # noqa: BLE001 - the clients get the reason, the server keeps serving
             for _, _, future in items:
                 future.set_exception(err)
@@ -198,7 +197,11 @@ async def run_server(
     metadata = wire.packb(server.metadata())
     own_thread = thread is None
     thread = policy_thread() if own_thread else thread
-    worker = asyncio.create_task(_batches(server, queue, batch_wait_s, max_batch, thread))
+
+    async def run_policy(queries: list, tasks: list) -> list[dict]:
+        return await asyncio.get_running_loop().run_in_executor(thread, server.run_exclusive, queries, tasks)
+
+    worker = asyncio.create_task(_batches(queue, run_policy, batch_wait_s, max_batch))
 
     async def handle(connection):
         await connection.send(metadata)
@@ -218,11 +221,7 @@ async def run_server(
                 else:  # a collector's batch: one policy call, as a local policy makes
                     queries = [server.spec.query(row) for row in rows]
                     tasks = [row.get(TASK) for row in rows]
-                    answer = {
-                        "batch": await asyncio.get_running_loop().run_in_executor(
-                            thread, server.run_exclusive, queries, tasks
-                        )
-                    }
+                    answer = {"batch": await run_policy(queries, tasks)}
             except RequestError as err:
                 await connection.send(f"bad request: {err}")
                 continue

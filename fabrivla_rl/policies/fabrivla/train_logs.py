@@ -68,7 +68,7 @@ def drop_csv_steps_after(scalars: Path, step: int) -> None:
     """Keep only the complete ``step,value`` lines up to ``step`` in each CSV scalar file."""
     for path in sorted(scalars.glob("*.csv")):
         lines = path.read_text().splitlines(keepends=True)
-        kept = [line for line in lines if _csv_step(line) is not None and _csv_step(line) <= step]
+        kept = [line for line in lines if (logged := _csv_step(line)) is not None and logged <= step]
         if kept != lines:
             tmp = path.with_name(f".{path.name}.tmp")
             tmp.write_text("".join(kept))
