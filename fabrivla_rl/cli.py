@@ -513,10 +513,17 @@ def _migrate(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from fabrivla_rl.errors import DataError
-    from fabrivla_rl.reproduce import Manifest, adopt, check, dry_run, reproduce
+    from fabrivla_rl.errors import ConfigurationError, DataError
+    from fabrivla_rl.reproduce import Manifest, adopt, check, check_run, dry_run, reproduce
 
     manifest = Manifest.load(args.manifest)
+    if args.check_run:
+        if len(args.names) != 1:
+            raise ConfigurationError(
+                "--check-run compares one entry's output: name that entry (`reproduce demo --check-run runs/demo`)"
+            )
+        check_run(manifest, args.names[0], args.check_run)
+        return 0
     if args.adopt:
         print(f"recorded the digests of {adopt(manifest, args.names or None)} entries in {args.manifest}")
         return 0
@@ -529,7 +536,11 @@ def _reproduce(args: argparse.Namespace) -> int:
             print(line, file=sys.stderr)
         if problems:
             raise DataError(problems[0] + (f" (and {len(problems) - 1} more above)" if len(problems) > 1 else ""))
-        print(f"{len(manifest.entries)} manifest entries: every committed output and input digest as recorded")
+        mine = len(manifest.entries) - len(manifest.committed())
+        print(
+            f"{len(manifest.entries)} manifest entries: every committed output and input digest as recorded "
+            f"({mine} under runs/ are your own and not compared; `reproduce NAME --check-run PATH` compares one)"
+        )
         return 0
     done = reproduce(manifest, args.names or None, update=args.update, force=args.force)
     print(f"reproduced {len(done)} step(s); everything else was current")
@@ -866,6 +877,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--manifest", default="artifacts/manifest.json", help="the results manifest")
     p.add_argument("--dry-run", action="store_true", help="print the steps and their expected times; run nothing")
     p.add_argument("--check", action="store_true", help="verify every committed output and the digest chain")
+    p.add_argument(
+        "--check-run",
+        metavar="PATH",
+        help="compare your own output of the one NAME (e.g. `demo --check-run runs/demo`) with the recorded one",
+    )
     p.add_argument("--update", action="store_true", help="record the regenerated digests instead of checking them")
     p.add_argument("--force", action="store_true", help="rerun the named entries even when current")
     p.add_argument("--adopt", action="store_true", help="record the digests of the outputs there now; run nothing")

@@ -100,3 +100,14 @@ def test_the_check_catches_a_wrong_flag_and_a_wrong_subcommand(tmp_path):
         check_call("page", wrong_flag)
     with pytest.raises(AssertionError, match="no subcommand 'trian'"):
         check_call("page", wrong_name)
+
+
+def test_ci_runs_the_readmes_two_commands_in_order_exactly_as_written():
+    """CI takes a newcomer's path: the main job, then the tests in the same checkout (a user's runs/demo
+    then lies beside the committed results, which once failed the tests and no CI run saw it)."""
+    readme = ROOT / "README.md"
+    first_two = [command.strip() for _, command in list(shell_blocks(readme))[:2]]
+    ci = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()]
+    ran = [ln for ln in ci if ln and not ln.startswith(("#", "set ", "cd "))]
+    assert first_two[0].endswith("fabrivla-rl demo") and "pytest" in first_two[1]
+    assert ran == first_two

@@ -163,12 +163,16 @@ def _close_table(x: Path, y: Path, atol: float) -> bool:
 
 
 def differences(
-    reference: Path, resumed: Path, atol: float | None = None, names=("the uninterrupted run", "the resumed run")
+    reference: Path,
+    resumed: Path,
+    atol: float | None = None,
+    names=("the uninterrupted run", "the resumed run"),
+    leave_out: tuple[str, ...] = (),
 ) -> list[str]:
     """What differs between two output trees, beyond time and process identity (empty: equal); with
     ``atol``, float tensors and numbers within it, and figures are not compared (their data are).
-    ``names`` say which tree a file is only in."""
-    a, b = _files(reference), _files(resumed)
+    ``names`` say which tree a file is only in; ``leave_out`` names relative paths neither tree is asked for."""
+    a, b = ({k: v for k, v in _files(t).items() if k not in leave_out} for t in (reference, resumed))
     diffs = [f"only in {names[0]}: {p}" for p in sorted(a.keys() - b.keys())]
     diffs += [f"only in {names[1]}: {p}" for p in sorted(b.keys() - a.keys())]
     for rel in sorted(a.keys() & b.keys()):

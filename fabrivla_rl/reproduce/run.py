@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 
 from fabrivla_rl.errors import DataError
-from fabrivla_rl.reproduce.manifest import Entry, Manifest, environment, machine
+from fabrivla_rl.reproduce.compare import differences
+from fabrivla_rl.reproduce.manifest import Entry, Manifest, content_digest, environment, machine, not_ignored
 
 MISSING, CHANGED, INPUTS_CHANGED, CURRENT = "missing", "changed", "inputs changed", "current"
 INTERRUPTED, BY_HAND, UNRECORDED = "interrupted", "made by hand", "not recorded yet"
@@ -108,15 +109,17 @@ def dry_run(manifest: Manifest, names: list[str] | None = None, say=print) -> li
 
 
 def check(manifest: Manifest, recollect: bool | set[str] = True, say=None) -> list[str]:
-    """What no longer holds (empty: everything): each output's digest, and each recorded input digest
-    against that input's entry (the fingerprint chain). Outputs that are not there (``runs/``) are not checked.
+    """What no longer holds (empty: everything): each committed output's digest, and each recorded input
+    digest against that input's entry (the fingerprint chain). Outputs under ``runs/`` are a user's own
+    (``fabrivla-rl demo`` writes ``runs/demo``) and are never compared here: :func:`check_run` compares
+    one when asked, so what a user ran does not change the verdict on what is committed.
 
     A study's report is also re-rendered from its compact tables and (``recollect``: every study,
     or the names in it) two of its episodes are collected again and compared with them; ``say``
     hears what was skipped and why."""
-    problems = []
+    problems, committed = [], set(manifest.committed())
     for entry in manifest.order():
-        digest = manifest.digest(entry.name)
+        digest = manifest.digest(entry.name) if entry.name in committed else None
         if digest is not None and entry.digest is not None and digest != entry.digest:
             problems.append(
                 f"{entry.name}: {entry.out} is not what the manifest recorded (digest {entry.digest} -> {digest}); "
@@ -138,6 +141,73 @@ def check(manifest: Manifest, recollect: bool | set[str] = True, say=None) -> li
                     f"as {current}; regenerate it with `fabrivla-rl reproduce {entry.name} --update`"
                 )
     return problems
+
+
+def check_run(manifest: Manifest, name: str, run: str | Path, say=print) -> None:
+    """Compare a user's own output of entry ``name`` (their ``runs/demo``, say) with the recorded one:
+    exactly by the recorded digest or, within the entry's tolerance, with what the repository commits
+    of it: a committed entry's own output, or the published copy of a ``runs/`` one (the demo's
+    report, ``artifacts/demo``). Raises DataError in one line naming what differs.
+
+    Examples:
+        >>> check_run(Manifest.load("artifacts/manifest.json"), "demo", "runs/demo")  # doctest: +SKIP
+        demo: runs/demo matches the committed artifacts/demo within 1e-05 (digest 9220950d9454b8b2, recorded 1cc41fa9325bc394)
+    """
+    entry = manifest.order([name])[-1]
+    run = Path(run)
+    if not run.exists():
+        raise DataError(f"{name}: {run} does not exist; run `fabrivla-rl {' '.join(entry.argv(manifest))}` first")
+    if entry.digest is None:
+        raise DataError(
+            f"{name}: the manifest records no digest of its output, so there is nothing to compare {run} with"
+        )
+    bases = tuple(dict.fromkeys(filter(None, (str(manifest.root), entry.made_in))))
+    digest = content_digest(run, bases, not_ignored(manifest.root, run))
+    if digest == entry.digest:
+        say(f"{name}: {run} is what the manifest recorded (digest {digest})")
+        return
+    copy = entry if name in manifest.committed() else _committed_copy(manifest, name)
+    if copy is None or entry.tolerance is None:
+        raise DataError(
+            f"{name}: {run} is not what the manifest recorded (digest {entry.digest} -> {digest}); "
+            + (
+                "its step is exact (no tolerance)"
+                if copy
+                else "the repository commits no copy of it to compare within a tolerance"
+            )
+        )
+    if copy is entry:
+        moved = differences(manifest.path(name), run, entry.tolerance, names=(f"the committed {entry.out}", "this run"))
+    else:
+        moved = _published_differences(run, manifest.path(copy.name), entry.tolerance)
+    where = f"the committed {copy.out}"
+    if moved:
+        shown = "; ".join(moved[:3]) + (f" (and {len(moved) - 3} more)" if len(moved) > 3 else "")
+        raise DataError(f"{name}: {run} differs from {where} beyond {entry.tolerance:g}: {shown}")
+    say(f"{name}: {run} matches {where} within {entry.tolerance:g} (digest {digest}, recorded {entry.digest})")
+
+
+def _committed_copy(manifest: Manifest, name: str) -> Entry | None:
+    """The committed entry that publishes entry ``name``'s report (``demo --out {name} --publish {out}``)."""
+    committed = set(manifest.committed())
+    for entry in manifest.entries.values():
+        command = entry.command
+        if entry.name in committed and command[:1] == ["demo"] and "--publish" in command and f"{{{name}}}" in command:
+            return entry
+    return None
+
+
+def _published_differences(run: Path, published: Path, tolerance: float) -> list[str]:
+    """What differs between ``run``'s report published the way the committed copy was, and that copy."""
+    import tempfile
+
+    from fabrivla_rl.studies.demo.publish import SCREENSHOT, publish_report
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mine = Path(tmp) / "published"
+        publish_report(run / "report", mine, say=lambda _: None, shoot=False)
+        names = (f"the committed {published.name}", "this run")
+        return differences(published, mine, tolerance, names=names, leave_out=(SCREENSHOT,))
 
 
 def reproduce(

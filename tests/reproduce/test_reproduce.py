@@ -109,8 +109,28 @@ def test_check_names_the_entry_whose_output_was_edited_and_the_one_whose_input_c
     manifest["entries"]["demos"]["digest"] = "0" * 16
     (copy / "manifest.json").write_text(json.dumps(manifest))
     problems = check(Manifest.load(copy / "manifest.json"))
-    assert any(p.startswith("demos: runs/demos is not what") for p in problems)
+    assert not any(p.startswith("demos:") for p in problems)  # runs/ holds a user's own outputs: not compared
     assert any(p.startswith("policy: made from demos at digest") for p in problems)
+    # ... unless asked for: then the demonstrations there are named as not what the manifest records
+    assert (
+        main(
+            [
+                "reproduce",
+                "--manifest",
+                str(copy / "manifest.json"),
+                "demos",
+                "--check-run",
+                str(copy / "runs" / "demos"),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (
+        len(err) == 1
+        and "demos: " in err[0]
+        and "is not what the manifest recorded (digest 0000000000000000 -> " in err[0]
+    )
 
 
 def test_adopt_pins_committed_inputs_and_leaves_an_open_input_under_runs_open(made, tmp_path):

@@ -24,10 +24,11 @@ SCREENSHOT_TRIES = 3
 VIDEOS = "videos"
 
 
-def publish_report(report: str | Path, dest: str | Path, say=print) -> list[str]:
+def publish_report(report: str | Path, dest: str | Path, say=print, shoot: bool = True) -> list[str]:
     """Copy the demo report folder ``report`` into ``dest`` (replacing what the names there held);
     returns the names written. The folder is assembled beside ``dest`` and renamed into place, so
-    an interrupted publish leaves the previous results whole."""
+    an interrupted publish leaves the previous results whole. ``shoot=False`` leaves out the
+    screenshot (a comparison with the committed results, where pixels are not compared)."""
     from fabrivla_rl.data.writer_lock import exclusive_writer
     from fabrivla_rl.errors import DataError
 
@@ -49,11 +50,12 @@ def publish_report(report: str | Path, dest: str | Path, say=print) -> list[str]
         if (report / "tables").is_dir():
             shutil.copytree(report / "tables", staging / "tables")
             names.append("tables")
-        why_not = screenshot(report / "review.html", staging / SCREENSHOT)
-        if why_not:
-            say(f"{SCREENSHOT} not made: {why_not}")
-        else:
-            names.append(SCREENSHOT)
+        if shoot:
+            why_not = screenshot(report / "review.html", staging / SCREENSHOT)
+            if why_not:
+                say(f"{SCREENSHOT} not made: {why_not}")
+            else:
+                names.append(SCREENSHOT)
         dest.rename(old)  # two renames: an interrupted publish leaves the old folder or the new one whole
         staging.rename(dest)
         shutil.rmtree(old, ignore_errors=True)
