@@ -411,7 +411,8 @@ def _collect(args: argparse.Namespace) -> int:
     if summary["ran"]:
         print(
             f"ran {summary['ran']} episodes ({summary['successes']} successes, {summary['decisions']} decisions) "
-            f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s"
+            f"in {summary['seconds']:.0f} s: {summary['decisions_per_s']:.1f} decisions/s "
+            f"({summary['steady_decisions_per_s']:.1f} after start-up)"
         )
     from pathlib import Path
 
@@ -971,7 +972,10 @@ def main(argv: list[str] | None = None) -> int:
             from fabrivla_rl.policies.device import use_device
 
             use_device(args.device)  # this process and the workers it starts
-        return args.run(args)
+        from fabrivla_rl.threads import applied, budget
+
+        with applied(budget("query")):  # a command that trains or starts workers sets its own inside
+            return args.run(args)
     except FabriVLAError as err:
         message = str(err)
         if getattr(err, "settings", ()):  # the library names settings; the command writes its flags

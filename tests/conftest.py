@@ -1,16 +1,22 @@
 """Shared fixtures: small frames keep rendering cheap on CPU machines."""
 
+import os
+
 import pytest
-import torch
 
 import fabrivla_rl  # noqa: F401  (selects the GL backend before torchrl imports mujoco)
+from fabrivla_rl.threads import OVERRIDE, set_torch_threads
+
+# every process of a test, commands and training included, at one torch thread: what the golden
+# reports were made at (a thread count can change a float sum's rounding)
+os.environ.setdefault(OVERRIDE, "1")
 
 SMALL = (64, 64)
 
 
 @pytest.fixture(autouse=True)
 def _one_thread():
-    torch.set_num_threads(1)
+    set_torch_threads(1)
 
 
 @pytest.fixture(autouse=True, scope="module")

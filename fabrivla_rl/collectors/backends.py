@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 from fabrivla_rl.collectors.plan_env import PlanEnvFactory
 from fabrivla_rl.collectors.records import TimedPolicy
 from fabrivla_rl.errors import ConfigurationError
+from fabrivla_rl.threads import ThreadBudget, budget
 
 RAY_CPUS_PER_WORKER = 1
 _COMMON = dict(total_frames=-1, trust_policy=True, use_buffers=False, auto_register_policy_transforms=False)
@@ -101,8 +102,15 @@ def _batched(config, factory, policy: PolicySource):
 def _per_env(config, factory, policy: PolicySource):
     from torchrl.collectors import MultiSyncCollector
 
+    threads = thread_budget(config)
     return MultiSyncCollector(
-        [factory] * config.workers, frames_per_batch=config.workers, cat_results="stack", **_COMMON, **policy.remote()
+        [factory] * config.workers,
+        frames_per_batch=config.workers,
+        cat_results="stack",
+        num_threads=threads.policy_threads,
+        num_sub_threads=threads.worker_threads,
+        **_COMMON,
+        **policy.remote(),
     )
 
 
@@ -141,6 +149,15 @@ BACKENDS: dict[str, Callable] = {
     "isolated": _isolated,
     "vectorized": _vectorized,
 }
+
+
+def thread_budget(config) -> ThreadBudget:
+    """The :func:`~fabrivla_rl.threads.budget` of a collection: where its policy runs and how many
+    worker processes step its envs (by the backend's row in the table above)."""
+    backend = choose_backend(config)
+    in_workers = backend in ("per-env", "ray")
+    workers = {"batched": config.workers, "isolated": 1}.get(backend, config.workers if in_workers else 0)
+    return budget("policy-in-workers" if in_workers else "query", env_workers=workers)
 
 
 def choose_backend(config) -> str:

@@ -15,16 +15,23 @@ episodes it may have killed one at a time (:func:`collect`).
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import torch
 from tqdm.auto import tqdm
 
 from fabrivla_rl.collectors.assembly import EpisodeAssembler
-from fabrivla_rl.collectors.backends import PolicySource, choose_backend, make_collector, start_ray, stop_ray
+from fabrivla_rl.collectors.backends import (
+    PolicySource,
+    choose_backend,
+    make_collector,
+    start_ray,
+    stop_ray,
+    thread_budget,
+)
 from fabrivla_rl.collectors.claims import FileClaimBoard, RayClaimBoard
 from fabrivla_rl.collectors.config import CollectConfig
 from fabrivla_rl.collectors.idle import STALL_BATCHES, real_count
@@ -36,6 +43,8 @@ from fabrivla_rl.data.run_buffer import RunBuffer
 from fabrivla_rl.data.writer_lock import exclusive_writer
 from fabrivla_rl.envs.suite import get_suite
 from fabrivla_rl.errors import ConfigurationError, EnvError, FabriVLAError
+from fabrivla_rl.threads import RECORD_FILE as THREADS_RECORD
+from fabrivla_rl.threads import applied
 
 
 def estimate_seconds(plan_size: int, config: CollectConfig, per_query_s: float) -> float:
@@ -299,37 +308,38 @@ def _collect(plan: RunPlan, out: Path, config: CollectConfig, source, suite, pro
     started_ray = config.backend == "ray" and start_ray(config)
     assembler = EpisodeAssembler(plan, buffer, config, out)
     track = _Progress(tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress), time.perf_counter())
-    threads = torch.get_num_threads()  # TorchRL's process collectors change it; restored below
-    suspects: list[int] = []
-    try:
-        while True:
-            committed = buffer.committed()  # one directory listing per attempt
-            todo = [i for i in pending if i not in committed]
-            if not todo:
-                break
-            suspects = [i for i in suspects if i not in committed]
-            isolate = suspects[:1]
-            attempt = replace(config, backend="local", workers=1) if isolate else config
-            backend = "isolated" if isolate else choose_backend(config)
-            try:
-                _run_attempt(isolate or todo, attempt, plan, out, assembler, track, source, backend)
-            except WorkerLost as err:
-                assembler.parts.clear()
-                if isolate:
-                    assembler.commit_lost(isolate[0], f"worker process died while running this episode ({err})")
-                    track.bar.update(1)
-                elif err.in_flight and config.workers > 1:
-                    suspects += sorted(err.in_flight - set(suspects))
-                else:
-                    raise EnvError(
-                        f"collection stopped: a worker died ({err}); complete episodes are kept — "
-                        "rerun the same command to resume"
-                    ) from err
-    finally:
-        track.bar.close()
-        torch.set_num_threads(threads)
-        if started_ray:
-            stop_ray()
+    threads = thread_budget(config)  # in force for the run, then restored (TorchRL's collectors change it)
+    (out / THREADS_RECORD).write_text(json.dumps(threads.record(), indent=2))
+    with applied(threads):
+        suspects: list[int] = []
+        try:
+            while True:
+                committed = buffer.committed()  # one directory listing per attempt
+                todo = [i for i in pending if i not in committed]
+                if not todo:
+                    break
+                suspects = [i for i in suspects if i not in committed]
+                isolate = suspects[:1]
+                attempt = replace(config, backend="local", workers=1) if isolate else config
+                backend = "isolated" if isolate else choose_backend(config)
+                try:
+                    _run_attempt(isolate or todo, attempt, plan, out, assembler, track, source, backend)
+                except WorkerLost as err:
+                    assembler.parts.clear()
+                    if isolate:
+                        assembler.commit_lost(isolate[0], f"worker process died while running this episode ({err})")
+                        track.bar.update(1)
+                    elif err.in_flight and config.workers > 1:
+                        suspects += sorted(err.in_flight - set(suspects))
+                    else:
+                        raise EnvError(
+                            f"collection stopped: a worker died ({err}); complete episodes are kept — "
+                            "rerun the same command to resume"
+                        ) from err
+        finally:
+            track.bar.close()
+            if started_ray:
+                stop_ray()
     end = time.perf_counter()
     first = track.first_batch_at or end
     summary.update(
@@ -338,6 +348,7 @@ def _collect(plan: RunPlan, out: Path, config: CollectConfig, source, suite, pro
         decisions=assembler.decisions,
         seconds=end - track.t0,
         startup_s=first - track.t0,
+        threads=threads.record(),
     )
     summary["decisions_per_s"] = summary["decisions"] / max(summary["seconds"], 1e-9)
     # steady state: from the first batch to the last, without start-up and worker shutdown

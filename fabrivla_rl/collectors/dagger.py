@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 from fabrivla_rl import keys
 from fabrivla_rl.data.atomic import commit_directory, quarantine_corrupt, remove_partial_writes
 from fabrivla_rl.errors import ConfigurationError, DataError
+from fabrivla_rl.threads import budget, worker_init
 
 LABELS, EPISODE = "labels.safetensors", "episode.json"
 
@@ -198,7 +199,12 @@ def label_episodes(job: LabelJob, out: str | Path, *, progress: bool = True) -> 
             ctx = mp.get_context("spawn")
             with (
                 render_threads_per_worker(job.workers),
-                ProcessPoolExecutor(job.workers, mp_context=ctx, initializer=_quiet_worker) as pool,
+                ProcessPoolExecutor(
+                    job.workers,
+                    mp_context=ctx,
+                    initializer=_quiet_worker,
+                    initargs=(budget("policy-in-workers", env_workers=job.workers).worker_threads,),
+                ) as pool,
             ):
                 futures = [pool.submit(_commit, root, job, t, s) for t, s in todo]
                 try:
@@ -213,10 +219,10 @@ def label_episodes(job: LabelJob, out: str | Path, *, progress: bool = True) -> 
     return episode_records(root, job)
 
 
-def _quiet_worker() -> None:
+def _quiet_worker(threads: int) -> None:
     from fabrivla_rl.collectors.orphans import exit_with_parent
 
-    torch.set_num_threads(1)
+    worker_init(threads)
     exit_with_parent()
 
 

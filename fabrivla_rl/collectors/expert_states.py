@@ -27,7 +27,6 @@ from __future__ import annotations
 import atexit
 import json
 import multiprocessing as mp
-import os
 import pickle
 import shutil
 import time
@@ -47,6 +46,7 @@ from fabrivla_rl.data.decision_table import decision_rows
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET
 from fabrivla_rl.errors import ConfigurationError, DataError, EnvError
 from fabrivla_rl.faults import reach
+from fabrivla_rl.threads import budget, worker_init
 
 BUILD_VERSION = 1
 
@@ -298,7 +298,7 @@ def _init_worker(factory, threads: int) -> None:
 
     exit_with_parent()
 
-    torch.set_num_threads(threads)
+    worker_init(threads)
     _WORKER["policy"] = factory()
 
 
@@ -385,7 +385,7 @@ def _build(loaded, build: ExpertStateBuild, root: Path, workers: int, meta, prog
             bar.update(stop - first)
     elif todo:
         factory = loaded.factory or _Given(loaded.module)
-        threads = max(1, (os.cpu_count() or 1) // workers)
+        threads = budget("policy-in-workers", env_workers=workers).worker_threads
         key, pool = _pool(factory, loaded.fingerprint, workers, threads)
         try:
             pending = {pool.submit(_run_chunk, build, str(root), *c): c for c in todo}

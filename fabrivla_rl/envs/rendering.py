@@ -200,12 +200,14 @@ def render_threads_per_worker(num_workers: int) -> Iterator[None]:
 
     llvmpipe (software OpenGL) starts one render thread per core in *every* process, so
     parallel workers on a small machine fight over them. Inside the block,
-    ``LP_NUM_THREADS`` is ``cores // num_workers`` (inherited by spawned workers), unless
-    the user has set it.
+    ``LP_NUM_THREADS`` is the thread budget's share, ``cores // num_workers``
+    (:func:`fabrivla_rl.threads.budget`; inherited by spawned workers), unless the user has set it.
     """
+    from fabrivla_rl.threads import budget
+
     previous = os.environ.get("LP_NUM_THREADS")
     if previous is None:
-        os.environ["LP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // max(1, num_workers)))
+        os.environ["LP_NUM_THREADS"] = str(budget("query", env_workers=max(1, num_workers)).render_threads)
     try:
         yield
     finally:

@@ -1,6 +1,6 @@
 """Whether two output trees of one command hold the same results: everything but time and process identity.
 
-What records time (``latency_s`` columns, ``seconds`` / ``*_s`` / ``*_per_s`` JSON fields and a
+What records time or how it ran (``latency_s`` columns, a run's ``threads.json``, ``seconds`` / ``*_s`` / ``*_per_s`` JSON fields and a
 report's ``timing`` section, the ``samples_per_s`` log, Markdown lines and table columns that
 state how long something took), what names a run's process (``.writer.lock``), the digests
 that cover the timing columns and the claim ledger are not compared. JSON compares after
@@ -22,7 +22,7 @@ from pathlib import Path
 
 #: Files that record when or by whom, not what: never compared.
 UNCOMPARED = re.compile(
-    r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap|timing\.json|stage_times\.json)$"
+    r"(^|/)(\.writer\.lock|\.digest|\.claims(/.*)?|samples_per_s\.csv|latency_s\.memmap|timing\.json|stage_times\.json|threads\.json)$"
 )
 #: JSON fields that record time, or how much of a run this invocation did.
 TIMING_KEY = re.compile(

@@ -206,8 +206,30 @@ def _published_differences(run: Path, published: Path, tolerance: float) -> list
     with tempfile.TemporaryDirectory() as tmp:
         mine = Path(tmp) / "published"
         publish_report(run / "report", mine, say=lambda _: None, shoot=False)
+        _same_provenance(mine / "report.json", published / "report.json")
         names = (f"the committed {published.name}", "this run")
         return differences(published, mine, tolerance, names=names, leave_out=(SCREENSHOT,))
+
+
+#: Fields of a demo report that say where and on what it ran, not what it found.
+PROVENANCE = (("machine",), ("request", "out"))
+
+
+def _same_provenance(mine: Path, committed: Path) -> None:
+    """Give ``mine`` the committed report's :data:`PROVENANCE` fields: your run names your machine
+    and your ``--out``, which are not results."""
+    import json
+
+    if not (mine.exists() and committed.exists()):
+        return
+    ours, theirs = json.loads(mine.read_text()), json.loads(committed.read_text())
+    for path in PROVENANCE:
+        a, b = ours, theirs
+        for key in path[:-1]:
+            a, b = a.get(key, {}), b.get(key, {})
+        if path[-1] in b and isinstance(a, dict):
+            a[path[-1]] = b[path[-1]]
+    mine.write_text(json.dumps(ours, indent=2))
 
 
 def reproduce(

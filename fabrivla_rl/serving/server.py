@@ -144,8 +144,14 @@ class PolicyServer:
 
 
 def policy_thread() -> concurrent.futures.ThreadPoolExecutor:
-    """The one thread a server's policy is built on and queried from (see the module docstring)."""
-    return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+    """The one thread a server's policy is built on and queried from (see the module docstring), with
+    the thread budget's torch threads for a query process (OpenMP keeps the count per thread)."""
+    from fabrivla_rl.threads import budget, set_torch_threads
+
+    threads = budget("query").policy_threads
+    return concurrent.futures.ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="policy", initializer=set_torch_threads, initargs=(threads,)
+    )
 
 
 async def _batches(queue: asyncio.Queue, run_policy, batch_wait_s: float, max_batch: int):

@@ -70,7 +70,11 @@ def test_the_explicit_check_of_a_users_run_names_the_difference_in_one_line(user
     assert main(["reproduce", "--manifest", str(path), "demo_report", "--check-run", str(run / "report")]) == 2
     assert "differs from the committed artifacts/demo beyond 1e-05: differs: report.json" in capsys.readouterr().err
 
-    same = _user_demo(tmp_path / "same", change_one_byte=False)  # the committed report, untouched
+    same = _user_demo(tmp_path / "same", change_one_byte=False)  # the committed report, on another machine
+    report = same / "report" / "report.json"
+    record = json.loads(report.read_text())
+    record["machine"], record["request"]["out"] = "another machine (1 threads)", str(same)  # not results
+    report.write_text(json.dumps(record))
     assert main(["reproduce", "--manifest", str(path), "demo", "--check-run", str(same)]) == 0
     assert "matches the committed artifacts/demo within 1e-05" in capsys.readouterr().out
 

@@ -32,6 +32,7 @@ from fabrivla_rl.policies.fabrivla.distributed import Processes
 from fabrivla_rl.policies.fabrivla.model import PADDED_STEPS, FabriVLA, loss_weights
 from fabrivla_rl.policies.fabrivla.processor import PromptBuilder
 from fabrivla_rl.policies.fabrivla.train_logs import check_loggers, log_scalars, training_loggers
+from fabrivla_rl.threads import applied, budget
 
 
 @dataclass
@@ -291,21 +292,24 @@ def train(
     resumed_at = summary["step"] if resume else None
     loggers = training_loggers(out, launch.loggers, resumed_at) if procs.main else []
     t0 = time.perf_counter() - summary["seconds"]
-    while summary["step"] < cfg.steps:
-        t_step = time.perf_counter()
-        lr = learning_rate(cfg, summary["step"])
-        loss = _optimiser_step(net, optimizer, params, next(steps), cfg, procs, summary["step"])
-        summary["step"] += 1
-        rate = cfg.batch_size * launch.accumulate * procs.world / max(time.perf_counter() - t_step, 1e-9)
-        log_scalars(loggers, {"loss": loss, "lr": lr, "samples_per_s": rate}, summary["step"])
-        summary["losses"].append(loss)
-        bar.update()
-        bar.set_postfix(loss=f"{loss:.4f}")
-        if summary["step"] % cfg.checkpoint_every == 0 or summary["step"] == cfg.steps:
-            summary["seconds"] = time.perf_counter() - t0
-            if procs.main:
-                _checkpoint(model, optimizer, generator, summary, ckpt, tokenizer)
-            procs.barrier()
+    threads = budget("train", data_workers=launch.data_workers)  # the cores the data workers leave
+    summary["launch"]["threads"] = threads.record()
+    with applied(threads):
+        while summary["step"] < cfg.steps:
+            t_step = time.perf_counter()
+            lr = learning_rate(cfg, summary["step"])
+            loss = _optimiser_step(net, optimizer, params, next(steps), cfg, procs, summary["step"])
+            summary["step"] += 1
+            rate = cfg.batch_size * launch.accumulate * procs.world / max(time.perf_counter() - t_step, 1e-9)
+            log_scalars(loggers, {"loss": loss, "lr": lr, "samples_per_s": rate}, summary["step"])
+            summary["losses"].append(loss)
+            bar.update()
+            bar.set_postfix(loss=f"{loss:.4f}")
+            if summary["step"] % cfg.checkpoint_every == 0 or summary["step"] == cfg.steps:
+                summary["seconds"] = time.perf_counter() - t0
+                if procs.main:
+                    _checkpoint(model, optimizer, generator, summary, ckpt, tokenizer)
+                procs.barrier()
     bar.close()
     if procs.main:
         plot_loss(summary["losses"], out / "loss.png")
