@@ -4,9 +4,9 @@ Why a rule at all: on a small machine the pipeline's own processes compete for t
 policy query is a few hundred small kernels per Euler step; an OpenMP team of two splits each of
 them and then waits at a barrier for both threads, so when any other process (an env worker,
 a renderer, the user's browser) holds one core, every kernel waits for a descheduled thread:
-measured here, a query at 2 torch threads beside one busy process took 4-6.5x its quiet time,
-at 1 thread about 1x (``benchmarks/bench_contention.py``, docs/performance.md), and quiet the
-second thread bought the query nothing. So a process that answers policy queries gets one torch
+measured here, a query at 2 torch threads beside one busy process took 3.9-7.4x its quiet time,
+at 1 thread about 1.05x (``benchmarks/bench_contention.py``, docs/performance.md); quiet, the
+second thread bought a one-decision query nothing and a two-decision one 1.2x. So a process that answers policy queries gets one torch
 thread; a process that trains (large batched kernels) gets the cores its data workers leave;
 each env worker gets one torch thread and its share of the cores for the software renderer.
 
@@ -69,17 +69,18 @@ class ThreadBudget:
         """What a run writes beside its results (its record and report)."""
         return asdict(self)
 
-    def label(self) -> str:
-        workers = f", {self.env_workers} worker(s) x {self.worker_threads}" if self.env_workers else ""
-        return f"{self.policy_threads} torch thread(s){workers}, render {self.render_threads} ({self.rule} rule)"
 
-
-def cores() -> int:
+def usable_cores() -> int:
     """The cores this process may use (its affinity mask; a container's cpuset is one)."""
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
         return os.cpu_count() or 1
+
+
+def _override() -> str:
+    """``FABRIVLA_THREADS`` as given (empty: not set)."""
+    return os.environ.get(OVERRIDE, "").strip().lower()
 
 
 def _torch_default() -> int:
@@ -106,16 +107,15 @@ def budget(
     """
     if layout not in LAYOUTS:
         raise ValueError(f"unknown thread layout {layout!r}; one of {', '.join(LAYOUTS)}")
-    n = max(1, cores or globals()["cores"]())
+    n = max(1, cores or usable_cores())
     workers = max(0, int(env_workers))
     share = max(1, n // workers) if workers else n
     policy = max(1, n - max(0, int(data_workers))) if layout == "train" else 1
     worker = share if layout == "policy-in-workers" else 1
     render = share if workers else n
-    rule = "budget"
-    chosen = os.environ.get(OVERRIDE, "").strip().lower()
+    rule, chosen = "budget", _override()
     if chosen == "legacy":  # the rule before the budget: torch's default where the policy runs
-        policy, worker, rule = _torch_default(), (share if layout == "policy-in-workers" else 1), "legacy"
+        policy, rule = _torch_default(), "legacy"
     elif chosen:
         if not chosen.isdigit() or int(chosen) < 1:
             from fabrivla_rl.errors import ConfigurationError
@@ -128,7 +128,7 @@ def budget(
 def passive_waits() -> None:
     """OpenMP threads that sleep at a barrier instead of spinning (unless ``OMP_WAIT_POLICY`` is set, or
     the legacy rule is asked for). Effective only before torch is imported: the package calls it first."""
-    if os.environ.get(OVERRIDE, "").strip().lower() != "legacy":
+    if _override() != "legacy":
         os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
@@ -155,8 +155,3 @@ def applied(chosen: ThreadBudget) -> Iterator[ThreadBudget]:
         yield chosen
     finally:
         set_torch_threads(before)
-
-
-def worker_init(threads: int) -> None:
-    """The first thing a worker process does: its torch threads from the budget."""
-    set_torch_threads(threads)

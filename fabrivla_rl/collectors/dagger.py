@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 from fabrivla_rl import keys
 from fabrivla_rl.data.atomic import commit_directory, quarantine_corrupt, remove_partial_writes
 from fabrivla_rl.errors import ConfigurationError, DataError
-from fabrivla_rl.threads import budget, worker_init
+from fabrivla_rl.threads import budget, set_torch_threads
 
 LABELS, EPISODE = "labels.safetensors", "episode.json"
 
@@ -222,7 +222,7 @@ def label_episodes(job: LabelJob, out: str | Path, *, progress: bool = True) -> 
 def _quiet_worker(threads: int) -> None:
     from fabrivla_rl.collectors.orphans import exit_with_parent
 
-    worker_init(threads)
+    set_torch_threads(threads)
     exit_with_parent()
 
 

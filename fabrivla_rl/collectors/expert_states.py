@@ -46,7 +46,7 @@ from fabrivla_rl.data.decision_table import decision_rows
 from fabrivla_rl.envs.rendering import DEFAULT_PRESET
 from fabrivla_rl.errors import ConfigurationError, DataError, EnvError
 from fabrivla_rl.faults import reach
-from fabrivla_rl.threads import budget, worker_init
+from fabrivla_rl.threads import budget, set_torch_threads
 
 BUILD_VERSION = 1
 
@@ -298,7 +298,7 @@ def _init_worker(factory, threads: int) -> None:
 
     exit_with_parent()
 
-    worker_init(threads)
+    set_torch_threads(threads)
     _WORKER["policy"] = factory()
 
 

@@ -166,7 +166,8 @@ def check_run(manifest: Manifest, name: str, run: str | Path, say=print) -> None
     if digest == entry.digest:
         say(f"{name}: {run} is what the manifest recorded (digest {digest})")
         return
-    copy = entry if name in manifest.committed() else _committed_copy(manifest, name)
+    committed = set(manifest.committed())
+    copy = entry if name in committed else _committed_copy(manifest, name, committed)
     if copy is None or entry.tolerance is None:
         raise DataError(
             f"{name}: {run} is not what the manifest recorded (digest {entry.digest} -> {digest}); "
@@ -187,9 +188,8 @@ def check_run(manifest: Manifest, name: str, run: str | Path, say=print) -> None
     say(f"{name}: {run} matches {where} within {entry.tolerance:g} (digest {digest}, recorded {entry.digest})")
 
 
-def _committed_copy(manifest: Manifest, name: str) -> Entry | None:
+def _committed_copy(manifest: Manifest, name: str, committed: set[str]) -> Entry | None:
     """The committed entry that publishes entry ``name``'s report (``demo --out {name} --publish {out}``)."""
-    committed = set(manifest.committed())
     for entry in manifest.entries.values():
         command = entry.command
         if entry.name in committed and command[:1] == ["demo"] and "--publish" in command and f"{{{name}}}" in command:
